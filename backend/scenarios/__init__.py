@@ -1,0 +1,1 @@
+"""Headless scenarios: each runs the simulated robot and writes DIR/summary.json."""

@@ -1,0 +1,45 @@
+"""What every scenario shares: fall detection and writing DIR/summary.json."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.frames import SensorFrame
+from robot_model.geometry import RobotGeometry
+from robot_model.rotations import quat_to_mat
+
+FALL_HEIGHT_FRACTION = 0.6  # hip plane below 60 % of standing height: the body is on the ground
+FALL_TILT_RAD = math.radians(30.0)  # beyond this the robot cannot stand back up by itself
+
+
+def has_fallen(frame: SensorFrame, geom: RobotGeometry) -> bool:
+    """True when the body is down or tipped over (ground truth)."""
+    up_z = quat_to_mat(frame.body_quat_wxyz)[2, 2]
+    low = frame.body_pos_w_m[2] < FALL_HEIGHT_FRACTION * geom.body.standing_height_m
+    return bool(low or up_z < math.cos(FALL_TILT_RAD))
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def write_summary(out_dir: str | Path, summary: dict[str, Any]) -> Path:
+    """Write ``summary`` as DIR/summary.json (creating DIR) and return the path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "summary.json"
+    path.write_text(json.dumps(_jsonable(summary), indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return path

@@ -1,0 +1,213 @@
+"""The simulated robot: MuJoCo world, standing reset, control-tick stepping, sensors, pushes.
+
+This is the only module that knows MuJoCo's layout (qpos addresses, sensor
+addresses, body and site ids); it hands the controller typed frames
+(:class:`backend.frames.SensorFrame`) and takes :class:`ActuatorCommand`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, SensorFrame
+from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
+from robot_model.kinematics import body_ik, check_reachable
+from robot_model.mjcf import PHYSICS_DT_S, actuator_names, build_model, foot_site_names, loop_site_pairs, qpos_for_pose
+from robot_model.rotations import Array, quat_to_mat
+
+CONTROL_DT_S = 0.002  # the embedded controller's servo cycle
+PUSH_MAX_FORCE_N = 3000.0  # about 2.4 body weights: far past anything the robot could resist
+PUSH_MAX_DURATION_S = 10.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """Simulation timing: physics step and control tick (an integer number of physics steps)."""
+
+    physics_dt_s: float = PHYSICS_DT_S
+    control_dt_s: float = CONTROL_DT_S
+    lidar_spindle_rate_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.physics_dt_s <= self.control_dt_s):
+            raise ValueError("need 0 < physics_dt_s <= control_dt_s")
+        ratio = self.control_dt_s / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("control_dt_s must be a whole number of physics steps")
+
+    @property
+    def substeps(self) -> int:
+        return round(self.control_dt_s / self.physics_dt_s)
+
+
+@dataclass
+class _Push:
+    force_w_n: Array
+    point_body_m: Array
+    end_time_s: float
+
+
+class SimRobot:
+    """The hexapod in MuJoCo, stepped one control tick at a time."""
+
+    def __init__(self, geom: RobotGeometry, config: SimConfig | None = None) -> None:
+        self.geom = geom
+        self.config = config or SimConfig()
+        self.model = build_model(geom)
+        self.model.opt.timestep = self.config.physics_dt_s
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._act_ids = np.array([m.actuator(n).id for n in actuator_names()])
+        self._spindle_act = m.actuator("lidar_spindle").id
+        self._spindle_qpos = m.joint("lidar_spindle").qposadr[0]
+        self._torso = m.body("torso").id
+        self._root_qpos = m.joint("root").qposadr[0]
+        self._root_dof = m.joint("root").dofadr[0]
+        self._foot_sites = np.array([m.site(n).id for n in foot_site_names()])
+        self._loop_sites = np.array([[m.site(a).id, m.site(b).id] for a, b in loop_site_pairs()])
+        self._force_adr = self._sensor_slices([f"leg{i + 1}_foot_force" for i in range(N_LEGS)])
+        self._torque_adr = self._sensor_slices([f"leg{i + 1}_foot_torque" for i in range(N_LEGS)])
+        self._imu_acc = self._sensor_slices(["imu_acc"])[0]
+        self._imu_gyro = self._sensor_slices(["imu_gyro"])[0]
+        self._imu_quat = self._sensor_slices(["imu_quat"])[0]
+        foot_body = m.body("leg1_foot").id
+        self._foot_weight_w = np.array([0.0, 0.0, m.body_mass[foot_body] * GRAVITY_MPS2])
+        self._push: _Push | None = None
+        self.reset()
+
+    def _sensor_slices(self, names: list[str]) -> np.ndarray:
+        """(n, dim) address table of equally sized sensors."""
+        rows = []
+        for name in names:
+            sensor = self.model.sensor(name)
+            adr, dim = int(sensor.adr[0]), int(sensor.dim[0])
+            rows.append(np.arange(adr, adr + dim))
+        return np.array(rows)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def total_mass_kg(self) -> float:
+        return float(self.model.body_subtreemass[self._torso])
+
+    def reset(self, body_pos_w_m: Array | None = None, body_rot_w: Array | None = None) -> SensorFrame:
+        """Stand the robot: feet at the nominal footholds on the floor, body at the given pose.
+
+        Defaults put the hip plane at the standing height above the origin.
+        Raises WorkspaceError (and keeps the current state) when the pose is
+        unreachable from the nominal footholds.
+        """
+        p0 = (
+            np.array([0.0, 0.0, self.geom.body.standing_height_m])
+            if body_pos_w_m is None
+            else np.asarray(body_pos_w_m, float)
+        )
+        R0 = np.eye(3) if body_rot_w is None else np.asarray(body_rot_w, float)
+        if p0.shape != (3,) or R0.shape != (3, 3) or not (np.all(np.isfinite(p0)) and np.all(np.isfinite(R0))):
+            raise ValueError("reset needs a finite body position (3,) and rotation (3, 3)")
+        feet_w = np.array([p0[0], p0[1], 0.0]) + self.geom.nominal_feet_in_body * [1, 1, 0]
+        feet_w[:, 2] = self.geom.leg.foot_radius_m
+        pose = body_ik(self.geom, p0, R0, feet_w)
+        check_reachable(self.geom, pose)
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = qpos_for_pose(self.model, p0, R0, pose)
+        self._push = None
+        mujoco.mj_forward(self.model, self.data)
+        return self.read()
+
+    def apply_push(self, force_w_n: Array, duration_s: float, point_body_m: Array | None = None) -> None:
+        """Push the body with a world-frame force [N] at a body-fixed point [m] for ``duration_s``.
+
+        The point defaults to the body's centre of mass. Replaces any push in progress.
+        """
+        force = np.asarray(force_w_n, dtype=float)
+        point = self.model.body_ipos[self._torso].copy() if point_body_m is None else np.asarray(point_body_m, float)
+        if force.shape != (3,) or not np.all(np.isfinite(force)):
+            raise ValueError(f"push force must be 3 finite numbers [N], got {force_w_n!r}")
+        if np.linalg.norm(force) > PUSH_MAX_FORCE_N:
+            raise ValueError(f"push force {np.linalg.norm(force):.0f} N exceeds the {PUSH_MAX_FORCE_N:.0f} N limit")
+        if not (
+            isinstance(duration_s, int | float) and np.isfinite(duration_s) and 0.0 < duration_s <= PUSH_MAX_DURATION_S
+        ):
+            raise ValueError(f"push duration must be in (0, {PUSH_MAX_DURATION_S}] s, got {duration_s!r}")
+        half = np.array(self.geom.body.shell_half_size_m)
+        if point.shape != (3,) or not np.all(np.isfinite(point)) or np.any(np.abs(point) > half + 1e-9):
+            raise ValueError(f"push point must lie on the body, within +-{half.tolist()} m, got {point_body_m!r}")
+        self._push = _Push(force, point, self.time_s + float(duration_s))
+
+    def _update_push(self) -> None:
+        xfrc = self.data.xfrc_applied[self._torso]
+        if self._push is None:
+            return
+        if self.time_s >= self._push.end_time_s - 1e-12:
+            xfrc[:] = 0.0
+            self._push = None
+            return
+        R = self.data.xmat[self._torso].reshape(3, 3)
+        point_w = self.data.xpos[self._torso] + R @ self._push.point_body_m
+        xfrc[:3] = self._push.force_w_n
+        xfrc[3:] = np.cross(point_w - self.data.xipos[self._torso], self._push.force_w_n)
+
+    @property
+    def push_active(self) -> bool:
+        return self._push is not None
+
+    def step(self, command: ActuatorCommand) -> SensorFrame:
+        """Apply actuator forces for one control tick (``substeps`` physics steps) and read the sensors."""
+        limit = self.geom.leg.peak_thrust_n
+        self.data.ctrl[self._act_ids] = np.clip(command.force_n.ravel(), -limit, limit)
+        self.data.ctrl[self._spindle_act] = self.config.lidar_spindle_rate_rad_s
+        for _ in range(self.config.substeps):
+            self._update_push()
+            mujoco.mj_step(self.model, self.data)
+        return self.read()
+
+    def read(self) -> SensorFrame:
+        """The sensors and ground truth at the current instant."""
+        d = self.data
+        site_rot = d.site_xmat[self._foot_sites].reshape(N_LEGS, 3, 3)
+        # The force sensor reports the foot body's pull on the thigh; the ground's push on
+        # the foot is its negative, less the foot's own weight (foot inertia neglected).
+        force_local = d.sensordata[self._force_adr]
+        torque_local = d.sensordata[self._torque_adr]
+        foot_force = -np.einsum("nij,nj->ni", site_rot, force_local) + self._foot_weight_w
+        foot_torque = -np.einsum("nij,nj->ni", site_rot, torque_local)
+        r, v = self._root_qpos, self._root_dof
+        R = d.xmat[self._torso].reshape(3, 3)
+        return SensorFrame(
+            time_s=float(d.time),
+            actuator_pos_m=d.actuator_length[self._act_ids].reshape(ACTUATOR_SHAPE).copy(),
+            actuator_vel_mps=d.actuator_velocity[self._act_ids].reshape(ACTUATOR_SHAPE).copy(),
+            foot_force_w_n=foot_force,
+            foot_torque_w_nm=foot_torque,
+            imu_acc_mps2=d.sensordata[self._imu_acc].copy(),
+            imu_gyro_rad_s=d.sensordata[self._imu_gyro].copy(),
+            imu_quat_wxyz=d.sensordata[self._imu_quat].copy(),
+            body_pos_w_m=d.qpos[r : r + 3].copy(),
+            body_quat_wxyz=d.qpos[r + 3 : r + 7].copy(),
+            body_vel_w_mps=d.qvel[v : v + 3].copy(),
+            body_angvel_w_rad_s=R @ d.qvel[v + 3 : v + 6],
+            lidar_spindle_rad=float(d.qpos[self._spindle_qpos]),
+        )
+
+    def foot_positions_w(self) -> Array:
+        """Ground-truth foot-sphere centres (6, 3) [m]."""
+        return self.data.site_xpos[self._foot_sites].copy()
+
+    def loop_errors_m(self) -> Array:
+        """Distance between the two halves of each of the 12 spherical joints (12,) [m]."""
+        xpos = self.data.site_xpos
+        return np.linalg.norm(xpos[self._loop_sites[:, 0]] - xpos[self._loop_sites[:, 1]], axis=1)
+
+    def cog_w(self) -> Array:
+        """Ground-truth whole-robot centre of mass (3,) [m]."""
+        return self.data.subtree_com[self._torso].copy()
+
+    def body_rotation(self) -> Array:
+        """Ground-truth body rotation matrix (3, 3)."""
+        return quat_to_mat(self.data.qpos[self._root_qpos + 3 : self._root_qpos + 7])

@@ -1,0 +1,142 @@
+"""Benchmarks behind ``make bench``: writes bench/results.json and prints a table.
+
+These machines are noisy, so every figure comes with a ratio to a baseline
+measured in the same process: kinematics against one numpy ufunc call on six
+elements (the unit cost of vectorised code on tiny arrays), physics against
+one MuJoCo step of a lone sphere resting on a plane.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import sys
+import time
+import timeit
+from collections.abc import Callable
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from backend.control.servo import JointServo  # noqa: E402
+from backend.frames import ActuatorCommand  # noqa: E402
+from backend.sim import SimRobot  # noqa: E402
+from robot_model import REFERENCE  # noqa: E402
+from robot_model.kinematics import (  # noqa: E402
+    body_fk,
+    body_ik,
+    jbar,
+    jbar_inverse,
+    nominal_feet_in_leg_frames,
+    nominal_stance_q,
+)
+from robot_model.mass import cog_jacobian  # noqa: E402
+
+RESULTS = Path(__file__).with_name("results.json")
+REPEATS = 7
+
+
+def per_call_us(fn: Callable[[], object], number: int) -> float:
+    """Median over REPEATS of the mean time per call [us]."""
+    return statistics.median(timeit.repeat(fn, number=number, repeat=REPEATS)) / number * 1e6
+
+
+def physics_steps_per_s(model: mujoco.MjModel, data: mujoco.MjData, steps: int) -> float:
+    rates = []
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        rates.append(steps / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def baseline_sphere() -> tuple[mujoco.MjModel, mujoco.MjData]:
+    xml = """<mujoco><worldbody><geom type="plane" size="5 5 .1"/>
+    <body pos="0 0 .1"><freejoint/><geom size=".1"/></body></worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    for _ in range(500):
+        mujoco.mj_step(model, data)
+    return model, data
+
+
+def standing_robot() -> tuple[SimRobot, JointServo]:
+    sim = SimRobot(REFERENCE)
+    servo = JointServo.for_robot(REFERENCE)
+    q_ref = nominal_stance_q(REFERENCE)
+    frame = sim.read()
+    for _ in range(500):  # settle contacts, then freeze the servo forces
+        frame = sim.step(ActuatorCommand(servo.update(frame.actuator_pos_m, frame.actuator_vel_mps, q_ref).force_n))
+    return sim, servo
+
+
+def main() -> int:
+    geom = REFERENCE
+    a, b = np.random.default_rng(0).random((2, 6))
+    unit_us = per_call_us(lambda: a * b, 200_000)
+
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    R0 = np.eye(3)
+    feet = p0 + geom.nominal_feet_in_body
+    pose = body_ik(geom, p0, R0, feet)
+    guess = nominal_feet_in_leg_frames(geom)
+
+    def ik_and_jacobians() -> None:
+        p = body_ik(geom, p0, R0, feet)
+        jbar(geom, R0, p)
+        jbar_inverse(geom, R0, p)
+
+    kin = {
+        "six_leg_ik_us": per_call_us(lambda: body_ik(geom, p0, R0, feet), 3000),
+        "six_leg_ik_jacobians_us": per_call_us(ik_and_jacobians, 2000),
+        "six_leg_fk_newton_us": per_call_us(lambda: body_fk(geom, p0, R0, pose.q_m, guess), 500),
+        "cog_jacobian_us": per_call_us(lambda: cog_jacobian(geom, p0, R0, pose), 500),
+    }
+
+    sphere_model, sphere_data = baseline_sphere()
+    sphere_rate = physics_steps_per_s(sphere_model, sphere_data, 20_000)
+    sim, servo = standing_robot()
+    robot_rate = physics_steps_per_s(sim.model, sim.data, 3000)
+    q_ref = nominal_stance_q(geom)
+    frame = sim.read()
+
+    def control_tick() -> None:
+        nonlocal frame
+        out = servo.update(frame.actuator_pos_m, frame.actuator_vel_mps, q_ref)
+        frame = sim.step(ActuatorCommand(out.force_n))
+
+    tick_us = per_call_us(control_tick, 300)
+
+    results = {
+        "machine": {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__},
+        "baseline": {"numpy_ufunc_6_elements_us": unit_us, "sphere_steps_per_s": sphere_rate},
+        "kinematics": {k: {"us": v, "ratio_to_ufunc": v / unit_us} for k, v in kin.items()},
+        "physics": {
+            "standing_steps_per_s": robot_rate,
+            "ratio_to_sphere": robot_rate / sphere_rate,
+            "realtime_factor_bare": robot_rate * sim.config.physics_dt_s,
+        },
+        "control": {
+            "tick_us": tick_us,
+            "realtime_factor": sim.config.control_dt_s / (tick_us * 1e-6),
+            "ticks_per_physics_ms": sim.config.substeps,
+        },
+    }
+    RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
+    print(f"{'benchmark':34s} {'value':>14s} {'ratio':>10s}")
+    for name, entry in results["kinematics"].items():
+        print(f"{name:34s} {entry['us']:11.1f} us {entry['ratio_to_ufunc']:9.0f}x ufunc")
+    print(f"{'physics, standing robot':34s} {robot_rate:8,.0f} steps/s {robot_rate / sphere_rate:9.3f}x sphere")
+    print(f"{'control tick (servo + 2 steps)':34s} {tick_us:11.1f} us   RTF {results['control']['realtime_factor']:.1f}")
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Whole-body kinematics, paper eqs (1)-(7), vectorised over the six legs.
+
+Body pose x0 = (p0, R0) in the world; leg i has hip offset b_i and leg-frame
+rotation R_Ci in the body frame, leg Jacobian J_i in its leg frame and
+Jbar_i = R0 R_Ci J_i.
+
+    (1) p_i = p0 + R0 (b_i + R_Ci f_i(q_i))
+    (3) p_i' = p0' + w0 x (p_i - p0) + Jbar_i q_i'
+    (7) support leg (p_i' = 0): q_i' = Jbar_i^-1 (-p0' + S(p_i - p0) w0)
+
+Shapes: p0 (3,), R0 (3, 3), q (6, 3) actuator extensions [m], feet (6, 3) [m].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot_model.geometry import LEG_NAMES, N_LEGS, RobotGeometry
+from robot_model.leg import (
+    LegPose,
+    WorkspaceError,
+    leg_fk,
+    leg_ik,
+    leg_jacobian,
+    leg_jacobian_inverse,
+    workspace_violations,
+)
+from robot_model.rotations import Array, skew
+
+
+def feet_in_leg_frames(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array) -> Array:
+    """Foot positions (6, 3) world -> each leg's own frame: R_Ci^T (R0^T (p_i - p0) - b_i)."""
+    R_leg_world = geom.R_leg_body @ R0.T  # (6, 3, 3): R_Ci^T R0^T
+    rel = np.asarray(feet_w, dtype=float) - p0
+    return (R_leg_world @ rel[..., None])[..., 0] - geom.hip_in_leg
+
+
+def feet_from_leg_frames(geom: RobotGeometry, p0: Array, R0: Array, feet_leg: Array) -> Array:
+    """Eq (1): leg-frame foot positions (6, 3) -> world, p0 + R0 (b_i + R_Ci f_i)."""
+    feet_b = geom.hip_in_body + (geom.R_body_leg @ np.asarray(feet_leg, dtype=float)[..., None])[..., 0]
+    return p0 + feet_b @ R0.T
+
+
+def body_ik(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array) -> LegPose:
+    """Inverse kinematics of the whole robot: body pose and world feet -> six LegPoses (batched)."""
+    return leg_ik(feet_in_leg_frames(geom, p0, R0, feet_w), geom.leg)
+
+
+def body_fk(geom: RobotGeometry, p0: Array, R0: Array, q_m: Array, initial_feet_leg: Array | None = None) -> Array:
+    """Eq (1) with the leg FK: actuator extensions (6, 3) -> world foot positions (6, 3)."""
+    if initial_feet_leg is None:
+        initial_feet_leg = nominal_feet_in_leg_frames(geom)
+    feet_leg = leg_fk(q_m, geom.leg, initial_feet_leg)
+    return feet_from_leg_frames(geom, p0, R0, feet_leg)
+
+
+def nominal_feet_in_leg_frames(geom: RobotGeometry) -> Array:
+    """Nominal stance feet in each leg's frame (6, 3) [m]."""
+    return feet_in_leg_frames(geom, np.zeros(3), np.eye(3), geom.nominal_feet_in_body)
+
+
+def nominal_stance_q(geom: RobotGeometry) -> Array:
+    """Actuator extensions of the nominal stance (6, 3) [m]."""
+    return leg_ik(nominal_feet_in_leg_frames(geom), geom.leg).q_m
+
+
+def jbar(geom: RobotGeometry, R0: Array, pose: LegPose) -> Array:
+    """Jbar_i = R0 R_Ci J_i: world foot velocity per actuator velocity, (6, 3, 3)."""
+    return R0 @ geom.R_body_leg @ leg_jacobian(pose)
+
+
+def jbar_inverse(geom: RobotGeometry, R0: Array, pose: LegPose) -> Array:
+    """Jbar_i^-1 = J_i^-1 R_Ci^T R0^T, (6, 3, 3)."""
+    return leg_jacobian_inverse(pose) @ geom.R_body_leg.transpose(0, 2, 1) @ R0.T
+
+
+def foot_velocities(
+    geom: RobotGeometry, p0: Array, R0: Array, pose: LegPose, v0: Array, w0: Array, q_dot: Array
+) -> Array:
+    """Eq (3)/(5): world foot velocities (6, 3) from body twist (v0, w0 world) and actuator rates (6, 3)."""
+    feet_w = feet_from_leg_frames(geom, p0, R0, pose.foot_m)
+    lever = feet_w - p0
+    return v0 + np.cross(w0, lever) + np.einsum("nij,nj->ni", jbar(geom, R0, pose), q_dot)
+
+
+def support_leg_rates(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array, v0: Array, w0: Array) -> Array:
+    """Eq (7): actuator rates (6, 3) that keep every foot fixed while the body moves with (v0, w0)."""
+    pose = body_ik(geom, p0, R0, feet_w)
+    lever = np.asarray(feet_w, dtype=float) - p0
+    rhs = -np.asarray(v0, dtype=float) + np.einsum("nij,j->ni", skew(lever), np.asarray(w0, dtype=float))
+    return np.einsum("nij,nj->ni", jbar_inverse(geom, R0, pose), rhs)
+
+
+def check_reachable(geom: RobotGeometry, pose: LegPose) -> None:
+    """Raise WorkspaceError naming each leg (1..6) and limit that a six-leg pose violates."""
+    problems = []
+    for i in range(N_LEGS):
+        problems += [f"leg {i + 1} ({LEG_NAMES[i]}): {m}" for m in workspace_violations(pose.take(i))]
+    if problems:
+        raise WorkspaceError("unreachable: " + "; ".join(problems))

@@ -1,0 +1,66 @@
+"""The ``hexapod`` command line, run as a user runs it (a subprocess)."""
+
+import json
+import subprocess
+import sys
+
+import mujoco
+import pytest
+
+
+def _hexapod(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "backend.cli", *args], capture_output=True, text=True, timeout=300, cwd=cwd
+    )
+
+
+def test_cli_scenario_stand_writes_summary(tmp_path):
+    result = _hexapod("scenario", "stand", "--duration", "1", "--out", str(tmp_path / "stand"))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / "stand" / "summary.json").read_text())
+    for key in (
+        "fell",
+        "body_height_m",
+        "body_height_std_m",
+        "max_loop_error_m",
+        "foot_force_sum_n",
+        "weight_n",
+        "sim_rtf",
+    ):
+        assert key in summary
+    assert summary["fell"] is False
+    assert summary["duration_s"] == pytest.approx(1.0)
+    assert summary["sim_rtf"] > 0.0
+
+
+def test_cli_model_writes_loadable_mjcf(tmp_path):
+    path = tmp_path / "sub" / "hexapod.xml"
+    result = _hexapod("model", "--xml", str(path))
+    assert result.returncode == 0, result.stderr
+    assert mujoco.MjModel.from_xml_path(str(path)).nu == 19
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("scenario", "stand", "--duration", "-1"), "duration must be in"),
+        (("scenario", "stand", "--duration", "ten"), "duration must be a number"),
+        (("scenario", "stand", "--duration", "nan"), "duration must be in"),
+        (("scenario", "dance"), "invalid choice"),
+        (("model",), "--xml"),
+        ((), "required"),
+    ],
+)
+def test_cli_rejects_bad_arguments(args, message):
+    result = _hexapod(*args)
+    assert result.returncode == 2
+    assert message in result.stderr
+
+
+def test_cli_reports_unwritable_output(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = _hexapod("scenario", "stand", "--duration", "0.1", "--out", str(blocker / "out"))
+    assert result.returncode == 1
+    assert result.stderr.startswith("hexapod: error:")
+    assert "Traceback" not in result.stderr
