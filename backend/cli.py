@@ -13,6 +13,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from backend.control.gaits import Gait
+
 MAX_SCENARIO_DURATION_S = 3600.0
 
 
@@ -24,6 +26,33 @@ def _duration(text: str) -> float:
     if not (math.isfinite(value) and 0.0 < value <= MAX_SCENARIO_DURATION_S):
         raise argparse.ArgumentTypeError(f"duration must be in (0, {MAX_SCENARIO_DURATION_S:.0f}] s, got {text}")
     return value
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
+    return value
+
+
+def _gait(text: str) -> Gait:
+    try:
+        return Gait.parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _switch(text: str) -> tuple[float, Gait]:
+    time_text, sep, gait_text = text.partition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"a switch is TIME:GAIT, e.g. 8:one-by-one, got {text!r}")
+    when = _finite(time_text)
+    if when < 0.0:
+        raise argparse.ArgumentTypeError(f"switch time must be >= 0 s, got {time_text}")
+    return when, _gait(gait_text)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,6 +67,22 @@ def _parser() -> argparse.ArgumentParser:
     stand = scenarios.add_parser("stand", help="the joint servo holds the nominal stance")
     stand.add_argument("--duration", type=_duration, default=10.0, help="simulated seconds (default 10)")
     stand.add_argument("--out", type=Path, default=Path("out/stand"), help="output folder for summary.json")
+
+    walk = scenarios.add_parser("walk", help="walk on flat ground with a constant command")
+    walk.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
+    walk.add_argument("--vx", type=_finite, default=0.15, help="forward speed command [m/s] (default 0.15)")
+    walk.add_argument("--vy", type=_finite, default=0.0, help="sideways speed command, left positive [m/s]")
+    walk.add_argument("--yaw-rate", type=_finite, default=0.0, help="turn rate command, left positive [rad/s]")
+    walk.add_argument("--duration", type=_duration, default=20.0, help="simulated seconds (default 20)")
+    walk.add_argument(
+        "--switch",
+        type=_switch,
+        action="append",
+        default=[],
+        metavar="TIME:GAIT",
+        help="change gait at TIME seconds (repeatable), e.g. --switch 8:one-by-one",
+    )
+    walk.add_argument("--out", type=Path, default=Path("out/walk"), help="output folder")
     return parser
 
 
@@ -64,10 +109,43 @@ def _cmd_stand(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_walk(args: argparse.Namespace) -> int:
+    from backend.scenarios.common import write_summary
+    from backend.scenarios.walk import WalkSpec, run_walk, write_walk_outputs
+    from robot_model import REFERENCE
+
+    spec = WalkSpec(
+        gait=args.gait,
+        vx_mps=args.vx,
+        vy_mps=args.vy,
+        yaw_rate_rad_s=args.yaw_rate,
+        duration_s=args.duration,
+        switches=tuple(args.switch),
+    )
+    summary, log = run_walk(REFERENCE, spec)
+    path = write_summary(args.out, summary)
+    csv_path, png_path = write_walk_outputs(args.out, log)
+    keys = (
+        "fell",
+        "distance_m",
+        "mean_speed_mps",
+        "lateral_drift_m",
+        "heading_error_rad",
+        "duty_factor_measured",
+        "max_tracking_error_m",
+        "sim_rtf",
+    )
+    print(json.dumps({k: summary[k] for k in keys}, indent=2))
+    for event in summary["events"]:
+        print(f"  {event['t_s']:7.2f} s  {event['kind']:8s} {event['message']}")
+    print(f"wrote {path}, {csv_path}, {png_path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
-    handlers = {("model", None): _cmd_model, ("scenario", "stand"): _cmd_stand}
+    handlers = {("model", None): _cmd_model, ("scenario", "stand"): _cmd_stand, ("scenario", "walk"): _cmd_walk}
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:
         return handler(args)

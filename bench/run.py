@@ -22,11 +22,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backend.control.servo import JointServo  # noqa: E402
-from backend.frames import ActuatorCommand  # noqa: E402
-from backend.sim import SimRobot  # noqa: E402
-from robot_model import REFERENCE  # noqa: E402
-from robot_model.kinematics import (  # noqa: E402
+from backend.control.servo import JointServo
+from backend.frames import ActuatorCommand
+from backend.sim import SimRobot
+from robot_model import REFERENCE
+from robot_model.kinematics import (
     body_fk,
     body_ik,
     jbar,
@@ -34,7 +34,7 @@ from robot_model.kinematics import (  # noqa: E402
     nominal_feet_in_leg_frames,
     nominal_stance_q,
 )
-from robot_model.mass import cog_jacobian  # noqa: E402
+from robot_model.mass import cog_jacobian
 
 RESULTS = Path(__file__).with_name("results.json")
 REPEATS = 7
@@ -133,7 +133,9 @@ def main() -> int:
     for name, entry in results["kinematics"].items():
         print(f"{name:34s} {entry['us']:11.1f} us {entry['ratio_to_ufunc']:9.0f}x ufunc")
     print(f"{'physics, standing robot':34s} {robot_rate:8,.0f} steps/s {robot_rate / sphere_rate:9.3f}x sphere")
-    print(f"{'control tick (servo + 2 steps)':34s} {tick_us:11.1f} us   RTF {results['control']['realtime_factor']:.1f}")
+    print(
+        f"{'control tick (servo + 2 steps)':34s} {tick_us:11.1f} us   RTF {results['control']['realtime_factor']:.1f}"
+    )
     print(f"wrote {RESULTS}")
     return 0
 

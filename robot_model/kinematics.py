@@ -29,9 +29,12 @@ from robot_model.rotations import Array, skew
 
 
 def feet_in_leg_frames(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array) -> Array:
-    """Foot positions (6, 3) world -> each leg's own frame: R_Ci^T (R0^T (p_i - p0) - b_i)."""
-    R_leg_world = geom.R_leg_body @ R0.T  # (6, 3, 3): R_Ci^T R0^T
-    rel = np.asarray(feet_w, dtype=float) - p0
+    """Foot positions (..., 6, 3) world -> each leg's own frame: R_Ci^T (R0^T (p_i - p0) - b_i).
+
+    Batched body poses broadcast: p0 (..., 3), R0 (..., 3, 3).
+    """
+    R_leg_world = geom.R_leg_body @ np.swapaxes(R0, -1, -2)[..., None, :, :]  # (..., 6, 3, 3)
+    rel = np.asarray(feet_w, dtype=float) - np.asarray(p0, dtype=float)[..., None, :]
     return (R_leg_world @ rel[..., None])[..., 0] - geom.hip_in_leg
 
 
@@ -70,8 +73,37 @@ def jbar(geom: RobotGeometry, R0: Array, pose: LegPose) -> Array:
 
 
 def jbar_inverse(geom: RobotGeometry, R0: Array, pose: LegPose) -> Array:
-    """Jbar_i^-1 = J_i^-1 R_Ci^T R0^T, (6, 3, 3)."""
-    return leg_jacobian_inverse(pose) @ geom.R_body_leg.transpose(0, 2, 1) @ R0.T
+    """Jbar_i^-1 = J_i^-1 R_Ci^T R0^T, (..., 6, 3, 3); R0 (..., 3, 3) broadcasts over a batch of poses."""
+    return leg_jacobian_inverse(pose) @ geom.R_leg_body @ np.swapaxes(R0, -1, -2)[..., None, :, :]
+
+
+def actuator_rates(
+    geom: RobotGeometry, p0: Array, R0: Array, pose: LegPose, v0: Array, w0: Array, feet_w: Array, feet_vel_w: Array
+) -> Array:
+    """Eq (3) solved for q': Jbar_i^-1 (p_i' - v0 - w0 x (p_i - p0)), (..., 6, 3).
+
+    A support foot (p_i' = 0) gives eq (7). Batched over body poses like feet_in_leg_frames.
+    """
+    lever = np.asarray(feet_w, dtype=float) - np.asarray(p0, dtype=float)[..., None, :]
+    rel_vel = np.asarray(feet_vel_w, dtype=float) - np.asarray(v0, dtype=float)[..., None, :]
+    w0 = np.asarray(w0, dtype=float)
+    if w0.ndim == 1:  # one body pose: w0 x lever as one small matmul
+        rel_vel = rel_vel - lever @ skew_matrix(w0).T
+    else:
+        rel_vel = rel_vel - cross(w0[..., None, :], lever)
+    return (jbar_inverse(geom, R0, pose) @ rel_vel[..., None])[..., 0]
+
+
+def skew_matrix(w: Array) -> Array:
+    """S(w) (3, 3) of one vector, built directly (rotations.skew broadcasts but costs more)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def cross(a: Array, b: Array) -> Array:
+    """a x b over the last axis, broadcasting (np.cross costs ~10x more on small arrays)."""
+    a_yzx, a_zxy = a[..., [1, 2, 0]], a[..., [2, 0, 1]]
+    return a_yzx * b[..., [2, 0, 1]] - a_zxy * b[..., [1, 2, 0]]
 
 
 def foot_velocities(
@@ -80,11 +112,14 @@ def foot_velocities(
     """Eq (3)/(5): world foot velocities (6, 3) from body twist (v0, w0 world) and actuator rates (6, 3)."""
     feet_w = feet_from_leg_frames(geom, p0, R0, pose.foot_m)
     lever = feet_w - p0
-    return v0 + np.cross(w0, lever) + np.einsum("nij,nj->ni", jbar(geom, R0, pose), q_dot)
+    return v0 + cross(w0, lever) + np.einsum("nij,nj->ni", jbar(geom, R0, pose), q_dot)
 
 
 def support_leg_rates(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array, v0: Array, w0: Array) -> Array:
-    """Eq (7): actuator rates (6, 3) that keep every foot fixed while the body moves with (v0, w0)."""
+    """Eq (7): actuator rates (6, 3) that keep every foot fixed while the body moves with (v0, w0).
+
+    q_i' = Jbar_i^-1 (-p0' + S(p_i - p0) w0).
+    """
     pose = body_ik(geom, p0, R0, feet_w)
     lever = np.asarray(feet_w, dtype=float) - p0
     rhs = -np.asarray(v0, dtype=float) + np.einsum("nij,j->ni", skew(lever), np.asarray(w0, dtype=float))

@@ -64,3 +64,42 @@ def test_cli_reports_unwritable_output(tmp_path):
     assert result.returncode == 1
     assert result.stderr.startswith("hexapod: error:")
     assert "Traceback" not in result.stderr
+
+
+def test_cli_scenario_walk_writes_summary_csv_and_gait_diagram(tmp_path):
+    out = tmp_path / "walk"
+    result = _hexapod("scenario", "walk", "--gait", "tripod", "--vx", "0.15", "--duration", "4", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "fell",
+        "distance_m",
+        "mean_speed_mps",
+        "lateral_drift_m",
+        "heading_error_rad",
+        "duty_factor_measured",
+        "max_tracking_error_m",
+        "sim_rtf",
+    ):
+        assert key in summary
+    assert summary["distance_m"] > 0.3
+    rows = (out / "walk.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,x_m,y_m,z_m") and len(rows) > 300
+    assert (out / "gait.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--gait", "gallop"), "unknown gait 'gallop'"),
+        (("--vx", "nan"), "expected a finite number"),
+        (("--vy", "fast"), "expected a number"),
+        (("--switch", "eight"), "a switch is TIME:GAIT"),
+        (("--switch=-1:tripod",), "switch time must be >= 0"),
+        (("--duration", "0"), "duration must be in"),
+    ],
+)
+def test_cli_walk_rejects_bad_arguments(args, message):
+    result = _hexapod("scenario", "walk", *args)
+    assert result.returncode == 2
+    assert message in result.stderr

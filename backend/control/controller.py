@@ -1,0 +1,160 @@
+"""The controller: the paper's blocks called in diagram order once per 2 ms tick.
+
+    sensors -> gait & trajectory planner -> joint motion calculator -> joint servo -> actuators
+
+``Controller.step(sensors, command) -> (ActuatorCommand, Telemetry)`` is a plain
+call: tests and scenarios run it with no network and no browser.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.control.gaits import Gait, GaitParams, LegPhase
+from backend.control.joint_motion import JointMotionCalculator
+from backend.control.planner import BodyVelocity, GaitPlanner, PlannerConfig, PlannerEvent
+from backend.control.servo import JointServo, ServoConfig
+from backend.frames import ActuatorCommand, SensorFrame
+from robot_model.geometry import RobotGeometry
+from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
+from robot_model.rotations import Array, mat_to_rpy, quat_to_mat
+
+CONTACT_FORCE_N = 30.0  # a foot carrying more than this is on the ground (corner feet carry ~170 N)
+MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
+MAX_YAW_RATE_RAD_S = 2.0
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the operator asks for: a body-frame velocity, optionally a gait and its parameters."""
+
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    gait: Gait | None = None
+    params: GaitParams | None = None
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """A typed snapshot of one tick."""
+
+    time_s: float
+    gait: Gait
+    command: BodyVelocity  # as applied by the planner to the current step
+    body_pos_w_m: Array  # measured (3,)
+    body_rpy_rad: Array  # measured (3,)
+    planned_body_pos_w_m: Array
+    planned_body_yaw_rad: float
+    leg_phase: tuple[LegPhase, ...]
+    contact: tuple[bool, ...]
+    foot_force_z_n: Array  # (6,)
+    q_ref_m: Array  # (6, 3)
+    qd_ref_mps: Array  # (6, 3)
+    tracking_error_m: Array  # (6, 3)
+    servo_saturated: int  # actuators at the thrust limit this tick
+    step_index: int
+    events: tuple[PlannerEvent, ...]  # raised during this tick
+
+
+def validate_command(command: Command) -> str | None:
+    """Why a command must be refused, or None. Finite, and within what the robot could ever do."""
+    values = {"vx_mps": command.vx_mps, "vy_mps": command.vy_mps, "yaw_rate_rad_s": command.yaw_rate_rad_s}
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            return f"{name} must be a finite number, got {value!r}"
+    if math.hypot(command.vx_mps, command.vy_mps) > MAX_SPEED_MPS:
+        return f"speed {math.hypot(command.vx_mps, command.vy_mps):.2f} m/s is beyond {MAX_SPEED_MPS} m/s"
+    if abs(command.yaw_rate_rad_s) > MAX_YAW_RATE_RAD_S:
+        return f"yaw rate {command.yaw_rate_rad_s:.2f} rad/s is beyond {MAX_YAW_RATE_RAD_S} rad/s"
+    if command.gait is not None and not isinstance(command.gait, Gait):
+        return f"gait must be one of {[g.value for g in Gait]}, got {command.gait!r}"
+    if command.params is not None and not isinstance(command.params, GaitParams):
+        return "params must be GaitParams"
+    return None
+
+
+class Controller:
+    """Planner -> joint motion -> servo, with the operator command applied once per tick."""
+
+    def __init__(
+        self,
+        geom: RobotGeometry,
+        *,
+        control_dt_s: float = 0.002,
+        planner_config: PlannerConfig | None = None,
+        servo_config: ServoConfig | None = None,
+    ) -> None:
+        self.geom = geom
+        self.control_dt_s = control_dt_s
+        self.planner = GaitPlanner(geom, planner_config)
+        self.joint_motion = JointMotionCalculator(geom)
+        self.servo = JointServo.for_robot(geom, servo_config)
+        self._tick = 0
+        self._t0 = 0.0
+        self._last_command = Command()
+
+    def reset(self, sensors: SensorFrame) -> None:
+        """Start from the measured state: body pose from the sensors, feet from the FK of the actuators."""
+        R0 = quat_to_mat(sensors.body_quat_wxyz)
+        feet = body_fk(
+            self.geom, sensors.body_pos_w_m, R0, sensors.actuator_pos_m, nominal_feet_in_leg_frames(self.geom)
+        )
+        yaw = float(mat_to_rpy(R0)[2])
+        self._t0, self._tick = sensors.time_s, 0
+        self._last_command = Command()
+        self.planner.reset(sensors.time_s, sensors.body_pos_w_m, yaw, feet)
+        self.servo.reset()
+        self.joint_motion.reset()
+
+    @property
+    def time_s(self) -> float:
+        return self._t0 + self._tick * self.control_dt_s
+
+    def step(self, sensors: SensorFrame, command: Command) -> tuple[ActuatorCommand, Telemetry]:
+        refused = self._apply_command(command)
+        self._tick += 1
+        plan = self.planner.update(self.time_s)
+        targets = self.joint_motion.update(plan)
+        servo_out = self.servo.update(
+            sensors.actuator_pos_m, sensors.actuator_vel_mps, targets.q_ref_m, targets.qd_ref_mps
+        )
+        events = refused + self.planner.drain_events()
+        if targets.clipped:
+            events.append(PlannerEvent(self.time_s, "clipped", "a set-point was clipped to the stroke"))
+        force_z = sensors.foot_force_w_n[:, 2]
+        telemetry = Telemetry(
+            time_s=self.time_s,
+            gait=plan.gait,
+            command=plan.command,
+            body_pos_w_m=sensors.body_pos_w_m,
+            body_rpy_rad=mat_to_rpy(quat_to_mat(sensors.body_quat_wxyz)),
+            planned_body_pos_w_m=plan.body_pos_w_m,
+            planned_body_yaw_rad=plan.body_yaw_rad,
+            leg_phase=plan.phases,
+            contact=tuple(bool(f > CONTACT_FORCE_N) for f in force_z),
+            foot_force_z_n=force_z,
+            q_ref_m=targets.q_ref_m,
+            qd_ref_mps=targets.qd_ref_mps,
+            tracking_error_m=servo_out.tracking_error_m,
+            servo_saturated=int(np.count_nonzero(servo_out.saturated)),
+            step_index=plan.step_index,
+            events=tuple(events),
+        )
+        return ActuatorCommand(servo_out.force_n), telemetry
+
+    def _apply_command(self, command: Command) -> list[PlannerEvent]:
+        """Validate and forward a changed command to the planner; a refusal keeps the last good one."""
+        if command == self._last_command:
+            return []
+        reason = validate_command(command)
+        if reason is not None:
+            self._last_command = command  # report a repeated bad command once
+            return [PlannerEvent(self.time_s, "refused", f"command refused: {reason}")]
+        self._last_command = command
+        velocity = BodyVelocity(float(command.vx_mps), float(command.vy_mps), float(command.yaw_rate_rad_s))
+        self.planner.request(velocity, command.gait, command.params)
+        return []

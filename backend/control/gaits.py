@@ -1,0 +1,97 @@
+"""Gait library: gaits as data (phase tables) and their tunable parameters.
+
+A phase table lists the steps of one gait cycle; each step names the legs
+(0..5) that swing during it while the others support. A leg that swings in
+one of n steps has duty factor (n - 1) / n: tripod "3+3" 1/2, quadruped "4+2"
+2/3, one-by-one "5+1" 5/6 (paper section 4.1).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from backend.params import tunable, validate
+from robot_model.geometry import N_LEGS
+
+
+class Gait(enum.Enum):
+    TRIPOD = "tripod"
+    QUADRUPED = "quadruped"
+    ONE_BY_ONE = "one-by-one"
+
+    @classmethod
+    def parse(cls, text: str) -> Gait:
+        """Gait from its name ("tripod", "quadruped", "one-by-one"); ValueError naming the choices."""
+        try:
+            return cls(str(text).strip().lower())
+        except ValueError:
+            choices = ", ".join(g.value for g in cls)
+            raise ValueError(f"unknown gait {text!r}: choose one of {choices}") from None
+
+
+class LegPhase(enum.Enum):
+    STANCE = "stance"
+    SWING = "swing"
+
+
+@dataclass(frozen=True)
+class PhaseTable:
+    """The steps of one gait cycle: ``steps[k]`` is the set of legs (0..5) swinging in step k."""
+
+    label: str
+    steps: tuple[frozenset[int], ...]
+
+    def __post_init__(self) -> None:
+        swings = [leg for step in self.steps for leg in step]
+        if sorted(swings) != list(range(N_LEGS)):
+            raise ValueError(f"{self.label}: every leg must swing exactly once per cycle")
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.steps)
+
+    @property
+    def duty_factor(self) -> float:
+        """Fraction of the cycle each leg supports: (n - 1) / n."""
+        return (self.n_steps - 1) / self.n_steps
+
+    @property
+    def stance_steps(self) -> int:
+        """Steps a leg stays on the ground between two swings."""
+        return self.n_steps - 1
+
+
+def _table(label: str, *steps_1based: tuple[int, ...]) -> PhaseTable:
+    return PhaseTable(label, tuple(frozenset(leg - 1 for leg in step) for step in steps_1based))
+
+
+# Legs named 1..6 clockwise from front-left: 1 FL, 2 FR, 3 MR, 4 RR, 5 RL, 6 ML.
+PHASE_TABLES: dict[Gait, PhaseTable] = {
+    Gait.TRIPOD: _table("3+3", (1, 3, 5), (2, 4, 6)),
+    # diagonal pairs, so the four supports always form a wide quadrilateral
+    Gait.QUADRUPED: _table("4+2", (1, 4), (3, 6), (2, 5)),
+    # a wave, rear to front on each side
+    Gait.ONE_BY_ONE: _table("5+1", (4,), (3,), (2,), (5,), (6,), (1,)),
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class GaitParams:
+    """Tunables of a gait. The stride is the foot's travel relative to the body during stance."""
+
+    step_period_s: float = tunable(1.7, 0.8, 4.0, 0.1, "s")
+    step_height_m: float = tunable(0.06, 0.02, 0.15, 0.01, "m")
+    stride_limit_m: float = tunable(0.32, 0.05, 0.45, 0.01, "m")
+    body_height_m: float = tunable(0.82, 0.70, 0.92, 0.01, "m")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+# One step is one swing: a 0.3 m stride needs ~1.7 s at 0.3 m/s screw speed (DESIGN.md 3).
+DEFAULT_PARAMS: dict[Gait, GaitParams] = {
+    Gait.TRIPOD: GaitParams(step_period_s=1.7),
+    Gait.QUADRUPED: GaitParams(step_period_s=1.6),
+    Gait.ONE_BY_ONE: GaitParams(step_period_s=1.4),
+}

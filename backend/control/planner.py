@@ -1,0 +1,374 @@
+"""Gait and trajectory planner: rolling planning of body motion and footholds, one step at a time.
+
+Time is cut into steps (one swing each). At every step boundary the planner
+re-plans from the current planned state: it takes the newest operator command
+and gait, limits the command to what the gait can do (stride limit), places
+the swing feet so that each lands where it will sit under its hip at the
+middle of its coming stance, and plans the body with a quintic that starts
+from the current position, velocity and acceleration (so nothing jumps).
+Before committing, it samples the whole step and checks every foot against
+the leg workspace with a margin and every actuator rate against the screw
+speed: it stretches the step a little when the screws are too slow, and
+shortens the stride (bisection on the command) when a foot would leave the
+workspace. A planned point outside the workspace is never commanded.
+
+World frame = the controller's odometry frame, initialised from the measured
+body pose at reset; the ground is flat at z = 0 until terrain lands.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
+from backend.control.trajectory import Quintic, SwingTrajectory
+from backend.params import tunable, validate
+from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kinematics import actuator_rates, feet_in_leg_frames
+from robot_model.leg import LIMIT_NAMES, leg_ik, limit_margins
+from robot_model.rotations import Array
+
+HOLD_STEP_S = 0.2  # standing still: re-check the command this often
+
+
+@dataclass(frozen=True)
+class BodyVelocity:
+    """Operator's velocity command in the body frame: forward, left [m/s], yaw rate [rad/s]."""
+
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+    def scaled(self, k: float) -> BodyVelocity:
+        return BodyVelocity(self.vx_mps * k, self.vy_mps * k, self.yaw_rate_rad_s * k)
+
+    @property
+    def is_zero(self) -> bool:
+        return self.vx_mps == 0.0 and self.vy_mps == 0.0 and self.yaw_rate_rad_s == 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannerConfig:
+    """Safety margins and search settings of the planner."""
+
+    stroke_margin_m: float = tunable(0.008, 0.0, 0.05, 0.001, "m")
+    cone_margin_deg: float = tunable(3.0, 0.0, 10.0, 0.5, "deg")
+    max_step_stretch: float = tunable(1.3, 1.0, 2.0, 0.05)
+    samples_per_step: int = 13
+    stand_tolerance_m: float = 0.01  # feet this close to nominal: no need to step when stopped
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.samples_per_step < 3:
+            raise ValueError("samples_per_step must be at least 3")
+
+
+@dataclass(frozen=True)
+class PlannerEvent:
+    time_s: float
+    kind: str  # "gait", "clamped", "stride", "stretch"
+    message: str
+
+
+@dataclass(frozen=True)
+class PlannedState:
+    """What the planner wants at one instant: body pose and twist, feet and their velocities (world)."""
+
+    time_s: float
+    body_pos_w_m: Array  # (3,)
+    body_yaw_rad: float
+    body_rot_w: Array  # (3, 3)
+    body_vel_w_mps: Array  # (3,)
+    body_angvel_w_rad_s: Array  # (3,)
+    feet_w_m: Array  # (6, 3) foot-sphere centres
+    feet_vel_w_mps: Array  # (6, 3)
+    phases: tuple[LegPhase, ...]
+    gait: Gait
+    step_index: int
+    step_fraction: float
+    command: BodyVelocity  # as applied to this step (limited)
+
+
+def yaw_rotation(yaw_rad: Array | float) -> Array:
+    """Rz(yaw), (..., 3, 3)."""
+    if isinstance(yaw_rad, float):
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2)
+
+
+def advance_pose(xy: Array, yaw: float, command: BodyVelocity, duration_s: float) -> tuple[Array, float]:
+    """Body pose after ``duration_s`` of a constant body-frame twist (exact arc)."""
+    w, t = command.yaw_rate_rad_s, duration_s
+    v = np.array([command.vx_mps, command.vy_mps])
+    if abs(w * t) < 1e-9:
+        integral = np.eye(2) * t
+    else:
+        integral = np.array([[math.sin(w * t), -(1 - math.cos(w * t))], [1 - math.cos(w * t), math.sin(w * t)]]) / w
+    c, s = math.cos(yaw), math.sin(yaw)
+    return xy + np.array([[c, -s], [s, c]]) @ (integral @ v), yaw + w * t
+
+
+@dataclass
+class _Step:
+    index: int
+    t_start_s: float
+    duration_s: float
+    gait: Gait
+    params: GaitParams
+    swing_legs: frozenset[int]
+    body: Quintic  # axes x, y, z, yaw
+    swings: dict[int, SwingTrajectory]
+    command: BodyVelocity
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t_start_s + self.duration_s
+
+
+@dataclass
+class _Request:
+    command: BodyVelocity = field(default_factory=BodyVelocity)
+    gait: Gait = Gait.TRIPOD
+    params: GaitParams = field(default_factory=lambda: DEFAULT_PARAMS[Gait.TRIPOD])
+
+
+class GaitPlanner:
+    """Rolling step planner (see module docstring). ``update(t)`` once per control tick."""
+
+    def __init__(self, geom: RobotGeometry, config: PlannerConfig | None = None) -> None:
+        self.geom = geom
+        self.config = config or PlannerConfig()
+        self._nominal_xy = geom.nominal_feet_in_body[:, :2]
+        self._ground_z = geom.leg.foot_radius_m
+        self._events: list[PlannerEvent] = []
+        self._last_message: dict[str, str] = {}
+        self._request = _Request()
+        self._feet_w = np.zeros((N_LEGS, 3))
+        self._last_swing = np.full(N_LEGS, -1)
+        self._table_index = 0
+        self._step: _Step | None = None
+
+    # --- operator side -------------------------------------------------------------
+    def request(self, command: BodyVelocity, gait: Gait | None = None, params: GaitParams | None = None) -> None:
+        """New command, gait and/or parameters: they take effect at the next step boundary."""
+        new_gait = gait or self._request.gait
+        if params is None:
+            params = self._request.params if new_gait == self._request.gait else DEFAULT_PARAMS[new_gait]
+        self._request = _Request(command, new_gait, params)
+
+    @property
+    def gait(self) -> Gait:
+        return self._step.gait if self._step else self._request.gait
+
+    def _emit(self, time_s: float, kind: str, message: str) -> None:
+        """Queue an event, skipping a repeat of the last message of its kind (steady limits report once)."""
+        if self._last_message.get(kind) != message:
+            self._last_message[kind] = message
+            self._events.append(PlannerEvent(time_s, kind, message))
+
+    def drain_events(self) -> list[PlannerEvent]:
+        events, self._events = self._events, []
+        return events
+
+    # --- loop side -------------------------------------------------------------------
+    def reset(self, time_s: float, body_pos_w_m: Array, body_yaw_rad: float, feet_w_m: Array) -> None:
+        """Start from rest at the given body pose with the feet where they are."""
+        self._feet_w = np.array(feet_w_m, dtype=float)
+        self._last_swing[:] = -1
+        self._table_index = 0
+        x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
+        zero = np.zeros(4)
+        body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
+        req = self._request
+        self._step = _Step(0, time_s, HOLD_STEP_S, req.gait, req.params, frozenset(), body, {}, BodyVelocity())
+
+    def update(self, time_s: float) -> PlannedState:
+        """The plan at ``time_s``; re-plans first when a step boundary has been reached."""
+        if self._step is None:
+            raise RuntimeError("GaitPlanner.update before reset")
+        while time_s >= self._step.t_end_s - 1e-9:
+            self._finish_step(self._step)
+            self._step = self._plan_step(self._step)
+        return self._evaluate(self._step, time_s)
+
+    # --- planning ----------------------------------------------------------------------
+    def _finish_step(self, step: _Step) -> None:
+        for leg, swing in step.swings.items():
+            self._feet_w[leg] = swing.end_w_m
+            self._last_swing[leg] = step.index
+
+    def _body_end_state(self, step: _Step) -> tuple[Array, Array, Array]:
+        return step.body(step.duration_s)
+
+    def _limit_command(self, command: BodyVelocity, gait: Gait, params: GaitParams, time_s: float) -> BodyVelocity:
+        """Scale the command so that no foot's stance travel exceeds the stride limit."""
+        stance_s = PHASE_TABLES[gait].stance_steps * params.step_period_s
+        v = np.array([command.vx_mps, command.vy_mps])
+        w = command.yaw_rate_rad_s
+        travel = v + w * np.column_stack([-self._nominal_xy[:, 1], self._nominal_xy[:, 0]])  # v + w x r
+        worst = float(np.linalg.norm(travel, axis=1).max()) * stance_s
+        if worst <= params.stride_limit_m:
+            self._last_message.pop("clamped", None)
+            return command
+        k = params.stride_limit_m / worst
+        self._emit(
+            time_s,
+            "clamped",
+            f"command limited to {k:.0%} ({gait.value}: stride {worst:.2f} m exceeds {params.stride_limit_m:.2f} m)",
+        )
+        return command.scaled(k)
+
+    def _choose_table_index(self, gait: Gait, index: int) -> int:
+        """Start a new gait with the step whose legs swung longest ago."""
+        steps = PHASE_TABLES[gait].steps
+        scores = [min(index - self._last_swing[leg] for leg in legs) for legs in steps]
+        return int(np.argmax(scores))
+
+    def _feet_near_nominal(self, body_xy: Array, yaw: float) -> bool:
+        nominal = body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
+        return bool(np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1).max() < self.config.stand_tolerance_m)
+
+    def _plan_step(self, prev: _Step) -> _Step:
+        req = self._request
+        t0, index = prev.t_end_s, prev.index + 1
+        if req.gait != prev.gait:
+            self._table_index = self._choose_table_index(req.gait, index)
+            self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
+        gait, params = req.gait, req.params
+        command = self._limit_command(req.command, gait, params, t0)
+        pos, vel, _ = self._body_end_state(prev)
+        at_rest = float(np.abs(vel).max()) < 1e-6 and abs(pos[2] - params.body_height_m) < 1e-4
+        if command.is_zero and at_rest and self._feet_near_nominal(pos[:2], pos[3]):
+            return self._hold_step(prev, index, gait, params)
+        swing_legs = PHASE_TABLES[gait].steps[self._table_index]
+        step = self._feasible_step(prev, index, gait, params, swing_legs, command)
+        self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
+        return step
+
+    def _hold_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams) -> _Step:
+        pos, _, _ = self._body_end_state(prev)
+        zero = np.zeros(4)
+        body = Quintic.through(pos, zero, zero, pos, zero, zero, HOLD_STEP_S)
+        return _Step(index, prev.t_end_s, HOLD_STEP_S, gait, params, frozenset(), body, {}, BodyVelocity())
+
+    def _make_step(
+        self,
+        prev: _Step,
+        index: int,
+        gait: Gait,
+        params: GaitParams,
+        swing_legs: frozenset[int],
+        command: BodyVelocity,
+        duration_s: float,
+    ) -> _Step:
+        pos0, vel0, acc0 = self._body_end_state(prev)
+        T = duration_s
+        yaw_end = pos0[3] + 0.5 * (vel0[3] + command.yaw_rate_rad_s) * T
+        c, s = math.cos(yaw_end), math.sin(yaw_end)
+        v_end_xy = np.array([c * command.vx_mps - s * command.vy_mps, s * command.vx_mps + c * command.vy_mps])
+        vel1 = np.array([v_end_xy[0], v_end_xy[1], 0.0, command.yaw_rate_rad_s])
+        pos1 = pos0 + 0.5 * (vel0 + vel1) * T
+        pos1[2] = params.body_height_m
+        body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), T)
+        stance_s = PHASE_TABLES[gait].stance_steps * params.step_period_s
+        mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
+        rot_mid = yaw_rotation(float(mid_yaw))[:2, :2]
+        swings = {}
+        for leg in swing_legs:
+            target = np.array([*(mid_xy + rot_mid @ self._nominal_xy[leg]), self._ground_z])
+            swings[leg] = SwingTrajectory(self._feet_w[leg].copy(), target, params.step_height_m, T)
+        return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command)
+
+    def _check(self, step: _Step) -> tuple[str | None, float]:
+        """(violated limit or None, worst actuator speed / screw speed) over samples of the step."""
+        times = np.linspace(0.0, step.duration_s, self.config.samples_per_step)
+        states = [self._sample(step, t) for t in times]
+        body_pos = np.array([s[0] for s in states])
+        body_vel = np.array([s[1] for s in states])
+        feet = np.array([s[2] for s in states])
+        feet_vel = np.array([s[3] for s in states])
+        rot = yaw_rotation(body_pos[:, 3])
+        p0 = body_pos[:, :3]
+        pose = leg_ik(feet_in_leg_frames(self.geom, p0, rot, feet), self.geom.leg)
+        margins = limit_margins(pose)
+        needed = np.concatenate(
+            [np.full(3, self.config.stroke_margin_m), np.full(5, math.radians(self.config.cone_margin_deg))]
+        )
+        short = margins - needed
+        if short.min() < 0.0:
+            _, leg, limit = np.unravel_index(int(np.argmin(short)), short.shape)
+            return f"leg {leg + 1} {LIMIT_NAMES[limit]}", math.inf
+        w0 = np.zeros((len(times), 3))
+        w0[:, 2] = body_vel[:, 3]
+        rates = actuator_rates(self.geom, p0, rot, pose, body_vel[:, :3], w0, feet, feet_vel)
+        return None, float(np.abs(rates).max()) / self.geom.leg.screw_speed_mps
+
+    def _sample(self, step: _Step, t: float) -> tuple[Array, Array, Array, Array]:
+        pos, vel, _ = step.body(t)
+        feet = self._feet_w.copy()
+        feet_vel = np.zeros((N_LEGS, 3))
+        for leg, swing in step.swings.items():
+            feet[leg], feet_vel[leg] = swing(t)
+        return pos, vel, feet, feet_vel
+
+    def _feasible_step(
+        self, prev: _Step, index: int, gait: Gait, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
+    ) -> _Step:
+        T = params.step_period_s
+        step = self._make_step(prev, index, gait, params, swing_legs, command, T)
+        violation, speed_ratio = self._check(step)
+        if violation is None and speed_ratio <= 1.0:
+            self._last_message.pop("stretch", None)
+        if violation is None and speed_ratio > 1.0:
+            stretch = min(speed_ratio, self.config.max_step_stretch)
+            step = self._make_step(prev, index, gait, params, swing_legs, command, T * stretch)
+            violation, speed_ratio = self._check(step)
+            self._emit(prev.t_end_s, "stretch", f"steps stretched x{stretch:.2f}: screws too slow")
+        if violation is None and speed_ratio <= 1.0 + 1e-9:
+            self._last_message.pop("stride", None)
+            return step
+        # Shorten the stride: bisect the command scale (0 = keep the body's momentum only).
+        lo, hi, best = 0.0, 1.0, None
+        for _ in range(7):
+            k = 0.5 * (lo + hi)
+            trial = self._make_step(prev, index, gait, params, swing_legs, command.scaled(k), step.duration_s)
+            bad, ratio = self._check(trial)
+            if bad is None and ratio <= 1.0 + 1e-9:
+                lo, best = k, trial
+            else:
+                hi = k
+        if best is None:
+            best = self._make_step(prev, index, gait, params, swing_legs, command.scaled(0.0), step.duration_s)
+            bad, _ = self._check(best)
+            if bad is not None:  # cannot even stand still and step: hold the body, do not swing
+                self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}")
+                return replace(self._hold_step(prev, index, gait, params), duration_s=params.step_period_s)
+        self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
+        return best
+
+    # --- evaluation ---------------------------------------------------------------------
+    def _evaluate(self, step: _Step, time_s: float) -> PlannedState:
+        tau = time_s - step.t_start_s
+        pos, vel, feet, feet_vel = self._sample(step, tau)
+        phases = tuple(LegPhase.SWING if leg in step.swings else LegPhase.STANCE for leg in range(N_LEGS))
+        return PlannedState(
+            time_s=time_s,
+            body_pos_w_m=pos[:3],
+            body_yaw_rad=float(pos[3]),
+            body_rot_w=yaw_rotation(float(pos[3])),
+            body_vel_w_mps=vel[:3],
+            body_angvel_w_rad_s=np.array([0.0, 0.0, vel[3]]),
+            feet_w_m=feet,
+            feet_vel_w_mps=feet_vel,
+            phases=phases,
+            gait=step.gait,
+            step_index=step.index,
+            step_fraction=min(1.0, tau / step.duration_s),
+            command=step.command,
+        )

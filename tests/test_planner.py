@@ -1,0 +1,137 @@
+"""Planner and joint motion calculator without physics: workspace, rolling re-planning, rates."""
+
+import numpy as np
+import pytest
+
+from backend.control.gaits import PHASE_TABLES, Gait, LegPhase
+from backend.control.joint_motion import JointMotionCalculator
+from backend.control.planner import BodyVelocity, GaitPlanner, advance_pose
+from robot_model.kinematics import body_ik
+from robot_model.leg import limit_margins
+
+DT = 0.002
+
+
+@pytest.fixture
+def planner(geom):
+    p = GaitPlanner(geom)
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    p.reset(0.0, p0, 0.0, feet)
+    return p
+
+
+def _run(planner, t_start, t_end, every=5):
+    states = []
+    for k in range(round(t_start / DT), round(t_end / DT)):
+        state = planner.update(k * DT)
+        if k % every == 0:
+            states.append(state)
+    return states
+
+
+def _margins(geom, states):
+    p0 = np.array([s.body_pos_w_m for s in states])
+    rot = np.array([s.body_rot_w for s in states])
+    feet = np.array([s.feet_w_m for s in states])
+    from robot_model.kinematics import feet_in_leg_frames
+    from robot_model.leg import leg_ik
+
+    return limit_margins(leg_ik(feet_in_leg_frames(geom, p0, rot, feet), geom.leg))
+
+
+def test_planner_never_plans_outside_workspace_for_random_commands(geom, planner, rng):
+    """Property test: random (often impossible) commands and gaits, changed every 1.3 s."""
+    t = 0.0
+    gaits = list(Gait)
+    for _ in range(14):
+        command = BodyVelocity(*rng.uniform([-0.4, -0.4, -0.6], [0.4, 0.4, 0.6]))
+        planner.request(command, gaits[rng.integers(len(gaits))])
+        states = _run(planner, t, t + 1.3)
+        t += 1.3
+        assert _margins(geom, states).min() >= 0.0
+
+
+def test_planner_new_command_waits_for_step_boundary(planner):
+    planner.request(BodyVelocity(0.1))
+    first = planner.update(0.3)
+    assert first.command == BodyVelocity(0.1)
+    boundary = first.step_index
+    planner.request(BodyVelocity(0.0, 0.1))
+    t = 0.3
+    while True:
+        t += DT
+        state = planner.update(t)
+        if state.step_index != boundary:
+            break
+        assert state.command == BodyVelocity(0.1)
+    assert state.command == BodyVelocity(0.0, 0.1)
+
+
+def test_planner_body_motion_is_continuous_across_boundaries(planner):
+    planner.request(BodyVelocity(0.15, 0.05, 0.1))
+    states = _run(planner, 0.0, 8.0, every=1)
+    pos = np.array([s.body_pos_w_m for s in states])
+    vel = np.array([s.body_vel_w_mps for s in states])
+    feet = np.array([s.feet_w_m for s in states])
+    np.testing.assert_allclose(np.diff(pos, axis=0) / DT, 0.5 * (vel[1:] + vel[:-1]), atol=2e-4)
+    assert np.abs(np.diff(vel, axis=0)).max() < 1e-3  # no velocity jump at a re-plan
+    assert np.abs(np.diff(feet, axis=0)).max() < 0.002  # feet move smoothly, none teleports
+
+
+def test_planner_tripod_swings_alternate_groups(planner):
+    planner.request(BodyVelocity(0.1), Gait.TRIPOD)
+    states = _run(planner, 0.0, 4.0, every=1)
+    swinging = {frozenset(i for i, p in enumerate(s.phases) if p is LegPhase.SWING) for s in states}
+    assert swinging == {frozenset(), frozenset({0, 2, 4}), frozenset({1, 3, 5})}
+
+
+def test_planner_stands_still_without_command(planner, geom):
+    states = _run(planner, 0.0, 3.0, every=10)
+    assert all(p is LegPhase.STANCE for s in states for p in s.phases)
+    np.testing.assert_allclose(states[-1].body_pos_w_m, [0, 0, geom.body.standing_height_m], atol=1e-12)
+
+
+def test_planner_limits_fast_command_with_event(planner, geom):
+    planner.request(BodyVelocity(0.5), Gait.TRIPOD)
+    states = _run(planner, 0.0, 2.5)
+    assert states[-1].command.vx_mps < 0.5
+    stance = PHASE_TABLES[Gait.TRIPOD].stance_steps * 1.7
+    assert states[-1].command.vx_mps * stance == pytest.approx(0.32, rel=1e-6)
+    assert any(e.kind == "clamped" for e in planner.drain_events())
+
+
+def test_planner_gait_change_happens_at_boundary_with_event(planner):
+    planner.request(BodyVelocity(0.08), Gait.TRIPOD)
+    _run(planner, 0.0, 2.0)
+    planner.request(BodyVelocity(0.08), Gait.QUADRUPED)
+    states = _run(planner, 2.0, 6.0, every=1)
+    assert states[-1].gait is Gait.QUADRUPED
+    events = planner.drain_events()
+    assert any(e.kind == "gait" and "tripod -> quadruped" in e.message for e in events)
+
+
+def test_advance_pose_arc():
+    xy, yaw = advance_pose(np.zeros(2), 0.0, BodyVelocity(0.1, 0.0, np.pi / 2), 1.0)
+    np.testing.assert_allclose(xy, [0.1 / (np.pi / 2), 0.1 / (np.pi / 2)], atol=1e-12)
+    assert yaw == pytest.approx(np.pi / 2)
+
+
+def test_joint_motion_rates_match_derivative_of_setpoints(geom, planner):
+    """Eq (3)/(7): the rate set-points equal the time derivative of the position set-points."""
+    planner.request(BodyVelocity(0.12, -0.04, 0.1))
+    calc = JointMotionCalculator(geom)
+    states = _run(planner, 0.0, 5.0, every=1)
+    q = np.array([calc.update(s).q_ref_m for s in states])
+    qd = np.array([calc.update(s).qd_ref_mps for s in states])
+    numeric = (q[2:] - q[:-2]) / (2 * DT)
+    np.testing.assert_allclose(qd[1:-1], numeric, atol=2e-4)
+
+
+def test_joint_motion_matches_ik(geom, planner):
+    planner.request(BodyVelocity(0.1))
+    state = _run(planner, 0.0, 1.0)[-1]
+    targets = JointMotionCalculator(geom).update(state)
+    expected = body_ik(geom, state.body_pos_w_m, state.body_rot_w, state.feet_w_m).q_m
+    np.testing.assert_allclose(targets.q_ref_m, expected, atol=1e-15)
+    assert not targets.clipped
