@@ -53,6 +53,6 @@ class ActuatorCommand:
         force = np.asarray(self.force_n, dtype=float)
         if force.size != N_LEGS * N_ACTUATORS_PER_LEG:
             raise ValueError(f"actuator command needs {N_LEGS * N_ACTUATORS_PER_LEG} forces, got shape {force.shape}")
-        if not np.all(np.isfinite(force)):
+        if not np.isfinite(force.sum()):  # any NaN or inf makes the sum non-finite (so does an absurd overflow)
             raise ValueError("actuator command contains a non-finite force")
         object.__setattr__(self, "force_n", force.reshape(ACTUATOR_SHAPE))

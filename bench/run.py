@@ -20,8 +20,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+from backend.control.controller import Command, Controller
+from backend.control.gaits import Gait
 from backend.control.servo import JointServo
 from backend.frames import ActuatorCommand
 from backend.sim import SimRobot
@@ -75,6 +75,42 @@ def standing_robot() -> tuple[SimRobot, JointServo]:
     return sim, servo
 
 
+WALK_SPEED_MPS = {Gait.TRIPOD: 0.17, Gait.QUADRUPED: 0.10, Gait.ONE_BY_ONE: 0.05}
+
+
+def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, float]:
+    """Controller tick cost while walking, and the full stack against the bare physics of the same run."""
+    sim = SimRobot(REFERENCE)
+    controller = Controller(REFERENCE)
+    frame = sim.read()
+    controller.reset(frame)
+    command = Command(WALK_SPEED_MPS[gait], gait=gait)
+    dt = sim.config.control_dt_s
+    for _ in range(round(warmup_s / dt)):
+        actuators, _ = controller.step(frame, command)
+        frame = sim.step(actuators)
+    ctl_s, sim_s = [], []
+    for _ in range(round(measure_s / dt)):
+        t0 = time.perf_counter()
+        actuators, _ = controller.step(frame, command)
+        t1 = time.perf_counter()
+        frame = sim.step(actuators)
+        ctl_s.append(t1 - t0)
+        sim_s.append(time.perf_counter() - t1)
+    ctl_us, sim_total = np.array(ctl_s) * 1e6, float(np.sum(sim_s))
+    full_rtf = measure_s / (sim_total + float(np.sum(ctl_s)))
+    bare_rtf = measure_s / sim_total
+    return {
+        "controller_tick_median_us": float(np.median(ctl_us)),
+        "controller_tick_p99_us": float(np.percentile(ctl_us, 99)),
+        "controller_tick_max_us": float(ctl_us.max()),
+        "physics_tick_median_us": float(np.median(np.array(sim_s) * 1e6)),
+        "full_stack_rtf": full_rtf,
+        "bare_physics_rtf": bare_rtf,
+        "ratio_full_to_bare": full_rtf / bare_rtf,
+    }
+
+
 def main() -> int:
     geom = REFERENCE
     a, b = np.random.default_rng(0).random((2, 6))
@@ -112,6 +148,8 @@ def main() -> int:
 
     tick_us = per_call_us(control_tick, 300)
 
+    walk = {gait.value: walking(gait) for gait in Gait}
+
     results = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__},
         "baseline": {"numpy_ufunc_6_elements_us": unit_us, "sphere_steps_per_s": sphere_rate},
@@ -126,6 +164,7 @@ def main() -> int:
             "realtime_factor": sim.config.control_dt_s / (tick_us * 1e-6),
             "ticks_per_physics_ms": sim.config.substeps,
         },
+        "walking": walk,
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -136,6 +175,14 @@ def main() -> int:
     print(
         f"{'control tick (servo + 2 steps)':34s} {tick_us:11.1f} us   RTF {results['control']['realtime_factor']:.1f}"
     )
+    header = ("walking", "ctl median", "ctl p99", "physics", "RTF full", "RTF bare", "ratio")
+    print("{:12s} {:>11s} {:>9s} {:>9s} {:>9s} {:>9s} {:>6s}".format(*header))
+    for name, w in walk.items():
+        print(
+            f"{name:12s} {w['controller_tick_median_us']:8.0f} us {w['controller_tick_p99_us']:6.0f} us "
+            f"{w['physics_tick_median_us']:6.0f} us {w['full_stack_rtf']:9.2f} {w['bare_physics_rtf']:9.2f} "
+            f"{w['ratio_full_to_bare']:6.2f}"
+        )
     print(f"wrote {RESULTS}")
     return 0
 

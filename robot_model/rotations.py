@@ -5,6 +5,8 @@ All functions are pure numpy and broadcast over leading dimensions where noted.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -114,3 +116,12 @@ def exp_so3(omega: Array) -> Array:
         return np.eye(3) + skew(omega)
     k = skew(omega / angle)
     return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def quat_to_rpy(quat_wxyz: Array) -> Array:
+    """Unit quaternion (w, x, y, z) -> (roll, pitch, yaw) of :func:`rpy_to_mat`, in scalar math."""
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([roll, pitch, yaw])

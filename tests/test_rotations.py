@@ -1,6 +1,17 @@
 import numpy as np
 
-from robot_model.rotations import exp_so3, mat_to_quat, mat_to_rpy, quat_to_mat, rot_x, rot_y, rot_z, rpy_to_mat, skew
+from robot_model.rotations import (
+    exp_so3,
+    mat_to_quat,
+    mat_to_rpy,
+    quat_to_mat,
+    quat_to_rpy,
+    rot_x,
+    rot_y,
+    rot_z,
+    rpy_to_mat,
+    skew,
+)
 
 
 def test_rotations_quaternion_round_trip(rng):
@@ -27,3 +38,9 @@ def test_rotations_elementary_axes_and_exp():
     np.testing.assert_allclose(rot_y(np.pi / 2) @ [0, 0, 1], [1, 0, 0], atol=1e-15)
     np.testing.assert_allclose(rot_x(np.pi / 2) @ [0, 1, 0], [0, 0, 1], atol=1e-15)
     np.testing.assert_allclose(exp_so3([0, 0, 0.3]), rot_z(0.3), atol=1e-15)
+
+
+def test_rotations_quat_to_rpy_matches_matrix_path(rng):
+    for _ in range(200):
+        rpy = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
+        np.testing.assert_allclose(quat_to_rpy(mat_to_quat(rpy_to_mat(*rpy))), rpy, atol=1e-9)

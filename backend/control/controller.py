@@ -20,7 +20,7 @@ from backend.control.servo import JointServo, ServoConfig
 from backend.frames import ActuatorCommand, SensorFrame
 from robot_model.geometry import RobotGeometry
 from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
-from robot_model.rotations import Array, mat_to_rpy, quat_to_mat
+from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
 CONTACT_FORCE_N = 30.0  # a foot carrying more than this is on the ground (corner feet carry ~170 N)
 MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
@@ -131,7 +131,7 @@ class Controller:
             gait=plan.gait,
             command=plan.command,
             body_pos_w_m=sensors.body_pos_w_m,
-            body_rpy_rad=mat_to_rpy(quat_to_mat(sensors.body_quat_wxyz)),
+            body_rpy_rad=quat_to_rpy(sensors.body_quat_wxyz),
             planned_body_pos_w_m=plan.body_pos_w_m,
             planned_body_yaw_rad=plan.body_yaw_rad,
             leg_phase=plan.phases,

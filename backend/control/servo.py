@@ -84,9 +84,18 @@ class JointServo:
         """One tick: measured extensions/rates and set-points (6, 3) -> forces (6, 3)."""
         q_ref = np.asarray(q_ref_m, dtype=float)
         qd_ref = np.zeros(ACTUATOR_SHAPE) if qd_ref_mps is None else np.asarray(qd_ref_mps, dtype=float)
-        for name, value in (("position set-point", q_ref), ("velocity set-point", qd_ref)):
-            if value.shape != ACTUATOR_SHAPE or not np.all(np.isfinite(value)):
-                raise ValueError(f"servo {name} must be finite with shape {ACTUATOR_SHAPE}, got {value.shape}")
+        if (
+            q_ref.shape != ACTUATOR_SHAPE
+            or qd_ref.shape != ACTUATOR_SHAPE
+            or not np.isfinite(q_ref.sum() + qd_ref.sum())
+        ):
+            name = (
+                "position set-point"
+                if q_ref.shape != ACTUATOR_SHAPE or not np.isfinite(q_ref.sum())
+                else "velocity set-point"
+            )
+            shape = q_ref.shape if name.startswith("position") else qd_ref.shape
+            raise ValueError(f"servo {name} must be finite with shape {ACTUATOR_SHAPE}, got {shape}")
         force = servo_force(q_m, qd_mps, q_ref, qd_ref, self.gains)
         return ServoOutput(
             force_n=force,

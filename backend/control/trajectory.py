@@ -92,25 +92,35 @@ class SwingTrajectory:
     step_height_m: float
     duration_s: float
 
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0.0:
+            raise ValueError(f"swing duration must be positive, got {self.duration_s}")
+        # plain floats: this is evaluated every tick, and numpy scalars are slow
+        x0, y0, z0 = (float(v) for v in self.start_w_m)
+        x1, y1, z1 = (float(v) for v in self.end_w_m)
+        object.__setattr__(self, "_start", (x0, y0, z0))
+        object.__setattr__(self, "_delta_xy", (x1 - x0, y1 - y0))
+        object.__setattr__(self, "_z_end", z1)
+
     @property
     def apex_z_m(self) -> float:
-        return float(max(self.start_w_m[2], self.end_w_m[2]) + self.step_height_m)
+        return max(self._start[2], self._z_end) + self.step_height_m
 
     def __call__(self, t_s: float) -> tuple[Array, Array]:
         """Foot position and velocity (world, (3,)) at time t into the swing."""
         T = self.duration_s
-        lag = SWING_TRAVEL_LAG * T
-        b, db, _ = quintic_blend((t_s - lag) / (T - 2 * lag))
-        x0, y0, z_start = self.start_w_m
-        dx, dy = self.end_w_m[0] - x0, self.end_w_m[1] - y0
-        rate = db / (T - 2 * lag)
+        travel_s = (1.0 - 2.0 * SWING_TRAVEL_LAG) * T
+        b, db, _ = quintic_blend((t_s - SWING_TRAVEL_LAG * T) / travel_s)
+        x0, y0, z_start = self._start
+        dx, dy = self._delta_xy
+        rate = db / travel_s
         lift = SWING_LIFT_FRACTION * T
         apex = self.apex_z_m
         if t_s < 0.5 * T:
             bz, dbz, _ = quintic_blend(t_s / lift)
             z, vz = z_start + (apex - z_start) * bz, (apex - z_start) * dbz / lift
         else:  # the lowering mirrors a lift
-            z_end = self.end_w_m[2]
+            z_end = self._z_end
             bz, dbz, _ = quintic_blend((T - t_s) / lift)
             z, vz = z_end + (apex - z_end) * bz, -(apex - z_end) * dbz / lift
         return np.array([x0 + dx * b, y0 + dy * b, z]), np.array([dx * rate, dy * rate, vz])
