@@ -83,7 +83,28 @@ def _parser() -> argparse.ArgumentParser:
         help="change gait at TIME seconds (repeatable), e.g. --switch 8:one-by-one",
     )
     walk.add_argument("--out", type=Path, default=Path("out/walk"), help="output folder")
+
+    push = scenarios.add_parser("push-recovery", help="tripod walking pushed sideways at 18, 27 and 36 s (paper 5.2)")
+    push.add_argument(
+        "--forces", type=_forces, default=(250.0, 450.0, 750.0), help="three push forces [N], e.g. 250,450,750"
+    )
+    push.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
+    push.add_argument("--out", type=Path, default=Path("out/push-recovery"), help="output folder")
+
+    limit = scenarios.add_parser("push-limit", help="bisect the largest 0.3 s sideways push the robot survives")
+    limit.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
+    limit.add_argument("--out", type=Path, default=Path("out/push-limit"), help="output folder")
     return parser
+
+
+def _forces(text: str) -> tuple[float, ...]:
+    parts = [p for p in text.split(",") if p.strip()]
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"give three forces F1,F2,F3 in N, got {text!r}")
+    values = tuple(_finite(p) for p in parts)
+    if any(not 0.0 <= v <= 5000.0 for v in values):
+        raise argparse.ArgumentTypeError(f"push forces must be in [0, 5000] N, got {text}")
+    return values
 
 
 def _cmd_model(args: argparse.Namespace) -> int:
@@ -142,10 +163,42 @@ def _cmd_walk(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_push_recovery(args: argparse.Namespace) -> int:
+    from backend.scenarios.common import write_summary
+    from backend.scenarios.push import PushSpec, plot_push_recovery, run_pushes
+    from robot_model import REFERENCE
+
+    summary, log = run_pushes(REFERENCE, PushSpec(forces_n=args.forces, adapt=not args.no_adapt))
+    path = write_summary(args.out, summary)
+    png = Path(args.out) / "push_recovery.png"
+    plot_push_recovery(log, png, summary["margin_threshold"])
+    print(json.dumps({k: summary[k] for k in ("fell", "recovered", "pushes")}, indent=2))
+    print(f"wrote {path}, {png}")
+    return 0
+
+
+def _cmd_push_limit(args: argparse.Namespace) -> int:
+    from backend.scenarios.common import write_summary
+    from backend.scenarios.push import push_limit
+    from robot_model import REFERENCE
+
+    summary = push_limit(REFERENCE, adapt=not args.no_adapt)
+    path = write_summary(args.out, summary)
+    print(json.dumps({k: summary[k] for k in ("adapt", "max_survived_force_n", "bracket_n")}, indent=2))
+    print(f"wrote {path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
-    handlers = {("model", None): _cmd_model, ("scenario", "stand"): _cmd_stand, ("scenario", "walk"): _cmd_walk}
+    handlers = {
+        ("model", None): _cmd_model,
+        ("scenario", "stand"): _cmd_stand,
+        ("scenario", "walk"): _cmd_walk,
+        ("scenario", "push-recovery"): _cmd_push_recovery,
+        ("scenario", "push-limit"): _cmd_push_limit,
+    }
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:
         return handler(args)

@@ -7,7 +7,8 @@ these frames. Leg arrays are indexed by leg 0..5 (legs 1..6), then actuator
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -41,13 +42,62 @@ class SensorFrame:
     body_vel_w_mps: Array
     body_angvel_w_rad_s: Array
     lidar_spindle_rad: float
+    zmp_multibody_w_m: Array | None = None  # eq (23) ground truth, one tick old (None for two ticks after reset)
+
+
+PUSH_MAX_FORCE_N = 5000.0
+PUSH_MAX_DURATION_S = 10.0
+# The body's half extents [m]: a push is applied at a point on (or in) the body box.
+BODY_HALF_EXTENT_M = (0.36, 0.48, 0.09)
+
+
+@dataclass(frozen=True)
+class PushRequest:
+    """A push on the body: world-frame force [N] for ``duration_s`` at a body-frame point [m] (None: the COM)."""
+
+    force_w_n: tuple[float, float, float]
+    duration_s: float
+    point_body_m: tuple[float, float, float] | None = None
+
+    def problem(self) -> str | None:
+        """Why this push cannot be applied, or None."""
+        try:
+            force = np.asarray(self.force_w_n, dtype=float)
+        except (TypeError, ValueError):
+            return f"push force must be 3 finite numbers [N], got {self.force_w_n!r}"
+        if force.shape != (3,) or not np.all(np.isfinite(force)):
+            return f"push force must be 3 finite numbers [N], got {self.force_w_n!r}"
+        if float(np.linalg.norm(force)) > PUSH_MAX_FORCE_N:
+            return f"push force {np.linalg.norm(force):.0f} N exceeds the {PUSH_MAX_FORCE_N:.0f} N limit"
+        d = self.duration_s
+        if (
+            isinstance(d, bool)
+            or not isinstance(d, int | float)
+            or not (math.isfinite(d) and 0.0 < d <= PUSH_MAX_DURATION_S)
+        ):
+            return f"push duration must be in (0, {PUSH_MAX_DURATION_S:.0f}] s, got {d!r}"
+        if self.point_body_m is not None:
+            try:
+                point = np.asarray(self.point_body_m, dtype=float)
+            except (TypeError, ValueError):
+                point = np.full(3, np.nan)
+            half = np.array(BODY_HALF_EXTENT_M)
+            if point.shape != (3,) or not np.all(np.isfinite(point)) or np.any(np.abs(point) > half + 1e-9):
+                return (
+                    f"push point must lie on the body, within +-{list(BODY_HALF_EXTENT_M)} m, got {self.point_body_m!r}"
+                )
+        return None
 
 
 @dataclass(frozen=True)
 class ActuatorCommand:
-    """Force for each of the 18 actuators [N], shape (6, 3); positive extends."""
+    """Force for each of the 18 actuators [N], shape (6, 3); positive extends.
+
+    ``push`` carries an operator's (validated) push through to the simulator.
+    """
 
     force_n: Array
+    push: PushRequest | None = field(default=None)
 
     def __post_init__(self) -> None:
         force = np.asarray(self.force_n, dtype=float)

@@ -7,20 +7,20 @@ addresses, body and site ids); it hands the controller typed frames
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, SensorFrame
+from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
 from robot_model.mjcf import PHYSICS_DT_S, actuator_names, build_model, foot_site_names, loop_site_pairs, qpos_for_pose
 from robot_model.rotations import Array, quat_to_mat
 
 CONTROL_DT_S = 0.002  # the embedded controller's servo cycle
-PUSH_MAX_FORCE_N = 3000.0  # about 2.4 body weights: far past anything the robot could resist
-PUSH_MAX_DURATION_S = 10.0
+FOOT_FORCE_NOISE_N = 8.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -30,8 +30,14 @@ class SimConfig:
     physics_dt_s: float = PHYSICS_DT_S
     control_dt_s: float = CONTROL_DT_S
     lidar_spindle_rate_rad_s: float = 0.0
+    # White noise on each foot force channel [N]; a 6-axis sensor rated for kilonewtons reads
+    # a few newtons of noise. The stability observer's Kalman filter is tuned for this.
+    foot_force_noise_n: float = FOOT_FORCE_NOISE_N
+    noise_seed: int = 0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.foot_force_noise_n) and self.foot_force_noise_n >= 0.0):
+            raise ValueError("foot_force_noise_n must be a finite number >= 0")
         if not (0.0 < self.physics_dt_s <= self.control_dt_s):
             raise ValueError("need 0 < physics_dt_s <= control_dt_s")
         ratio = self.control_dt_s / self.physics_dt_s
@@ -76,6 +82,9 @@ class SimRobot:
         foot_body = m.body("leg1_foot").id
         self._foot_weight_w = np.array([0.0, 0.0, m.body_mass[foot_body] * GRAVITY_MPS2])
         self._push: _Push | None = None
+        self._rng = np.random.default_rng(self.config.noise_seed)
+        self._body_masses = m.body_mass[1:].copy()
+        self._com_history: tuple[Array | None, Array | None, Array] = (None, None, np.zeros((m.nbody - 1, 3)))
         self.reset()
 
     def _sensor_slices(self, names: list[str]) -> np.ndarray:
@@ -118,27 +127,26 @@ class SimRobot:
         self.data.qpos[:] = qpos_for_pose(self.model, p0, R0, pose)
         self._push = None
         mujoco.mj_forward(self.model, self.data)
+        self._com_history = (None, None, self.data.xipos[1:].copy())
         return self.read()
 
     def apply_push(self, force_w_n: Array, duration_s: float, point_body_m: Array | None = None) -> None:
         """Push the body with a world-frame force [N] at a body-fixed point [m] for ``duration_s``.
 
-        The point defaults to the body's centre of mass. Replaces any push in progress.
+        The point defaults to the body's centre of mass. Replaces any push in
+        progress. Raises ValueError naming the problem (and changes nothing).
         """
-        force = np.asarray(force_w_n, dtype=float)
-        point = self.model.body_ipos[self._torso].copy() if point_body_m is None else np.asarray(point_body_m, float)
-        if force.shape != (3,) or not np.all(np.isfinite(force)):
-            raise ValueError(f"push force must be 3 finite numbers [N], got {force_w_n!r}")
-        if np.linalg.norm(force) > PUSH_MAX_FORCE_N:
-            raise ValueError(f"push force {np.linalg.norm(force):.0f} N exceeds the {PUSH_MAX_FORCE_N:.0f} N limit")
-        if not (
-            isinstance(duration_s, int | float) and np.isfinite(duration_s) and 0.0 < duration_s <= PUSH_MAX_DURATION_S
-        ):
-            raise ValueError(f"push duration must be in (0, {PUSH_MAX_DURATION_S}] s, got {duration_s!r}")
-        half = np.array(self.geom.body.shell_half_size_m)
-        if point.shape != (3,) or not np.all(np.isfinite(point)) or np.any(np.abs(point) > half + 1e-9):
-            raise ValueError(f"push point must lie on the body, within +-{half.tolist()} m, got {point_body_m!r}")
-        self._push = _Push(force, point, self.time_s + float(duration_s))
+        request = PushRequest(force_w_n, duration_s, point_body_m)
+        problem = request.problem()
+        if problem is not None:
+            raise ValueError(problem)
+        self._start_push(request)
+
+    def _start_push(self, request: PushRequest) -> None:
+        point = self.model.body_ipos[self._torso].copy() if request.point_body_m is None else request.point_body_m
+        self._push = _Push(
+            np.asarray(request.force_w_n, dtype=float), np.asarray(point, dtype=float), self.time_s + request.duration_s
+        )
 
     def _update_push(self) -> None:
         xfrc = self.data.xfrc_applied[self._torso]
@@ -159,13 +167,37 @@ class SimRobot:
 
     def step(self, command: ActuatorCommand) -> SensorFrame:
         """Apply actuator forces for one control tick (``substeps`` physics steps) and read the sensors."""
+        if command.push is not None:
+            problem = command.push.problem()
+            if problem is not None:
+                raise ValueError(problem)
+            self._start_push(command.push)
         limit = self.geom.leg.peak_thrust_n
         self.data.ctrl[self._act_ids] = np.clip(command.force_n.ravel(), -limit, limit)
         self.data.ctrl[self._spindle_act] = self.config.lidar_spindle_rate_rad_s
         for _ in range(self.config.substeps):
             self._update_push()
             mujoco.mj_step(self.model, self.data)
+        self._com_history = (self._com_history[1], self._com_history[2], self.data.xipos[1:].copy())
         return self.read()
+
+    def _multibody_zmp(self) -> Array | None:
+        """Eq (23) from the bodies' centres of mass, accelerations by central differences over ticks.
+
+        x_zmp = sum m_k ((z''_k + g) x_k - x''_k z_k) / sum m_k (z''_k + g); valid one tick ago.
+        """
+        older, previous, now = self._com_history
+        if older is None:
+            return None
+        dt = self.config.control_dt_s
+        acc = (now - 2.0 * previous + older) / (dt * dt)
+        weight = self._body_masses * (acc[:, 2] + GRAVITY_MPS2)
+        total = float(weight.sum())
+        if total <= 1e-9:
+            return None
+        x = (weight @ previous[:, 0] - self._body_masses @ (acc[:, 0] * previous[:, 2])) / total
+        y = (weight @ previous[:, 1] - self._body_masses @ (acc[:, 1] * previous[:, 2])) / total
+        return np.array([x, y])
 
     def read(self) -> SensorFrame:
         """The sensors and ground truth at the current instant."""
@@ -176,6 +208,8 @@ class SimRobot:
         force_local = d.sensordata[self._force_adr]
         torque_local = d.sensordata[self._torque_adr]
         foot_force = -np.einsum("nij,nj->ni", site_rot, force_local) + self._foot_weight_w
+        if self.config.foot_force_noise_n > 0.0:
+            foot_force += self._rng.normal(0.0, self.config.foot_force_noise_n, foot_force.shape)
         foot_torque = -np.einsum("nij,nj->ni", site_rot, torque_local)
         r, v = self._root_qpos, self._root_dof
         R = d.xmat[self._torso].reshape(3, 3)
@@ -193,6 +227,7 @@ class SimRobot:
             body_vel_w_mps=d.qvel[v : v + 3].copy(),
             body_angvel_w_rad_s=R @ d.qvel[v + 3 : v + 6],
             lidar_spindle_rad=float(d.qpos[self._spindle_qpos]),
+            zmp_multibody_w_m=self._multibody_zmp(),
         )
 
     def foot_positions_w(self) -> Array:

@@ -91,8 +91,8 @@ def test_sim_push_at_front_turns_and_shoves_body(sim, geom):
     [
         ([np.nan, 0, 0], 0.1, None, "finite"),
         ([1, 2], 0.1, None, "3 finite numbers"),
-        ("sideways", 0.1, None, "could not convert|3 finite"),
-        ([5000, 0, 0], 0.1, None, "exceeds"),
+        ("sideways", 0.1, None, "3 finite numbers"),
+        ([6000, 0, 0], 0.1, None, "exceeds the 5000 N limit"),
         ([100, 0, 0], 0.0, None, "duration"),
         ([100, 0, 0], -1.0, None, "duration"),
         ([100, 0, 0], float("nan"), None, "duration"),

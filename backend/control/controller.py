@@ -1,6 +1,7 @@
 """The controller: the paper's blocks called in diagram order once per 2 ms tick.
 
-    sensors -> gait & trajectory planner -> joint motion calculator -> joint servo -> actuators
+    sensors -> stability observer -> (adaptation) -> gait & trajectory planner
+            -> joint motion calculator -> joint servo -> actuators
 
 ``Controller.step(sensors, command) -> (ActuatorCommand, Telemetry)`` is a plain
 call: tests and scenarios run it with no network and no browser.
@@ -13,16 +14,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.control.gaits import Gait, GaitParams, LegPhase
+from backend.control.adaptation import AdaptationConfig, Adapter
+from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams, LegPhase
 from backend.control.joint_motion import JointMotionCalculator
-from backend.control.planner import BodyVelocity, GaitPlanner, PlannerConfig, PlannerEvent
+from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.servo import JointServo, ServoConfig
-from backend.frames import ActuatorCommand, SensorFrame
+from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
+from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from robot_model.geometry import RobotGeometry
 from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
-CONTACT_FORCE_N = 30.0  # a foot carrying more than this is on the ground (corner feet carry ~170 N)
 MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
 MAX_YAW_RATE_RAD_S = 2.0
 
@@ -36,6 +38,7 @@ class Command:
     yaw_rate_rad_s: float = 0.0
     gait: Gait | None = None
     params: GaitParams | None = None
+    push: PushRequest | None = None  # applied once per PushRequest object
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,10 @@ class Telemetry:
     tracking_error_m: Array  # (6, 3)
     servo_saturated: int  # actuators at the thrust limit this tick
     step_index: int
+    stability: StabilityEstimate
+    zmp_multibody_w_m: Array | None  # eq (23) from the simulator, one tick old
+    adapting: bool  # the adapter overrides the operator's gait
+    operator_gait: Gait
     events: tuple[PlannerEvent, ...]  # raised during this tick
 
 
@@ -74,6 +81,10 @@ def validate_command(command: Command) -> str | None:
         return f"gait must be one of {[g.value for g in Gait]}, got {command.gait!r}"
     if command.params is not None and not isinstance(command.params, GaitParams):
         return "params must be GaitParams"
+    if command.push is not None:
+        if not isinstance(command.push, PushRequest):
+            return "push must be a PushRequest"
+        return command.push.problem()
     return None
 
 
@@ -87,15 +98,24 @@ class Controller:
         control_dt_s: float = 0.002,
         planner_config: PlannerConfig | None = None,
         servo_config: ServoConfig | None = None,
+        observer_config: ObserverConfig | None = None,
+        adaptation_config: AdaptationConfig | None = None,
     ) -> None:
         self.geom = geom
         self.control_dt_s = control_dt_s
+        self.observer = StabilityObserver(geom, observer_config, dt_s=control_dt_s)
+        self.adapter = Adapter(geom.weight_n, adaptation_config)
         self.planner = GaitPlanner(geom, planner_config)
         self.joint_motion = JointMotionCalculator(geom)
         self.servo = JointServo.for_robot(geom, servo_config)
         self._tick = 0
         self._t0 = 0.0
         self._last_command = Command()
+        self._last_push: PushRequest | None = None
+        self._velocity = BodyVelocity()
+        self._gait = Gait.TRIPOD
+        self._params = DEFAULT_PARAMS[Gait.TRIPOD]
+        self._plan: PlannedState | None = None
 
     def reset(self, sensors: SensorFrame) -> None:
         """Start from the measured state: body pose from the sensors, feet from the FK of the actuators."""
@@ -105,8 +125,13 @@ class Controller:
         )
         yaw = float(mat_to_rpy(R0)[2])
         self._t0, self._tick = sensors.time_s, 0
-        self._last_command = Command()
+        self._last_command, self._last_push = Command(), None
+        self._velocity, self._gait, self._params = BodyVelocity(), Gait.TRIPOD, DEFAULT_PARAMS[Gait.TRIPOD]
+        self.planner.request(self._velocity, self._gait, self._params)
         self.planner.reset(sensors.time_s, sensors.body_pos_w_m, yaw, feet)
+        self._plan = self.planner.update(sensors.time_s)
+        self.observer.reset()
+        self.adapter.reset(sensors.time_s)
         self.servo.reset()
         self.joint_motion.reset()
 
@@ -115,19 +140,31 @@ class Controller:
         return self._t0 + self._tick * self.control_dt_s
 
     def step(self, sensors: SensorFrame, command: Command) -> tuple[ActuatorCommand, Telemetry]:
-        refused = self._apply_command(command)
+        if self._plan is None:
+            raise RuntimeError("Controller.step before reset")
+        events, push = self._apply_command(command)
         self._tick += 1
-        plan = self.planner.update(self.time_s)
+        t = self.time_s
+        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._plan.feet_w_m)
+        any_swing = LegPhase.SWING in self._plan.phases
+        adaptation = self.adapter.update(t, estimate, self._gait, self._params, any_swing)
+        if adaptation.message is not None:
+            events.append(PlannerEvent(t, "adapt", adaptation.message))
+        if adaptation.touch_down:
+            lowering = self.adapter.config.body_lowering_m
+            self.planner.touch_down(t, f"predicted margin {estimate.margin_predicted:.2f}", lowering)
+        self.planner.hold_swings(adaptation.hold_swings)
+        self.planner.request(self._velocity, adaptation.gait, adaptation.params)
+        plan = self._plan = self.planner.update(t)
         targets = self.joint_motion.update(plan)
         servo_out = self.servo.update(
             sensors.actuator_pos_m, sensors.actuator_vel_mps, targets.q_ref_m, targets.qd_ref_mps
         )
-        events = refused + self.planner.drain_events()
+        events += self.planner.drain_events()
         if targets.clipped:
-            events.append(PlannerEvent(self.time_s, "clipped", "a set-point was clipped to the stroke"))
-        force_z = sensors.foot_force_w_n[:, 2]
+            events.append(PlannerEvent(t, "clipped", "a set-point was clipped to the stroke"))
         telemetry = Telemetry(
-            time_s=self.time_s,
+            time_s=t,
             gait=plan.gait,
             command=plan.command,
             body_pos_w_m=sensors.body_pos_w_m,
@@ -135,26 +172,33 @@ class Controller:
             planned_body_pos_w_m=plan.body_pos_w_m,
             planned_body_yaw_rad=plan.body_yaw_rad,
             leg_phase=plan.phases,
-            contact=tuple(bool(f > CONTACT_FORCE_N) for f in force_z),
-            foot_force_z_n=force_z,
+            contact=estimate.contact,
+            foot_force_z_n=sensors.foot_force_w_n[:, 2],
             q_ref_m=targets.q_ref_m,
             qd_ref_mps=targets.qd_ref_mps,
             tracking_error_m=servo_out.tracking_error_m,
             servo_saturated=int(np.count_nonzero(servo_out.saturated)),
             step_index=plan.step_index,
+            stability=estimate,
+            zmp_multibody_w_m=sensors.zmp_multibody_w_m,
+            adapting=self.adapter.active,
+            operator_gait=self._gait,
             events=tuple(events),
         )
-        return ActuatorCommand(servo_out.force_n), telemetry
+        return ActuatorCommand(servo_out.force_n, push=push), telemetry
 
-    def _apply_command(self, command: Command) -> list[PlannerEvent]:
-        """Validate and forward a changed command to the planner; a refusal keeps the last good one."""
-        if command == self._last_command:
-            return []
+    def _apply_command(self, command: Command) -> tuple[list[PlannerEvent], PushRequest | None]:
+        """Validate a changed command; a refusal keeps the last good one. Returns events and a new push."""
+        if command == self._last_command and command.push is self._last_push:
+            return [], None
         reason = validate_command(command)
+        self._last_command, self._last_push = command, command.push  # a repeated bad command reports once
         if reason is not None:
-            self._last_command = command  # report a repeated bad command once
-            return [PlannerEvent(self.time_s, "refused", f"command refused: {reason}")]
-        self._last_command = command
-        velocity = BodyVelocity(float(command.vx_mps), float(command.vy_mps), float(command.yaw_rate_rad_s))
-        self.planner.request(velocity, command.gait, command.params)
-        return []
+            return [PlannerEvent(self.time_s, "refused", f"command refused: {reason}")], None
+        self._velocity = BodyVelocity(float(command.vx_mps), float(command.vy_mps), float(command.yaw_rate_rad_s))
+        if command.gait is not None and command.gait != self._gait:
+            self._gait = command.gait
+            self._params = command.params or DEFAULT_PARAMS[command.gait]
+        elif command.params is not None:
+            self._params = command.params
+        return [], command.push

@@ -19,12 +19,12 @@ body pose at reset; the ground is flat at z = 0 until terrain lands.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
-from backend.control.trajectory import Quintic, SwingTrajectory
+from backend.control.trajectory import LandingTrajectory, Quintic, SwingTrajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import actuator_rates, feet_in_leg_frames
@@ -32,6 +32,7 @@ from robot_model.leg import LIMIT_NAMES, leg_ik, limit_margins
 from robot_model.rotations import Array
 
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
+TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ class _Step:
     params: GaitParams
     swing_legs: frozenset[int]
     body: Quintic  # axes x, y, z, yaw
-    swings: dict[int, SwingTrajectory]
+    swings: dict[int, SwingTrajectory | LandingTrajectory]
     command: BodyVelocity
 
     @property
@@ -153,14 +154,22 @@ class GaitPlanner:
         self._last_swing = np.full(N_LEGS, -1)
         self._table_index = 0
         self._step: _Step | None = None
+        self._hold_swings = False
 
     # --- operator side -------------------------------------------------------------
     def request(self, command: BodyVelocity, gait: Gait | None = None, params: GaitParams | None = None) -> None:
-        """New command, gait and/or parameters: they take effect at the next step boundary."""
+        """New command, gait and/or parameters: they take effect at the next step boundary.
+
+        Without ``params`` a gait change brings that gait's defaults, and the same gait keeps its parameters.
+        """
         new_gait = gait or self._request.gait
         if params is None:
             params = self._request.params if new_gait == self._request.gait else DEFAULT_PARAMS[new_gait]
         self._request = _Request(command, new_gait, params)
+
+    def hold_swings(self, hold: bool) -> None:
+        """While set, no new swing starts: every new step keeps all feet down (stability first)."""
+        self._hold_swings = hold
 
     @property
     def gait(self) -> Gait:
@@ -188,6 +197,36 @@ class GaitPlanner:
         req = self._request
         self._step = _Step(0, time_s, HOLD_STEP_S, req.gait, req.params, frozenset(), body, {}, BodyVelocity())
 
+    def touch_down(self, time_s: float, reason: str, lower_body_m: float = 0.0) -> bool:
+        """Interrupt the current step now: swing feet land below where they are, the body comes to rest
+        (``lower_body_m`` lower, to shorten the lever of a push).
+
+        The next step is planned as usual (with whatever gait is then
+        requested). Returns False when no foot is in the air.
+        """
+        step = self._step
+        if step is None or not step.swings or not any(isinstance(s, SwingTrajectory) for s in step.swings.values()):
+            return False  # nothing in the air, or already landing
+        tau = time_s - step.t_start_s
+        pos, vel, acc = step.body(tau)
+        rest = pos.copy()
+        rest[:3] += vel[:3] * TOUCH_DOWN_S / 2.0  # a quintic stop covers half of v*T
+        rest[3] += vel[3] * TOUCH_DOWN_S / 2.0
+        rest[2] -= lower_body_m
+        zero = np.zeros(4)
+        body = Quintic.through(pos, vel, acc, rest, zero, zero, TOUCH_DOWN_S)
+        landings: dict[int, SwingTrajectory | LandingTrajectory] = {}
+        for leg, swing in step.swings.items():
+            foot, foot_vel = swing(tau)
+            target = np.array([foot[0], foot[1], self._ground_z])
+            landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
+        legs = ", ".join(str(leg + 1) for leg in sorted(landings))
+        self._emit(time_s, "touchdown", f"legs {legs} put down: {reason}")
+        self._step = _Step(
+            step.index, time_s, TOUCH_DOWN_S, step.gait, step.params, frozenset(), body, landings, BodyVelocity()
+        )
+        return True
+
     def update(self, time_s: float) -> PlannedState:
         """The plan at ``time_s``; re-plans first when a step boundary has been reached."""
         if self._step is None:
@@ -201,7 +240,8 @@ class GaitPlanner:
     def _finish_step(self, step: _Step) -> None:
         for leg, swing in step.swings.items():
             self._feet_w[leg] = swing.end_w_m
-            self._last_swing[leg] = step.index
+            if isinstance(swing, SwingTrajectory):  # an interrupted swing still owes its step
+                self._last_swing[leg] = step.index
 
     def _body_end_state(self, step: _Step) -> tuple[Array, Array, Array]:
         return step.body(step.duration_s)
@@ -243,6 +283,8 @@ class GaitPlanner:
         gait, params = req.gait, req.params
         command = self._limit_command(req.command, gait, params, t0)
         pos, vel, _ = self._body_end_state(prev)
+        if self._hold_swings:
+            return self._hold_step(prev, index, gait, params)
         at_rest = float(np.abs(vel).max()) < 1e-6 and abs(pos[2] - params.body_height_m) < 1e-4
         if command.is_zero and at_rest and self._feet_near_nominal(pos[:2], pos[3]):
             return self._hold_step(prev, index, gait, params)
@@ -251,11 +293,14 @@ class GaitPlanner:
         self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
         return step
 
-    def _hold_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams) -> _Step:
-        pos, _, _ = self._body_end_state(prev)
+    def _hold_step(
+        self, prev: _Step, index: int, gait: Gait, params: GaitParams, duration_s: float = HOLD_STEP_S
+    ) -> _Step:
+        """No foot moves; the body comes to rest from its current state (a quintic stop covers v T / 2)."""
+        pos, vel, acc = self._body_end_state(prev)
         zero = np.zeros(4)
-        body = Quintic.through(pos, zero, zero, pos, zero, zero, HOLD_STEP_S)
-        return _Step(index, prev.t_end_s, HOLD_STEP_S, gait, params, frozenset(), body, {}, BodyVelocity())
+        body = Quintic.through(pos, vel, acc, pos + 0.5 * vel * duration_s, zero, zero, duration_s)
+        return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity())
 
     def _make_step(
         self,
@@ -348,7 +393,7 @@ class GaitPlanner:
             bad, _ = self._check(best)
             if bad is not None:  # cannot even stand still and step: hold the body, do not swing
                 self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}")
-                return replace(self._hold_step(prev, index, gait, params), duration_s=params.step_period_s)
+                return self._hold_step(prev, index, gait, params, params.step_period_s)
         self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
         return best
 

@@ -124,3 +124,23 @@ class SwingTrajectory:
             bz, dbz, _ = quintic_blend((T - t_s) / lift)
             z, vz = z_end + (apex - z_end) * bz, -(apex - z_end) * dbz / lift
         return np.array([x0 + dx * b, y0 + dy * b, z]), np.array([dx * rate, dy * rate, vz])
+
+
+@dataclass(frozen=True)
+class LandingTrajectory:
+    """A foot brought down from mid-swing: a quintic per axis from its current position and
+    velocity to ``end`` with zero velocity and acceleration (an interrupted swing)."""
+
+    start_w_m: Array
+    start_vel_w_mps: Array
+    end_w_m: Array
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        zero = np.zeros(3)
+        segment = Quintic.through(self.start_w_m, self.start_vel_w_mps, zero, self.end_w_m, zero, zero, self.duration_s)
+        object.__setattr__(self, "_segment", segment)
+
+    def __call__(self, t_s: float) -> tuple[Array, Array]:
+        pos, vel, _ = self._segment(t_s)
+        return pos, vel

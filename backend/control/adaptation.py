@@ -1,0 +1,105 @@
+"""Margin-triggered adaptation: the rolling-planning reaction to a predicted loss of stability.
+
+When the observer's predicted margin falls below a threshold, the planner is
+told to (1) put any swinging feet down at once, (2) switch to the next more
+stable gait (tripod -> quadruped -> one-by-one), lower the body and shorten
+the stride, and (3) hold that for a while after the margin recovers, then
+return to the operator's gait. Every decision is an event with its reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams
+from backend.control.stability import StabilityEstimate
+from backend.params import tunable, validate
+
+SETTLE_S = 0.1  # after a reset the force filter settles before its margin is trusted
+MIN_LOAD_FRACTION = 0.5  # feet carrying less than half the weight: not standing, nothing to adapt
+
+MORE_STABLE = {Gait.TRIPOD: Gait.QUADRUPED, Gait.QUADRUPED: Gait.ONE_BY_ONE, Gait.ONE_BY_ONE: Gait.ONE_BY_ONE}
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdaptationConfig:
+    enabled: bool = True
+    margin_threshold: float = tunable(0.25, 0.05, 0.9, 0.05)
+    hold_s: float = tunable(6.0, 0.5, 60.0, 0.5, "s")
+    body_lowering_m: float = tunable(0.05, 0.0, 0.10, 0.01, "m")
+    stride_scale: float = tunable(0.6, 0.2, 1.0, 0.05)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class Adaptation:
+    """What the adapter asks of the planner this tick."""
+
+    touch_down: bool  # put swinging feet down now
+    hold_swings: bool  # start no new swing while the predicted margin is low
+    gait: Gait  # the gait to walk now (the operator's, or a more stable override)
+    params: GaitParams
+    message: str | None  # the reason, when the decision changed
+
+
+class Adapter:
+    """Watches the predicted margin and overrides the operator's gait while it is low."""
+
+    def __init__(self, weight_n: float, config: AdaptationConfig | None = None) -> None:
+        self.config = config or AdaptationConfig()
+        self.weight_n = weight_n
+        self._until_s = -1.0
+        self._override: tuple[Gait, GaitParams] | None = None
+        self._trust_from_s = SETTLE_S
+
+    def reset(self, time_s: float = 0.0) -> None:
+        self._until_s, self._override = -1.0, None
+        self._trust_from_s = time_s + SETTLE_S
+
+    @property
+    def active(self) -> bool:
+        return self._override is not None
+
+    def update(
+        self,
+        time_s: float,
+        estimate: StabilityEstimate,
+        operator_gait: Gait,
+        operator_params: GaitParams,
+        any_swing: bool,
+    ) -> Adaptation:
+        """The decision for this tick (see the module docstring)."""
+        cfg = self.config
+        trusted = time_s >= self._trust_from_s and estimate.total_force_n >= MIN_LOAD_FRACTION * self.weight_n
+        low = cfg.enabled and trusted and estimate.margin_predicted < cfg.margin_threshold
+        if low:
+            self._until_s = time_s + cfg.hold_s
+            if self._override is None:
+                gait = MORE_STABLE[operator_gait]
+                base = operator_params if gait == operator_gait else DEFAULT_PARAMS[gait]
+                params = replace(
+                    base,
+                    body_height_m=max(base.body_height_m - cfg.body_lowering_m, 0.70),
+                    stride_limit_m=max(base.stride_limit_m * cfg.stride_scale, 0.05),
+                )
+                self._override = (gait, params)
+                message = (
+                    f"predicted margin {estimate.margin_predicted:.2f} < {cfg.margin_threshold:.2f} "
+                    f"(measured {estimate.margin:.2f}): {operator_gait.value} -> {gait.value}, "
+                    f"body -{cfg.body_lowering_m * 100:.0f} cm, stride x{cfg.stride_scale:.2f} for {cfg.hold_s:.0f} s"
+                )
+                return Adaptation(any_swing, True, gait, params, message)
+            gait, params = self._override
+            return Adaptation(any_swing, True, gait, params, None)
+        if self._override is not None and time_s >= self._until_s:
+            self._override = None
+            message = (
+                f"margin {estimate.margin:.2f} stayed above {cfg.margin_threshold:.2f} for {cfg.hold_s:.0f} s: "
+                f"back to {operator_gait.value}"
+            )
+            return Adaptation(False, False, operator_gait, operator_params, message)
+        if self._override is not None:
+            return Adaptation(False, False, *self._override, None)
+        return Adaptation(False, False, operator_gait, operator_params, None)

@@ -1,0 +1,240 @@
+"""Stability observer: Kalman-filtered foot forces, ZMP and the (predicted) stability margin.
+
+Paper eqs (23)-(26).
+
+- Foot forces: each foot's vertical force F and its rate F' follow a
+  constant-rate model, x(k+1) = A x(k) + w, A = [[1, dt], [0, 1]], observed
+  through z = F + v. The six feet share one model, so they share one
+  covariance and one gain; the steady-state gain is computed once with
+  filterpy (Riccati iteration of ``filterpy.kalman.predict/update`` until it
+  converges), and each tick applies it to all six feet at once. The predict
+  step (eq 26), X(k|k-1) = A X(k-1|k-1), applied n times gives the forces a
+  horizon ahead.
+- Contact: filtered force above ``contact_on_n`` turns a foot's contact on,
+  below ``contact_off_n`` off (hysteresis).
+- ZMP (eq 24): x_zmp = sum x_i F_i / sum F_i over the feet (the centre of
+  pressure); the simulator also gives the multibody ZMP (eq 23) as a check.
+- Margin (eq 25): eta = min_j h_j / H, h_j the distance from the ZMP to edge
+  j of the support polygon (the convex hull of the feet in contact), negative
+  outside. H is defined per support pattern: the smallest edge distance of the
+  nominal COG projection inside the polygon of the *nominal* footholds of the
+  same legs. So the ideal stance of every pattern (six legs, a tripod, four
+  legs...) scores 1, eta = 0 means the ZMP is on an edge (tipping), and eta is
+  clipped to [0, 1]. Fewer than three feet in contact give eta = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import predict as kf_predict
+from filterpy.kalman import update as kf_update
+
+from backend.params import tunable, validate
+from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kinematics import body_ik
+from robot_model.mass import cog_world
+from robot_model.rotations import Array
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObserverConfig:
+    """Filter and contact tunables of the stability observer."""
+
+    force_noise_n: float = tunable(8.0, 0.1, 50.0, 0.1, "N")  # std of the force sensor noise
+    # white-noise force acceleration [N^2/s^3]: sets how fast the filter follows a touch-down
+    force_accel_psd: float = tunable(1e10, 1e6, 1e13, 1e6, "N^2/s^3")
+    horizon_s: float = tunable(0.02, 0.002, 0.5, 0.002, "s")
+    contact_on_n: float = tunable(40.0, 5.0, 200.0, 5.0, "N")
+    contact_off_n: float = tunable(15.0, 1.0, 150.0, 5.0, "N")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.contact_off_n >= self.contact_on_n:
+            raise ValueError("contact_off_n must be below contact_on_n (hysteresis)")
+
+
+def steady_state_gain(dt_s: float, noise_n: float, accel_psd: float, max_iter: int = 20000) -> tuple[Array, Array]:
+    """Steady-state Kalman gain K (2, 1) and predicted covariance (2, 2) of the constant-rate force model."""
+    F = np.array([[1.0, dt_s], [0.0, 1.0]])
+    H = np.array([[1.0, 0.0]])
+    R = np.array([[noise_n**2]])
+    Q = Q_discrete_white_noise(dim=2, dt=dt_s, var=accel_psd)
+    x, P = np.zeros((2, 1)), np.diag([1e6, 1e8])
+    gain = np.zeros((2, 1))
+    for _ in range(max_iter):
+        x, P_prior = kf_predict(x, P, F, Q)
+        x, P, _, new_gain, _, _ = kf_update(x, P_prior, np.array([[0.0]]), R, H, return_all=True)
+        if np.allclose(new_gain, gain, rtol=1e-12, atol=0.0):
+            return new_gain, P_prior
+        gain = new_gain
+    raise RuntimeError("Kalman gain did not converge")
+
+
+def convex_hull(points: Array) -> Array:
+    """Counter-clockwise convex hull (m, 2) of a few 2-D points (n, 2), monotone chain."""
+    pts = sorted(map(tuple, np.asarray(points, dtype=float).tolist()))
+    if len(pts) < 3:
+        return np.array(pts).reshape(-1, 2)
+
+    def turn(o: tuple, a: tuple, b: tuple) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[tuple] = []
+    upper: list[tuple] = []
+    for p in pts:
+        while len(lower) >= 2 and turn(lower[-2], lower[-1], p) <= 0.0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and turn(upper[-2], upper[-1], p) <= 0.0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def edge_distances(point: Array, hull: Array) -> Array:
+    """Signed distance (m,) from a point to each edge of a counter-clockwise hull (m, 2): positive inside."""
+    a = hull
+    b = np.concatenate([hull[1:], hull[:1]])
+    edge = b - a
+    length = np.hypot(edge[:, 0], edge[:, 1])
+    rel = np.asarray(point, dtype=float) - a
+    return (edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]) / length
+
+
+def margin(point: Array | None, hull: Array, reference_m: float) -> float:
+    """Eq (25): min edge distance of ``point`` to a convex ``hull`` (m, 2) over H, clipped to [0, 1].
+
+    0 with no ZMP, a hull of fewer than three vertices or no reference.
+    """
+    if point is None or len(hull) < 3 or reference_m <= 0.0:
+        return 0.0
+    return min(max(float(edge_distances(point, hull).min()) / reference_m, 0.0), 1.0)
+
+
+def zmp_from_forces(feet_xy: Array, force_z_n: Array) -> Array | None:
+    """Eq (24): centre of pressure sum x_i F_i / sum F_i (None when the feet carry nothing)."""
+    f = np.maximum(force_z_n, 0.0)
+    total = float(f.sum())
+    if total <= 1e-6:
+        return None
+    return (feet_xy * f[:, None]).sum(axis=0) / total
+
+
+def reference_margin_m(geom: RobotGeometry, legs: frozenset[int]) -> float:
+    """H of a support pattern: nominal COG projection to the nearest edge of the nominal polygon of ``legs``."""
+    if len(legs) < 3:
+        return 0.0
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = p0 + geom.nominal_feet_in_body
+    cog = cog_world(geom, p0, np.eye(3), body_ik(geom, p0, np.eye(3), feet))[:2]
+    hull = convex_hull(feet[sorted(legs), :2])
+    return float(edge_distances(cog, hull).min())
+
+
+@dataclass(frozen=True)
+class StabilityEstimate:
+    """The observer's output for one tick (world frame, metres and newtons)."""
+
+    force_filtered_n: Array  # (6,)
+    force_rate_n_per_s: Array  # (6,)
+    force_next_n: Array  # (6,) predicted one tick ahead
+    force_predicted_n: Array  # (6,) predicted ``horizon_s`` ahead
+    contact: tuple[bool, ...]
+    support_polygon_w_m: Array  # (m, 2) counter-clockwise hull of the feet in contact
+    zmp_w_m: Array | None  # eq (24), filtered forces
+    zmp_predicted_w_m: Array | None
+    margin: float  # eq (25)
+    margin_predicted: float
+    reference_margin_m: float  # H of the current support pattern
+    total_force_n: float  # sum of the filtered vertical forces
+
+
+class StabilityObserver:
+    """Thin stateful block around the pure functions above."""
+
+    def __init__(self, geom: RobotGeometry, config: ObserverConfig | None = None, *, dt_s: float = 0.002) -> None:
+        self.geom = geom
+        self.config = config or ObserverConfig()
+        self.dt_s = dt_s
+        gain, self.prior_covariance = steady_state_gain(dt_s, self.config.force_noise_n, self.config.force_accel_psd)
+        self.gain = gain[:, 0]
+        self.horizon_ticks = max(1, round(self.config.horizon_s / dt_s))
+        self._x = np.zeros((2, N_LEGS))
+        self._contact = np.zeros(N_LEGS, dtype=bool)
+        self._started = False
+        self._reference: dict[frozenset[int], float] = {}
+        self._hulls: dict[tuple[frozenset[int], bytes], Array] = {}
+
+    def _hull(self, feet_xy: Array, legs: frozenset[int]) -> Array:
+        """Hull of the feet ``legs``; the last few are kept, since feet rarely move while they support."""
+        key = (legs, feet_xy[sorted(legs)].tobytes())
+        hull = self._hulls.get(key)
+        if hull is None:
+            if len(self._hulls) > 16:
+                self._hulls.clear()
+            hull = self._hulls[key] = convex_hull(feet_xy[sorted(legs)])
+        return hull
+
+    def reference(self, legs: frozenset[int]) -> float:
+        """H of a support pattern, computed once per pattern."""
+        if legs not in self._reference:
+            self._reference[legs] = reference_margin_m(self.geom, legs)
+        return self._reference[legs]
+
+    def reset(self, force_z_n: Array | None = None) -> None:
+        self._x = np.zeros((2, N_LEGS))
+        if force_z_n is not None:
+            self._x[0] = force_z_n
+        self._contact = self._x[0] > self.config.contact_on_n
+        self._started = force_z_n is not None
+
+    def update(self, force_z_n: Array, feet_w_m: Array) -> StabilityEstimate:
+        """One tick: measured vertical foot forces (6,) and foot positions (6, 3) -> estimate."""
+        z = np.asarray(force_z_n, dtype=float)
+        if not self._started:
+            self.reset(z)
+        dt = self.dt_s
+        # eq (26) predict, then correct with the steady-state gain
+        force, rate = self._x[0] + dt * self._x[1], self._x[1]
+        innovation = z - force
+        force, rate = force + self.gain[0] * innovation, rate + self.gain[1] * innovation
+        self._x[0], self._x[1] = force, rate
+        cfg = self.config
+        self._contact = np.where(self._contact, force > cfg.contact_off_n, force > cfg.contact_on_n)
+        next_force = np.maximum(force + dt * rate, 0.0)
+        predicted = np.maximum(force + self.horizon_ticks * dt * rate, 0.0)
+        feet_xy = np.asarray(feet_w_m, dtype=float)[:, :2]
+        contact_legs = frozenset(np.flatnonzero(self._contact).tolist())
+        hull = self._hull(feet_xy, contact_legs)
+        zmp = zmp_from_forces(feet_xy, np.where(self._contact, force, 0.0))
+        # The predicted ZMP weighs the feet in contact by their predicted forces; the polygon stays the
+        # current one: a linear extrapolation through a touch-down would otherwise "lift" the other feet.
+        zmp_pred = zmp_from_forces(feet_xy, np.where(self._contact, predicted, 0.0))
+        reference = self.reference(contact_legs)
+        eta = margin(zmp, hull, reference)
+        eta_pred = margin(zmp_pred, hull, reference)
+        return StabilityEstimate(
+            force_filtered_n=force.copy(),
+            force_rate_n_per_s=rate.copy(),
+            force_next_n=next_force,
+            force_predicted_n=predicted,
+            contact=tuple(bool(c) for c in self._contact),
+            support_polygon_w_m=hull,
+            zmp_w_m=zmp,
+            zmp_predicted_w_m=zmp_pred,
+            margin=eta,
+            margin_predicted=eta_pred,
+            reference_margin_m=reference,
+            total_force_n=float(force.sum()),
+        )
+
+
+def tipping_margin_m(point: Array, support_xy: Array) -> float:
+    """Unnormalised margin: distance [m] from a point to the nearest support edge (negative outside)."""
+    hull = convex_hull(support_xy)
+    return float(edge_distances(point, hull).min()) if len(hull) >= 3 else -math.inf
