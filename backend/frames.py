@@ -43,6 +43,7 @@ class SensorFrame:
     body_angvel_w_rad_s: Array
     lidar_spindle_rad: float
     zmp_multibody_w_m: Array | None = None  # eq (23) ground truth, one tick old (None for two ticks after reset)
+    body_on_ground: bool = False  # ground truth: the body (not a foot) touches the world
 
 
 PUSH_MAX_FORCE_N = 5000.0

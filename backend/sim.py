@@ -70,6 +70,7 @@ class SimRobot:
         self._spindle_act = m.actuator("lidar_spindle").id
         self._spindle_qpos = m.joint("lidar_spindle").qposadr[0]
         self._torso = m.body("torso").id
+        self._torso_geom = m.geom("torso_geom").id
         self._root_qpos = m.joint("root").qposadr[0]
         self._root_dof = m.joint("root").dofadr[0]
         self._foot_sites = np.array([m.site(n).id for n in foot_site_names()])
@@ -228,7 +229,14 @@ class SimRobot:
             body_angvel_w_rad_s=R @ d.qvel[v + 3 : v + 6],
             lidar_spindle_rad=float(d.qpos[self._spindle_qpos]),
             zmp_multibody_w_m=self._multibody_zmp(),
+            body_on_ground=self._torso_touches(),
         )
+
+    def _torso_touches(self) -> bool:
+        contacts = self.data.contact
+        if self.data.ncon == 0:
+            return False
+        return bool(np.any(contacts.geom[: self.data.ncon] == self._torso_geom))
 
     def foot_positions_w(self) -> Array:
         """Ground-truth foot-sphere centres (6, 3) [m]."""

@@ -45,3 +45,14 @@ def test_push_spec_rejects_garbage():
         PushSpec(forces_n=(float("nan"), 1.0, 2.0))
     with pytest.raises(ValueError, match="increase"):
         PushSpec(times_s=(30.0, 20.0, 36.0))
+
+
+def test_push_limit_with_adaptation_survives_at_least_1_3_times_more():
+    """Bisect the largest 0.3 s sideways push with and without margin-triggered adaptation."""
+    from backend.scenarios.push import push_limit
+    from robot_model import REFERENCE
+
+    without = push_limit(REFERENCE, adapt=False, low_n=600.0, high_n=2600.0, tolerance_n=60.0)
+    with_adapt = push_limit(REFERENCE, adapt=True, low_n=600.0, high_n=2600.0, tolerance_n=60.0)
+    assert without["max_survived_force_n"] >= 600.0
+    assert with_adapt["max_survived_force_n"] >= 1.3 * without["max_survived_force_n"]

@@ -136,3 +136,17 @@ def test_sim_config_rejects_bad_timing():
         SimConfig(physics_dt_s=0.0015, control_dt_s=0.002)
     with pytest.raises(ValueError, match="physics_dt_s"):
         SimConfig(physics_dt_s=0.004, control_dt_s=0.002)
+
+
+def test_sim_violent_push_rolls_the_robot_onto_its_body(sim, geom):
+    """A 5 kN push for a second throws the robot over: the body touches the ground and it has fallen."""
+    from backend.scenarios.common import has_fallen
+
+    frame = _hold(sim, geom, 0.2)
+    assert not frame.body_on_ground and not has_fallen(frame, geom)
+    sim.apply_push([0.0, 5000.0, 0.0], 1.0, [0.0, 0.0, 0.09])
+    fallen = False
+    for _ in range(10):
+        frame = _hold(sim, geom, 0.2)
+        fallen = fallen or has_fallen(frame, geom)
+    assert fallen

@@ -28,6 +28,7 @@ class AdaptationConfig:
     hold_s: float = tunable(6.0, 0.5, 60.0, 0.5, "s")
     body_lowering_m: float = tunable(0.05, 0.0, 0.10, 0.01, "m")
     stride_scale: float = tunable(0.6, 0.2, 1.0, 0.05)
+    step_out_m: float = tunable(0.15, 0.0, 0.3, 0.01, "m")  # swing feet land this far toward the ZMP's shift
 
     def __post_init__(self) -> None:
         validate(self)

@@ -151,8 +151,15 @@ class Controller:
         if adaptation.message is not None:
             events.append(PlannerEvent(t, "adapt", adaptation.message))
         if adaptation.touch_down:
-            lowering = self.adapter.config.body_lowering_m
-            self.planner.touch_down(t, f"predicted margin {estimate.margin_predicted:.2f}", lowering)
+            cfg = self.adapter.config
+            step_out = None
+            if estimate.zmp_predicted_w_m is not None:  # the push's direction: where the ZMP is heading
+                shift = estimate.zmp_predicted_w_m - self._plan.body_pos_w_m[:2]
+                if np.hypot(*shift) > 1e-6:
+                    step_out = cfg.step_out_m * shift / np.hypot(*shift)
+            self.planner.touch_down(
+                t, f"predicted margin {estimate.margin_predicted:.2f}", cfg.body_lowering_m, step_out
+            )
         self.planner.hold_swings(adaptation.hold_swings)
         self.planner.request(self._velocity, adaptation.gait, adaptation.params)
         plan = self._plan = self.planner.update(t)

@@ -19,7 +19,7 @@ body pose at reset; the ground is flat at z = 0 until terrain lands.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -197,16 +197,19 @@ class GaitPlanner:
         req = self._request
         self._step = _Step(0, time_s, HOLD_STEP_S, req.gait, req.params, frozenset(), body, {}, BodyVelocity())
 
-    def touch_down(self, time_s: float, reason: str, lower_body_m: float = 0.0) -> bool:
-        """Interrupt the current step now: swing feet land below where they are, the body comes to rest
-        (``lower_body_m`` lower, to shorten the lever of a push).
+    def touch_down(
+        self, time_s: float, reason: str, lower_body_m: float = 0.0, step_out_w_m: Array | None = None
+    ) -> bool:
+        """Interrupt the current step now: swing feet land where they are (moved by ``step_out_w_m``,
+        world x-y, as far as the workspace allows: a step into the push widens the support), and the
+        body comes to rest ``lower_body_m`` lower, shortening the lever of a push.
 
         The next step is planned as usual (with whatever gait is then
-        requested). Returns False when no foot is in the air.
+        requested). Returns False when no foot is in the air or the feet are already landing.
         """
         step = self._step
         if step is None or not step.swings or not any(isinstance(s, SwingTrajectory) for s in step.swings.values()):
-            return False  # nothing in the air, or already landing
+            return False
         tau = time_s - step.t_start_s
         pos, vel, acc = step.body(tau)
         rest = pos.copy()
@@ -215,16 +218,24 @@ class GaitPlanner:
         rest[2] -= lower_body_m
         zero = np.zeros(4)
         body = Quintic.through(pos, vel, acc, rest, zero, zero, TOUCH_DOWN_S)
-        landings: dict[int, SwingTrajectory | LandingTrajectory] = {}
-        for leg, swing in step.swings.items():
-            foot, foot_vel = swing(tau)
-            target = np.array([foot[0], foot[1], self._ground_z])
-            landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
+        step_out = np.zeros(2) if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float)[:2]
+        current = {leg: swing(tau) for leg, swing in step.swings.items()}
+        for scale in (1.0, 0.5, 0.0):  # the largest step-out whose landing is reachable
+            landings: dict[int, SwingTrajectory | LandingTrajectory] = {}
+            for leg, (foot, foot_vel) in current.items():
+                target = np.array([foot[0] + scale * step_out[0], foot[1] + scale * step_out[1], self._ground_z])
+                landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
+            candidate = _Step(
+                step.index, time_s, TOUCH_DOWN_S, step.gait, step.params, frozenset(), body, landings, BodyVelocity()
+            )
+            if scale == 0.0 or self._check(candidate)[0] is None:
+                break
         legs = ", ".join(str(leg + 1) for leg in sorted(landings))
-        self._emit(time_s, "touchdown", f"legs {legs} put down: {reason}")
-        self._step = _Step(
-            step.index, time_s, TOUCH_DOWN_S, step.gait, step.params, frozenset(), body, landings, BodyVelocity()
+        moved = (
+            f", stepping {np.hypot(*step_out) * scale:.2f} m into the push" if scale > 0.0 and step_out.any() else ""
         )
+        self._emit(time_s, "touchdown", f"legs {legs} put down{moved}: {reason}")
+        self._step = candidate
         return True
 
     def update(self, time_s: float) -> PlannedState:
@@ -294,12 +305,22 @@ class GaitPlanner:
         return step
 
     def _hold_step(
-        self, prev: _Step, index: int, gait: Gait, params: GaitParams, duration_s: float = HOLD_STEP_S
+        self,
+        prev: _Step,
+        index: int,
+        gait: Gait,
+        params: GaitParams,
+        duration_s: float = HOLD_STEP_S,
+        height_m: float | None = None,
     ) -> _Step:
-        """No foot moves; the body comes to rest from its current state (a quintic stop covers v T / 2)."""
+        """No foot moves; the body comes to rest from its current state (a quintic stop covers v T / 2),
+        at ``height_m`` when given."""
         pos, vel, acc = self._body_end_state(prev)
         zero = np.zeros(4)
-        body = Quintic.through(pos, vel, acc, pos + 0.5 * vel * duration_s, zero, zero, duration_s)
+        end = pos + 0.5 * vel * duration_s
+        if height_m is not None:
+            end[2] = height_m
+        body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
         return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity())
 
     def _make_step(
@@ -346,8 +367,12 @@ class GaitPlanner:
             [np.full(3, self.config.stroke_margin_m), np.full(5, math.radians(self.config.cone_margin_deg))]
         )
         short = margins - needed
-        if short.min() < 0.0:
-            _, leg, limit = np.unravel_index(int(np.argmin(short)), short.shape)
+        # A limit already inside its safety margin at the start (after a push, say) may stay there but
+        # must not get worse; every other limit keeps its margin. So a tight stance can always step out.
+        allowed = np.minimum(short[0], 0.0) - 1e-9
+        excess = short - allowed
+        if excess.min() < 0.0:
+            _, leg, limit = np.unravel_index(int(np.argmin(excess)), excess.shape)
             return f"leg {leg + 1} {LIMIT_NAMES[limit]}", math.inf
         w0 = np.zeros((len(times), 3))
         w0[:, 2] = body_vel[:, 3]
@@ -391,9 +416,16 @@ class GaitPlanner:
         if best is None:
             best = self._make_step(prev, index, gait, params, swing_legs, command.scaled(0.0), step.duration_s)
             bad, _ = self._check(best)
-            if bad is not None:  # cannot even stand still and step: hold the body, do not swing
-                self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}")
-                return self._hold_step(prev, index, gait, params, params.step_period_s)
+            if bad is not None:  # a low step from the standing height is the last try before holding
+                low = replace(
+                    params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
+                )
+                best = self._make_step(prev, index, gait, low, swing_legs, BodyVelocity(), step.duration_s)
+                bad, _ = self._check(best)
+            if bad is not None:  # cannot even stand still and step: bring the body to its standing height
+                self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}; body back to standing height")
+                height = self.geom.body.standing_height_m
+                return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
         self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
         return best
 

@@ -14,14 +14,16 @@ from robot_model.geometry import RobotGeometry
 from robot_model.rotations import quat_to_mat
 
 FALL_HEIGHT_FRACTION = 0.6  # hip plane below 60 % of standing height: the body is on the ground
-FALL_TILT_RAD = math.radians(30.0)  # beyond this the robot cannot stand back up by itself
+# Past ~46 deg of roll the COG is beyond the outer feet (0.69 m out, 0.66 m up): the robot goes over.
+# A robot that rolls 35 deg on its outer feet and comes back has not fallen.
+FALL_TILT_RAD = math.radians(45.0)
 
 
 def has_fallen(frame: SensorFrame, geom: RobotGeometry) -> bool:
-    """True when the body is down or tipped over (ground truth)."""
+    """True when the body touches the ground, is down, or is tipped past recovery (ground truth)."""
     up_z = quat_to_mat(frame.body_quat_wxyz)[2, 2]
     low = frame.body_pos_w_m[2] < FALL_HEIGHT_FRACTION * geom.body.standing_height_m
-    return bool(low or up_z < math.cos(FALL_TILT_RAD))
+    return bool(frame.body_on_ground or low or up_z < math.cos(FALL_TILT_RAD))
 
 
 def _jsonable(value: Any) -> Any:
