@@ -86,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
 
     push = scenarios.add_parser("push-recovery", help="tripod walking pushed sideways at 18, 27 and 36 s (paper 5.2)")
     push.add_argument(
-        "--forces", type=_forces, default=(250.0, 450.0, 750.0), help="three push forces [N], e.g. 250,450,750"
+        "--forces", type=_forces, default=(250.0, 400.0, 750.0), help="three push forces [N] (default 250,400,750)"
     )
     push.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
     push.add_argument("--out", type=Path, default=Path("out/push-recovery"), help="output folder")

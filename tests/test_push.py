@@ -19,13 +19,14 @@ def test_push_recovery_margins_fall_with_each_push():
     pushes = _recovery()["pushes"]
     assert len(pushes) == 3
     minima = [p["min_margin"] for p in pushes]
-    assert minima[0] > minima[1] > minima[2] or (minima[1] > 0.0 and minima[2] == 0.0)
+    assert minima[0] > minima[1] > minima[2]
     assert minima[2] == 0.0
 
 
 def test_push_recovery_third_push_lifts_foot_3_and_robot_recovers():
     s = _recovery()
-    third = s["pushes"][2]
+    first, second, third = s["pushes"]
+    assert first["min_feet_in_contact"] == second["min_feet_in_contact"] == 3  # foot 3 holds on
     assert third["min_feet_in_contact"] <= 2
     assert third["foot3_min_force_n"] < 15.0
     assert not s["fell"] and s["recovered"]

@@ -137,9 +137,8 @@ def test_stability_eq23_and_eq24_zmps_agree_while_walking(geom):
     telemetry = rig.run(Command(0.15, gait=Gait.TRIPOD), 8.0)[500:]
     forces = np.array([t.stability.zmp_w_m for t in telemetry[:-1]])
     multibody = np.array([t.zmp_multibody_w_m for t in telemetry[1:]])  # eq 23 is one tick old
-    error = np.linalg.norm(_lowpass(forces) - _lowpass(multibody), axis=1)
-    assert np.median(error) < 0.02
-    assert np.percentile(error, 95) < 0.05
+    error = np.linalg.norm(_lowpass(forces) - _lowpass(multibody), axis=1)  # 50 ms moving averages
+    assert np.percentile(error, 99) < 0.02
 
 
 @pytest.mark.parametrize(
@@ -173,3 +172,25 @@ def test_stability_push_through_controller_moves_the_zmp(geom):
     # the compliant robot overshoots it, but a second-order step response never exceeds twice its final value
     static = 300.0 * (geom.body.standing_height_m + 0.09) / geom.weight_n
     assert 0.9 * static <= shift <= 2.0 * static
+
+
+def test_stability_kalman_prediction_beats_previous_sample_on_walking_log(geom):
+    """On a recorded walking log, the one-tick Kalman prediction is closer to the next measured force
+    than the last measured force is: the prediction is worth having."""
+    from backend.control.adaptation import AdaptationConfig
+
+    sim = SimRobot(geom)
+    controller = Controller(geom, adaptation_config=AdaptationConfig(enabled=False))
+    frame = sim.read()
+    controller.reset(frame)
+    log = []
+    for _ in range(round(8.0 / 0.002)):
+        actuators, _ = controller.step(frame, Command(0.15, gait=Gait.TRIPOD))
+        frame = sim.step(actuators)
+        log.append(frame.foot_force_w_n[:, 2].copy())
+    forces = np.array(log)[500:]  # a recorded log, replayed through a fresh observer
+    observer = StabilityObserver(geom)
+    predicted = np.array([observer.update(f, geom.nominal_feet_in_body).force_next_n for f in forces])
+    kalman_rms = np.sqrt(np.mean((predicted[:-1] - forces[1:]) ** 2))
+    hold_rms = np.sqrt(np.mean((forces[:-1] - forces[1:]) ** 2))
+    assert kalman_rms < hold_rms, (kalman_rms, hold_rms)

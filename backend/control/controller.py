@@ -145,7 +145,7 @@ class Controller:
         events, push = self._apply_command(command)
         self._tick += 1
         t = self.time_s
-        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._plan.feet_w_m)
+        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._plan))
         any_swing = LegPhase.SWING in self._plan.phases
         adaptation = self.adapter.update(t, estimate, self._gait, self._params, any_swing)
         if adaptation.message is not None:
@@ -193,6 +193,15 @@ class Controller:
             events=tuple(events),
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
+
+    @staticmethod
+    def _measured_feet(sensors: SensorFrame, plan: PlannedState) -> Array:
+        """Feet in the world as the robot senses them: the planned feet relative to the planned body
+        (the legs track them to ~1 mm), placed at the measured body pose. The planner's own frame
+        drifts from the world as the ball feet roll; the ZMP and the polygon must share the world's."""
+        R_meas = quat_to_mat(sensors.body_quat_wxyz)
+        relative = (plan.feet_w_m - plan.body_pos_w_m) @ plan.body_rot_w  # body frame
+        return sensors.body_pos_w_m + relative @ R_meas.T
 
     def _apply_command(self, command: Command) -> tuple[list[PlannerEvent], PushRequest | None]:
         """Validate a changed command; a refusal keeps the last good one. Returns events and a new push."""

@@ -5,11 +5,14 @@ Paper eqs (23)-(26).
 - Foot forces: each foot's vertical force F and its rate F' follow a
   constant-rate model, x(k+1) = A x(k) + w, A = [[1, dt], [0, 1]], observed
   through z = F + v. The six feet share one model, so they share one
-  covariance and one gain; the steady-state gain is computed once with
+  covariance and one gain; the steady-state gains are computed once with
   filterpy (Riccati iteration of ``filterpy.kalman.predict/update`` until it
-  converges), and each tick applies it to all six feet at once. The predict
-  step (eq 26), X(k|k-1) = A X(k-1|k-1), applied n times gives the forces a
-  horizon ahead.
+  converges), and each tick applies them to all six feet at once. Two process
+  noise levels: a quiet model for a foot that stands or swings, an agile one
+  for a touch-down or lift-off, chosen per foot and tick by the innovation
+  (beyond ``maneuver_sigma`` of the quiet model's expected spread: a
+  manoeuvre detector). The predict step (eq 26), X(k|k-1) = A X(k-1|k-1),
+  applied n times gives the forces a horizon ahead.
 - Contact: filtered force above ``contact_on_n`` turns a foot's contact on,
   below ``contact_off_n`` off (hysteresis).
 - ZMP (eq 24): x_zmp = sum x_i F_i / sum F_i over the feet (the centre of
@@ -46,7 +49,11 @@ class ObserverConfig:
 
     force_noise_n: float = tunable(8.0, 0.1, 50.0, 0.1, "N")  # std of the force sensor noise
     # white-noise force acceleration [N^2/s^3]: sets how fast the filter follows a touch-down
-    force_accel_psd: float = tunable(1e10, 1e6, 1e13, 1e6, "N^2/s^3")
+    force_accel_psd: float = tunable(1e9, 1e6, 1e13, 1e6, "N^2/s^3")
+    # A touch-down or lift-off is a manoeuvre the quiet model cannot follow: an innovation beyond
+    # ``maneuver_sigma`` of its expected spread switches that foot to the agile model for the tick.
+    maneuver_accel_psd: float = tunable(1e12, 1e8, 1e14, 1e8, "N^2/s^3")
+    maneuver_sigma: float = tunable(3.0, 1.5, 10.0, 0.5)
     horizon_s: float = tunable(0.02, 0.002, 0.5, 0.002, "s")
     contact_on_n: float = tunable(40.0, 5.0, 200.0, 5.0, "N")
     contact_off_n: float = tunable(15.0, 1.0, 150.0, 5.0, "N")
@@ -161,10 +168,15 @@ class StabilityObserver:
         self.geom = geom
         self.config = config or ObserverConfig()
         self.dt_s = dt_s
-        gain, self.prior_covariance = steady_state_gain(dt_s, self.config.force_noise_n, self.config.force_accel_psd)
-        self.gain = gain[:, 0]
+        cfg = self.config
+        gain, self.prior_covariance = steady_state_gain(dt_s, cfg.force_noise_n, cfg.force_accel_psd)
+        agile, _ = steady_state_gain(dt_s, cfg.force_noise_n, cfg.maneuver_accel_psd)
+        self.gain, self.maneuver_gain = gain[:, 0], agile[:, 0]
+        # expected innovation spread of the quiet model: sqrt(H P- H^T + R)
+        self.innovation_std_n = math.sqrt(self.prior_covariance[0, 0] + cfg.force_noise_n**2)
         self.horizon_ticks = max(1, round(self.config.horizon_s / dt_s))
         self._x = np.zeros((2, N_LEGS))
+        self._quiet = np.zeros((2, N_LEGS))  # the same feet through the quiet model alone
         self._contact = np.zeros(N_LEGS, dtype=bool)
         self._started = False
         self._reference: dict[frozenset[int], float] = {}
@@ -190,6 +202,7 @@ class StabilityObserver:
         self._x = np.zeros((2, N_LEGS))
         if force_z_n is not None:
             self._x[0] = force_z_n
+        self._quiet = self._x.copy()
         self._contact = self._x[0] > self.config.contact_on_n
         self._started = force_z_n is not None
 
@@ -199,15 +212,24 @@ class StabilityObserver:
         if not self._started:
             self.reset(z)
         dt = self.dt_s
-        # eq (26) predict, then correct with the steady-state gain
+        # eq (26) predict, then correct with the steady-state gain (the agile one during a manoeuvre)
         force, rate = self._x[0] + dt * self._x[1], self._x[1]
         innovation = z - force
-        force, rate = force + self.gain[0] * innovation, rate + self.gain[1] * innovation
+        agile = np.abs(innovation) > self.config.maneuver_sigma * self.innovation_std_n
+        k_force = np.where(agile, self.maneuver_gain[0], self.gain[0])
+        k_rate = np.where(agile, self.maneuver_gain[1], self.gain[1])
+        force, rate = force + k_force * innovation, rate + k_rate * innovation
         self._x[0], self._x[1] = force, rate
+        # The horizon prediction extrapolates the quiet model's trend: a rate caught mid-manoeuvre,
+        # carried 20 ms ahead, would send the predicted ZMP across the polygon at every touch-down.
+        quiet_force = self._quiet[0] + dt * self._quiet[1]
+        quiet_innovation = z - quiet_force
+        self._quiet[0] = quiet_force + self.gain[0] * quiet_innovation
+        self._quiet[1] = self._quiet[1] + self.gain[1] * quiet_innovation
         cfg = self.config
         self._contact = np.where(self._contact, force > cfg.contact_off_n, force > cfg.contact_on_n)
         next_force = np.maximum(force + dt * rate, 0.0)
-        predicted = np.maximum(force + self.horizon_ticks * dt * rate, 0.0)
+        predicted = np.maximum(force + self.horizon_ticks * dt * self._quiet[1], 0.0)
         feet_xy = np.asarray(feet_w_m, dtype=float)[:, :2]
         contact_legs = frozenset(np.flatnonzero(self._contact).tolist())
         hull = self._hull(feet_xy, contact_legs)

@@ -37,7 +37,7 @@ SWING_WINDOW = (0.25, 0.35)
 
 @dataclass(frozen=True, kw_only=True)
 class PushSpec:
-    forces_n: tuple[float, ...] = (250.0, 450.0, 750.0)
+    forces_n: tuple[float, ...] = (250.0, 400.0, 750.0)
     times_s: tuple[float, ...] = (18.0, 27.0, 36.0)
     adapt: bool = False
     vx_mps: float = 0.12
