@@ -103,3 +103,40 @@ def test_cli_walk_rejects_bad_arguments(args, message):
     result = _hexapod("scenario", "walk", *args)
     assert result.returncode == 2
     assert message in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("push-recovery", "--forces", "1,2"), "give three forces"),
+        (("push-recovery", "--forces", "100,nan,300"), "expected a finite number"),
+        (("push-recovery", "--forces", "100,200,9000"), "push forces must be in [0, 5000] N"),
+        (("push-limit", "--adapt"), "unrecognized arguments"),
+    ],
+)
+def test_cli_push_scenarios_reject_bad_arguments(args, message):
+    result = _hexapod("scenario", *args)
+    assert result.returncode == 2
+    assert message in result.stderr
+
+
+def test_cli_push_recovery_writes_summary_and_figure(tmp_path):
+    out = tmp_path / "push"
+    result = _hexapod("scenario", "push-recovery", "--no-adapt", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert {"fell", "recovered", "pushes"} <= set(summary)
+    assert all(
+        set(p)
+        >= {
+            "t_s",
+            "force_n",
+            "min_margin",
+            "min_predicted_margin",
+            "foot3_min_force_n",
+            "min_feet_in_contact",
+            "lead_time_s",
+        }
+        for p in summary["pushes"]
+    )
+    assert (out / "push_recovery.png").read_bytes()[:4] == b"\x89PNG"
