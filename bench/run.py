@@ -23,6 +23,7 @@ import numpy as np
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait
 from backend.control.servo import JointServo
+from backend.control.stability import StabilityObserver
 from backend.frames import ActuatorCommand
 from backend.sim import SimRobot
 from robot_model import REFERENCE
@@ -89,11 +90,12 @@ def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[s
     for _ in range(round(warmup_s / dt)):
         actuators, _ = controller.step(frame, command)
         frame = sim.step(actuators)
-    ctl_s, sim_s = [], []
+    ctl_s, sim_s, adapt_events = [], [], 0
     for _ in range(round(measure_s / dt)):
         t0 = time.perf_counter()
-        actuators, _ = controller.step(frame, command)
+        actuators, tel = controller.step(frame, command)
         t1 = time.perf_counter()
+        adapt_events += sum(e.kind == "adapt" for e in tel.events)
         frame = sim.step(actuators)
         ctl_s.append(t1 - t0)
         sim_s.append(time.perf_counter() - t1)
@@ -108,7 +110,42 @@ def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[s
         "full_stack_rtf": full_rtf,
         "bare_physics_rtf": bare_rtf,
         "ratio_full_to_bare": full_rtf / bare_rtf,
+        "adaptation_events": adapt_events,  # false alarms: nothing pushes the robot here
     }
+
+
+def markdown(results: dict) -> str:
+    """The figures as Markdown tables, for docs/performance.md."""
+    lines = ["| benchmark | value | ratio |", "|---|---|---|"]
+    names = {
+        "six_leg_ik_us": "six-leg IK",
+        "six_leg_ik_jacobians_us": "six-leg IK + Jbar + Jbar^-1",
+        "six_leg_fk_newton_us": "six-leg FK (Newton)",
+        "cog_jacobian_us": "COG Jacobian (3 x 24)",
+        "stability_observer_tick_us": "stability observer, one tick",
+    }
+    for key, entry in results["kinematics"].items():
+        lines.append(f"| {names[key]} | {entry['us']:.0f} us | {entry['ratio_to_ufunc']:.0f}x ufunc |")
+    phys, ctl, base = results["physics"], results["control"], results["baseline"]
+    steps, ratio = phys["standing_steps_per_s"], phys["ratio_to_sphere"]
+    lines.append(f"| physics, standing robot | {steps:,.0f} steps/s | {ratio:.3f}x sphere |")
+    lines.append(
+        f"| standing tick (servo + 2 physics steps) | {ctl['tick_us']:.0f} us | RTF {ctl['realtime_factor']:.1f} |"
+    )
+    lines.append(f"| baseline: numpy ufunc, 6 elements | {base['numpy_ufunc_6_elements_us']:.2f} us | 1 |")
+    lines.append(f"| baseline: lone sphere | {base['sphere_steps_per_s']:,.0f} steps/s | 1 |")
+    lines += [
+        "",
+        "| gait | controller tick median | p99 | physics tick median | RTF full stack | RTF bare physics | ratio |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for gait, w in results["walking"].items():
+        lines.append(
+            f"| {gait} | {w['controller_tick_median_us']:.0f} us | {w['controller_tick_p99_us']:.0f} us | "
+            f"{w['physics_tick_median_us']:.0f} us | {w['full_stack_rtf']:.2f} | {w['bare_physics_rtf']:.2f} | "
+            f"{w['ratio_full_to_bare']:.2f} |"
+        )
+    return "\n".join(lines)
 
 
 def main() -> int:
@@ -127,11 +164,21 @@ def main() -> int:
         jbar(geom, R0, p)
         jbar_inverse(geom, R0, p)
 
+    observer = StabilityObserver(geom)
+    rng = np.random.default_rng(1)
+    stance_forces = np.array([174.0, 174.0, 290.0, 172.0, 172.0, 290.0])
+    noisy = [stance_forces + rng.normal(0.0, 8.0, 6) for _ in range(64)]
+    counter = iter(range(10**9))
+
+    def observer_tick() -> None:
+        observer.update(noisy[next(counter) % 64], feet)
+
     kin = {
         "six_leg_ik_us": per_call_us(lambda: body_ik(geom, p0, R0, feet), 3000),
         "six_leg_ik_jacobians_us": per_call_us(ik_and_jacobians, 2000),
         "six_leg_fk_newton_us": per_call_us(lambda: body_fk(geom, p0, R0, pose.q_m, guess), 500),
         "cog_jacobian_us": per_call_us(lambda: cog_jacobian(geom, p0, R0, pose), 500),
+        "stability_observer_tick_us": per_call_us(observer_tick, 2000),
     }
 
     sphere_model, sphere_data = baseline_sphere()
@@ -184,6 +231,8 @@ def main() -> int:
             f"{w['ratio_full_to_bare']:6.2f}"
         )
     print(f"wrote {RESULTS}")
+    if "--markdown" in sys.argv:
+        print(markdown(results))
     return 0
 
 
