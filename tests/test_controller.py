@@ -4,28 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from rig import Rig
 
-from backend.control.controller import Command, Controller, validate_command
+from backend.control.controller import Command, validate_command
 from backend.control.gaits import Gait
-from backend.sim import SimRobot
-
-
-class Rig:
-    """A simulated robot and its controller, stepped together."""
-
-    def __init__(self, geom):
-        self.sim = SimRobot(geom)
-        self.controller = Controller(geom)
-        self.frame = self.sim.read()
-        self.controller.reset(self.frame)
-
-    def run(self, command, seconds):
-        telemetry = []
-        for _ in range(round(seconds / 0.002)):
-            actuators, tel = self.controller.step(self.frame, command)
-            self.frame = self.sim.step(actuators)
-            telemetry.append(tel)
-        return self.frame, telemetry
 
 
 @pytest.fixture
@@ -34,7 +16,8 @@ def rig(geom):
 
 
 def test_controller_holds_stance_without_command(rig, geom):
-    frame, telemetry = rig.run(Command(), 1.0)
+    telemetry = rig.run(Command(), 1.0)
+    frame = rig.frame
     assert abs(frame.body_pos_w_m[2] - geom.body.standing_height_m) < 0.005
     assert all(telemetry[-1].contact)
     assert np.abs(telemetry[-1].tracking_error_m).max() < 0.002
@@ -54,7 +37,7 @@ def test_controller_holds_stance_without_command(rig, geom):
 )
 def test_controller_refuses_impossible_command_and_keeps_walking(rig, command, reason):
     rig.run(Command(0.1), 0.5)
-    _, telemetry = rig.run(command, 0.5)
+    telemetry = rig.run(command, 0.5)
     events = [e for t in telemetry for e in t.events if e.kind == "refused"]
     assert len(events) == 1 and reason in events[0].message
     assert telemetry[-1].command.vx_mps == pytest.approx(0.1)  # the last good command stands
@@ -66,7 +49,7 @@ def test_controller_validate_accepts_reasonable_command():
 
 
 def test_controller_telemetry_snapshot(rig):
-    _, telemetry = rig.run(Command(0.1, gait=Gait.TRIPOD), 1.0)
+    telemetry = rig.run(Command(0.1, gait=Gait.TRIPOD), 1.0)
     tel = telemetry[-1]
     assert tel.gait is Gait.TRIPOD
     assert tel.q_ref_m.shape == tel.qd_ref_mps.shape == tel.tracking_error_m.shape == (6, 3)

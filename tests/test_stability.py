@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
+from rig import Rig
 
-from backend.control.controller import Command, Controller
+from backend.control.controller import Command
 from backend.control.gaits import Gait
 from backend.control.stability import (
     ObserverConfig,
@@ -16,7 +17,6 @@ from backend.control.stability import (
     zmp_from_forces,
 )
 from backend.frames import PushRequest
-from backend.sim import SimRobot
 from robot_model.kinematics import body_ik
 from robot_model.mass import cog_world
 
@@ -102,25 +102,8 @@ def test_stability_config_rejects_inverted_hysteresis():
         ObserverConfig(contact_on_n=20.0, contact_off_n=30.0)
 
 
-class _Rig:
-    def __init__(self, geom):
-        self.sim = SimRobot(geom)
-        self.controller = Controller(geom)
-        self.frame = self.sim.read()
-        self.controller.reset(self.frame)
-
-    def run(self, command, seconds, then=None):
-        out = []
-        for _ in range(round(seconds / 0.002)):
-            actuators, tel = self.controller.step(self.frame, command)
-            command = then or command
-            self.frame = self.sim.step(actuators)
-            out.append(tel)
-        return out
-
-
 def test_stability_standing_zmp_is_cog_projection_and_margin_one(geom):
-    rig = _Rig(geom)
+    rig = Rig(geom)
     telemetry = rig.run(Command(), 1.0)
     zmp = np.mean([t.stability.zmp_w_m for t in telemetry[-250:]], axis=0)
     np.testing.assert_allclose(zmp, rig.sim.cog_w()[:2], atol=0.005)
@@ -133,7 +116,7 @@ def _lowpass(x, n=25):
 
 
 def test_stability_eq23_and_eq24_zmps_agree_while_walking(geom):
-    rig = _Rig(geom)
+    rig = Rig(geom)
     telemetry = rig.run(Command(0.15, gait=Gait.TRIPOD), 8.0)[500:]
     forces = np.array([t.stability.zmp_w_m for t in telemetry[:-1]])
     multibody = np.array([t.zmp_multibody_w_m for t in telemetry[1:]])  # eq 23 is one tick old
@@ -153,7 +136,7 @@ def test_stability_eq23_and_eq24_zmps_agree_while_walking(geom):
     ],
 )
 def test_stability_bad_push_is_refused_and_the_loop_goes_on(geom, push, reason):
-    rig = _Rig(geom)
+    rig = Rig(geom)
     rig.run(Command(0.1), 0.3)
     telemetry = rig.run(Command(0.1, push=push), 0.3, then=Command(0.1))
     refusals = [e.message for t in telemetry for e in t.events if e.kind == "refused"]
@@ -163,7 +146,7 @@ def test_stability_bad_push_is_refused_and_the_loop_goes_on(geom, push, reason):
 
 
 def test_stability_push_through_controller_moves_the_zmp(geom):
-    rig = _Rig(geom)
+    rig = Rig(geom)
     rig.run(Command(), 0.5)
     push = PushRequest((0.0, 300.0, 0.0), 0.3, (0.0, 0.0, 0.09))
     telemetry = rig.run(Command(push=push), 0.3, then=Command())
@@ -179,15 +162,9 @@ def test_stability_kalman_prediction_beats_previous_sample_on_walking_log(geom):
     than the last measured force is: the prediction is worth having."""
     from backend.control.adaptation import AdaptationConfig
 
-    sim = SimRobot(geom)
-    controller = Controller(geom, adaptation_config=AdaptationConfig(enabled=False))
-    frame = sim.read()
-    controller.reset(frame)
-    log = []
-    for _ in range(round(8.0 / 0.002)):
-        actuators, _ = controller.step(frame, Command(0.15, gait=Gait.TRIPOD))
-        frame = sim.step(actuators)
-        log.append(frame.foot_force_w_n[:, 2].copy())
+    rig = Rig(geom, adaptation_config=AdaptationConfig(enabled=False))
+    telemetry = rig.run(Command(0.15, gait=Gait.TRIPOD), 8.0)
+    log = [t.foot_force_z_n for t in telemetry]
     forces = np.array(log)[500:]  # a recorded log, replayed through a fresh observer
     observer = StabilityObserver(geom)
     predicted = np.array([observer.update(f, geom.nominal_feet_in_body).force_next_n for f in forces])
