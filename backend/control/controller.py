@@ -146,22 +146,7 @@ class Controller:
         self._tick += 1
         t = self.time_s
         estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._plan))
-        any_swing = LegPhase.SWING in self._plan.phases
-        adaptation = self.adapter.update(t, estimate, self._gait, self._params, any_swing)
-        if adaptation.message is not None:
-            events.append(PlannerEvent(t, "adapt", adaptation.message))
-        if adaptation.touch_down:
-            cfg = self.adapter.config
-            step_out = None
-            if estimate.zmp_predicted_w_m is not None:  # the push's direction: where the ZMP is heading
-                shift = estimate.zmp_predicted_w_m - self._plan.body_pos_w_m[:2]
-                if np.hypot(*shift) > 1e-6:
-                    step_out = cfg.step_out_m * shift / np.hypot(*shift)
-            self.planner.touch_down(
-                t, f"predicted margin {estimate.margin_predicted:.2f}", cfg.body_lowering_m, step_out
-            )
-        self.planner.hold_swings(adaptation.hold_swings)
-        self.planner.request(self._velocity, adaptation.gait, adaptation.params)
+        events += self._adapt(t, estimate, sensors)
         plan = self._plan = self.planner.update(t)
         targets = self.joint_motion.update(plan)
         servo_out = self.servo.update(
@@ -193,6 +178,24 @@ class Controller:
             events=tuple(events),
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
+
+    def _adapt(self, t: float, estimate: StabilityEstimate, sensors: SensorFrame) -> list[PlannerEvent]:
+        """Rolling planning: let the adapter amend the operator's request before the planner runs."""
+        assert self._plan is not None
+        adaptation = self.adapter.update(t, estimate, self._gait, self._params, LegPhase.SWING in self._plan.phases)
+        events = [] if adaptation.message is None else [PlannerEvent(t, "adapt", adaptation.message)]
+        if adaptation.touch_down:
+            cfg = self.adapter.config
+            step_out = None
+            if estimate.zmp_predicted_w_m is not None:  # the push's direction: where the ZMP is heading
+                shift = estimate.zmp_predicted_w_m - sensors.body_pos_w_m[:2]
+                if np.hypot(*shift) > 1e-6:
+                    step_out = cfg.step_out_m * shift / np.hypot(*shift)
+            reason = f"predicted margin {estimate.margin_predicted:.2f}"
+            self.planner.touch_down(t, reason, cfg.body_lowering_m, step_out)
+        self.planner.hold_swings(adaptation.hold_swings)
+        self.planner.request(self._velocity, adaptation.gait, adaptation.params)
+        return events
 
     @staticmethod
     def _measured_feet(sensors: SensorFrame, plan: PlannedState) -> Array:

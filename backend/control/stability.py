@@ -254,9 +254,3 @@ class StabilityObserver:
             reference_margin_m=reference,
             total_force_n=float(force.sum()),
         )
-
-
-def tipping_margin_m(point: Array, support_xy: Array) -> float:
-    """Unnormalised margin: distance [m] from a point to the nearest support edge (negative outside)."""
-    hull = convex_hull(support_xy)
-    return float(edge_distances(point, hull).min()) if len(hull) >= 3 else -math.inf
