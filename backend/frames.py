@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot_model.geometry import N_ACTUATORS_PER_LEG, N_LEGS
+from robot_model.geometry import N_ACTUATORS_PER_LEG, N_LEGS, REFERENCE
 from robot_model.rotations import Array
 
 ACTUATOR_SHAPE = (N_LEGS, N_ACTUATORS_PER_LEG)
@@ -48,8 +48,6 @@ class SensorFrame:
 
 PUSH_MAX_FORCE_N = 5000.0
 PUSH_MAX_DURATION_S = 10.0
-# The body's half extents [m]: a push is applied at a point on (or in) the body box.
-BODY_HALF_EXTENT_M = (0.36, 0.48, 0.09)
 
 
 @dataclass(frozen=True)
@@ -60,8 +58,8 @@ class PushRequest:
     duration_s: float
     point_body_m: tuple[float, float, float] | None = None
 
-    def problem(self) -> str | None:
-        """Why this push cannot be applied, or None."""
+    def problem(self, body_half_extent_m: tuple[float, ...] = REFERENCE.body.shell_half_size_m) -> str | None:
+        """Why this push cannot be applied to a body of these half extents [m] (a box), or None."""
         try:
             force = np.asarray(self.force_w_n, dtype=float)
         except (TypeError, ValueError):
@@ -82,11 +80,9 @@ class PushRequest:
                 point = np.asarray(self.point_body_m, dtype=float)
             except (TypeError, ValueError):
                 point = np.full(3, np.nan)
-            half = np.array(BODY_HALF_EXTENT_M)
+            half = np.array(body_half_extent_m, dtype=float)
             if point.shape != (3,) or not np.all(np.isfinite(point)) or np.any(np.abs(point) > half + 1e-9):
-                return (
-                    f"push point must lie on the body, within +-{list(BODY_HALF_EXTENT_M)} m, got {self.point_body_m!r}"
-                )
+                return f"push point must lie on the body, within +-{half.tolist()} m, got {self.point_body_m!r}"
         return None
 
 

@@ -138,7 +138,7 @@ class SimRobot:
         progress. Raises ValueError naming the problem (and changes nothing).
         """
         request = PushRequest(force_w_n, duration_s, point_body_m)
-        problem = request.problem()
+        problem = request.problem(self.geom.body.shell_half_size_m)
         if problem is not None:
             raise ValueError(problem)
         self._start_push(request)
@@ -169,7 +169,7 @@ class SimRobot:
     def step(self, command: ActuatorCommand) -> SensorFrame:
         """Apply actuator forces for one control tick (``substeps`` physics steps) and read the sensors."""
         if command.push is not None:
-            problem = command.push.problem()
+            problem = command.push.problem(self.geom.body.shell_half_size_m)
             if problem is not None:
                 raise ValueError(problem)
             self._start_push(command.push)

@@ -21,7 +21,7 @@ from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, Pla
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
-from robot_model.geometry import RobotGeometry
+from robot_model.geometry import REFERENCE, RobotGeometry
 from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
@@ -67,7 +67,7 @@ class Telemetry:
     events: tuple[PlannerEvent, ...]  # raised during this tick
 
 
-def validate_command(command: Command) -> str | None:
+def validate_command(command: Command, geom: RobotGeometry = REFERENCE) -> str | None:
     """Why a command must be refused, or None. Finite, and within what the robot could ever do."""
     values = {"vx_mps": command.vx_mps, "vy_mps": command.vy_mps, "yaw_rate_rad_s": command.yaw_rate_rad_s}
     for name, value in values.items():
@@ -84,7 +84,7 @@ def validate_command(command: Command) -> str | None:
     if command.push is not None:
         if not isinstance(command.push, PushRequest):
             return "push must be a PushRequest"
-        return command.push.problem()
+        return command.push.problem(geom.body.shell_half_size_m)
     return None
 
 
@@ -210,7 +210,7 @@ class Controller:
         """Validate a changed command; a refusal keeps the last good one. Returns events and a new push."""
         if command == self._last_command and command.push is self._last_push:
             return [], None
-        reason = validate_command(command)
+        reason = validate_command(command, self.geom)
         self._last_command, self._last_push = command, command.push  # a repeated bad command reports once
         if reason is not None:
             return [PlannerEvent(self.time_s, "refused", f"command refused: {reason}")], None
