@@ -192,7 +192,7 @@ class Controller:
                 if np.hypot(*shift) > 1e-6:
                     step_out = cfg.step_out_m * shift / np.hypot(*shift)
             reason = f"predicted margin {estimate.margin_predicted:.2f}"
-            self.planner.touch_down(t, reason, cfg.body_lowering_m, step_out)
+            self.planner.touch_down(t, reason, adaptation.params.body_height_m, step_out)
         self.planner.hold_swings(adaptation.hold_swings)
         self.planner.request(self._velocity, adaptation.gait, adaptation.params)
         return events

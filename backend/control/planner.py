@@ -198,11 +198,11 @@ class GaitPlanner:
         self._step = _Step(0, time_s, HOLD_STEP_S, req.gait, req.params, frozenset(), body, {}, BodyVelocity())
 
     def touch_down(
-        self, time_s: float, reason: str, lower_body_m: float = 0.0, step_out_w_m: Array | None = None
+        self, time_s: float, reason: str, body_height_m: float | None = None, step_out_w_m: Array | None = None
     ) -> bool:
         """Interrupt the current step now: swing feet land where they are (moved by ``step_out_w_m``,
         world x-y, as far as the workspace allows: a step into the push widens the support), and the
-        body comes to rest ``lower_body_m`` lower, shortening the lever of a push.
+        body comes to rest, no higher than ``body_height_m`` (a lower body shortens the lever of a push).
 
         The next step is planned as usual (with whatever gait is then
         requested). Returns False when no foot is in the air or the feet are already landing.
@@ -215,7 +215,8 @@ class GaitPlanner:
         rest = pos.copy()
         rest[:3] += vel[:3] * TOUCH_DOWN_S / 2.0  # a quintic stop covers half of v*T
         rest[3] += vel[3] * TOUCH_DOWN_S / 2.0
-        rest[2] -= lower_body_m
+        if body_height_m is not None:
+            rest[2] = min(rest[2], body_height_m)
         zero = np.zeros(4)
         body = Quintic.through(pos, vel, acc, rest, zero, zero, TOUCH_DOWN_S)
         step_out = np.zeros(2) if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float)[:2]
