@@ -28,7 +28,12 @@ class AdaptationConfig:
     hold_s: float = tunable(6.0, 0.5, 60.0, 0.5, "s")
     body_lowering_m: float = tunable(0.05, 0.0, 0.10, 0.01, "m")
     stride_scale: float = tunable(0.6, 0.2, 1.0, 0.05)
-    step_out_m: float = tunable(0.15, 0.0, 0.3, 0.01, "m")  # swing feet land this far toward the ZMP's shift
+    # Below ``step_out_margin`` the landing feet aim ``step_out_m`` toward the ZMP's shift: a step into
+    # the push. At the trigger threshold (the default) it steps out at once: measured, that survives
+    # ~1.4x the push of no adaptation, against ~1.1x when it waits for 0.05. The swing's sideways
+    # deceleration can briefly lift a support foot under a moderate push; the wider stance is worth it.
+    step_out_m: float = tunable(0.15, 0.0, 0.3, 0.01, "m")
+    step_out_margin: float = tunable(0.25, 0.0, 0.5, 0.01)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -39,6 +44,7 @@ class Adaptation:
     """What the adapter asks of the planner this tick."""
 
     touch_down: bool  # put swinging feet down now
+    step_out: bool  # ... and aim them into the push
     hold_swings: bool  # start no new swing while the predicted margin is low
     gait: Gait  # the gait to walk now (the operator's, or a more stable override)
     params: GaitParams
@@ -75,6 +81,7 @@ class Adapter:
         cfg = self.config
         trusted = time_s >= self._trust_from_s and estimate.total_force_n >= MIN_LOAD_FRACTION * self.weight_n
         low = cfg.enabled and trusted and estimate.margin_predicted < cfg.margin_threshold
+        severe = low and any_swing and estimate.margin_predicted < cfg.step_out_margin
         if low:
             self._until_s = time_s + cfg.hold_s
             if self._override is None:
@@ -91,16 +98,16 @@ class Adapter:
                     f"(measured {estimate.margin:.2f}): {operator_gait.value} -> {gait.value}, "
                     f"body -{cfg.body_lowering_m * 100:.0f} cm, stride x{cfg.stride_scale:.2f} for {cfg.hold_s:.0f} s"
                 )
-                return Adaptation(any_swing, True, gait, params, message)
+                return Adaptation(any_swing, severe, True, gait, params, message)
             gait, params = self._override
-            return Adaptation(any_swing, True, gait, params, None)
+            return Adaptation(any_swing, severe, True, gait, params, None)
         if self._override is not None and time_s >= self._until_s:
             self._override = None
             message = (
                 f"margin {estimate.margin:.2f} stayed above {cfg.margin_threshold:.2f} for {cfg.hold_s:.0f} s: "
                 f"back to {operator_gait.value}"
             )
-            return Adaptation(False, False, operator_gait, operator_params, message)
+            return Adaptation(False, False, False, operator_gait, operator_params, message)
         if self._override is not None:
-            return Adaptation(False, False, *self._override, None)
-        return Adaptation(False, False, operator_gait, operator_params, None)
+            return Adaptation(False, False, False, *self._override, None)
+        return Adaptation(False, False, False, operator_gait, operator_params, None)

@@ -187,12 +187,12 @@ class Controller:
         if adaptation.touch_down:
             cfg = self.adapter.config
             step_out = None
-            if estimate.zmp_predicted_w_m is not None:  # the push's direction: where the ZMP is heading
+            if adaptation.step_out and estimate.zmp_predicted_w_m is not None:  # where the ZMP is heading
                 shift = estimate.zmp_predicted_w_m - sensors.body_pos_w_m[:2]
                 if np.hypot(*shift) > 1e-6:
                     step_out = cfg.step_out_m * shift / np.hypot(*shift)
             reason = f"predicted margin {estimate.margin_predicted:.2f}"
-            self.planner.touch_down(t, reason, adaptation.params.body_height_m, step_out)
+            self.planner.touch_down(t, reason, None, step_out)
         self.planner.hold_swings(adaptation.hold_swings)
         self.planner.request(self._velocity, adaptation.gait, adaptation.params)
         return events

@@ -126,6 +126,7 @@ class _Step:
     body: Quintic  # axes x, y, z, yaw
     swings: dict[int, SwingTrajectory | LandingTrajectory]
     command: BodyVelocity
+    stepped_out: bool = False  # an interrupted swing already re-aimed into a push
 
     @property
     def t_end_s(self) -> float:
@@ -204,11 +205,14 @@ class GaitPlanner:
         world x-y, as far as the workspace allows: a step into the push widens the support), and the
         body comes to rest, no higher than ``body_height_m`` (a lower body shortens the lever of a push).
 
-        The next step is planned as usual (with whatever gait is then
-        requested). Returns False when no foot is in the air or the feet are already landing.
+        Feet already landing are re-aimed once when a step-out is asked for. The next step is planned
+        as usual (with whatever gait is then requested). Returns False when there is nothing to do.
         """
         step = self._step
-        if step is None or not step.swings or not any(isinstance(s, SwingTrajectory) for s in step.swings.values()):
+        if step is None or not step.swings:
+            return False
+        landing = not any(isinstance(s, SwingTrajectory) for s in step.swings.values())
+        if landing and (step_out_w_m is None or step.stepped_out):
             return False
         tau = time_s - step.t_start_s
         pos, vel, acc = step.body(tau)
@@ -227,10 +231,21 @@ class GaitPlanner:
                 target = np.array([foot[0] + scale * step_out[0], foot[1] + scale * step_out[1], self._ground_z])
                 landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
             candidate = _Step(
-                step.index, time_s, TOUCH_DOWN_S, step.gait, step.params, frozenset(), body, landings, BodyVelocity()
+                step.index,
+                time_s,
+                TOUCH_DOWN_S,
+                step.gait,
+                step.params,
+                frozenset(),
+                body,
+                landings,
+                BodyVelocity(),
+                stepped_out=scale > 0.0,
             )
             if scale == 0.0 or self._check(candidate)[0] is None:
                 break
+        if landing and not candidate.stepped_out:
+            return False  # no reachable step-out: let the landing run on
         legs = ", ".join(str(leg + 1) for leg in sorted(landings))
         moved = (
             f", stepping {np.hypot(*step_out) * scale:.2f} m into the push" if scale > 0.0 and step_out.any() else ""
