@@ -1,0 +1,60 @@
+"""The adapter's decisions, from hand-made stability estimates."""
+
+import numpy as np
+import pytest
+
+from backend.control.adaptation import AdaptationConfig, Adapter
+from backend.control.gaits import DEFAULT_PARAMS, Gait
+from backend.control.stability import StabilityEstimate
+
+WEIGHT_N = 1275.0
+
+
+def _estimate(margin_predicted, total_force_n=WEIGHT_N):
+    zeros = np.zeros(6)
+    return StabilityEstimate(
+        force_filtered_n=zeros,
+        force_rate_n_per_s=zeros,
+        force_next_n=zeros,
+        force_predicted_n=zeros,
+        contact=(True,) * 6,
+        support_polygon_w_m=np.zeros((0, 2)),
+        zmp_w_m=np.zeros(2),
+        zmp_predicted_w_m=np.zeros(2),
+        margin=0.9,
+        margin_predicted=margin_predicted,
+        reference_margin_m=0.5,
+        total_force_n=total_force_n,
+    )
+
+
+def test_adaptation_low_margin_touches_down_and_switches_to_a_more_stable_gait():
+    adapter = Adapter(WEIGHT_N, AdaptationConfig(hold_s=2.0))
+    params = DEFAULT_PARAMS[Gait.TRIPOD]
+    quiet = adapter.update(1.0, _estimate(0.8), Gait.TRIPOD, params, any_swing=True)
+    assert not quiet.touch_down and quiet.gait is Gait.TRIPOD and quiet.message is None
+    alarm = adapter.update(1.002, _estimate(0.1), Gait.TRIPOD, params, any_swing=True)
+    assert alarm.touch_down and alarm.step_out and alarm.hold_swings
+    assert alarm.gait is Gait.QUADRUPED
+    assert alarm.params.body_height_m == pytest.approx(DEFAULT_PARAMS[Gait.QUADRUPED].body_height_m - 0.05)
+    assert "predicted margin 0.10 < 0.25" in alarm.message
+    held = adapter.update(2.5, _estimate(0.9), Gait.TRIPOD, params, any_swing=False)
+    assert held.gait is Gait.QUADRUPED and not held.hold_swings and held.message is None
+    back = adapter.update(3.1, _estimate(0.9), Gait.TRIPOD, params, any_swing=False)
+    assert back.gait is Gait.TRIPOD and "back to tripod" in back.message
+
+
+def test_adaptation_off_unloaded_or_settling_does_nothing():
+    params = DEFAULT_PARAMS[Gait.TRIPOD]
+    off = Adapter(WEIGHT_N, AdaptationConfig(enabled=False))
+    assert off.update(1.0, _estimate(0.0), Gait.TRIPOD, params, True).gait is Gait.TRIPOD
+    adapter = Adapter(WEIGHT_N)
+    assert not adapter.update(1.0, _estimate(0.0, total_force_n=100.0), Gait.TRIPOD, params, True).touch_down
+    adapter.reset(5.0)
+    assert not adapter.update(5.05, _estimate(0.0), Gait.TRIPOD, params, True).touch_down  # filter settling
+    assert adapter.update(5.2, _estimate(0.0), Gait.TRIPOD, params, True).touch_down
+
+
+def test_adaptation_config_bounds():
+    with pytest.raises(ValueError, match="margin_threshold"):
+        AdaptationConfig(margin_threshold=2.0)
