@@ -136,6 +136,13 @@ class Controller:
         self.joint_motion.reset()
 
     @property
+    def plan(self) -> PlannedState:
+        """The planner's state at the last tick (what the joint motion calculator was given)."""
+        if self._plan is None:
+            raise RuntimeError("Controller.plan before reset")
+        return self._plan
+
+    @property
     def time_s(self) -> float:
         return self._t0 + self._tick * self.control_dt_s
 

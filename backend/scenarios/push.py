@@ -68,7 +68,7 @@ class PushLog:
 
 
 def _ready_to_push(controller: Controller) -> bool:
-    plan = controller.planner.update(controller.time_s)
+    plan = controller.plan
     return (
         plan.phases[1] is LegPhase.SWING
         and plan.phases[FOOT3] is LegPhase.STANCE

@@ -152,7 +152,7 @@ def _summary(
 
 def _planned_yaw_change(controller: Controller, yaw_start: float) -> float:
     """How far the planner has turned the body since the start (its own integration of the command)."""
-    plan = controller.planner.update(controller.time_s)
+    plan = controller.plan
     return float(np.unwrap([yaw_start, plan.body_yaw_rad])[1] - yaw_start)
 
 
