@@ -7,9 +7,12 @@ hexapod scenario stand --duration 10 --out DIR stand and write DIR/summary.json
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -91,10 +94,50 @@ def _parser() -> argparse.ArgumentParser:
     push.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
     push.add_argument("--out", type=Path, default=Path("out/push-recovery"), help="output folder")
 
+    _add_service_parsers(commands)
+
     limit = scenarios.add_parser("push-limit", help="bisect the largest 0.3 s sideways push the robot survives")
     limit.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
     limit.add_argument("--out", type=Path, default=Path("out/push-limit"), help="output folder")
     return parser
+
+
+def _positive(text: str) -> float:
+    value = _finite(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _speed(text: str) -> float | None:
+    if text.strip().lower() == "max":
+        return None
+    return _positive(text)
+
+
+def _add_service_parsers(commands: argparse._SubParsersAction) -> None:
+    from backend.link import DEFAULT_ENDPOINT, add_link_arguments
+
+    backend = commands.add_parser("backend", help="run the robot (sim + controller) as a Zenoh service")
+    backend.add_argument("--robot-id", default="hexapod", help="key prefix hexapod/<id>/ (default hexapod)")
+    backend.add_argument("--rate", type=_positive, default=50.0, help="state messages per second (default 50)")
+    backend.add_argument(
+        "--speed", type=_speed, default=1.0, help="simulated seconds per wall second, or 'max' (default 1)"
+    )
+    backend.add_argument("--deadman", type=_positive, default=0.5, help="velocity commands expire after [s]")
+    backend.add_argument("--lease-timeout", type=_positive, default=3.0, help="a silent operator loses control [s]")
+    backend.add_argument("--duration", type=_duration, default=None, help="stop after this many simulated seconds")
+    add_link_arguments(backend, listener=True)
+    backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
+
+    teleop = commands.add_parser("teleop", help="drive a robot from the terminal keyboard over Zenoh")
+    teleop.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
+    add_link_arguments(teleop, listener=False)
+    teleop.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
+
+    router = commands.add_parser("router", help="a Zenoh router (a Python session in router mode)")
+    add_link_arguments(router, listener=True)
+    router.set_defaults(default_listen=(DEFAULT_ENDPOINT,), mode="router")
 
 
 def _forces(text: str) -> tuple[float, ...]:
@@ -189,6 +232,62 @@ def _cmd_push_limit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_backend(args: argparse.Namespace) -> int:
+    from backend.link import link_options
+    from backend.service import ServiceConfig, run_backend
+
+    config = ServiceConfig(
+        robot_id=args.robot_id,
+        state_rate_hz=args.rate,
+        speed=args.speed,
+        deadman_s=args.deadman,
+        lease_timeout_s=args.lease_timeout,
+    )
+    link = link_options(args, default_listen=args.default_listen)
+    with _stop_on_signals() as stop:
+        print(
+            f"hexapod backend {config.robot_id!r}: {link.mode}, listen {list(link.listen)}, "
+            f"connect {list(link.connect)}; Ctrl-C stops",
+            flush=True,
+        )
+        backend = run_backend(config, link, stop, args.duration)
+    print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)
+    return 0
+
+
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from backend.link import link_options
+    from backend.teleop import run_teleop
+
+    if not args.connect and not args.listen:
+        args.connect = list(args.default_connect)
+    return run_teleop(link_options(args), args.robot_id)
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from backend.link import link_options, zenoh_config
+
+    link = link_options(args, default_listen=args.default_listen)
+    with _stop_on_signals() as stop, zenoh.open(zenoh_config(link)):
+        print(f"hexapod router: listening on {list(link.listen)}; Ctrl-C stops", flush=True)
+        stop.wait()
+    return 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """An Event set by SIGINT or SIGTERM, so services close their sessions and exit cleanly."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -198,6 +297,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("scenario", "walk"): _cmd_walk,
         ("scenario", "push-recovery"): _cmd_push_recovery,
         ("scenario", "push-limit"): _cmd_push_limit,
+        ("backend", None): _cmd_backend,
+        ("router", None): _cmd_router,
+        ("teleop", None): _cmd_teleop,
     }
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:

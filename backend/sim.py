@@ -21,6 +21,13 @@ from robot_model.rotations import Array, quat_to_mat
 
 CONTROL_DT_S = 0.002  # the embedded controller's servo cycle
 FOOT_FORCE_NOISE_N = 8.0
+_GEOM_TYPES = {  # MuJoCo geom types -> names in the robot description (docs/protocol.md)
+    mujoco.mjtGeom.mjGEOM_SPHERE: "sphere",
+    mujoco.mjtGeom.mjGEOM_CAPSULE: "capsule",
+    mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder",
+    mujoco.mjtGeom.mjGEOM_BOX: "box",
+    mujoco.mjtGeom.mjGEOM_MESH: "mesh",
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -105,10 +112,13 @@ class SimRobot:
     def total_mass_kg(self) -> float:
         return float(self.model.body_subtreemass[self._torso])
 
-    def reset(self, body_pos_w_m: Array | None = None, body_rot_w: Array | None = None) -> SensorFrame:
+    def reset(
+        self, body_pos_w_m: Array | None = None, body_rot_w: Array | None = None, *, time_s: float = 0.0
+    ) -> SensorFrame:
         """Stand the robot: feet at the nominal footholds on the floor, body at the given pose.
 
-        Defaults put the hip plane at the standing height above the origin.
+        Defaults put the hip plane at the standing height above the origin; the clock restarts at
+        ``time_s`` (a running service passes its current time, so time never goes back).
         Raises WorkspaceError (and keeps the current state) when the pose is
         unreachable from the nominal footholds.
         """
@@ -126,6 +136,7 @@ class SimRobot:
         check_reachable(self.geom, pose)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = qpos_for_pose(self.model, p0, R0, pose)
+        self.data.time = time_s
         self._push = None
         mujoco.mj_forward(self.model, self.data)
         self._com_history = (None, None, self.data.xipos[1:].copy())
@@ -254,3 +265,47 @@ class SimRobot:
     def body_rotation(self) -> Array:
         """Ground-truth body rotation matrix (3, 3)."""
         return quat_to_mat(self.data.qpos[self._root_qpos + 3 : self._root_qpos + 7])
+
+    # ------------------------------------------------------------------ drawing
+
+    def robot_description(self) -> list[dict]:
+        """The robot's links in the order of :meth:`link_poses`, each with its geoms in the link frame.
+
+        Geom entries: ``type`` (sphere | capsule | cylinder | box | mesh), ``pos_m`` and ``quat_wxyz`` in
+        the link frame, ``rgba``, and the shape: ``radius_m`` (sphere), ``radius_m`` + ``half_length_m``
+        along local z (capsule, cylinder), ``half_size_m`` (box), ``vertices_m`` + ``faces`` (mesh).
+        """
+        m = self.model
+        links = []
+        for body in range(1, m.nbody):  # body 0 is the world
+            geoms = []
+            for g in np.flatnonzero(m.geom_bodyid == body):
+                kind = _GEOM_TYPES.get(mujoco.mjtGeom(int(m.geom_type[g])))
+                if kind is None:
+                    continue
+                size = m.geom_size[g]
+                entry: dict = {
+                    "type": kind,
+                    "pos_m": m.geom_pos[g].round(5).tolist(),
+                    "quat_wxyz": m.geom_quat[g].round(6).tolist(),
+                    "rgba": m.geom_rgba[g].astype(float).round(3).tolist(),
+                }
+                if kind == "sphere":
+                    entry["radius_m"] = float(size[0])
+                elif kind in ("capsule", "cylinder"):
+                    entry["radius_m"], entry["half_length_m"] = float(size[0]), float(size[1])
+                elif kind == "box":
+                    entry["half_size_m"] = size.round(5).tolist()
+                else:
+                    mesh = int(m.geom_dataid[g])
+                    v0, nv = int(m.mesh_vertadr[mesh]), int(m.mesh_vertnum[mesh])
+                    f0, nf = int(m.mesh_faceadr[mesh]), int(m.mesh_facenum[mesh])
+                    entry["vertices_m"] = m.mesh_vert[v0 : v0 + nv].round(5).tolist()
+                    entry["faces"] = m.mesh_face[f0 : f0 + nf].tolist()
+                geoms.append(entry)
+            links.append({"name": m.body(body).name, "geoms": geoms})
+        return links
+
+    def link_poses(self) -> Array:
+        """World pose of every robot link, (n_links, 7): position [m] and quaternion wxyz."""
+        return np.hstack([self.data.xpos[1:], self.data.xquat[1:]])

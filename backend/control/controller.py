@@ -10,13 +10,13 @@ call: tests and scenarios run it with no network and no browser.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from backend.control.adaptation import AdaptationConfig, Adapter
 from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams, LegPhase
-from backend.control.joint_motion import JointMotionCalculator
+from backend.control.joint_motion import JointMotionCalculator, JointTargets
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
@@ -65,6 +65,7 @@ class Telemetry:
     adapting: bool  # the adapter overrides the operator's gait
     operator_gait: Gait
     events: tuple[PlannerEvent, ...]  # raised during this tick
+    estopped: bool = False  # motion frozen by an emergency stop until reset
 
 
 def validate_command(command: Command, geom: RobotGeometry = REFERENCE) -> str | None:
@@ -116,6 +117,8 @@ class Controller:
         self._gait = Gait.TRIPOD
         self._params = DEFAULT_PARAMS[Gait.TRIPOD]
         self._plan: PlannedState | None = None
+        self._targets: JointTargets | None = None
+        self._held: JointTargets | None = None  # e-stop: the set-points frozen at the stop
 
     def reset(self, sensors: SensorFrame) -> None:
         """Start from the measured state: body pose from the sensors, feet from the FK of the actuators."""
@@ -130,6 +133,7 @@ class Controller:
         self.planner.request(self._velocity, self._gait, self._params)
         self.planner.reset(sensors.time_s, sensors.body_pos_w_m, yaw, feet)
         self._plan = self.planner.update(sensors.time_s)
+        self._targets, self._held = None, None
         self.observer.reset()
         self.adapter.reset(sensors.time_s)
         self.servo.reset()
@@ -142,6 +146,32 @@ class Controller:
             raise RuntimeError("Controller.plan before reset")
         return self._plan
 
+    def halt(self, reason: str) -> None:
+        """Stop walking now (a lapsed deadman): swinging feet land within the touch-down time and the
+        body comes to rest, instead of finishing the step at speed. Walking resumes with the next
+        non-zero velocity command."""
+        if self._plan is None:
+            raise RuntimeError("Controller.halt before reset")
+        self._velocity = BodyVelocity()
+        self._last_command = replace(self._last_command, vx_mps=0.0, vy_mps=0.0, yaw_rate_rad_s=0.0)
+        self.planner.request(self._velocity, self._gait, self._params)
+        self.planner.touch_down(self.time_s, reason)
+
+    def estop(self) -> None:
+        """Emergency stop: hold the actuators at their current set-points (zero rate) until :meth:`reset`.
+
+        The planner and the adapter stop; the servo and the observer keep running.
+        """
+        if self._plan is None:
+            raise RuntimeError("Controller.estop before reset")
+        if self._held is None:
+            targets = self._targets or self.joint_motion.update(self._plan)
+            self._held = JointTargets(targets.q_ref_m, np.zeros_like(targets.qd_ref_mps), False)
+
+    @property
+    def estopped(self) -> bool:
+        return self._held is not None
+
     @property
     def time_s(self) -> float:
         return self._t0 + self._tick * self.control_dt_s
@@ -153,9 +183,12 @@ class Controller:
         self._tick += 1
         t = self.time_s
         estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._plan))
-        events += self._adapt(t, estimate, sensors)
-        plan = self._plan = self.planner.update(t)
-        targets = self.joint_motion.update(plan)
+        if self._held is None:
+            events += self._adapt(t, estimate, sensors)
+            self._plan = self.planner.update(t)
+            self._targets = self.joint_motion.update(self._plan)
+        plan, targets = self._plan, self._held or self._targets
+        assert targets is not None
         servo_out = self.servo.update(
             sensors.actuator_pos_m, sensors.actuator_vel_mps, targets.q_ref_m, targets.qd_ref_mps
         )
@@ -183,6 +216,7 @@ class Controller:
             adapting=self.adapter.active,
             operator_gait=self._gait,
             events=tuple(events),
+            estopped=self._held is not None,
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
 

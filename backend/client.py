@@ -1,0 +1,176 @@
+"""A client's link to one robot over Zenoh: state, events, liveliness, commands and queries.
+
+Used by the teleop terminal, the console and the tests; any other client can be
+written from ``docs/protocol.md`` alone. Callbacks run on Zenoh's threads and
+only store what arrived (the newest state, a bounded list of events, the
+backend's liveliness); readers take it from the properties.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from backend import protocol
+from backend.link import LinkOptions, zenoh_config
+from backend.protocol import Keys, ProtocolError
+
+QUERY_TIMEOUT_S = 3.0
+
+
+class QueryError(RuntimeError):
+    """A query that got no reply, or an error reply (the text says which and why)."""
+
+
+class RobotClient:
+    """``with RobotClient(link, "hexapod") as robot: robot.send("velocity", vx_mps=0.1)``."""
+
+    def __init__(
+        self,
+        link: LinkOptions,
+        robot_id: str = "hexapod",
+        *,
+        operator: str | None = None,
+        on_state: Callable[[dict[str, Any]], None] | None = None,
+        events_kept: int = 200,
+    ) -> None:
+        self.keys = Keys(robot_id)
+        self.operator = operator or f"client-{uuid.uuid4().hex[:8]}"
+        self._on_state = on_state
+        self._state: dict[str, Any] | None = None
+        self._state_received_s = 0.0
+        self.states_received = 0
+        self._events: collections.deque[dict[str, Any]] = collections.deque(maxlen=events_kept)
+        self._online = threading.Event()
+        self._changed = threading.Condition()
+        self._session = zenoh.open(zenoh_config(link))
+        try:
+            self._subscribers = [
+                self._session.declare_subscriber(self.keys.state, self._state_arrived),
+                self._session.declare_subscriber(self.keys.events, self._event_arrived),
+                self._session.liveliness().declare_subscriber(self.keys.alive, self._liveliness, history=True),
+            ]
+            self._publishers: dict[str, zenoh.Publisher] = {}
+        except BaseException:
+            self._session.close()
+            raise
+
+    def __enter__(self) -> RobotClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._session is None:
+            return
+        for sub in self._subscribers:
+            sub.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._session.close()
+        self._session = None  # type: ignore[assignment]
+
+    # ------------------------------------------------------------ callbacks (Zenoh threads)
+
+    def _state_arrived(self, sample: zenoh.Sample) -> None:
+        try:
+            state = protocol.decode(sample.payload.to_bytes(), "state")
+        except ProtocolError:
+            return
+        with self._changed:
+            self._state, self._state_received_s = state, time.monotonic()
+            self.states_received += 1
+            self._changed.notify_all()
+        if self._on_state is not None:
+            self._on_state(state)
+
+    def _event_arrived(self, sample: zenoh.Sample) -> None:
+        try:
+            event = protocol.decode(sample.payload.to_bytes(), "event")
+        except ProtocolError:
+            return
+        with self._changed:
+            self._events.append(event)
+            self._changed.notify_all()
+
+    def _liveliness(self, sample: zenoh.Sample) -> None:
+        with self._changed:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._online.set()
+            else:
+                self._online.clear()
+            self._changed.notify_all()
+
+    # ------------------------------------------------------------ reading
+
+    @property
+    def online(self) -> bool:
+        """The backend's liveliness token is present."""
+        return self._online.is_set()
+
+    @property
+    def state(self) -> dict[str, Any] | None:
+        """The newest state message, or None before the first."""
+        return self._state
+
+    @property
+    def state_age_s(self) -> float:
+        return time.monotonic() - self._state_received_s if self._state is not None else float("inf")
+
+    def events(self) -> list[dict[str, Any]]:
+        return list(self._events)
+
+    def wait_for(self, predicate: Callable[[RobotClient], bool], timeout_s: float) -> bool:
+        """Block until ``predicate(self)`` holds (re-checked on every arrival) or the timeout passes."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while not predicate(self):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return False
+                self._changed.wait(timeout=min(remaining, 0.1))
+        return True
+
+    # ------------------------------------------------------------ commanding
+
+    def send(self, name: str, **fields: Any) -> None:
+        """Put a command (checked locally first: ProtocolError for one the backend would refuse to parse)."""
+        if "operator" not in fields:
+            fields["operator"] = self.operator
+        payload = protocol.command_payload(name, **fields)
+        self.send_raw(name, payload)
+
+    def send_raw(self, name: str, payload: bytes) -> None:
+        """Put bytes on ``cmd/<name>`` unchecked (tests use it to send garbage)."""
+        publisher = self._publishers.get(name)
+        if publisher is None:
+            publisher = self._session.declare_publisher(
+                self.keys.cmd(name), congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            self._publishers[name] = publisher
+        publisher.put(payload)
+
+    def drive(self, vx_mps: float = 0.0, vy_mps: float = 0.0, yaw_rate_rad_s: float = 0.0) -> None:
+        self.send("velocity", vx_mps=vx_mps, vy_mps=vy_mps, yaw_rate_rad_s=yaw_rate_rad_s, stamp_s=time.time())
+
+    def query(self, what: str, payload: bytes | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:
+        """Ask a queryable (``config``, ``description``, ``map``, ``terrain``); QueryError if no or an error reply."""
+        key = f"{self.keys.root}/{what}"
+        replies = self._session.get(key, payload=payload, timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is not None:
+                return protocol.decode(reply.ok.payload.to_bytes(), what)
+            try:
+                detail = json.loads(reply.err.payload.to_bytes())
+            except (ValueError, UnicodeDecodeError):
+                detail = {"reason": reply.err.payload.to_bytes().decode(errors="replace")}
+            raise QueryError(f"{what}: {detail.get('reason', detail)}")
+        raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r} within {timeout_s:g} s")

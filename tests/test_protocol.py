@@ -1,0 +1,122 @@
+"""The wire protocol: keys, command parsing, and refusal of every kind of garbage (no Zenoh needed)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from backend import protocol
+from backend.control.gaits import Gait
+from backend.protocol import COMMAND_NAMES, Keys, ProtocolError, parse_command
+
+
+def test_keys_are_under_the_robot_id():
+    keys = Keys("rescue-1")
+    assert keys.state == "hexapod/rescue-1/state"
+    assert keys.cmd("velocity") == "hexapod/rescue-1/cmd/velocity"
+    assert keys.command_name("hexapod/rescue-1/cmd/estop") == "estop"
+    with pytest.raises(ProtocolError, match="unknown command key"):
+        keys.command_name("hexapod/rescue-1/cmd/selfdestruct")
+    with pytest.raises(ProtocolError):
+        keys.command_name("hexapod/other/cmd/estop")
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "*", "robot$", "x" * 65, "a b", None, 7])
+def test_keys_refuse_robot_ids_that_are_not_one_key_chunk(bad):
+    with pytest.raises(ValueError, match="robot id"):
+        Keys(bad)
+
+
+def test_protocol_parses_each_command_a_person_would_type():
+    v = parse_command("velocity", '{"vx_mps": 0.1, "yaw_rate_rad_s": -0.05, "operator": "ana"}')
+    assert (v.vx_mps, v.vy_mps, v.yaw_rate_rad_s, v.operator, v.stamp_s) == (0.1, 0.0, -0.05, "ana", None)
+    assert parse_command("gait", '{"gait": "One-By-One"}').gait is Gait.ONE_BY_ONE
+    assert parse_command("params", '{"step_period_s": 2}').values == {"step_period_s": 2.0}
+    push = parse_command("push", '{"force_n": [0, 300, 0], "duration_s": 0.3}').request
+    assert push.force_w_n == (0.0, 300.0, 0.0) and push.duration_s == 0.3 and push.point_body_m is None
+    assert parse_command("estop", b"").operator == protocol.DEFAULT_OPERATOR
+    reset = parse_command("reset", '{"x_m": 1, "yaw_rad": 7}')
+    assert reset.x_m == 1.0 and reset.yaw_rad == pytest.approx(7 - 2 * math.pi)
+    assert parse_command("lease", '{"action": "release"}').action == "release"
+
+
+def test_protocol_command_payload_round_trips():
+    for name, fields in [
+        ("velocity", {"vx_mps": 0.12, "stamp_s": 1.7e9}),
+        ("gait", {"gait": "quadruped"}),
+        ("push", {"force_n": [1.0, 2.0, 3.0], "duration_s": 0.5, "point_body_m": [0.0, 0.0, 0.09]}),
+        ("reset", {"x_m": 0.5}),
+    ]:
+        payload = protocol.command_payload(name, operator="op", **fields)
+        assert json.loads(payload) == {**fields, "operator": "op"}
+        assert parse_command(name, payload).operator == "op"
+
+
+@pytest.mark.parametrize(
+    ("name", "payload", "reason"),
+    [
+        ("velocity", '{"vx": 0.1}', "unknown field 'vx'"),
+        ("velocity", '{"vx_mps": "fast"}', "must be a number"),
+        ("velocity", '{"vx_mps": NaN}', "not a finite number"),
+        ("velocity", '{"vx_mps": Infinity}', "not a finite number"),
+        ("velocity", '{"vx_mps": 1e999}', "must be finite"),
+        ("velocity", '{"vx_mps": true}', "must be a number"),
+        ("velocity", '{"stamp_s": -5}', "stamp_s"),
+        ("velocity", "[0.1, 0, 0]", "JSON object"),
+        ("velocity", "{", "not valid JSON"),
+        ("velocity", '{"vx_mps": 0.1, "v": 2}', "protocol version"),
+        ("gait", '{"gait": "moonwalk"}', "unknown gait"),
+        ("gait", '{"gait": 3}', "must be one of"),
+        ("gait", "{}", "must be one of"),
+        ("params", "{}", "at least one"),
+        ("params", '{"step_period_s": null}', "required"),
+        ("push", '{"force_n": [1, 2], "duration_s": 1}', "list of 3 numbers"),
+        ("push", '{"force_n": [1, 2, "x"], "duration_s": 1}', "must be a number"),
+        ("push", '{"force_n": [1, 2, 3]}', "'duration_s' is required"),
+        ("estop", '{"now": true}', "unknown field"),
+        ("reset", '{"x_m": 1e9}', "within"),
+        ("lease", '{"action": "steal"}', "lease action"),
+        ("terrain", "{}", "path"),
+        ("velocity", '{"operator": "a/b"}', "operator"),
+        ("velocity", '{"operator": ""}', "operator"),
+        ("velocity", b"\xff\xfe\x00", "UTF-8"),
+        ("velocity", "[" * 100000, "bytes"),
+        ("velocity", "[" * 5000 + "]" * 5000, "not valid JSON"),
+        ("nonsense", "{}", "unknown command"),
+    ],
+)
+def test_protocol_refuses_bad_commands_with_the_reason(name, payload, reason):
+    with pytest.raises(ProtocolError, match=reason):
+        parse_command(name, payload)
+
+
+def test_protocol_random_bytes_only_ever_raise_protocol_error(rng):
+    for _ in range(2000):
+        name = COMMAND_NAMES[rng.integers(len(COMMAND_NAMES))]
+        payload = rng.integers(0, 256, rng.integers(0, 200), dtype=np.uint8).tobytes()
+        try:
+            parse_command(name, payload)
+        except ProtocolError:
+            pass
+
+
+def test_protocol_random_json_values_only_ever_raise_protocol_error(rng):
+    values = [None, True, -1, 0, 1e308, "x", [], [1, 2, 3], {}, {"a": 1}, [None, None, None], "tripod"]
+    fields = ["vx_mps", "vy_mps", "yaw_rate_rad_s", "stamp_s", "gait", "force_n", "duration_s", "point_body_m",
+              "x_m", "yaw_rad", "action", "path", "operator", "v", "step_period_s"]  # fmt: skip
+    accepted = 0
+    for _ in range(3000):
+        name = COMMAND_NAMES[rng.integers(len(COMMAND_NAMES))]
+        message = {fields[rng.integers(len(fields))]: values[rng.integers(len(values))] for _ in range(rng.integers(4))}
+        try:
+            parse_command(name, json.dumps(message))
+            accepted += 1
+        except ProtocolError:
+            pass
+    assert 0 < accepted < 3000
+
+
+def test_protocol_encode_refuses_nan():
+    with pytest.raises(ValueError):
+        protocol.encode({"margin": float("nan")})

@@ -1,0 +1,189 @@
+"""The backend service over real Zenoh on loopback: a real backend process, real client sessions."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from tests.procs import backend, client, free_port, wait_online, wait_until
+
+RATE_HZ = 50.0
+
+
+@pytest.fixture(scope="module")
+def robot():
+    port = free_port()
+    with backend(port, "--rate", str(RATE_HZ), "--lease-timeout", "1.5") as proc, client(port, operator="op-a") as r:
+        wait_online(r, proc)
+        r.test_port = port  # for second clients on the same backend
+        yield r
+
+
+def _reset(robot):
+    since = len(robot.events())
+    robot.send("reset")
+    assert robot.wait_for(lambda c: _new_events(c, since, "reset"), 10)
+    t_reset = _new_events(robot, since, "reset")[0]["t_s"]
+    assert robot.wait_for(lambda c: c.state["t_s"] > t_reset + 0.1, 10)
+    assert not robot.state["estop"] and robot.state["gait"] == "tripod"
+
+
+def _new_events(robot, since, kind=None):
+    return [e for e in robot.events()[since:] if kind is None or e["kind"] == kind]
+
+
+def test_service_state_arrives_at_the_configured_rate(robot):
+    n0, t0 = robot.states_received, time.monotonic()
+    time.sleep(3.0)
+    rate = (robot.states_received - n0) / (time.monotonic() - t0)
+    assert rate == pytest.approx(RATE_HZ, rel=0.1)
+    state = robot.state
+    assert state["v"] == 1 and state["robot_id"] == "hexapod" and state["gait"] == "tripod"
+    assert state["body"]["pos_m"][2] == pytest.approx(0.819, abs=0.005)
+    assert len(state["legs"]) == 6 and all(leg["contact"] for leg in state["legs"])
+    assert sum(leg["force_n"][2] for leg in state["legs"]) == pytest.approx(1275, rel=0.1)
+    assert np.asarray(state["actuators"]["length_m"]).shape == (6, 3)
+    assert len(state["stability"]["support_polygon_m"]) == 6 and state["stability"]["margin"] > 0.9
+
+
+def test_service_queries_answer_config_description_and_map(robot):
+    config = robot.query("config")
+    assert config["state_rate_hz"] == RATE_HZ and config["deadman_s"] == 0.5
+    assert set(config["gaits"]) == {"tripod", "quadruped", "one-by-one"}
+    bounds = config["gait_param_bounds"]["step_period_s"]
+    assert bounds["min"] < bounds["default"] < bounds["max"] and bounds["unit"] == "s"
+    description = robot.query("description")
+    assert len(description["links"]) == len(robot.state["links"]) == 44
+    assert description["links"][0]["name"] == "torso"
+    assert robot.query("map")["kind"] == "flat"
+
+
+def test_service_velocity_command_moves_the_robot_and_the_deadman_stops_it(robot):
+    _reset(robot)
+    x0 = robot.state["body"]["pos_m"][0]
+    t_end = time.monotonic() + 6.0
+    while time.monotonic() < t_end:
+        robot.drive(0.15)
+        time.sleep(0.1)
+    assert robot.state["command"]["vx_mps"] == pytest.approx(0.15)
+    assert robot.state["body"]["pos_m"][0] - x0 > 0.2
+    # no more commands: the deadman zeroes the request after 0.5 s and the robot halts (feet land in 0.25 s)
+    zeroed = wait_until(lambda: robot.state["velocity_request"]["vx_mps"] == 0.0, 3.0)
+    assert zeroed is not None and zeroed < 0.5 + 0.15
+    halted = wait_until(lambda: robot.state["speed_mps"] < 0.03, 3.0)
+    assert halted is not None and zeroed + halted < 0.5 + 0.6
+    assert any("no velocity command" in e["message"] for e in robot.events()[-20:])
+
+
+def test_service_gait_and_params_commands_change_the_gait(robot):
+    _reset(robot)
+    robot.send("gait", gait="quadruped")
+    assert robot.wait_for(lambda c: c.state["gait"] == "quadruped", 5.0)
+    since = len(robot.events())
+    robot.send("params", step_period_s=9.0)  # beyond its bounds
+    assert robot.wait_for(lambda c: _new_events(c, since, "refused"), 3.0)
+    assert "step_period_s" in _new_events(robot, since, "refused")[0]["message"]
+    robot.send("params", step_period_s=2.0)
+    assert robot.wait_for(lambda c: _new_events(c, since, "params"), 3.0)
+    robot.send("gait", gait="tripod")
+    assert robot.wait_for(lambda c: c.state["gait"] == "tripod", 5.0)
+
+
+def test_service_push_shows_in_the_margin(robot):
+    _reset(robot)
+    margins = []
+    robot.send("push", force_n=[0.0, 450.0, 0.0], duration_s=0.4, point_body_m=[0.0, 0.0, 0.09])
+    t_end = time.monotonic() + 1.5
+    while time.monotonic() < t_end:
+        margins.append(robot.state["stability"]["margin"])
+        time.sleep(0.01)
+    assert min(margins) < 0.75 < margins[0]
+
+
+def test_service_estop_freezes_motion_until_reset(robot):
+    _reset(robot)
+    for _ in range(20):
+        robot.drive(0.15)
+        time.sleep(0.1)
+    since = len(robot.events())
+    robot.send("estop")
+    assert robot.wait_for(lambda c: c.state["estop"], 3.0)
+    time.sleep(0.3)
+    x0 = robot.state["body"]["pos_m"][0]
+    for _ in range(10):
+        robot.drive(0.15)
+        time.sleep(0.1)
+    assert abs(robot.state["body"]["pos_m"][0] - x0) < 0.01
+    refused = _new_events(robot, since, "refused")
+    assert refused and "e-stop" in refused[0]["message"]
+    _reset(robot)
+    assert not robot.state["estop"]
+
+
+def test_service_one_operator_holds_the_lease_and_it_lapses(robot):
+    _reset(robot)
+    with client(robot.test_port, operator="op-b") as other:
+        assert other.wait_for(lambda c: c.state is not None, 20)
+        robot.send("lease", action="acquire")
+        assert other.wait_for(lambda c: c.state["lease_holder"] == "op-a", 3.0)
+        since = len(other.events())
+        other.send("gait", gait="one-by-one")
+        assert other.wait_for(lambda c: _new_events(c, since, "refused"), 3.0)
+        assert "held by 'op-a'" in _new_events(other, since, "refused")[0]["message"]
+        assert other.state["gait"] == "tripod"
+        # op-a goes silent: the lease lapses after 1.5 s and op-b may take control
+        assert other.wait_for(lambda c: c.state["lease_holder"] is None, 4.0)
+        other.send("gait", gait="quadruped")
+        assert other.wait_for(lambda c: c.state["gait"] == "quadruped" and c.state["lease_holder"] == "op-b", 5.0)
+        other.send("lease", action="release")
+        assert other.wait_for(lambda c: c.state["lease_holder"] is None, 3.0)
+
+
+GARBAGE = [
+    b"",
+    b"\x00\xff\xfe garbage",
+    b"{",
+    b"[1, 2, 3]",
+    b'{"vx_mps": "fast"}',
+    b'{"vx_mps": NaN}',
+    b'{"vx_mps": 1e308}',
+    b'{"vx_mps": 50}',
+    b'{"gait": "flying"}',
+    b'{"force_n": [1e9, 0, 0], "duration_s": 0.3}',
+    b'{"force_n": [0, 100, 0], "duration_s": -1}',
+    b'{"step_period_s": "slow"}',
+    b'{"x_m": Infinity}',
+    b'{"action": 42}',
+    b'{"path": ""}',
+    json.dumps({"vx_mps": 0.1, "pad": "x" * 20000}).encode(),
+]
+
+
+def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, rng):
+    _reset(robot)
+    state0 = robot.state
+    since = len(robot.events())
+    n0 = robot.states_received
+    t0 = time.monotonic()
+    sent = 0
+    for name in ("velocity", "gait", "params", "push", "reset", "lease", "terrain"):
+        for payload in [*GARBAGE, rng.integers(0, 256, 64, dtype=np.uint8).tobytes()]:
+            if payload == b"" and name in ("reset", "lease"):
+                continue  # an empty reset / lease is a valid command
+            robot.send_raw(name, payload)
+            sent += 1
+    robot.send_raw("estop", b"{not json")
+    sent += 1
+    assert robot.wait_for(lambda c: len(_new_events(c, since, "refused")) >= sent, 10.0), (
+        f"{len(_new_events(robot, since, 'refused'))} refusals for {sent} bad commands"
+    )
+    for event in _new_events(robot, since, "refused"):
+        assert event["message"] and event["command"]
+    time.sleep(1.0)
+    rate = (robot.states_received - n0) / (time.monotonic() - t0)
+    assert rate > 0.8 * RATE_HZ
+    state = robot.state
+    assert state["gait"] == state0["gait"] and not state["estop"]
+    assert np.allclose(state["body"]["pos_m"], state0["body"]["pos_m"], atol=0.005)
+    assert state["command"] == {"vx_mps": 0.0, "vy_mps": 0.0, "yaw_rate_rad_s": 0.0}
