@@ -19,6 +19,7 @@ from pathlib import Path
 from backend.control.gaits import Gait
 
 MAX_SCENARIO_DURATION_S = 3600.0
+BACKEND_CONNECT_TIMEOUT_S = 60.0
 
 
 def _duration(text: str) -> float:
@@ -265,12 +266,10 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    import zenoh
-
-    from backend.link import link_options, zenoh_config
+    from backend.link import link_options, open_session
 
     link = link_options(args, default_listen=args.default_listen)
-    with _stop_on_signals() as stop, zenoh.open(zenoh_config(link)):
+    with _stop_on_signals() as stop, open_session(link):
         print(f"hexapod router: listening on {list(link.listen)}; Ctrl-C stops", flush=True)
         stop.wait()
     return 0

@@ -19,7 +19,7 @@ from typing import Any
 import zenoh
 
 from backend import protocol
-from backend.link import LinkOptions, zenoh_config
+from backend.link import LinkOptions, open_session
 from backend.protocol import Keys, ProtocolError
 
 QUERY_TIMEOUT_S = 3.0
@@ -50,7 +50,7 @@ class RobotClient:
         self._events: collections.deque[dict[str, Any]] = collections.deque(maxlen=events_kept)
         self._online = threading.Event()
         self._changed = threading.Condition()
-        self._session = zenoh.open(zenoh_config(link))
+        self._session = open_session(link)
         try:
             self._subscribers = [
                 self._session.declare_subscriber(self.keys.state, self._state_arrived),

@@ -36,6 +36,8 @@ class LinkOptions:
     tls_ca: Path | None = None  # root certificate that signs the listener's certificate
     tls_cert: Path | None = None  # listener's certificate and key
     tls_key: Path | None = None
+    # client mode: how long zenoh.open keeps trying its --connect endpoints (None: zenoh's default, fail at once)
+    connect_timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -71,7 +73,9 @@ def add_link_arguments(parser: argparse.ArgumentParser, *, listener: bool) -> No
         group.add_argument("--tls-key", type=Path, default=None, metavar="PEM", help="private key of a tls/ listener")
 
 
-def link_options(args: argparse.Namespace, *, default_listen: tuple[str, ...] = ()) -> LinkOptions:
+def link_options(
+    args: argparse.Namespace, *, default_listen: tuple[str, ...] = (), connect_timeout_s: float | None = None
+) -> LinkOptions:
     """LinkOptions from parsed arguments (see :func:`add_link_arguments`)."""
     password = os.environ.get(PASSWORD_ENV) if args.user is not None else None
     if args.user is not None and password is None:
@@ -88,6 +92,7 @@ def link_options(args: argparse.Namespace, *, default_listen: tuple[str, ...] = 
         tls_ca=args.tls_ca,
         tls_cert=getattr(args, "tls_cert", None),
         tls_key=getattr(args, "tls_key", None),
+        connect_timeout_s=connect_timeout_s,
     )
 
 
@@ -122,8 +127,12 @@ def zenoh_config(options: LinkOptions, *, runtime_dir: Path | None = None) -> ze
     config = zenoh.Config.from_file(str(options.config_file)) if options.config_file else zenoh.Config()
     config.insert_json5("mode", _json(options.mode))
     config.insert_json5("scouting/multicast/enabled", "false")
+    # Peers learning each other's addresses by gossip may link up directly and bypass a router (and its ACL).
+    config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("listen/endpoints", _json(list(options.listen)))
     config.insert_json5("connect/endpoints", _json(list(options.connect)))
+    if options.connect_timeout_s is not None and options.mode == "client":
+        config.insert_json5("connect/timeout_ms", str(round(options.connect_timeout_s * 1000)))
     if options.user is not None:
         config.insert_json5("transport/auth/usrpwd/user", _json(options.user))
         config.insert_json5("transport/auth/usrpwd/password", _json(options.password))
@@ -135,6 +144,19 @@ def zenoh_config(options: LinkOptions, *, runtime_dir: Path | None = None) -> ze
         config.insert_json5("transport/link/tls/listen_certificate", _json(str(options.tls_cert)))
         config.insert_json5("transport/link/tls/listen_private_key", _json(str(options.tls_key)))
     return config
+
+
+def open_session(options: LinkOptions, *, runtime_dir: Path | None = None) -> zenoh.Session:
+    """``zenoh.open`` for these options; ConnectionError that says what to check when it cannot connect."""
+    config = zenoh_config(options, runtime_dir=runtime_dir)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as err:
+        where = ", ".join(options.connect or options.listen) or "the network"
+        raise ConnectionError(
+            f"cannot open a zenoh session ({options.mode}) to {where}: {err}. Is the backend or router running "
+            "there, and are the user, password and TLS certificate right?"
+        ) from None
 
 
 def _require_auth(config: zenoh.Config, options: LinkOptions, runtime_dir: Path | None) -> None:
@@ -152,7 +174,7 @@ def _require_auth(config: zenoh.Config, options: LinkOptions, runtime_dir: Path 
 
 
 def viewer_acl(viewers: list[str]) -> dict:
-    """Allow everything except, for viewers, putting commands or uploading terrain."""
+    """Allow everything except, for viewers, putting commands or uploading terrain (dropped silently)."""
     return {
         "enabled": True,
         "default_permission": "allow",

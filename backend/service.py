@@ -32,7 +32,7 @@ from backend import protocol
 from backend.control.controller import Command, Controller, Telemetry, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.frames import SensorFrame
-from backend.link import LinkOptions, zenoh_config
+from backend.link import LinkOptions, open_session
 from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
 from backend.sim import SimRobot
@@ -77,6 +77,7 @@ class _Outgoing:
     frame: SensorFrame
     links: Array
     planned_feet_w_m: Array  # (6, 3) in the controller's odometry frame
+    cog_w_m: Array  # (3,) whole-robot centre of mass
     status: dict[str, Any]
 
 
@@ -108,7 +109,7 @@ class Backend:
         self._description = protocol.encode(self._describe())
         self._config_bytes = protocol.encode(self._config_message())
         self._map_bytes = protocol.encode(flat_map_message())
-        self._session = zenoh.open(zenoh_config(link))
+        self._session = open_session(link)
         try:
             self._publisher = _Publisher(self._session, self.keys, config.state_rate_hz)
             self._subscriber = self._session.declare_subscriber(self.keys.commands, self._on_command)
@@ -179,13 +180,20 @@ class Backend:
         events += [_event(telemetry.time_s, e.kind, e.message) for e in telemetry.events]
         self._publisher.submit(
             events,
-            _Outgoing(telemetry, self.frame, self.sim.link_poses(), self.controller.plan.feet_w_m, self._status()),
+            _Outgoing(
+                telemetry,
+                self.frame,
+                self.sim.link_poses(),
+                self.controller.plan.feet_w_m,
+                self.sim.cog_w(),
+                self._status(),
+            ),
         )
 
     def _status(self) -> dict[str, Any]:
         lease = self._lease
         return {
-            "rtf": self.real_time_factor,
+            "rtf": None if self.real_time_factor is None else round(self.real_time_factor, 3),
             "deadline_misses": self.deadline_misses,
             "lease_holder": lease.holder,
             "velocity_stamp_s": self._velocity_stamp_s,
@@ -489,6 +497,7 @@ def state_message(robot_id: str, seq: int, out: _Outgoing) -> dict:
             "zmp_multibody_m": _r(tel.zmp_multibody_w_m),
             "support_polygon_m": _r(est.support_polygon_w_m),
             "total_force_n": round(est.total_force_n, 1),
+            "cog_m": _r(out.cog_w_m),
         },
         "gait": tel.gait.value,
         "operator_gait": tel.operator_gait.value,

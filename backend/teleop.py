@@ -82,8 +82,11 @@ def status_line(client: RobotClient, target: DriveTarget, note: str) -> str:
 
 
 def _read_keys(fd: int, timeout_s: float) -> str:
+    """Keys typed within the timeout; end of input (stdin closed) reads as Ctrl-D."""
     ready, _, _ = select.select([fd], [], [], timeout_s)
-    return os.read(fd, 64).decode(errors="ignore") if ready else ""
+    if not ready:
+        return ""
+    return os.read(fd, 64).decode(errors="ignore") or "\x04"
 
 
 def _latest_event_note(client: RobotClient, seen: int) -> tuple[str | None, int]:

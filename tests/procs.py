@@ -59,12 +59,18 @@ class Proc:
 
 
 @contextlib.contextmanager
-def backend(port: int, *extra: str, robot_id: str = "hexapod", env: dict[str, str] | None = None) -> Iterator[Proc]:
-    proc = Proc(["backend", "--robot-id", robot_id, "--listen", f"tcp/127.0.0.1:{port}", *extra], env=env)
+def running(args: list[str], env: dict[str, str] | None = None, **popen) -> Iterator[Proc]:
+    """A ``hexapod`` process for the duration of the block."""
+    proc = Proc(args, env=env, **popen)
     try:
         yield proc
     finally:
         proc.stop()
+
+
+def backend(port: int, *extra: str, robot_id: str = "hexapod", env: dict[str, str] | None = None):
+    """A backend listening on tcp/127.0.0.1:port (a context manager)."""
+    return running(["backend", "--robot-id", robot_id, "--listen", f"tcp/127.0.0.1:{port}", *extra], env=env)
 
 
 def client(port: int, robot_id: str = "hexapod", **options) -> RobotClient:

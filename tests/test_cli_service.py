@@ -1,0 +1,65 @@
+"""The service commands (backend, router, teleop) refuse bad arguments with a message naming them."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.procs import free_port
+
+
+def _hexapod(*args, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "backend.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, **(env or {})},
+        stdin=subprocess.DEVNULL,
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "status", "message"),
+    [
+        (["backend", "--rate", "-5"], 2, "positive"),
+        (["backend", "--rate", "nan"], 2, "finite"),
+        (["backend", "--speed", "fast"], 2, "expected a number"),
+        (["backend", "--rate", "5000"], 1, "state_rate_hz"),
+        (["backend", "--robot-id", "a/b"], 1, "robot id"),
+        (["backend", "--mode", "client"], 1, "client mode needs --connect"),
+        (["backend", "--mode", "bridge"], 2, "invalid choice"),
+        (["backend", "--listen", "127.0.0.1"], 1, "endpoint must look like"),
+        (["backend", "--users", "/no/such/file"], 1, "no such file"),
+        (["backend", "--tls-cert", "/etc/hostname"], 1, "--tls-key"),
+        (["backend", "--config", "/no/such.json5"], 1, "no such file"),
+        (["teleop", "--user", "ana"], 1, "HEXAPOD_PASSWORD"),
+    ],
+)
+def test_cli_service_commands_refuse_bad_arguments(args, status, message):
+    result = _hexapod(*args)
+    assert result.returncode == status, result.stderr
+    assert message in result.stderr
+
+
+def test_cli_backend_refuses_a_malformed_users_file(tmp_path):
+    users = tmp_path / "users.txt"
+    users.write_text("ana:secret:operator\nbob-without-a-role\n")
+    result = _hexapod("backend", "--users", str(users), "--listen", f"tcp/127.0.0.1:{free_port()}")
+    assert result.returncode == 1 and "users.txt:2: expected name:password:role" in result.stderr
+    users.write_text("ana:secret:admin\n")
+    result = _hexapod("backend", "--users", str(users), "--listen", f"tcp/127.0.0.1:{free_port()}")
+    assert result.returncode == 1 and "role must be one of operator, viewer" in result.stderr
+
+
+def test_cli_teleop_says_what_to_check_when_nothing_listens():
+    result = _hexapod("teleop", "--mode", "client", "--connect", f"tcp/127.0.0.1:{free_port()}")
+    assert result.returncode == 1
+    assert "cannot open a zenoh session" in result.stderr and "Is the backend or router running" in result.stderr
+
+
+def test_cli_backend_runs_for_a_duration_and_exits_cleanly():
+    result = _hexapod("backend", "--listen", f"tcp/127.0.0.1:{free_port()}", "--speed", "max", "--duration", "1")
+    assert result.returncode == 0, result.stderr
+    assert "stopped after 500 ticks" in result.stdout
