@@ -24,6 +24,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/run.py
+	$(PY) bench/service.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
