@@ -163,6 +163,33 @@ def loop_with_subscribers(extra: int = 10, seconds: float = 10.0) -> dict[str, d
     return out
 
 
+def loop_overhead(ticks: int = 1500) -> dict[str, float]:
+    """Backend.tick (inbox, timers, controller, simulation, hand-off to the publisher at 50 Hz) against
+    the bare controller + simulation tick, interleaved in this process."""
+    from backend.control.controller import Command, Controller
+    from backend.service import Backend, ServiceConfig
+    from backend.sim import SimRobot
+    from robot_model import REFERENCE
+
+    sim, controller = SimRobot(REFERENCE), Controller(REFERENCE)
+    frame = sim.read()
+    controller.reset(frame)
+    command = Command(0.15)
+    bare, service = [], []
+    with Backend(ServiceConfig(speed=None), LinkOptions(listen=(f"tcp/127.0.0.1:{_port()}",))) as backend:
+        backend._command = command  # walk, as the bare loop does
+        for _ in range(ticks):
+            t0 = time.perf_counter()
+            actuators, _ = controller.step(frame, command)
+            frame = sim.step(actuators)
+            t1 = time.perf_counter()
+            backend.tick()
+            service.append(time.perf_counter() - t1)
+            bare.append(t1 - t0)
+    b, s_ = float(np.median(bare)) * 1e6, float(np.median(service)) * 1e6
+    return {"bare_tick_us": b, "service_tick_us": s_, "ratio_service_to_bare": s_ / b}
+
+
 def markdown(results: dict) -> str:
     base = results["baseline_bare_zenoh"]
     lines = ["| service benchmark | p50 | p99 | ratio p50 to bare Zenoh |", "|---|---|---|---|"]
@@ -189,6 +216,7 @@ def markdown(results: dict) -> str:
 def main() -> int:
     results = {
         "baseline_bare_zenoh": bare_zenoh_latency(),
+        "loop_overhead": loop_overhead(),
         "state_latency_50hz": state_latency(50.0),
         "state_latency_200hz": state_latency(200.0),
         "command_to_effect": command_to_effect(),
