@@ -181,9 +181,11 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
     for event in _new_events(robot, since, "refused"):
         assert event["message"] and event["command"]
     time.sleep(1.0)
-    rate = (robot.states_received - n0) / (time.monotonic() - t0)
+    elapsed = time.monotonic() - t0
+    rate = (robot.states_received - n0) / elapsed
     assert rate > 0.8 * RATE_HZ
     state = robot.state
+    assert state["t_s"] - state0["t_s"] > 0.5 * elapsed  # the loop kept ticking (speed 1, loaded machine)
     assert state["gait"] == state0["gait"] and not state["estop"]
     assert np.allclose(state["body"]["pos_m"], state0["body"]["pos_m"], atol=0.005)
     assert state["command"] == {"vx_mps": 0.0, "vy_mps": 0.0, "yaw_rate_rad_s": 0.0}
