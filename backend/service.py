@@ -302,9 +302,7 @@ class Backend:
         return None  # velocity commands stream at 10+ Hz: no event each
 
     def _reset(self, command: protocol.ResetCmd) -> str:
-        c, s = math.cos(command.yaw_rad), math.sin(command.yaw_rad)
-        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        position = np.array([command.x_m, command.y_m, self.geom.body.standing_height_m])
+        position, rotation = self.sim.standing_pose(command.x_m, command.y_m, command.yaw_rad)
         try:
             self.frame = self.sim.reset(position, rotation, time_s=self.frame.time_s)
         except ValueError as err:

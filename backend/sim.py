@@ -14,9 +14,18 @@ import mujoco
 import numpy as np
 
 from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
+from backend.ground import GroundGrid, flat_ground
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
-from robot_model.mjcf import PHYSICS_DT_S, actuator_names, build_model, foot_site_names, loop_site_pairs, qpos_for_pose
+from robot_model.mjcf import (
+    PHYSICS_DT_S,
+    RAY_GROUP,
+    actuator_names,
+    build_model,
+    foot_site_names,
+    loop_site_pairs,
+    qpos_for_pose,
+)
 from robot_model.rotations import Array, quat_to_mat
 
 CONTROL_DT_S = 0.002  # the embedded controller's servo cycle
@@ -66,10 +75,12 @@ class _Push:
 class SimRobot:
     """The hexapod in MuJoCo, stepped one control tick at a time."""
 
-    def __init__(self, geom: RobotGeometry, config: SimConfig | None = None) -> None:
+    def __init__(self, geom: RobotGeometry, config: SimConfig | None = None, ground: GroundGrid | None = None) -> None:
+        """``ground``: terrain (a heightfield and its ray mesh); None is the flat floor."""
         self.geom = geom
         self.config = config or SimConfig()
-        self.model = build_model(geom)
+        self.ground = ground
+        self.model = build_model(geom, flat_ground() if ground is None else ground.mjcf())
         self.model.opt.timestep = self.config.physics_dt_s
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -90,6 +101,7 @@ class SimRobot:
         foot_body = m.body("leg1_foot").id
         self._foot_weight_w = np.array([0.0, 0.0, m.body_mass[foot_body] * GRAVITY_MPS2])
         self._push: _Push | None = None
+        self._ray_groups = np.array([int(g == RAY_GROUP) for g in range(6)], dtype=np.uint8)
         self._rng = np.random.default_rng(self.config.noise_seed)
         self._body_masses = m.body_mass[1:].copy()
         self._com_history: tuple[Array | None, Array | None, Array] = (None, None, np.zeros((m.nbody - 1, 3)))
@@ -122,16 +134,14 @@ class SimRobot:
         Raises WorkspaceError (and keeps the current state) when the pose is
         unreachable from the nominal footholds.
         """
-        p0 = (
-            np.array([0.0, 0.0, self.geom.body.standing_height_m])
-            if body_pos_w_m is None
-            else np.asarray(body_pos_w_m, float)
-        )
-        R0 = np.eye(3) if body_rot_w is None else np.asarray(body_rot_w, float)
+        if body_pos_w_m is None:
+            p0, R0 = self.standing_pose(0.0, 0.0, 0.0)
+        else:
+            p0 = np.asarray(body_pos_w_m, float)
+            R0 = np.eye(3) if body_rot_w is None else np.asarray(body_rot_w, float)
         if p0.shape != (3,) or R0.shape != (3, 3) or not (np.all(np.isfinite(p0)) and np.all(np.isfinite(R0))):
             raise ValueError("reset needs a finite body position (3,) and rotation (3, 3)")
-        feet_w = np.array([p0[0], p0[1], 0.0]) + self.geom.nominal_feet_in_body * [1, 1, 0]
-        feet_w[:, 2] = self.geom.leg.foot_radius_m
+        feet_w = self._footholds(p0[:2], R0)
         pose = body_ik(self.geom, p0, R0, feet_w)
         check_reachable(self.geom, pose)
         mujoco.mj_resetData(self.model, self.data)
@@ -141,6 +151,41 @@ class SimRobot:
         mujoco.mj_forward(self.model, self.data)
         self._com_history = (None, None, self.data.xipos[1:].copy())
         return self.read()
+
+    def _footholds(self, xy: Array, R0: Array) -> Array:
+        """The nominal footholds around (x, y), turned with the body's heading, on the ground (6, 3) [m]."""
+        heading = R0[:2, :2] / max(float(np.linalg.norm(R0[:2, 0])), 1e-9)
+        feet = np.zeros((N_LEGS, 3))
+        feet[:, :2] = np.asarray(xy, dtype=float) + self.geom.nominal_feet_in_body[:, :2] @ heading.T
+        feet[:, 2] = self.ground_height_m(feet[:, :2]) + self.geom.leg.foot_radius_m
+        return feet
+
+    def ground_height_m(self, xy: Array) -> Array:
+        """Height of the ground at points (..., 2) [m]."""
+        if self.ground is None:
+            return np.zeros(np.shape(xy)[:-1])
+        return self.ground.height_at(xy)
+
+    def standing_pose(self, x_m: float, y_m: float, yaw_rad: float) -> tuple[Array, Array]:
+        """Level body at (x, y, yaw), its hip plane the standing height above the mean ground under the feet."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        R0 = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        feet = self._footholds(np.array([x_m, y_m]), R0)
+        ground = float(np.mean(feet[:, 2])) - self.geom.leg.foot_radius_m
+        return np.array([x_m, y_m, ground + self.geom.body.standing_height_m]), R0
+
+    def cast_rays(self, origin_w_m: Array, directions_w: Array, max_range_m: float) -> Array:
+        """Distance [m] along each unit direction (n, 3) from one origin to the ground (its ray mesh), NaN
+        where nothing is hit within ``max_range_m``. Only the ground is seen, never the robot itself."""
+        directions = np.ascontiguousarray(directions_w, dtype=float).reshape(-1, 3)
+        n = len(directions)
+        dist = np.empty(n)
+        geom_ids = np.empty(n, dtype=np.int32)
+        mujoco.mj_multiRay(
+            self.model, self.data, np.asarray(origin_w_m, dtype=float), directions.ravel(), self._ray_groups, 1,
+            -1, geom_ids, dist, None, n, max_range_m,
+        )  # fmt: skip
+        return np.where((geom_ids >= 0) & (dist >= 0.0) & (dist <= max_range_m), dist, np.nan)
 
     def apply_push(self, force_w_n: Array, duration_s: float, point_body_m: Array | None = None) -> None:
         """Push the body with a world-frame force [N] at a body-fixed point [m] for ``duration_s``.

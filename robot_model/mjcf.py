@@ -15,6 +15,8 @@ This is the only module of robot_model that imports MuJoCo.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 
@@ -288,9 +290,56 @@ def qpos_for_pose(model: mujoco.MjModel, p0: Array, R0: Array, pose: LegPose) ->
     return qpos
 
 
-def _spec_with_stand_key(geom: RobotGeometry) -> mujoco.MjSpec:
+RAY_GROUP = 3  # geom group of the ray-only ground mesh (what the LIDAR sees)
+
+
+@dataclass(frozen=True)
+class Ground:
+    """Terrain for the world: a heightfield (contact) and the same surface as a ray-only mesh (LIDAR).
+
+    hfield_data (nrow, ncol) in [0, 1], rows along y with row 0 at -y; hfield_size (rx, ry, z_top,
+    z_base) [m]; hfield_pos (3,) [m], the centre of its zero level; mesh_vertices (n, 3), mesh_faces
+    (m, 3) in the world; floor_z_m: the flat floor around it.
+    """
+
+    hfield_data: Array | None  # None: no heightfield (the flat floor does the contact)
+    hfield_size: tuple[float, float, float, float] | None
+    hfield_pos: Array | None
+    mesh_vertices: Array
+    mesh_faces: Array
+    floor_z_m: float = 0.0
+
+
+def add_ground(spec: mujoco.MjSpec, ground: Ground) -> None:
+    """Put the terrain in the world and lower the floor to its level."""
+    if ground.hfield_data is not None:
+        assert ground.hfield_size is not None and ground.hfield_pos is not None
+        nrow, ncol = ground.hfield_data.shape
+        data = np.asarray(ground.hfield_data, dtype=float).ravel().tolist()
+        spec.add_hfield(name="terrain", nrow=nrow, ncol=ncol, size=list(ground.hfield_size), userdata=data)
+        hfield = spec.worldbody.add_geom(
+            name="terrain", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="terrain", pos=list(ground.hfield_pos)
+        )
+        hfield.contype, hfield.conaffinity = _WORLD_BITS, _WORLD_BITS | _FOOT_BITS | _TORSO_BITS
+        hfield.friction = [FOOT_FRICTION, 0.005, 0.0001]
+        hfield.rgba = [0.55, 0.5, 0.45, 1]
+    mesh = spec.add_mesh(name="terrain_rays")
+    mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # a surface: no volume to speak of
+    mesh.uservert = np.asarray(ground.mesh_vertices, dtype=float).ravel().tolist()
+    mesh.userface = np.asarray(ground.mesh_faces, dtype=int).ravel().tolist()
+    rays = spec.worldbody.add_geom(name="terrain_rays", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="terrain_rays")
+    rays.contype = rays.conaffinity = 0
+    rays.group = RAY_GROUP
+    rays.rgba = [0.5, 0.5, 0.5, 0.01]  # mj_ray skips fully transparent geoms; group 3 is hidden in viewers
+    rays.mass = 0.0
+    spec.geom("floor").pos = [0.0, 0.0, ground.floor_z_m]
+
+
+def _spec_with_stand_key(geom: RobotGeometry, ground: Ground | None = None) -> mujoco.MjSpec:
     """The spec plus keyframe ``stand``: hip plane at standing height, feet on the nominal footholds."""
     spec = build_spec(geom)
+    if ground is not None:
+        add_ground(spec, ground)
     model = spec.compile()
     p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
     pose = body_ik(geom, p0, np.eye(3), p0 + geom.nominal_feet_in_body)
@@ -298,9 +347,9 @@ def _spec_with_stand_key(geom: RobotGeometry) -> mujoco.MjSpec:
     return spec
 
 
-def build_model(geom: RobotGeometry) -> mujoco.MjModel:
-    """Compile the model, with the nominal stance as keyframe ``stand``."""
-    return _spec_with_stand_key(geom).compile()
+def build_model(geom: RobotGeometry, ground: Ground | None = None) -> mujoco.MjModel:
+    """Compile the model, with the nominal stance as keyframe ``stand`` (and the terrain, if any)."""
+    return _spec_with_stand_key(geom, ground).compile()
 
 
 def write_xml(geom: RobotGeometry, path: str) -> None:
