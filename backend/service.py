@@ -36,6 +36,7 @@ from backend.link import LinkOptions, open_session
 from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
 from backend.sim import SimRobot
+from backend.terrain_loading import GroundLoader, TerrainJob, TerrainResult, TerrainWorker, map_message
 from robot_model.geometry import REFERENCE, RobotGeometry
 from robot_model.rotations import Array
 
@@ -90,11 +91,21 @@ class _Lease:
 class Backend:
     """Sim + controller + Zenoh. ``with Backend(...) as b: b.run(stop_event)``."""
 
-    def __init__(self, config: ServiceConfig, link: LinkOptions, geom: RobotGeometry = REFERENCE) -> None:
+    def __init__(
+        self,
+        config: ServiceConfig,
+        link: LinkOptions,
+        geom: RobotGeometry = REFERENCE,
+        *,
+        ground_loader: GroundLoader | None = None,
+    ) -> None:
         self.config = config
         self.keys = Keys(config.robot_id)
         self.geom = geom
         self.sim = SimRobot(geom)
+        self.terrain_name: str | None = None
+        self._terrain = TerrainWorker(geom, self.sim.config, ground_loader)
+        self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self.controller = Controller(geom, control_dt_s=self.sim.config.control_dt_s)
         self.frame = self.sim.read()
         self.controller.reset(self.frame)
@@ -108,7 +119,7 @@ class Backend:
         self.ticks = 0
         self._description = protocol.encode(self._describe())
         self._config_bytes = protocol.encode(self._config_message())
-        self._map_bytes = protocol.encode(flat_map_message())
+        self._map_bytes = protocol.encode(map_message(None, None))
         self._session = open_session(link)
         try:
             self._publisher = _Publisher(self._session, self.keys, config.state_rate_hz)
@@ -119,7 +130,7 @@ class Backend:
                     self.keys.description, lambda q: q.reply(q.key_expr, self._description)
                 ),
                 self._session.declare_queryable(self.keys.map, lambda q: q.reply(q.key_expr, self._map_bytes)),
-                self._session.declare_queryable(self.keys.terrain, _refuse_terrain_upload),
+                self._session.declare_queryable(self.keys.terrain, self._on_terrain_upload),
             ]
             self._token = self._session.liveliness().declare_token(self.keys.alive)
         except BaseException:
@@ -139,6 +150,7 @@ class Backend:
         if self._session is None:
             return
         self._publisher.close()
+        self._terrain.close()
         self._token.undeclare()
         self._session.close()
         self._session = None  # type: ignore[assignment]
@@ -146,6 +158,42 @@ class Backend:
     def _on_command(self, sample: zenoh.Sample) -> None:
         """Zenoh callback: enqueue only."""
         self._inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+
+    def _on_terrain_upload(self, query: zenoh.Query) -> None:
+        """Zenoh callback: hand the upload to the terrain worker; the reply comes when it is swapped in or refused."""
+        params = _selector_parameters(str(query.parameters))
+        data = query.payload.to_bytes() if query.payload is not None else b""
+
+        def reply(accepted: bool, body: dict) -> None:
+            if accepted:
+                query.reply(query.key_expr, protocol.encode(body))
+            else:
+                query.reply_err(protocol.encode(body))
+            query.drop()
+
+        try:
+            start = tuple(float(params.get(k, 0.0)) for k in ("x_m", "y_m", "yaw_rad"))
+            if not all(math.isfinite(v) and abs(v) <= protocol.MAX_RESET_OFFSET_M for v in start):
+                raise ValueError
+        except ValueError:
+            reply(False, {"v": 1, "accepted": False, "reason": "start pose x_m, y_m, yaw_rad must be finite numbers"})
+            return
+        name = params.get("name", "upload")
+        operator = params.get("operator", protocol.DEFAULT_OPERATOR)
+        self._terrain.submit(TerrainJob(name, data, None, start, reply, operator))  # type: ignore[arg-type]
+
+    def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Load a terrain file before the loop starts (``--terrain``); ValueError / OSError saying why."""
+        outcome: list[tuple[bool, dict]] = []
+        self._terrain.submit(
+            TerrainJob(path.name, None, path, start_xy_yaw, lambda ok, body: outcome.append((ok, body)))
+        )
+        while not outcome:
+            time.sleep(0.01)
+            self._apply_terrain_results()
+        ok, body = outcome[0]
+        if not ok:
+            raise ValueError(body["reason"])
 
     # ---------------------------------------------------------------- the loop
 
@@ -171,7 +219,10 @@ class Backend:
     def tick(self) -> None:
         """One control tick: apply queued commands, safety timers, controller, simulation, publish."""
         now = time.monotonic()
+        self._apply_terrain_results()
         events = self._drain_inbox(now)
+        while self._async_events:
+            events.append(self._async_events.popleft())
         events += self._check_timers(now)
         actuators, telemetry = self.controller.step(self.frame, self._command)
         self.frame = self.sim.step(actuators)
@@ -189,6 +240,31 @@ class Backend:
                 self._status(),
             ),
         )
+
+    def _apply_terrain_results(self) -> None:
+        """Swap in a terrain the worker has made ready (or pass on its refusal)."""
+        while self._terrain.results:
+            result = self._terrain.results.popleft()
+            job = result.job
+            holder = self._lease.holder
+            if result.sim is not None and holder is not None and holder != job.operator:
+                result = TerrainResult(job, None, f"control is held by {holder!r}; you ({job.operator!r}) can watch")
+            if result.sim is None:
+                self._async_events.append(self._loop_event("refused", f"terrain: {result.reason}", command="terrain"))
+                job.reply(False, {"v": 1, "accepted": False, "reason": result.reason})
+                continue
+            self.sim = result.sim
+            self.frame = self.sim.reset(*self.sim.standing_pose(*job.start_xy_yaw), time_s=self.frame.time_s)
+            self.controller.reset(self.frame)
+            self._command = Command()
+            self._velocity_heard_s = self._velocity_stamp_s = None
+            self.terrain_name = job.name
+            assert self.sim.ground is not None
+            self._map_bytes = protocol.encode(map_message(self.sim.ground, job.name))
+            ny, nx = self.sim.ground.shape
+            message = f"terrain {job.name} loaded ({nx} x {ny} cells) in {result.load_s:.2f} s; robot standing"
+            self._async_events.append(self._loop_event("terrain", message, operator=job.operator, command="terrain"))
+            job.reply(True, {"v": 1, "accepted": True, "name": job.name, "shape": [ny, nx], "load_s": result.load_s})
 
     def _status(self) -> dict[str, Any]:
         lease = self._lease
@@ -278,7 +354,13 @@ class Backend:
             return f"push {list(command.request.force_w_n)} N for {command.request.duration_s:g} s"
         if isinstance(command, protocol.ResetCmd):
             return self._reset(command)
-        raise ProtocolError("terrain loading is not available yet: this backend simulates flat ground only")
+        assert isinstance(command, protocol.TerrainCmd)
+        path = Path(command.path)
+        job = TerrainJob(path.name, None, path, (0.0, 0.0, 0.0), lambda accepted, body: None, command.operator)
+        reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
+        if reason is not None:
+            raise ProtocolError(reason)
+        return f"loading terrain {path.name}"
 
     def _set(self, command: Command) -> None:
         reason = validate_command(command, self.geom)
@@ -370,23 +452,6 @@ class Backend:
         }
 
 
-def _refuse_terrain_upload(query: zenoh.Query) -> None:
-    query.reply_err(
-        protocol.encode(
-            {
-                "v": 1,
-                "accepted": False,
-                "reason": "terrain upload is not available yet: this backend simulates flat ground only",
-            }
-        )
-    )
-
-
-def flat_map_message() -> dict:
-    """The elevation map of the flat floor (until terrain loading lands)."""
-    return {"v": protocol.PROTOCOL_VERSION, "kind": "flat", "ground_z_m": 0.0, "resolution_m": None, "heights": None}
-
-
 def _event(t_s: float, kind: str, message: str, **extra: Any) -> dict:
     return {
         "v": protocol.PROTOCOL_VERSION,
@@ -396,6 +461,12 @@ def _event(t_s: float, kind: str, message: str, **extra: Any) -> dict:
         "message": message,
         **{k: v for k, v in extra.items() if v is not None},
     }
+
+
+def _selector_parameters(text: str) -> dict[str, str]:
+    """``name=a.pcd;x_m=1`` or ``name=a.pcd&x_m=1`` -> {"name": "a.pcd", "x_m": "1"}."""
+    pairs = [p.partition("=") for p in text.replace("&", ";").split(";") if p]
+    return {key: value for key, _, value in pairs}
 
 
 class _Publisher:

@@ -1,0 +1,130 @@
+"""Terrain swaps in a running backend, off the control loop.
+
+A terrain job (an upload through the ``terrain`` query, a ``terrain`` command
+naming a file on the backend's machine, or ``--terrain`` at start) goes to one
+worker thread, which parses the file, builds the height grid and compiles the
+new simulated world (a fresh :class:`SimRobot`: nothing shared with the running
+one). The loop picks the result up at a tick boundary: it swaps the world in,
+stands the robot at the job's start pose and resets the controller; a failure
+leaves the running world untouched, and either way the job's ``reply`` is
+called once with what happened. The loop never waits for a file.
+"""
+
+from __future__ import annotations
+
+import base64
+import collections
+import queue
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from backend import protocol
+from backend.ground import GroundGrid
+from backend.sim import SimConfig, SimRobot
+from robot_model.geometry import RobotGeometry
+
+MAX_UPLOAD_BYTES = 256 * 1024 * 1024
+PENDING_JOBS = 2
+
+GroundLoader = Callable[[bytes, str], GroundGrid]  # (file bytes, file name) -> grid, or ValueError saying why
+Reply = Callable[[bool, dict], None]  # (accepted, message body)
+
+
+@dataclass(frozen=True)
+class TerrainJob:
+    name: str
+    data: bytes | None  # None: read ``path`` in the worker
+    path: Path | None
+    start_xy_yaw: tuple[float, float, float]
+    reply: Reply
+    operator: str = protocol.DEFAULT_OPERATOR
+
+
+@dataclass(frozen=True)
+class TerrainResult:
+    job: TerrainJob
+    sim: SimRobot | None
+    reason: str | None  # why not, when ``sim`` is None
+    load_s: float = 0.0
+
+
+class TerrainWorker:
+    """One thread that turns terrain jobs into ready-to-use simulated worlds."""
+
+    def __init__(self, geom: RobotGeometry, sim_config: SimConfig, loader: GroundLoader | None) -> None:
+        self._geom, self._sim_config, self._loader = geom, sim_config, loader
+        self._jobs: queue.Queue[TerrainJob | None] = queue.Queue(maxsize=PENDING_JOBS)
+        self.results: collections.deque[TerrainResult] = collections.deque()
+        self._thread = threading.Thread(target=self._run, name="terrain-loader", daemon=True)
+        self._thread.start()
+
+    @property
+    def available(self) -> bool:
+        return self._loader is not None
+
+    def submit(self, job: TerrainJob) -> str | None:
+        """Queue a job. When it cannot even be queued (loading unavailable, too big, busy), its reply is
+        called at once and the reason returned."""
+        reason = None
+        if self._loader is None:
+            reason = "terrain loading is not available in this backend"
+        elif job.data is not None and len(job.data) > MAX_UPLOAD_BYTES:
+            reason = f"{job.name}: {len(job.data)} bytes is over the {MAX_UPLOAD_BYTES} byte limit"
+        else:
+            try:
+                self._jobs.put_nowait(job)
+            except queue.Full:
+                reason = "busy: another terrain is loading, try again in a moment"
+        if reason is not None:
+            job.reply(False, _refusal(reason))
+        return reason
+
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        import time
+
+        while (job := self._jobs.get()) is not None:
+            t0 = time.monotonic()
+            try:
+                data = job.data if job.data is not None else Path(job.path).read_bytes()  # type: ignore[arg-type]
+                assert self._loader is not None
+                grid = self._loader(data, job.name)
+                sim = SimRobot(self._geom, self._sim_config, ground=grid)
+                sim.reset(*sim.standing_pose(*job.start_xy_yaw))  # the start pose must be reachable
+                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0))
+            except (OSError, ValueError, MemoryError) as err:
+                self.results.append(TerrainResult(job, None, f"{job.name}: {err}", time.monotonic() - t0))
+
+
+def _refusal(reason: str) -> dict:
+    return {"v": protocol.PROTOCOL_VERSION, "accepted": False, "reason": reason}
+
+
+def map_message(grid: GroundGrid | None, name: str | None) -> dict:
+    """The ``map`` reply: flat, or the height grid (float32 little-endian, base64, NaN = unknown)."""
+    if grid is None:
+        return {
+            "v": protocol.PROTOCOL_VERSION,
+            "kind": "flat",
+            "ground_z_m": 0.0,
+            "resolution_m": None,
+            "heights": None,
+        }
+    heights = np.asarray(grid.heights_m, dtype="<f4")
+    return {
+        "v": protocol.PROTOCOL_VERSION,
+        "kind": "grid",
+        "name": name,
+        "origin_xy_m": list(grid.origin_xy_m),
+        "resolution_m": grid.resolution_m,
+        "shape": list(heights.shape),
+        "dtype": "<f4",
+        "heights_b64": base64.b64encode(heights.tobytes()).decode(),
+    }
