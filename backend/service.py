@@ -25,20 +25,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from backend import protocol
-from backend.control.controller import Command, Controller, Telemetry, validate_command
+from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
-from backend.frames import SensorFrame
+from backend.lease import ControlLease, LeaseHeldError
 from backend.link import LinkOptions, open_session
 from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
+from backend.publishing import Outgoing, StatePublisher, event_message
 from backend.sim import SimRobot
 from backend.terrain_loading import GroundLoader, TerrainJob, TerrainResult, TerrainWorker, map_message
 from robot_model.geometry import REFERENCE, RobotGeometry
-from robot_model.rotations import Array
 
 RTF_WINDOW_S = 1.0
 MAX_LAG_S = 0.1  # further behind wall-clock than this, the loop gives up catching up (and counts it)
@@ -70,24 +69,6 @@ class ServiceConfig:
                 raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
 
 
-@dataclass(frozen=True)
-class _Outgoing:
-    """What the loop hands the publisher for one tick (copies: the publisher never sees live objects)."""
-
-    telemetry: Telemetry
-    frame: SensorFrame
-    links: Array
-    planned_feet_w_m: Array  # (6, 3) in the controller's odometry frame
-    cog_w_m: Array  # (3,) whole-robot centre of mass
-    status: dict[str, Any]
-
-
-@dataclass
-class _Lease:
-    holder: str | None = None
-    heard_s: float = 0.0  # monotonic time of the holder's last accepted command
-
-
 class Backend:
     """Sim + controller + Zenoh. ``with Backend(...) as b: b.run(stop_event)``."""
 
@@ -112,7 +93,7 @@ class Backend:
         self._command = Command()
         self._velocity_heard_s: float | None = None  # monotonic time of the last velocity command
         self._velocity_stamp_s: float | None = None
-        self._lease = _Lease()
+        self._lease = ControlLease(config.lease_timeout_s)
         self._inbox: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=config.inbox_size)
         self._tick_times = collections.deque(maxlen=round(RTF_WINDOW_S / self.controller.control_dt_s))
         self.deadline_misses = 0
@@ -122,7 +103,7 @@ class Backend:
         self._map_bytes = protocol.encode(map_message(None, None))
         self._session = open_session(link)
         try:
-            self._publisher = _Publisher(self._session, self.keys, config.state_rate_hz)
+            self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
             self._subscriber = self._session.declare_subscriber(self.keys.commands, self._on_command)
             self._queryables = [
                 self._session.declare_queryable(self.keys.config, lambda q: q.reply(q.key_expr, self._config_bytes)),
@@ -228,10 +209,10 @@ class Backend:
         self.frame = self.sim.step(actuators)
         self.ticks += 1
         self._tick_times.append(now)
-        events += [_event(telemetry.time_s, e.kind, e.message) for e in telemetry.events]
+        events += [event_message(telemetry.time_s, e.kind, e.message) for e in telemetry.events]
         self._publisher.submit(
             events,
-            _Outgoing(
+            Outgoing(
                 telemetry,
                 self.frame,
                 self.sim.link_poses(),
@@ -297,14 +278,13 @@ class Backend:
                 message = f"no velocity command for {self.config.deadman_s:g} s: stopping"
                 self.controller.halt(message)
                 events.append(self._loop_event("deadman", message))
-        lease = self._lease
-        if lease.holder is not None and now - lease.heard_s > self.config.lease_timeout_s:
-            events.append(self._loop_event("lease", f"control lease of {lease.holder!r} lapsed (silent)"))
-            lease.holder = None
+        lost = self._lease.lapse(now)
+        if lost is not None:
+            events.append(self._loop_event("lease", f"control lease of {lost!r} lapsed (silent)"))
         return events
 
     def _loop_event(self, kind: str, message: str, **extra: Any) -> dict:
-        return _event(self.frame.time_s, kind, message, **extra)
+        return event_message(self.frame.time_s, kind, message, **extra)
 
     # ---------------------------------------------------------------- commands
 
@@ -395,20 +375,17 @@ class Backend:
         return f"reset by {command.operator}: standing at ({command.x_m:g}, {command.y_m:g}) m"
 
     def _check_lease(self, command: protocol.Cmd, received_s: float) -> None:
-        """One operator commands at a time; the first to command (or acquire) takes the lease."""
-        lease = self._lease
-        if lease.holder is not None and lease.holder != command.operator:
-            raise ProtocolError(f"control is held by {lease.holder!r}; you ({command.operator!r}) can watch")
         if isinstance(command, protocol.LeaseCmd) and command.action == "release":
             return
-        lease.holder, lease.heard_s = command.operator, max(lease.heard_s, received_s)
+        try:
+            self._lease.claim(command.operator, received_s)
+        except LeaseHeldError as err:
+            raise ProtocolError(str(err)) from None
 
     def _lease_message(self, command: protocol.LeaseCmd) -> str | None:
         if command.action == "release":
-            if self._lease.holder == command.operator:
-                self._lease.holder = None
-                return f"{command.operator} released control"
-            return None
+            released = self._lease.release(command.operator)
+            return f"{command.operator} released control" if released else None
         return f"{command.operator} holds control" if command.action == "acquire" else None
 
     # ---------------------------------------------------------------- queries
@@ -452,136 +429,10 @@ class Backend:
         }
 
 
-def _event(t_s: float, kind: str, message: str, **extra: Any) -> dict:
-    return {
-        "v": protocol.PROTOCOL_VERSION,
-        "t_s": round(t_s, 4),
-        "wall_s": time.time(),
-        "kind": kind,
-        "message": message,
-        **{k: v for k, v in extra.items() if v is not None},
-    }
-
-
 def _selector_parameters(text: str) -> dict[str, str]:
     """``name=a.pcd;x_m=1`` or ``name=a.pcd&x_m=1`` -> {"name": "a.pcd", "x_m": "1"}."""
     pairs = [p.partition("=") for p in text.replace("&", ";").split(";") if p]
     return {key: value for key, _, value in pairs}
-
-
-class _Publisher:
-    """Publisher thread: encodes the newest tick's state at the state rate, and every event at once."""
-
-    def __init__(self, session: zenoh.Session, keys: Keys, rate_hz: float) -> None:
-        self._period_s = 1.0 / rate_hz
-        self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
-        self._events = session.declare_publisher(keys.events, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._robot_id = keys.robot_id
-        self._latest: _Outgoing | None = None
-        self._pending_events: list[dict] = []
-        self._wake = threading.Condition()
-        self._closed = False
-        self.published = 0
-        self._seq = 0
-        self._thread = threading.Thread(target=self._run, name="state-publisher", daemon=True)
-        self._thread.start()
-
-    def submit(self, events: list[dict], outgoing: _Outgoing) -> None:
-        with self._wake:
-            self._latest = outgoing
-            if events:
-                self._pending_events.extend(events)
-                self._wake.notify()
-
-    def close(self) -> None:
-        with self._wake:
-            self._closed = True
-            self._wake.notify()
-        self._thread.join(timeout=2.0)
-        self._state.undeclare()
-        self._events.undeclare()
-
-    def _run(self) -> None:
-        next_due = time.monotonic()
-        while True:
-            with self._wake:
-                self._wake.wait(timeout=max(0.0, next_due - time.monotonic()))
-                if self._closed:
-                    return
-                events, self._pending_events = self._pending_events, []
-                latest = self._latest if time.monotonic() >= next_due else None
-                if latest is not None:
-                    self._latest = None
-            for event in events:
-                self._events.put(protocol.encode(event))
-            if latest is not None:
-                self._seq += 1
-                self._state.put(protocol.encode(state_message(self._robot_id, self._seq, latest)))
-                self.published += 1
-                next_due = max(next_due + self._period_s, time.monotonic() - self._period_s)
-
-
-def _r(values: Array | None, digits: int = 4) -> list | None:
-    return None if values is None else np.round(np.asarray(values, dtype=float), digits).tolist()
-
-
-def state_message(robot_id: str, seq: int, out: _Outgoing) -> dict:
-    """The ``state`` message (docs/protocol.md lists every field)."""
-    tel, frame, est = out.telemetry, out.frame, out.telemetry.stability
-    forces = frame.foot_force_w_n
-    return {
-        "v": protocol.PROTOCOL_VERSION,
-        "robot_id": robot_id,
-        "seq": seq,
-        "t_s": round(frame.time_s, 4),
-        "wall_s": time.time(),
-        "body": {
-            "pos_m": _r(frame.body_pos_w_m),
-            "quat_wxyz": _r(frame.body_quat_wxyz, 5),
-            "rpy_rad": _r(tel.body_rpy_rad, 5),
-            "vel_mps": _r(frame.body_vel_w_mps),
-            "angvel_rad_s": _r(frame.body_angvel_w_rad_s),
-        },
-        "actuators": {
-            "length_m": _r(frame.actuator_pos_m, 5),
-            "setpoint_m": _r(tel.q_ref_m, 5),
-            "saturated": tel.servo_saturated,
-        },
-        "legs": [
-            {
-                "leg": i + 1,
-                "phase": tel.leg_phase[i].value,
-                "contact": bool(tel.contact[i]),
-                "force_n": _r(forces[i], 1),
-                "force_filtered_z_n": round(float(est.force_filtered_n[i]), 1),
-                "foot_planned_m": _r(out.planned_feet_w_m[i]),
-            }
-            for i in range(6)
-        ],
-        "stability": {
-            "margin": round(est.margin, 4),
-            "margin_predicted": round(est.margin_predicted, 4),
-            "zmp_m": _r(est.zmp_w_m),
-            "zmp_predicted_m": _r(est.zmp_predicted_w_m),
-            "zmp_multibody_m": _r(tel.zmp_multibody_w_m),
-            "support_polygon_m": _r(est.support_polygon_w_m),
-            "total_force_n": round(est.total_force_n, 1),
-            "cog_m": _r(out.cog_w_m),
-        },
-        "gait": tel.gait.value,
-        "operator_gait": tel.operator_gait.value,
-        "adapting": tel.adapting,
-        "estop": tel.estopped,
-        "command": {
-            "vx_mps": tel.command.vx_mps,
-            "vy_mps": tel.command.vy_mps,
-            "yaw_rate_rad_s": tel.command.yaw_rate_rad_s,
-        },
-        "speed_mps": round(float(np.hypot(*frame.body_vel_w_mps[:2])), 4),
-        "step_index": tel.step_index,
-        "links": _r(out.links, 4),
-        **out.status,
-    }
 
 
 def run_backend(

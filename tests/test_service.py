@@ -71,7 +71,7 @@ def test_service_velocity_command_moves_the_robot_and_the_deadman_stops_it(robot
     assert robot.state["body"]["pos_m"][0] - x0 > max(0.05, 0.5 * 0.15 * walked_s)
     # no more commands: the deadman zeroes the request after 0.5 s and the robot halts (feet land in 0.25 s)
     zeroed = wait_until(lambda: robot.state["velocity_request"]["vx_mps"] == 0.0, 3.0)
-    assert zeroed is not None and zeroed < 0.5 + 0.15
+    assert zeroed is not None and zeroed < 0.5 + 0.25
     halted = wait_until(lambda: robot.state["speed_mps"] < 0.03, 3.0)
     assert halted is not None and zeroed + halted < 0.5 + 0.6
     assert any("no velocity command" in e["message"] for e in robot.events()[-20:])

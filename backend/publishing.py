@@ -1,0 +1,162 @@
+"""Publishing the backend's state and events (docs/protocol.md "State", "Events").
+
+The loop hands each tick's results (copies) to :class:`StatePublisher`, whose
+thread keeps only the newest, encodes the ``state`` message at the state rate
+and puts it with congestion control *drop* (a late state is worthless), and
+puts every event at once with *block* (none may be lost). The loop never
+waits on the network.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from backend import protocol
+from backend.control.controller import Telemetry
+from backend.frames import SensorFrame
+from backend.protocol import Keys
+from robot_model.rotations import Array
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """What the loop hands the publisher for one tick (copies: the publisher never sees live objects)."""
+
+    telemetry: Telemetry
+    frame: SensorFrame
+    links: Array
+    planned_feet_w_m: Array  # (6, 3) in the controller's odometry frame
+    cog_w_m: Array  # (3,) whole-robot centre of mass
+    status: dict[str, Any]
+
+
+def event_message(t_s: float, kind: str, message: str, **extra: Any) -> dict:
+    return {
+        "v": protocol.PROTOCOL_VERSION,
+        "t_s": round(t_s, 4),
+        "wall_s": time.time(),
+        "kind": kind,
+        "message": message,
+        **{k: v for k, v in extra.items() if v is not None},
+    }
+
+
+class StatePublisher:
+    """Publisher thread: encodes the newest tick's state at the state rate, and every event at once."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, rate_hz: float) -> None:
+        self._period_s = 1.0 / rate_hz
+        self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
+        self._events = session.declare_publisher(keys.events, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._robot_id = keys.robot_id
+        self._latest: Outgoing | None = None
+        self._pending_events: list[dict] = []
+        self._wake = threading.Condition()
+        self._closed = False
+        self.published = 0
+        self._seq = 0
+        self._thread = threading.Thread(target=self._run, name="state-publisher", daemon=True)
+        self._thread.start()
+
+    def submit(self, events: list[dict], outgoing: Outgoing) -> None:
+        with self._wake:
+            self._latest = outgoing
+            if events:
+                self._pending_events.extend(events)
+                self._wake.notify()
+
+    def close(self) -> None:
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+        self._thread.join(timeout=2.0)
+        self._state.undeclare()
+        self._events.undeclare()
+
+    def _run(self) -> None:
+        next_due = time.monotonic()
+        while True:
+            with self._wake:
+                self._wake.wait(timeout=max(0.0, next_due - time.monotonic()))
+                if self._closed:
+                    return
+                events, self._pending_events = self._pending_events, []
+                latest = self._latest if time.monotonic() >= next_due else None
+                if latest is not None:
+                    self._latest = None
+            for event in events:
+                self._events.put(protocol.encode(event))
+            if latest is not None:
+                self._seq += 1
+                self._state.put(protocol.encode(state_message(self._robot_id, self._seq, latest)))
+                self.published += 1
+                next_due = max(next_due + self._period_s, time.monotonic() - self._period_s)
+
+
+def _r(values: Array | None, digits: int = 4) -> list | None:
+    return None if values is None else np.round(np.asarray(values, dtype=float), digits).tolist()
+
+
+def state_message(robot_id: str, seq: int, out: Outgoing) -> dict:
+    """The ``state`` message (docs/protocol.md lists every field)."""
+    tel, frame, est = out.telemetry, out.frame, out.telemetry.stability
+    forces = frame.foot_force_w_n
+    return {
+        "v": protocol.PROTOCOL_VERSION,
+        "robot_id": robot_id,
+        "seq": seq,
+        "t_s": round(frame.time_s, 4),
+        "wall_s": time.time(),
+        "body": {
+            "pos_m": _r(frame.body_pos_w_m),
+            "quat_wxyz": _r(frame.body_quat_wxyz, 5),
+            "rpy_rad": _r(tel.body_rpy_rad, 5),
+            "vel_mps": _r(frame.body_vel_w_mps),
+            "angvel_rad_s": _r(frame.body_angvel_w_rad_s),
+        },
+        "actuators": {
+            "length_m": _r(frame.actuator_pos_m, 5),
+            "setpoint_m": _r(tel.q_ref_m, 5),
+            "saturated": tel.servo_saturated,
+        },
+        "legs": [
+            {
+                "leg": i + 1,
+                "phase": tel.leg_phase[i].value,
+                "contact": bool(tel.contact[i]),
+                "force_n": _r(forces[i], 1),
+                "force_filtered_z_n": round(float(est.force_filtered_n[i]), 1),
+                "foot_planned_m": _r(out.planned_feet_w_m[i]),
+            }
+            for i in range(6)
+        ],
+        "stability": {
+            "margin": round(est.margin, 4),
+            "margin_predicted": round(est.margin_predicted, 4),
+            "zmp_m": _r(est.zmp_w_m),
+            "zmp_predicted_m": _r(est.zmp_predicted_w_m),
+            "zmp_multibody_m": _r(tel.zmp_multibody_w_m),
+            "support_polygon_m": _r(est.support_polygon_w_m),
+            "total_force_n": round(est.total_force_n, 1),
+            "cog_m": _r(out.cog_w_m),
+        },
+        "gait": tel.gait.value,
+        "operator_gait": tel.operator_gait.value,
+        "adapting": tel.adapting,
+        "estop": tel.estopped,
+        "command": {
+            "vx_mps": tel.command.vx_mps,
+            "vy_mps": tel.command.vy_mps,
+            "yaw_rate_rad_s": tel.command.yaw_rate_rad_s,
+        },
+        "speed_mps": round(float(np.hypot(*frame.body_vel_w_mps[:2])), 4),
+        "step_index": tel.step_index,
+        "links": _r(out.links, 4),
+        **out.status,
+    }
