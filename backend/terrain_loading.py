@@ -16,6 +16,7 @@ import base64
 import collections
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,8 +89,6 @@ class TerrainWorker:
         self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
-        import time
-
         while (job := self._jobs.get()) is not None:
             t0 = time.monotonic()
             try:
@@ -99,8 +98,9 @@ class TerrainWorker:
                 sim = SimRobot(self._geom, self._sim_config, ground=grid)
                 sim.reset(*sim.standing_pose(*job.start_xy_yaw))  # the start pose must be reachable
                 self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0))
-            except (OSError, ValueError, MemoryError) as err:
-                self.results.append(TerrainResult(job, None, f"{job.name}: {err}", time.monotonic() - t0))
+            except Exception as err:  # any failure is this job's refusal; the worker lives on
+                reason = str(err) or type(err).__name__
+                self.results.append(TerrainResult(job, None, f"{job.name}: {reason}", time.monotonic() - t0))
 
 
 def _refusal(reason: str) -> dict:
