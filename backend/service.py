@@ -426,6 +426,7 @@ class Backend:
             "margin_threshold": self.controller.adapter.config.margin_threshold,
             "limits": {"max_speed_mps": 1.0, "max_yaw_rate_rad_s": 2.0, "max_push_n": 5000.0},
             "commands": list(protocol.COMMAND_NAMES),
+            "terrain_upload": self._terrain.available,  # the terrain query and command can load files
         }
 
 
