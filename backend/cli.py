@@ -2,6 +2,7 @@
 
 hexapod model --xml FILE                       write the generated MJCF
 hexapod scenario stand --duration 10 --out DIR stand and write DIR/summary.json
+hexapod terrain FILE --resolution 0.02 --out DIR  point cloud -> elevation map, metrics, stairs
 """
 
 from __future__ import annotations
@@ -94,6 +95,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     push.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
     push.add_argument("--out", type=Path, default=Path("out/push-recovery"), help="output folder")
+
+    terrain = commands.add_parser("terrain", help="point cloud -> elevation map, terrain metrics and stairs")
+    terrain.add_argument("file", type=Path, help="PLY, PCD, LAS/LAZ, XYZ/CSV/TXT or NPY point cloud")
+    terrain.add_argument("--resolution", type=_positive, default=0.02, help="grid cell size [m] (default 0.02)")
+    terrain.add_argument("--out", type=Path, default=Path("out/terrain"), help="folder for summary.json, elevation.png")
 
     _add_service_parsers(commands)
 
@@ -233,6 +239,15 @@ def _cmd_push_limit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_terrain(args: argparse.Namespace) -> int:
+    from backend.perception.report import run_terrain_command
+
+    text, json_path, png_path = run_terrain_command(args.file, args.out, args.resolution)
+    print(text)
+    print(f"wrote {json_path}, {png_path}")
+    return 0
+
+
 def _cmd_backend(args: argparse.Namespace) -> int:
     from backend.link import link_options
     from backend.service import ServiceConfig, run_backend
@@ -299,6 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("backend", None): _cmd_backend,
         ("router", None): _cmd_router,
         ("teleop", None): _cmd_teleop,
+        ("terrain", None): _cmd_terrain,
     }
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:
