@@ -131,12 +131,19 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
     offset = raw.offset_m * config.scale
     if len(xyz) == 0:
         raise TerrainError(f"{source}: no points left after dropping noise classes")
+    robust = np.diff(np.percentile(xyz, [0.1, 99.9], axis=0), axis=0)[0]  # stray points cannot trip this one
+    if robust.max() > config.max_extent_m:
+        raise TerrainError(
+            f"{source}: absurd extent {robust[0]:.3g} x {robust[1]:.3g} x {robust[2]:.3g} m "
+            f"(limit {config.max_extent_m:g} m per axis; wrong units? use a scale or crop)"
+        )
     extent = np.ptp(xyz, axis=0)
     if config.drop_outliers:
-        voxel_limit = config.max_extent_m * 100.0  # beyond that even the outlier grid would be absurd
-        if extent.max() > voxel_limit:
-            raise TerrainError(f"{source}: absurd extent {extent.max():.3g} m (limit {config.max_extent_m:g} m)")
-        inliers = isolated_mask(xyz, config.outlier_voxel_m, int(config.outlier_min_neighbours))
+        # Points far outside the robust box are outliers outright (and would overflow the voxel keys).
+        q_lo, q_hi = np.percentile(xyz, [0.1, 99.9], axis=0)
+        near = np.all((xyz >= q_lo - config.max_extent_m) & (xyz <= q_hi + config.max_extent_m), axis=1)
+        inliers = near.copy()
+        inliers[near] = isolated_mask(xyz[near], config.outlier_voxel_m, int(config.outlier_min_neighbours))
         dropped["outliers"] = int(len(xyz) - inliers.sum())
         xyz = xyz[inliers]
         if len(xyz) == 0:
