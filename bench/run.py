@@ -3,7 +3,9 @@
 These machines are noisy, so every figure comes with a ratio to a baseline
 measured in the same process: kinematics against one numpy ufunc call on six
 elements (the unit cost of vectorised code on tiny arrays), physics against
-one MuJoCo step of a lone sphere resting on a plane.
+one MuJoCo step of a lone sphere resting on a plane, perception against one
+``np.sort`` of 1M float64 (the unit cost of one pass over a million points).
+``--perception`` runs the perception figures alone.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import statistics
 import sys
 import time
 import timeit
+import tracemalloc
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,6 +39,8 @@ from robot_model.kinematics import (
     nominal_stance_q,
 )
 from robot_model.mass import cog_jacobian
+
+TERRAINS = Path(__file__).resolve().parents[1] / "static" / "terrains"
 
 RESULTS = Path(__file__).with_name("results.json")
 REPEATS = 7
@@ -114,6 +119,130 @@ def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[s
     }
 
 
+def synthetic_cloud(n: int, side_m: float, rng: np.random.Generator) -> np.ndarray:
+    """n points (n, 3) on a wavy square of side_m, 5 mm noise."""
+    xy = rng.uniform(-side_m / 2, side_m / 2, (n, 2))
+    z = 0.1 * np.sin(xy[:, 0]) * np.cos(xy[:, 1]) + rng.normal(0.0, 0.005, n)
+    return np.column_stack([xy, z])
+
+
+def best_s(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Best of ``repeat`` wall times of one call [s] (the machine is shared: the best is the least disturbed)."""
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def perception() -> dict:
+    """Point cloud -> map + metrics at 1M and 10M points, loading, one LIDAR scan and one spindle sweep."""
+    from backend.perception import (
+        LidarConfig,
+        build_elevation_map,
+        fuse_points,
+        heightfield_data,
+        load_cloud,
+        load_cloud_bytes,
+        simulate_scan,
+        simulate_sweep,
+        terrain_mesh,
+        terrain_metrics,
+    )
+    from backend.perception.raycast import heightfield_caster
+    from backend.perception.writers import cloud_bytes
+
+    rng = np.random.default_rng(0)
+    one_m = synthetic_cloud(1_000_000, 10.0, rng)
+    sort_s = best_s(lambda: np.sort(one_m[:, 2]), 5)
+    map_1m = best_s(lambda: terrain_metrics(build_elevation_map(one_m)))
+    grid_1m = best_s(lambda: build_elevation_map(one_m))
+    loads = {}
+    for name in ("cloud.npy", "cloud.laz", "cloud.pcd"):
+        data = cloud_bytes(one_m, name)
+        loads[name] = {"s": best_s(lambda d=data, n=name: load_cloud_bytes(d, n), 2), "mb": len(data) / 1e6}
+    one_m = np.empty((0, 3))  # free it before the 10M cloud
+
+    ten_m = synthetic_cloud(10_000_000, 20.0, rng)
+    tracemalloc.start()
+    start = time.perf_counter()
+    big = build_elevation_map(ten_m)
+    terrain_metrics(big)
+    map_10m = time.perf_counter() - start
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    input_mb = ten_m.nbytes / 1e6
+    ten_m = np.empty((0, 3))
+
+    terrain = build_elevation_map(load_cloud(TERRAINS / "bricks.laz").points_m)
+    cast = heightfield_caster(terrain)
+    config = LidarConfig()
+    body = np.array([-1.3, 0.0, REFERENCE.body.standing_height_m])
+    mount = REFERENCE.body.lidar_mount_in_body_m
+    scan_s = best_s(lambda: simulate_scan(cast, body, np.eye(3), 0.3, mount, config, rng), 5)
+    sweep = simulate_sweep(cast, body, np.eye(3), mount, config, rng)
+    sweep_s = best_s(lambda: simulate_sweep(cast, body, np.eye(3), mount, config, rng), 2)
+    fuse_s = best_s(lambda: fuse_points(terrain, sweep.points_w), 5)
+    hfield_s = best_s(lambda: heightfield_data(terrain), 5)
+    mesh_s = best_s(lambda: terrain_mesh(terrain), 5)
+    return {
+        "baseline_sort_1m_s": sort_s,
+        "map_metrics_1m_s": map_1m,
+        "grid_1m_s": grid_1m,
+        "map_metrics_10m_s": map_10m,
+        "map_metrics_10m_peak_mb": peak / 1e6 + input_mb,
+        "map_10m_cells": list(big.shape),
+        "load_1m": loads,
+        "lidar_scan_ms": scan_s * 1e3,
+        "lidar_sweep_s": sweep_s,
+        "lidar_sweep_beams": len(sweep.ranges_m),
+        "lidar_sweep_points": len(sweep.points_w),
+        "fuse_sweep_ms": fuse_s * 1e3,
+        "heightfield_data_ms": hfield_s * 1e3,
+        "terrain_mesh_ms": mesh_s * 1e3,
+        "terrain_cells": list(terrain.shape),
+    }
+
+
+def perception_markdown(p: dict) -> str:
+    sort = p["baseline_sort_1m_s"]
+    rows = [
+        (
+            "1M points -> 2 cm grid + metrics",
+            f"{p['map_metrics_1m_s']:.2f} s",
+            f"{p['map_metrics_1m_s'] / sort:.0f}x sort",
+        ),
+        ("1M points -> grid only", f"{p['grid_1m_s']:.2f} s", f"{p['grid_1m_s'] / sort:.0f}x sort"),
+        (
+            f"10M points -> grid ({p['map_10m_cells'][1]} x {p['map_10m_cells'][0]}) + metrics",
+            f"{p['map_metrics_10m_s']:.2f} s, peak {p['map_metrics_10m_peak_mb']:.0f} MB",
+            f"{p['map_metrics_10m_s'] / sort:.0f}x sort",
+        ),
+    ]
+    for name, entry in p["load_1m"].items():
+        rows.append((f"load + clean 1M points, {name[6:].upper()} ({entry['mb']:.1f} MB)", f"{entry['s']:.2f} s", ""))
+    rows += [
+        ("LIDAR scan, 541 beams, numpy heightfield caster", f"{p['lidar_scan_ms']:.1f} ms", ""),
+        (
+            f"LIDAR spindle sweep, {p['lidar_sweep_beams']:,} beams -> {p['lidar_sweep_points']:,} points",
+            f"{p['lidar_sweep_s']:.2f} s",
+            "",
+        ),
+        ("fuse one sweep into the map", f"{p['fuse_sweep_ms']:.1f} ms", ""),
+        (
+            f"heightfield data, {p['terrain_cells'][1]} x {p['terrain_cells'][0]} map",
+            f"{p['heightfield_data_ms']:.2f} ms",
+            "",
+        ),
+        ("ray-only mesh of the same map", f"{p['terrain_mesh_ms']:.2f} ms", ""),
+        ("baseline: np.sort of 1M float64", f"{sort * 1e3:.0f} ms", "1"),
+    ]
+    lines = ["| perception | value | ratio |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(lines)
+
+
 def markdown(results: dict) -> str:
     """The figures as Markdown tables, for docs/performance.md."""
     lines = ["| benchmark | value | ratio |", "|---|---|---|"]
@@ -145,10 +274,16 @@ def markdown(results: dict) -> str:
             f"{w['physics_tick_median_us']:.0f} us | {w['full_stack_rtf']:.2f} | {w['bare_physics_rtf']:.2f} | "
             f"{w['ratio_full_to_bare']:.2f} |"
         )
+    if "perception" in results:
+        lines += ["", perception_markdown(results["perception"])]
     return "\n".join(lines)
 
 
 def main() -> int:
+    if "--perception" in sys.argv:
+        results = {"perception": perception()}
+        print(perception_markdown(results["perception"]))
+        return 0
     geom = REFERENCE
     a, b = np.random.default_rng(0).random((2, 6))
     unit_us = per_call_us(lambda: a * b, 200_000)
@@ -212,6 +347,7 @@ def main() -> int:
             "ticks_per_physics_ms": sim.config.substeps,
         },
         "walking": walk,
+        "perception": perception(),
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -230,6 +366,7 @@ def main() -> int:
             f"{w['physics_tick_median_us']:6.0f} us {w['full_stack_rtf']:9.2f} {w['bare_physics_rtf']:9.2f} "
             f"{w['ratio_full_to_bare']:6.2f}"
         )
+    print(perception_markdown(results["perception"]))
     print(f"wrote {RESULTS}")
     if "--markdown" in sys.argv:
         print(markdown(results))

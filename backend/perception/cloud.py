@@ -9,7 +9,7 @@ given in the file's frame can be mapped (``Cloud.to_terrain``).
 Levelling (RANSAC then least squares): the plane ``n . p = d`` with the most
 inliers within ``ransac_threshold_m`` among one point per 5 cm voxel (so a
 plane wins by its area, not by how densely a nearby scanner sampled it) is
-refined by the SVD of its inliers in the whole cloud, on tightening bands; the
+refined by principal axes of its inliers in the whole cloud, on tightening bands; the
 cloud is rotated by the smallest rotation taking n to +z (Rodrigues, axis
 n x z) and shifted so that the plane is z = 0.
 """
@@ -22,12 +22,20 @@ from pathlib import Path
 import numpy as np
 
 from backend.params import tunable, validate
-from backend.perception.readers import MAX_FILE_BYTES, MAX_POINTS, RawPoints, TerrainError, read_points
+from backend.perception.readers import (
+    MAX_FILE_BYTES,
+    MAX_POINTS,
+    RawPoints,
+    TerrainError,
+    column_max,
+    column_min,
+    read_points,
+)
 
 Array = np.ndarray
 
 RANSAC_VOXEL_M = 0.05
-RANSAC_SAMPLE = 50_000
+RANSAC_SAMPLE = 20_000
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,12 +91,12 @@ class Cloud:
     def to_terrain(self, p_file: Array) -> Array:
         """File-frame points (..., 3) [file units] into the terrain frame [m]."""
         p = np.asarray(p_file, dtype=np.float64) * self.unit_scale - self.offset_m
-        return p @ self.R_level.T + self.shift_m
+        return p @ self.R_level.T + self.shift_m  # (few points: plain matmul)
 
     @property
     def bounds_m(self) -> Array:
         """(2, 3): min and max corner [m]."""
-        return np.stack([self.points_m.min(axis=0), self.points_m.max(axis=0)])
+        return np.stack([column_min(self.points_m), column_max(self.points_m)])
 
 
 def load_cloud(path: str | Path, config: CloudConfig | None = None) -> Cloud:
@@ -119,7 +127,7 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
     xyz = raw.xyz
     n_read = len(xyz)
     dropped: dict[str, int] = {}
-    keep = np.isfinite(xyz).all(axis=1)
+    keep = finite_rows(xyz)
     dropped["non_finite"] = int(n_read - keep.sum())
     if not keep.any():
         raise TerrainError(f"{source}: no finite points ({n_read:,} read, all NaN or infinite)")
@@ -127,28 +135,30 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
         noise = raw.noise & keep
         dropped["noise_class"] = int(noise.sum())
         keep &= ~raw.noise
-    xyz = xyz[keep] * config.scale
+    xyz = xyz if keep.all() else xyz[keep]
+    xyz = xyz * config.scale if config.scale != 1.0 else xyz.copy()
     offset = raw.offset_m * config.scale
     if len(xyz) == 0:
         raise TerrainError(f"{source}: no points left after dropping noise classes")
-    robust = np.diff(np.percentile(xyz, [0.1, 99.9], axis=0), axis=0)[0]  # stray points cannot trip this one
+    robust_lo, robust_hi = robust_bounds(xyz)
+    robust = robust_hi - robust_lo  # stray points cannot trip this one
     if robust.max() > config.max_extent_m:
         raise TerrainError(
             f"{source}: absurd extent {robust[0]:.3g} x {robust[1]:.3g} x {robust[2]:.3g} m "
             f"(limit {config.max_extent_m:g} m per axis; wrong units? use a scale or crop)"
         )
-    extent = np.ptp(xyz, axis=0)
+    extent = column_max(xyz) - column_min(xyz)
     if config.drop_outliers:
         # Points far outside the robust box are outliers outright (and would overflow the voxel keys).
-        q_lo, q_hi = np.percentile(xyz, [0.1, 99.9], axis=0)
+        q_lo, q_hi = robust_lo, robust_hi
         near = np.all((xyz >= q_lo - config.max_extent_m) & (xyz <= q_hi + config.max_extent_m), axis=1)
         inliers = near.copy()
         inliers[near] = isolated_mask(xyz[near], config.outlier_voxel_m, int(config.outlier_min_neighbours))
         dropped["outliers"] = int(len(xyz) - inliers.sum())
-        xyz = xyz[inliers]
+        xyz = xyz if inliers.all() else xyz[inliers]
         if len(xyz) == 0:
             raise TerrainError(f"{source}: every point is an isolated outlier")
-        extent = np.ptp(xyz, axis=0)
+        extent = column_max(xyz) - column_min(xyz)
     if extent.max() > config.max_extent_m:
         raise TerrainError(
             f"{source}: absurd extent {extent[0]:.3g} x {extent[1]:.3g} x {extent[2]:.3g} m "
@@ -160,10 +170,10 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
         R = rotation_to_z(normal)
     else:
         normal, d, R = np.array([0.0, 0.0, 1.0]), float(np.median(xyz[:, 2])), np.eye(3)
-    xyz = xyz @ R.T
+    xyz = rotate(xyz, R) if not np.array_equal(R, np.eye(3)) else xyz
     shift = np.array([0.0, 0.0, -d])  # the plane n.p = d lands on z = d after the rotation
     if config.recentre:
-        lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
+        lo, hi = column_min(xyz[:, :2]), column_max(xyz[:, :2])
         shift[:2] = -(lo + hi) / 2.0
     elif not config.level:
         shift[2] = 0.0
@@ -190,6 +200,26 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
     )
 
 
+def rotate(points: Array, R: Array) -> Array:
+    """``points @ R.T`` for (n, 3) points, column by column (numpy's matmul with a 3x3 is several times slower)."""
+    out = np.empty_like(points)
+    for k in range(3):
+        out[:, k] = points[:, 0] * R[k, 0] + points[:, 1] * R[k, 1] + points[:, 2] * R[k, 2]
+    return out
+
+
+def finite_rows(xyz: Array) -> Array:
+    """(n,) bool: all coordinates finite (per column: ``isfinite(..).all(axis=1)`` is ~10x slower)."""
+    return np.isfinite(xyz[:, 0]) & np.isfinite(xyz[:, 1]) & np.isfinite(xyz[:, 2])
+
+
+def robust_bounds(xyz: Array, fraction: float = 0.001) -> tuple[Array, Array]:
+    """Per-axis 0.1 % and 99.9 % quantiles (3,) each, from at most 200k points (seeded sample)."""
+    sample = xyz if len(xyz) <= 200_000 else xyz[np.random.default_rng(0).choice(len(xyz), 200_000, replace=False)]
+    q = np.array([np.quantile(sample[:, k], [fraction, 1.0 - fraction]) for k in range(3)])
+    return q[:, 0], q[:, 1]
+
+
 def isolated_mask(xyz: Array, voxel_m: float, min_neighbours: int) -> Array:
     """True for points with at least ``min_neighbours`` other points in their 3x3x3 voxel block.
 
@@ -198,8 +228,8 @@ def isolated_mask(xyz: Array, voxel_m: float, min_neighbours: int) -> Array:
     """
     if min_neighbours <= 0 or len(xyz) == 0:
         return np.ones(len(xyz), dtype=bool)
-    ijk = np.floor((xyz - xyz.min(axis=0)) / voxel_m).astype(np.int64) + 1
-    dims = ijk.max(axis=0) + 2
+    ijk = np.floor((xyz - column_min(xyz)) / voxel_m).astype(np.int64) + 1
+    dims = column_max(ijk) + 2
     keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     block = np.zeros(len(uniq), dtype=np.int64)
@@ -215,16 +245,17 @@ def isolated_mask(xyz: Array, voxel_m: float, min_neighbours: int) -> Array:
 
 def voxel_representatives(xyz: Array, voxel_m: float) -> Array:
     """One point per occupied voxel of edge ``voxel_m`` (k, 3): a sample whose density follows area, not range."""
-    ijk = np.floor((xyz - xyz.min(axis=0)) / voxel_m).astype(np.int64)
-    dims = ijk.max(axis=0) + 1
+    ijk = np.floor((xyz - column_min(xyz)) / voxel_m).astype(np.int64)
+    dims = column_max(ijk) + 1
     keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     _, first = np.unique(keys, return_index=True)
     return xyz[first]
 
 
 def ground_plane(xyz: Array, threshold_m: float, iterations: int, rng: np.random.Generator) -> tuple[Array, float]:
-    """Dominant plane ``n . p = d`` (n unit, n_z > 0) of a cloud: RANSAC on a sample, SVD refits of the inliers."""
-    sample = voxel_representatives(xyz, RANSAC_VOXEL_M)
+    """Dominant plane ``n . p = d`` (n unit, n_z > 0) of a cloud: RANSAC on a sample, least-squares refits."""
+    sample = xyz if len(xyz) <= 4 * RANSAC_SAMPLE else xyz[rng.choice(len(xyz), 4 * RANSAC_SAMPLE, replace=False)]
+    sample = voxel_representatives(sample, RANSAC_VOXEL_M)
     if len(sample) > RANSAC_SAMPLE:
         sample = sample[rng.choice(len(sample), RANSAC_SAMPLE, replace=False)]
     best_count, best = -1, (np.array([0.0, 0.0, 1.0]), float(np.median(sample[:, 2])))
@@ -243,9 +274,11 @@ def ground_plane(xyz: Array, threshold_m: float, iterations: int, rng: np.random
         if inliers.sum() < 3:
             break
         pts = xyz[inliers]
-        centroid = pts.mean(axis=0)
-        _, _, vt = np.linalg.svd(pts - centroid, full_matrices=False)
-        n = vt[2] if vt[2] @ n >= 0.0 else -vt[2]
+        centroid = np.array([pts[:, k].mean() for k in range(3)])
+        centred = pts - centroid
+        _, vectors = np.linalg.eigh(centred.T @ centred)  # the normal: the smallest principal axis
+        normal = vectors[:, 0]
+        n = normal if normal @ n >= 0.0 else -normal
         d = float(n @ centroid)
     if n[2] < 0.0:
         n, d = -n, -d

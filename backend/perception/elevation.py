@@ -152,7 +152,9 @@ def grid_for(
     points_xy: Array, resolution_m: float, max_cells_per_side: int
 ) -> tuple[tuple[float, float], float, tuple[int, int], tuple[str, ...]]:
     """Origin, resolution, (ny, nx) of a grid covering points (n, 2); coarser when over the cap."""
-    lo, hi = points_xy.min(axis=0), points_xy.max(axis=0)
+    # Per column: an axis-0 reduction over a strided (n, 2) view is ~10x slower.
+    lo = np.array([points_xy[:, 0].min(), points_xy[:, 1].min()])
+    hi = np.array([points_xy[:, 0].max(), points_xy[:, 1].max()])
     notes: tuple[str, ...] = ()
     span = float(np.max(hi - lo))
     needed = span / resolution_m + 1
@@ -178,11 +180,14 @@ def bin_points(
 ) -> Array:
     """Per-cell max (or percentile) of z of the points (n, 3) falling in the grid; NaN where empty. (ny, nx)."""
     ny, nx = shape
-    j = np.floor((points[:, 0] - origin_xy_m[0]) / resolution_m).astype(np.int64)
-    i = np.floor((points[:, 1] - origin_xy_m[1]) / resolution_m).astype(np.int64)
-    inside = (i >= 0) & (i < ny) & (j >= 0) & (j < nx)
-    cell = (i * nx + j)[inside]
-    z = points[inside, 2]
+    u = (points[:, 0] - origin_xy_m[0]) * (1.0 / resolution_m)
+    v = (points[:, 1] - origin_xy_m[1]) * (1.0 / resolution_m)
+    inside = (u >= 0.0) & (u < nx) & (v >= 0.0) & (v < ny)
+    z = points[:, 2]
+    if not inside.all():
+        u, v, z = u[inside], v[inside], z[inside]
+    index = np.int32 if ny * nx < 2**31 else np.int64
+    cell = v.astype(index) * index(nx) + u.astype(index)  # truncation is floor: u, v >= 0 here
     out = np.full(ny * nx, -np.inf)
     if binning is Binning.MAX:
         np.maximum.at(out, cell, z)

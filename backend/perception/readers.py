@@ -46,6 +46,16 @@ TEXT_SUFFIXES = (".xyz", ".csv", ".txt", ".pts")
 SUFFIXES = (".ply", ".pcd", ".las", ".laz", ".npy", *TEXT_SUFFIXES)
 
 
+def column_min(a: Array) -> Array:
+    """Per-column minimum of (n, k): an axis-0 reduction over a strided view is ~10x slower."""
+    return np.array([a[:, k].min() for k in range(a.shape[1])])
+
+
+def column_max(a: Array) -> Array:
+    """Per-column maximum of (n, k)."""
+    return np.array([a[:, k].max() for k in range(a.shape[1])])
+
+
 class TerrainError(ValueError):
     """A point cloud or terrain that cannot be used; the message names the file and the problem."""
 
@@ -92,8 +102,8 @@ def read_points(data: bytes, filename: str, *, max_points: int = MAX_POINTS) -> 
         raise TerrainError(f"{filename}: zero points")
     _check_count(len(xyz), max_points, filename)
     xyz = np.asarray(xyz, dtype=np.float64)
-    finite = np.isfinite(xyz).all(axis=1)
-    offset = np.floor(np.min(xyz[finite], axis=0)) if finite.any() else np.zeros(3)
+    finite = np.isfinite(xyz[:, 0]) & np.isfinite(xyz[:, 1]) & np.isfinite(xyz[:, 2])
+    offset = np.floor(column_min(xyz[finite] if not finite.all() else xyz)) if finite.any() else np.zeros(3)
     scale3 = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
     xyz = (xyz - offset) * scale3
     return RawPoints(xyz=xyz, offset_m=offset * scale3, noise=noise, units=units, unit_scale_m=scale3)
