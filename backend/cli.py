@@ -134,6 +134,9 @@ def _add_service_parsers(commands: argparse._SubParsersAction) -> None:
     backend.add_argument("--deadman", type=_positive, default=0.5, help="velocity commands expire after [s]")
     backend.add_argument("--lease-timeout", type=_positive, default=3.0, help="a silent operator loses control [s]")
     backend.add_argument("--duration", type=_duration, default=None, help="stop after this many simulated seconds")
+    backend.add_argument(
+        "--terrain", type=Path, default=None, metavar="FILE", help="start on this point-cloud terrain (any format)"
+    )
     add_link_arguments(backend, listener=True)
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
 
@@ -249,6 +252,7 @@ def _cmd_terrain(args: argparse.Namespace) -> int:
 
 
 def _cmd_backend(args: argparse.Namespace) -> int:
+    from backend.ground import ground_from_file
     from backend.link import link_options
     from backend.service import ServiceConfig, run_backend
 
@@ -266,7 +270,7 @@ def _cmd_backend(args: argparse.Namespace) -> int:
             f"connect {list(link.connect)}; Ctrl-C stops",
             flush=True,
         )
-        backend = run_backend(config, link, stop, args.duration)
+        backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=ground_from_file)
     print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)
     return 0
 

@@ -1,9 +1,9 @@
 """The ground of the simulated world: a height grid, turned into what MuJoCo needs.
 
-A :class:`GroundGrid` is a regular grid of heights [m] over the world x-y
-plane (cells ``resolution_m`` apart, cell (0, 0) centred at ``origin_xy_m``,
-rows along y, columns along x; NaN = unknown). The simulator makes two things
-from it (DESIGN.md 7): a MuJoCo **heightfield** for contact (rows along y,
+A :class:`GroundGrid` wraps a perception elevation map (heights at cell
+centres, rows along y, columns along x; NaN = unknown) and checks it is a
+world the simulator can build. The simulator makes two things from it
+(DESIGN.md 7, data from :mod:`backend.perception.mujoco_terrain`): a MuJoCo **heightfield** for contact (rows along y,
 row 0 at -y, data normalised to [0, 1] over [z_base, z_top]) and a **ray-only
 triangle mesh** of the same surface for the LIDAR (mj_multiRay on a mesh costs
 ~0.4 ms per scan against ~17 ms on a heightfield).
@@ -20,116 +20,109 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.perception import ElevationMap, UnknownFill, build_elevation_map, heightfield_data, load_cloud_bytes
+from backend.perception.mujoco_terrain import filled_heights, terrain_mesh
 from robot_model.mjcf import Ground
 from robot_model.rotations import Array
 
 MAX_GRID_CELLS = 1024 * 1024  # a 20 m x 20 m map at 2 cm; MuJoCo compiles it in well under a second
 MIN_RELIEF_M = 0.001  # a heightfield needs a positive height range
 RAY_MESH_RIPPLE_M = 2e-5
+START_FROM_EDGE_M = 0.7  # the body's half length and the front legs' reach, plus a margin
 
 
 @dataclass(frozen=True)
 class GroundGrid:
-    """Heights (ny, nx) [m] on a regular grid; NaN marks unknown cells."""
+    """The ground: an elevation map (heights at cell centres, NaN unknown) the simulator stands on."""
 
-    heights_m: Array
-    origin_xy_m: tuple[float, float]
-    resolution_m: float
+    elevation: ElevationMap
 
     def __post_init__(self) -> None:
-        heights = np.asarray(self.heights_m, dtype=float)
-        if heights.ndim != 2 or min(heights.shape) < 2:
-            raise ValueError(f"ground heights must be a 2-D grid of at least 2 x 2 cells, got shape {heights.shape}")
+        heights = self.elevation.heights
         if heights.size > MAX_GRID_CELLS:
             raise ValueError(f"ground grid of {heights.size} cells exceeds the {MAX_GRID_CELLS} cell cap")
         if not np.any(np.isfinite(heights)):
             raise ValueError("ground grid has no known height")
         if np.nanmax(np.abs(heights)) > 100.0:
             raise ValueError("ground heights beyond +-100 m: wrong units or an unlevelled cloud?")
-        if not (math.isfinite(self.resolution_m) and 0.001 <= self.resolution_m <= 1.0):
-            raise ValueError(f"grid resolution must be in [0.001, 1] m, got {self.resolution_m}")
-        if not all(math.isfinite(v) and abs(v) < 1e4 for v in self.origin_xy_m):
-            raise ValueError(f"grid origin must be finite (and within 10 km), got {self.origin_xy_m}")
-        object.__setattr__(self, "heights_m", heights)
+        if not (math.isfinite(self.elevation.resolution_m) and 0.001 <= self.elevation.resolution_m <= 1.0):
+            raise ValueError(f"grid resolution must be in [0.001, 1] m, got {self.elevation.resolution_m}")
+        if not all(math.isfinite(v) and abs(v) < 1e4 for v in self.elevation.origin_xy_m):
+            raise ValueError(f"grid origin must be finite (and within 10 km), got {self.elevation.origin_xy_m}")
+
+    @classmethod
+    def from_heights(cls, heights_m: Array, first_centre_xy_m: tuple[float, float], resolution_m: float) -> GroundGrid:
+        """From heights (ny, nx) [m] whose cell (0, 0) is centred at ``first_centre_xy_m``."""
+        heights = np.asarray(heights_m, dtype=float)
+        if heights.ndim != 2 or min(heights.shape) < 2:
+            raise ValueError(f"ground heights must be a 2-D grid of at least 2 x 2 cells, got shape {heights.shape}")
+        if not (math.isfinite(resolution_m) and resolution_m > 0.0):
+            raise ValueError(f"grid resolution must be in [0.001, 1] m, got {resolution_m}")
+        corner = (first_centre_xy_m[0] - 0.5 * resolution_m, first_centre_xy_m[1] - 0.5 * resolution_m)
+        return cls(ElevationMap(corner, resolution_m, heights, np.isfinite(heights)))
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.heights_m.shape  # type: ignore[return-value]
+        return self.elevation.shape
+
+    @property
+    def resolution_m(self) -> float:
+        return self.elevation.resolution_m
+
+    @property
+    def heights_m(self) -> Array:
+        return self.elevation.heights
+
+    @property
+    def first_centre_xy_m(self) -> Array:
+        """Centre of cell (0, 0) [m]."""
+        return np.array(self.elevation.origin_xy_m) + 0.5 * self.resolution_m
 
     @property
     def filled_m(self) -> Array:
         """Heights with unknown cells at the lowest known height (what the simulator stands on)."""
-        h = self.heights_m
-        return np.where(np.isfinite(h), h, np.nanmin(h))
-
-    @property
-    def centre_xy_m(self) -> Array:
-        ny, nx = self.shape
-        return np.array(self.origin_xy_m) + 0.5 * self.resolution_m * np.array([nx - 1, ny - 1])
-
-    @property
-    def half_extent_xy_m(self) -> Array:
-        ny, nx = self.shape
-        return 0.5 * self.resolution_m * np.array([nx - 1, ny - 1])
+        return filled_heights(self.elevation, UnknownFill.LOWEST)
 
     def height_at(self, xy: Array) -> Array:
         """Bilinear height of the filled surface at points (..., 2) [m]; the floor level outside the grid."""
         xy = np.asarray(xy, dtype=float)
         h = self.filled_m
         ny, nx = self.shape
-        u = (xy[..., 0] - self.origin_xy_m[0]) / self.resolution_m
-        v = (xy[..., 1] - self.origin_xy_m[1]) / self.resolution_m
+        x0, y0 = self.first_centre_xy_m
+        u = (xy[..., 0] - x0) / self.resolution_m
+        v = (xy[..., 1] - y0) / self.resolution_m
         inside = (u >= 0) & (u <= nx - 1) & (v >= 0) & (v <= ny - 1)
         u, v = np.clip(u, 0, nx - 1), np.clip(v, 0, ny - 1)
         c0, r0 = np.minimum(np.floor(u).astype(int), nx - 2), np.minimum(np.floor(v).astype(int), ny - 2)
         fu, fv = u - c0, v - r0
-        z = (
-            h[r0, c0] * (1 - fu) * (1 - fv)
-            + h[r0, c0 + 1] * fu * (1 - fv)
-            + h[r0 + 1, c0] * (1 - fu) * fv
-            + h[r0 + 1, c0 + 1] * fu * fv
-        )
+        z = (h[r0, c0] * (1 - fu) + h[r0, c0 + 1] * fu) * (1 - fv) + (
+            h[r0 + 1, c0] * (1 - fu) + h[r0 + 1, c0 + 1] * fu
+        ) * fv
         return np.where(inside, z, self.floor_z_m)
+
+    @property
+    def default_start_xy_yaw(self) -> tuple[float, float, float]:
+        """Where a robot starts on this terrain unless told: at its -x edge, mid-width, facing +x."""
+        x_min, _, y_min, y_max = self.elevation.extent_xy_m
+        return x_min + START_FROM_EDGE_M, 0.5 * (y_min + y_max), 0.0
 
     @property
     def floor_z_m(self) -> float:
         """Height of the floor around the grid: its lowest point, and never above z = 0."""
         return min(0.0, float(np.nanmin(self.heights_m)))
 
-    def hfield(self) -> tuple[Array, tuple[float, float, float, float], Array]:
-        """MuJoCo heightfield: data (nrow, ncol) in [0, 1], size (rx, ry, z_top, z_base), geom position (3,).
-
-        Rows run along y with row 0 at -y, columns along x (the grid's own layout); the geom sits at the
-        grid centre with its zero level at the lowest height, so data 1 is the highest point.
-        """
-        h = self.filled_m
-        low, high = float(h.min()), float(h.max())
-        relief = max(high - low, MIN_RELIEF_M)
-        rx, ry = self.half_extent_xy_m
-        cx, cy = self.centre_xy_m
-        return (h - low) / relief, (float(rx), float(ry), relief, 0.1), np.array([cx, cy, low])
-
-    def mesh(self) -> tuple[Array, Array]:
-        """Triangle mesh of the filled surface: vertices (ny * nx, 3) [m] and faces (2 (ny-1)(nx-1), 3)."""
-        ny, nx = self.shape
-        xs = self.origin_xy_m[0] + self.resolution_m * np.arange(nx)
-        ys = self.origin_xy_m[1] + self.resolution_m * np.arange(ny)
-        gx, gy = np.meshgrid(xs, ys)
-        # MuJoCo's ray-mesh test misses flat patches (their bounding boxes have no thickness): a
-        # checkerboard of +-20 um gives every triangle some, far below any LIDAR's noise.
-        ripple = RAY_MESH_RIPPLE_M * ((np.arange(ny)[:, None] + np.arange(nx)[None, :]) % 2 * 2 - 1)
-        vertices = np.column_stack([gx.ravel(), gy.ravel(), (self.filled_m + ripple).ravel()])
-        index = np.arange(ny * nx).reshape(ny, nx)
-        a, b = index[:-1, :-1].ravel(), index[:-1, 1:].ravel()
-        c, d = index[1:, :-1].ravel(), index[1:, 1:].ravel()
-        faces = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
-        return vertices, faces
-
     def mjcf(self) -> Ground:
-        """What :func:`robot_model.mjcf.add_ground` puts in the world."""
-        data, size, pos = self.hfield()
-        vertices, faces = self.mesh()
-        return Ground(data, size, pos, vertices, faces, self.floor_z_m)
+        """What :func:`robot_model.mjcf.add_ground` puts in the world: the heightfield and the ray mesh.
+
+        MuJoCo's ray-mesh test misses perfectly flat patches (their bounding boxes have no thickness),
+        so the ray mesh carries a checkerboard ripple of +-20 um, far below any LIDAR's noise.
+        """
+        hfield = heightfield_data(self.elevation, UnknownFill.LOWEST)
+        vertices, faces = terrain_mesh(self.elevation, drop_unknown=False, unknown=UnknownFill.LOWEST)
+        ny, nx = self.shape
+        ripple = RAY_MESH_RIPPLE_M * ((np.arange(ny)[:, None] + np.arange(nx)[None, :]) % 2 * 2 - 1)
+        vertices = vertices + np.column_stack([np.zeros((ny * nx, 2)), ripple.ravel()])
+        return Ground(hfield.data, hfield.size, np.array(hfield.pos_m), vertices, faces, self.floor_z_m)
 
 
 def flat_ground(half_extent_m: float = 25.0) -> Ground:
@@ -137,3 +130,9 @@ def flat_ground(half_extent_m: float = 25.0) -> Ground:
     r = half_extent_m
     vertices = np.array([[-r, -r, 0.0], [r, -r, 0.0], [r, r, 0.0], [-r, r, 0.0]])
     return Ground(None, None, None, vertices, np.array([[0, 1, 2], [0, 2, 3]]), 0.0)
+
+
+def ground_from_file(data: bytes, filename: str) -> GroundGrid:
+    """The ground a point-cloud file describes (any format perception reads); ValueError saying why."""
+    cloud = load_cloud_bytes(data, filename)
+    return GroundGrid(build_elevation_map(cloud.points_m))

@@ -21,6 +21,7 @@ import dataclasses
 import math
 import threading
 import time
+import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -152,18 +153,28 @@ class Backend:
                 query.reply_err(protocol.encode(body))
             query.drop()
 
-        try:
-            start = tuple(float(params.get(k, 0.0)) for k in ("x_m", "y_m", "yaw_rad"))
-            if not all(math.isfinite(v) and abs(v) <= protocol.MAX_RESET_OFFSET_M for v in start):
-                raise ValueError
-        except ValueError:
-            reply(False, {"v": 1, "accepted": False, "reason": "start pose x_m, y_m, yaw_rad must be finite numbers"})
-            return
+        start: tuple[float, float, float] | None = None
+        if any(k in params for k in ("x_m", "y_m", "yaw_rad")):
+            try:
+                start = tuple(float(params.get(k, 0.0)) for k in ("x_m", "y_m", "yaw_rad"))  # type: ignore[assignment]
+                if not all(math.isfinite(v) and abs(v) <= protocol.MAX_RESET_OFFSET_M for v in start):  # type: ignore[union-attr]
+                    raise ValueError
+            except ValueError:
+                reason = "start pose x_m, y_m, yaw_rad must be finite numbers within 1000 m"
+                reply(False, {"v": 1, "accepted": False, "reason": reason})
+                return
         name = params.get("name", "upload")
         operator = params.get("operator", protocol.DEFAULT_OPERATOR)
+        holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
+        if holder is not None and holder != operator:
+            reply(
+                False,
+                {"v": 1, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
+            )
+            return
         self._terrain.submit(TerrainJob(name, data, None, start, reply, operator))  # type: ignore[arg-type]
 
-    def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+    def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] | None = None) -> None:
         """Load a terrain file before the loop starts (``--terrain``); ValueError / OSError saying why."""
         outcome: list[tuple[bool, dict]] = []
         self._terrain.submit(
@@ -231,10 +242,13 @@ class Backend:
             if result.sim is not None and holder is not None and holder != job.operator:
                 result = TerrainResult(job, None, f"control is held by {holder!r}; you ({job.operator!r}) can watch")
             if result.sim is None:
-                self._async_events.append(self._loop_event("refused", f"terrain: {result.reason}", command="terrain"))
+                self._async_events.append(
+                    self._loop_event("refused", f"terrain refused: {result.reason}", command="terrain")
+                )
                 job.reply(False, {"v": 1, "accepted": False, "reason": result.reason})
                 continue
             self.sim = result.sim
+            assert job.start_xy_yaw is not None
             self.frame = self.sim.reset(*self.sim.standing_pose(*job.start_xy_yaw), time_s=self.frame.time_s)
             self.controller.reset(self.frame)
             self._command = Command()
@@ -336,7 +350,7 @@ class Backend:
             return self._reset(command)
         assert isinstance(command, protocol.TerrainCmd)
         path = Path(command.path)
-        job = TerrainJob(path.name, None, path, (0.0, 0.0, 0.0), lambda accepted, body: None, command.operator)
+        job = TerrainJob(path.name, None, path, None, lambda accepted, body: None, command.operator)
         reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
         if reason is not None:
             raise ProtocolError(reason)
@@ -433,7 +447,7 @@ class Backend:
 def _selector_parameters(text: str) -> dict[str, str]:
     """``name=a.pcd;x_m=1`` or ``name=a.pcd&x_m=1`` -> {"name": "a.pcd", "x_m": "1"}."""
     pairs = [p.partition("=") for p in text.replace("&", ";").split(";") if p]
-    return {key: value for key, _, value in pairs}
+    return {urllib.parse.unquote(key): urllib.parse.unquote(value) for key, _, value in pairs}
 
 
 def run_backend(
@@ -441,11 +455,14 @@ def run_backend(
     link: LinkOptions,
     stop: threading.Event,
     duration_s: float | None = None,
-    ready: Path | None = None,
+    *,
+    terrain: Path | None = None,
+    ground_loader: GroundLoader | None = None,
 ) -> Backend:
-    """Open, run until stopped, close. ``ready``: a file written once the session is up (for scripts)."""
-    with Backend(config, link) as backend:
-        if ready is not None:
-            ready.write_text("ready\n")
+    """Open (on ``terrain`` if given), run until stopped, close."""
+    with Backend(config, link, ground_loader=ground_loader) as backend:
+        if terrain is not None:
+            backend.load_terrain_now(terrain)
+            print(f"terrain {terrain.name} loaded", flush=True)
         backend.run(stop, duration_s)
     return backend

@@ -75,8 +75,16 @@ class _Push:
 class SimRobot:
     """The hexapod in MuJoCo, stepped one control tick at a time."""
 
-    def __init__(self, geom: RobotGeometry, config: SimConfig | None = None, ground: GroundGrid | None = None) -> None:
-        """``ground``: terrain (a heightfield and its ray mesh); None is the flat floor."""
+    def __init__(
+        self,
+        geom: RobotGeometry,
+        config: SimConfig | None = None,
+        ground: GroundGrid | None = None,
+        start_xy_yaw: tuple[float, float, float] | None = None,
+    ) -> None:
+        """``ground``: terrain (a heightfield and its ray mesh), None for the flat floor; the robot starts
+        standing at ``start_xy_yaw`` (default: the origin, or the terrain's start). WorkspaceError when
+        it cannot stand there."""
         self.geom = geom
         self.config = config or SimConfig()
         self.ground = ground
@@ -105,7 +113,9 @@ class SimRobot:
         self._rng = np.random.default_rng(self.config.noise_seed)
         self._body_masses = m.body_mass[1:].copy()
         self._com_history: tuple[Array | None, Array | None, Array] = (None, None, np.zeros((m.nbody - 1, 3)))
-        self.reset()
+        if start_xy_yaw is None:
+            start_xy_yaw = (0.0, 0.0, 0.0) if ground is None else ground.default_start_xy_yaw
+        self.reset(*self.standing_pose(*start_xy_yaw))
 
     def _sensor_slices(self, names: list[str]) -> np.ndarray:
         """(n, dim) address table of equally sized sensors."""

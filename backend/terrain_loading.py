@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import dataclasses
 import queue
 import threading
 import time
@@ -27,6 +28,7 @@ from backend import protocol
 from backend.ground import GroundGrid
 from backend.sim import SimConfig, SimRobot
 from robot_model.geometry import RobotGeometry
+from robot_model.leg import WorkspaceError
 
 MAX_UPLOAD_BYTES = 256 * 1024 * 1024
 PENDING_JOBS = 2
@@ -40,7 +42,7 @@ class TerrainJob:
     name: str
     data: bytes | None  # None: read ``path`` in the worker
     path: Path | None
-    start_xy_yaw: tuple[float, float, float]
+    start_xy_yaw: tuple[float, float, float] | None  # None: the terrain's default start
     reply: Reply
     operator: str = protocol.DEFAULT_OPERATOR
 
@@ -95,12 +97,20 @@ class TerrainWorker:
                 data = job.data if job.data is not None else Path(job.path).read_bytes()  # type: ignore[arg-type]
                 assert self._loader is not None
                 grid = self._loader(data, job.name)
-                sim = SimRobot(self._geom, self._sim_config, ground=grid)
-                sim.reset(*sim.standing_pose(*job.start_xy_yaw))  # the start pose must be reachable
+                start = job.start_xy_yaw or grid.default_start_xy_yaw
+                try:
+                    sim = SimRobot(self._geom, self._sim_config, ground=grid, start_xy_yaw=start)
+                except WorkspaceError as err:
+                    raise ValueError(
+                        f"the robot cannot stand at x={start[0]:.2f} m, y={start[1]:.2f} m, yaw={start[2]:.2f} rad "
+                        f"on this terrain ({err}); give another start pose"
+                    ) from None
+                job = dataclasses.replace(job, start_xy_yaw=start)
                 self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0))
             except Exception as err:  # any failure is this job's refusal; the worker lives on
                 reason = str(err) or type(err).__name__
-                self.results.append(TerrainResult(job, None, f"{job.name}: {reason}", time.monotonic() - t0))
+                reason = reason if job.name in reason else f"{job.name}: {reason}"
+                self.results.append(TerrainResult(job, None, reason, time.monotonic() - t0))
 
 
 def _refusal(reason: str) -> dict:
@@ -122,7 +132,7 @@ def map_message(grid: GroundGrid | None, name: str | None) -> dict:
         "v": protocol.PROTOCOL_VERSION,
         "kind": "grid",
         "name": name,
-        "origin_xy_m": list(grid.origin_xy_m),
+        "origin_xy_m": grid.first_centre_xy_m.tolist(),
         "resolution_m": grid.resolution_m,
         "shape": list(heights.shape),
         "dtype": "<f4",

@@ -63,3 +63,11 @@ def test_cli_backend_runs_for_a_duration_and_exits_cleanly():
     result = _hexapod("backend", "--listen", f"tcp/127.0.0.1:{free_port()}", "--speed", "max", "--duration", "1")
     assert result.returncode == 0, result.stderr
     assert "stopped after 500 ticks" in result.stdout
+
+
+def test_cli_backend_refuses_a_bad_terrain_file_naming_it(tmp_path):
+    bad = tmp_path / "broken.pcd"
+    bad.write_bytes(b"VERSION .7\nFIELDS x y z\n")
+    args = ("backend", "--listen", f"tcp/127.0.0.1:{free_port()}", "--speed", "max", "--duration", "0.1")
+    result = _hexapod(*args, "--terrain", str(bad))
+    assert result.returncode == 1 and "broken.pcd" in result.stderr

@@ -15,7 +15,7 @@ def step_ground():
     """Flat at z = 0 for x < 1 m, a 5 cm step up beyond (3 m x 4 m at 2 cm)."""
     heights = np.zeros((201, 151))
     heights[:, 100:] = STEP_M  # x >= -1 + 100 * 0.02 = 1.0 m
-    return GroundGrid(heights, (-1.0, -2.0), 0.02)
+    return GroundGrid.from_heights(heights, (-1.0, -2.0), 0.02)
 
 
 def test_ground_height_is_bilinear_on_the_grid_and_floor_outside(step_ground):
@@ -29,12 +29,13 @@ def test_ground_unknown_cells_are_the_lowest_known_height():
     heights = np.full((10, 10), 0.1)
     heights[3:6, 3:6] = np.nan
     heights[0, 0] = -0.02
-    grid = GroundGrid(heights, (0.0, 0.0), 0.1)
+    grid = GroundGrid.from_heights(heights, (0.0, 0.0), 0.1)
     assert grid.filled_m[4, 4] == pytest.approx(-0.02) and grid.floor_z_m == pytest.approx(-0.02)
 
 
 def test_ground_heightfield_data_follows_mujoco_layout(step_ground):
-    data, (rx, ry, top, base), pos = step_ground.hfield()
+    ground = step_ground.mjcf()
+    data, (rx, ry, top, base), pos = ground.hfield_data, ground.hfield_size, ground.hfield_pos
     assert data.shape == (201, 151) and data.min() == 0.0 and data.max() == 1.0
     assert (rx, ry, top) == pytest.approx((1.5, 2.0, STEP_M)) and base > 0
     assert pos == pytest.approx([0.5, 0.0, 0.0])
@@ -49,11 +50,12 @@ def test_ground_heightfield_data_follows_mujoco_layout(step_ground):
         (np.zeros((4, 4)), 0.0, "resolution"),
         (np.zeros((4, 4)), float("nan"), "resolution"),
         (np.zeros((1100, 1000)), 0.02, "cap"),
+        (np.zeros((4, 4)), 5.0, "resolution"),
     ],
 )
 def test_ground_refuses_bad_grids(heights, resolution, message):
     with pytest.raises(ValueError, match=message):
-        GroundGrid(heights, (0.0, 0.0), resolution)
+        GroundGrid.from_heights(heights, (0.0, 0.0), resolution)
 
 
 def test_ground_rays_hit_the_terrain_surface_not_the_robot(geom, step_ground, rng):
