@@ -12,7 +12,8 @@ Keys, under ``hexapod/<robot_id>/``:
 - ``events`` (put, backend -> all): gait changes, refusals, warnings;
 - ``alive`` (liveliness token of the backend);
 - ``cmd/<name>`` (put, operator -> backend): velocity, gait, params, push,
-  estop, reset, lease, terrain;
+  estop, reset, lease, terrain, lidar;
+- ``lidar`` (put, backend -> all): LIDAR points as a sweep produces them;
 - ``config``, ``description``, ``map`` (queryables): current configuration and
   parameter bounds, the robot's links for drawing, the elevation map;
 - ``terrain`` (queryable with a payload): upload a terrain, the reply says
@@ -39,7 +40,8 @@ DEFAULT_OPERATOR = "anonymous"
 MAX_COMMAND_BYTES = 16 * 1024  # a command is a few hundred bytes; anything larger is refused unread
 MAX_STAMP_S = 1e11  # a timestamp beyond year 5000 is garbage
 
-COMMAND_NAMES = ("velocity", "gait", "params", "push", "estop", "reset", "lease", "terrain")
+COMMAND_NAMES = ("velocity", "gait", "params", "push", "estop", "reset", "lease", "terrain", "lidar")
+LIDAR_ACTIONS = ("sweep", "stop")
 LEASE_ACTIONS = ("acquire", "renew", "release")
 
 
@@ -78,6 +80,10 @@ class Keys:
     @property
     def alive(self) -> str:
         return f"{self.root}/alive"
+
+    @property
+    def lidar(self) -> str:
+        return f"{self.root}/lidar"
 
     @property
     def config(self) -> str:
@@ -177,7 +183,15 @@ class TerrainCmd:
     path: str
 
 
-Cmd = VelocityCmd | GaitCmd | ParamsCmd | PushCmd | EstopCmd | ResetCmd | LeaseCmd | TerrainCmd
+@dataclass(frozen=True)
+class LidarCmd:
+    """Start a LIDAR sweep (half a spindle turn) or stop one."""
+
+    operator: str
+    action: str
+
+
+Cmd = VelocityCmd | GaitCmd | ParamsCmd | PushCmd | EstopCmd | ResetCmd | LeaseCmd | TerrainCmd | LidarCmd
 
 MAX_RESET_OFFSET_M = 1000.0
 GAIT_PARAM_NAMES = tuple(bounds_of(GaitParams))
@@ -304,6 +318,12 @@ def parse_command(name: str, payload: bytes | bytearray | memoryview | str) -> C
         if action not in LEASE_ACTIONS:
             raise ProtocolError(f"lease action must be one of {', '.join(LEASE_ACTIONS)}, got {action!r}")
         return LeaseCmd(operator, action)
+    if name == "lidar":
+        _only(fields, ("action",), name)
+        action = fields.get("action", "sweep")
+        if action not in LIDAR_ACTIONS:
+            raise ProtocolError(f"lidar action must be one of {', '.join(LIDAR_ACTIONS)}, got {action!r}")
+        return LidarCmd(operator, action)
     _only(fields, ("path",), name)
     path = fields.get("path")
     if not isinstance(path, str) or not path.strip():

@@ -9,6 +9,7 @@ waits on the network.
 
 from __future__ import annotations
 
+import base64
 import threading
 import time
 from dataclasses import dataclass
@@ -55,6 +56,10 @@ class StatePublisher:
         self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
         self._events = session.declare_publisher(keys.events, congestion_control=zenoh.CongestionControl.BLOCK)
         self._robot_id = keys.robot_id
+        self._lidar = session.declare_publisher(keys.lidar, congestion_control=zenoh.CongestionControl.DROP)
+        self._lidar_points: list[Array] = []
+        self._lidar_progress = 0.0
+        self._lidar_t_s = 0.0
         self._latest: Outgoing | None = None
         self._pending_events: list[dict] = []
         self._wake = threading.Condition()
@@ -71,6 +76,12 @@ class StatePublisher:
                 self._pending_events.extend(events)
                 self._wake.notify()
 
+    def submit_lidar(self, t_s: float, points_w: Array, progress: float) -> None:
+        """Points of one scan (a copy); they go out with the next lidar message."""
+        with self._wake:
+            self._lidar_points.append(points_w)
+            self._lidar_progress, self._lidar_t_s = progress, t_s
+
     def close(self) -> None:
         with self._wake:
             self._closed = True
@@ -78,6 +89,7 @@ class StatePublisher:
         self._thread.join(timeout=2.0)
         self._state.undeclare()
         self._events.undeclare()
+        self._lidar.undeclare()
 
     def _run(self) -> None:
         next_due = time.monotonic()
@@ -87,11 +99,15 @@ class StatePublisher:
                 if self._closed:
                     return
                 events, self._pending_events = self._pending_events, []
+                lidar, self._lidar_points = self._lidar_points, []
+                lidar_progress, lidar_t_s = self._lidar_progress, self._lidar_t_s
                 latest = self._latest if time.monotonic() >= next_due else None
                 if latest is not None:
                     self._latest = None
             for event in events:
                 self._events.put(protocol.encode(event))
+            if lidar:
+                self._lidar.put(protocol.encode(lidar_message(lidar_t_s, np.concatenate(lidar), lidar_progress)))
             if latest is not None:
                 self._seq += 1
                 self._state.put(protocol.encode(state_message(self._robot_id, self._seq, latest)))
@@ -159,4 +175,17 @@ def state_message(robot_id: str, seq: int, out: Outgoing) -> dict:
         "step_index": tel.step_index,
         "links": _r(out.links, 4),
         **out.status,
+    }
+
+
+def lidar_message(t_s: float, points_w: Array, progress: float) -> dict:
+    """The ``lidar`` message: world-frame points (k, 3) as little-endian float32, base64."""
+    points = np.asarray(points_w, dtype="<f4").reshape(-1, 3)
+    return {
+        "v": protocol.PROTOCOL_VERSION,
+        "t_s": round(t_s, 4),
+        "count": len(points),
+        "sweep_progress": round(progress, 3),
+        "dtype": "<f4",
+        "points_b64": base64.b64encode(points.tobytes()).decode(),
     }

@@ -31,7 +31,9 @@ import zenoh
 from backend import protocol
 from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
+from backend.ground import GroundGrid
 from backend.lease import ControlLease, LeaseHeldError
+from backend.lidar_sweep import LidarSweeper
 from backend.link import LinkOptions, open_session
 from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
@@ -88,6 +90,8 @@ class Backend:
         self.terrain_name: str | None = None
         self._terrain = TerrainWorker(geom, self.sim.config, ground_loader)
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
+        self._lidar = LidarSweeper()
+        self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
         self.controller = Controller(geom, control_dt_s=self.sim.config.control_dt_s)
         self.frame = self.sim.read()
         self.controller.reset(self.frame)
@@ -111,7 +115,7 @@ class Backend:
                 self._session.declare_queryable(
                     self.keys.description, lambda q: q.reply(q.key_expr, self._description)
                 ),
-                self._session.declare_queryable(self.keys.map, lambda q: q.reply(q.key_expr, self._map_bytes)),
+                self._session.declare_queryable(self.keys.map, self._on_map_query),
                 self._session.declare_queryable(self.keys.terrain, self._on_terrain_upload),
             ]
             self._token = self._session.liveliness().declare_token(self.keys.alive)
@@ -140,6 +144,15 @@ class Backend:
     def _on_command(self, sample: zenoh.Sample) -> None:
         """Zenoh callback: enqueue only."""
         self._inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+
+    def _on_map_query(self, query: zenoh.Query) -> None:
+        """Zenoh callback: the loaded ground, or with ``source=lidar`` the map the robot's sweeps built."""
+        if _selector_parameters(str(query.parameters)).get("source") != "lidar":
+            query.reply(query.key_expr, self._map_bytes)
+        elif self._mapped_bytes is None:
+            query.reply_err(protocol.encode({"v": 1, "reason": "no LIDAR sweep yet: send cmd/lidar first"}))
+        else:
+            query.reply(query.key_expr, self._mapped_bytes)
 
     def _on_terrain_upload(self, query: zenoh.Query) -> None:
         """Zenoh callback: hand the upload to the terrain worker; the reply comes when it is swapped in or refused."""
@@ -218,6 +231,7 @@ class Backend:
         events += self._check_timers(now)
         actuators, telemetry = self.controller.step(self.frame, self._command)
         self.frame = self.sim.step(actuators)
+        events += self._scan()
         self.ticks += 1
         self._tick_times.append(now)
         events += [event_message(telemetry.time_s, e.kind, e.message) for e in telemetry.events]
@@ -233,6 +247,21 @@ class Backend:
             ),
         )
 
+    def _scan(self) -> list[dict]:
+        """LIDAR scans of a sweep in progress: points to the publisher, the fused map at the end."""
+        points, done = self._lidar.update(self.sim, self.frame)
+        if points is None:
+            return []
+        self._publisher.submit_lidar(self.frame.time_s, points, self._lidar.progress)
+        if not done:
+            return []
+        observed_map = self._lidar.observed_map
+        assert observed_map is not None
+        self._mapped_bytes = protocol.encode(map_message(GroundGrid(observed_map), "lidar"))
+        observed = int(self._lidar.mapped.observed.sum())
+        message = f"LIDAR sweep done: {self._lidar.swept_points} points, {observed} map cells observed"
+        return [self._loop_event("lidar", message)]
+
     def _apply_terrain_results(self) -> None:
         """Swap in a terrain the worker has made ready (or pass on its refusal)."""
         while self._terrain.results:
@@ -247,6 +276,9 @@ class Backend:
                 )
                 job.reply(False, {"v": 1, "accepted": False, "reason": result.reason})
                 continue
+            self._lidar.stop(self.sim)
+            self._lidar.reset_map()
+            self._mapped_bytes = None
             self.sim = result.sim
             assert job.start_xy_yaw is not None
             self.frame = self.sim.reset(*self.sim.standing_pose(*job.start_xy_yaw), time_s=self.frame.time_s)
@@ -267,6 +299,7 @@ class Backend:
             "rtf": None if self.real_time_factor is None else round(self.real_time_factor, 3),
             "deadline_misses": self.deadline_misses,
             "lease_holder": lease.holder,
+            "lidar": {"sweeping": self._lidar.active, "progress": round(self._lidar.progress, 3)},
             "velocity_stamp_s": self._velocity_stamp_s,
             "velocity_request": {
                 "vx_mps": self._command.vx_mps,
@@ -348,6 +381,8 @@ class Backend:
             return f"push {list(command.request.force_w_n)} N for {command.request.duration_s:g} s"
         if isinstance(command, protocol.ResetCmd):
             return self._reset(command)
+        if isinstance(command, protocol.LidarCmd):
+            return self._lidar_command(command)
         assert isinstance(command, protocol.TerrainCmd)
         path = Path(command.path)
         job = TerrainJob(path.name, None, path, None, lambda accepted, body: None, command.operator)
@@ -355,6 +390,16 @@ class Backend:
         if reason is not None:
             raise ProtocolError(reason)
         return f"loading terrain {path.name}"
+
+    def _lidar_command(self, command: protocol.LidarCmd) -> str:
+        if command.action == "stop":
+            self._lidar.stop(self.sim)
+            return f"LIDAR sweep stopped by {command.operator}"
+        if self._lidar.active:
+            raise ProtocolError("a LIDAR sweep is already running")
+        self._lidar.start(self.sim, self.frame)
+        half_turn_s = 180.0 / self._lidar.config.spindle_rate_deg_s
+        return f"LIDAR sweep started by {command.operator} (half a spindle turn, {half_turn_s:.1f} s)"
 
     def _set(self, command: Command) -> None:
         reason = validate_command(command, self.geom)
@@ -383,6 +428,7 @@ class Backend:
             self.frame = self.sim.reset(position, rotation, time_s=self.frame.time_s)
         except ValueError as err:
             raise ProtocolError(f"reset refused: {err}") from None
+        self._lidar.stop(self.sim)
         self.controller.reset(self.frame)
         self._command = Command()
         self._velocity_heard_s = self._velocity_stamp_s = None

@@ -109,6 +109,7 @@ class SimRobot:
         foot_body = m.body("leg1_foot").id
         self._foot_weight_w = np.array([0.0, 0.0, m.body_mass[foot_body] * GRAVITY_MPS2])
         self._push: _Push | None = None
+        self._spindle_rate_rad_s = self.config.lidar_spindle_rate_rad_s
         self._ray_groups = np.array([int(g == RAY_GROUP) for g in range(6)], dtype=np.uint8)
         self._rng = np.random.default_rng(self.config.noise_seed)
         self._body_masses = m.body_mass[1:].copy()
@@ -169,6 +170,12 @@ class SimRobot:
         feet[:, :2] = np.asarray(xy, dtype=float) + self.geom.nominal_feet_in_body[:, :2] @ heading.T
         feet[:, 2] = self.ground_height_m(feet[:, :2]) + self.geom.leg.foot_radius_m
         return feet
+
+    def set_spindle_rate(self, rate_rad_s: float) -> None:
+        """Spin the LIDAR spindle (a velocity servo) at this rate from the next tick."""
+        if not math.isfinite(rate_rad_s) or abs(rate_rad_s) > 2 * math.pi:
+            raise ValueError(f"spindle rate must be finite and within one turn per second, got {rate_rad_s}")
+        self._spindle_rate_rad_s = float(rate_rad_s)
 
     def ground_height_m(self, xy: Array) -> Array:
         """Height of the ground at points (..., 2) [m]."""
@@ -241,7 +248,7 @@ class SimRobot:
             self._start_push(command.push)
         limit = self.geom.leg.peak_thrust_n
         self.data.ctrl[self._act_ids] = np.clip(command.force_n.ravel(), -limit, limit)
-        self.data.ctrl[self._spindle_act] = self.config.lidar_spindle_rate_rad_s
+        self.data.ctrl[self._spindle_act] = self._spindle_rate_rad_s
         for _ in range(self.config.substeps):
             self._update_push()
             mujoco.mj_step(self.model, self.data)

@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from backend import protocol
 from backend.client import QueryError
+from backend.ground import GroundGrid
 from tests.procs import backend, client, free_port, wait_online
 
 TERRAINS = Path(__file__).parents[1] / "static" / "terrains"
@@ -76,6 +78,45 @@ def test_service_terrain_command_loads_a_file_on_the_backend_machine(robot):
     assert "no-such-terrain.pcd" in next(e for e in robot.events()[since:] if e["kind"] == "refused")["message"]
     robot.send("terrain", path=str(TERRAINS / "bricks.laz"))
     assert robot.wait_for(lambda c: c.query("map").get("name") == "bricks.laz", UPLOAD_TIMEOUT_S)
+
+
+def _grid(message):
+    rows, cols = message["shape"]
+    heights = np.frombuffer(base64.b64decode(message["heights_b64"]), dtype="<f4").reshape(rows, cols)
+    x0, y0 = message["origin_xy_m"]
+    res = message["resolution_m"]
+    return heights, x0 + res * np.arange(cols), y0 + res * np.arange(rows)
+
+
+def test_service_lidar_sweep_maps_the_loaded_terrain(robot):
+    with pytest.raises(QueryError, match="no LIDAR sweep yet"):
+        robot.query("map?source=lidar")
+    arrived = []
+    sub = robot._session.declare_subscriber(robot.keys.lidar, lambda s: arrived.append(s.payload.to_bytes()))
+    try:
+        since = len(robot.events())
+        robot.send("lidar", action="sweep")
+        robot.send("lidar", action="sweep")
+        done = lambda c: any(e["kind"] == "lidar" and "done" in e["message"] for e in c.events()[since:])  # noqa: E731
+        assert robot.wait_for(done, 60.0)
+        assert any("already running" in e["message"] for e in robot.events()[since:] if e["kind"] == "refused")
+    finally:
+        sub.undeclare()
+    messages = [protocol.decode(m) for m in arrived]
+    points = np.concatenate([np.frombuffer(base64.b64decode(m["points_b64"]), "<f4").reshape(-1, 3) for m in messages])
+    assert len(points) > 5000 and messages[-1]["sweep_progress"] == 1.0
+    loaded, seen = robot.query("map"), robot.query("map?source=lidar")
+    truth, xs, ys = _grid(loaded)
+    mapped, mx, my = _grid(seen)
+    ground = GroundGrid.from_heights(truth, (xs[0], ys[0]), loaded["resolution_m"])
+    centres = np.stack(np.meshgrid(mx, my), axis=-1)
+    inside = (
+        (centres[..., 0] > xs[0]) & (centres[..., 0] < xs[-1]) & (centres[..., 1] > ys[0]) & (centres[..., 1] < ys[-1])
+    )
+    both = inside & np.isfinite(mapped)
+    rms = float(np.sqrt(np.mean((mapped - ground.height_at(centres))[both] ** 2)))
+    assert both.sum() > 2000 and rms < 0.02, (both.sum(), rms)
+    print(f"LIDAR map: {both.sum()} cells observed on the loaded map, RMS {rms * 1000:.1f} mm")
 
 
 def test_service_terrain_upload_needs_the_lease(robot):
