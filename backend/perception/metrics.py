@@ -139,6 +139,7 @@ class TerrainSummary:
     cells: int
     unknown_fraction: float
     max_step_m: float
+    p95_step_m: float  # robust against the odd noise spike of a scanned cloud
     max_slope_rad: float
     p95_slope_rad: float
     mean_roughness_m: float
@@ -167,6 +168,7 @@ def summarise(metrics: TerrainMetrics, mask: Array | None = None) -> TerrainSumm
         cells=n,
         unknown_fraction=float(1.0 - valid.sum() / n) if n else 1.0,
         max_step_m=stat(np.max, metrics.step_m),
+        p95_step_m=stat(lambda v: np.percentile(v, 95), metrics.step_m),
         max_slope_rad=stat(np.max, metrics.slope_rad),
         p95_slope_rad=stat(lambda v: np.percentile(v, 95), metrics.slope_rad),
         mean_roughness_m=stat(np.mean, metrics.roughness_m),
