@@ -100,6 +100,7 @@ def test_service_lidar_sweep_maps_the_loaded_terrain(robot):
         done = lambda c: any(e["kind"] == "lidar" and "done" in e["message"] for e in c.events()[since:])  # noqa: E731
         assert robot.wait_for(done, 60.0)
         assert any("already running" in e["message"] for e in robot.events()[since:] if e["kind"] == "refused")
+        time.sleep(0.5)  # the last points go out just after the event
     finally:
         sub.undeclare()
     messages = [protocol.decode(m) for m in arrived]
