@@ -136,6 +136,19 @@ def _add_service_parsers(commands: argparse._SubParsersAction) -> None:
     add_link_arguments(teleop, listener=False)
     teleop.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
 
+    console = commands.add_parser("console", help="the operator console (viser, in a browser) for a running backend")
+    console.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
+    console.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
+    console.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+    add_link_arguments(console, listener=False)
+    console.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
+
+    demo = commands.add_parser("demo", help="backend and console together on loopback; prints the URL to open")
+    demo.add_argument("--robot-id", default="hexapod", help="robot id (default hexapod)")
+    demo.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
+    demo.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+    demo.add_argument("--zenoh-port", type=int, default=7447, help="backend's loopback Zenoh port (default 7447)")
+
     router = commands.add_parser("router", help="a Zenoh router (a Python session in router mode)")
     add_link_arguments(router, listener=True)
     router.set_defaults(default_listen=(DEFAULT_ENDPOINT,), mode="router")
@@ -265,6 +278,23 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     return run_teleop(link_options(args), args.robot_id)
 
 
+def _cmd_console(args: argparse.Namespace) -> int:
+    from backend.link import link_options
+    from console.app import run_console
+
+    if not args.connect and not args.listen:
+        args.connect = list(args.default_connect)
+    with _stop_on_signals() as stop:
+        return run_console(link_options(args), args.robot_id, args.host, args.port, stop)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from console.demo import run_demo
+
+    with _stop_on_signals() as stop:
+        return run_demo(args.robot_id, args.host, args.port, args.zenoh_port, stop)
+
+
 def _cmd_router(args: argparse.Namespace) -> int:
     from backend.link import link_options, open_session
 
@@ -299,6 +329,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("backend", None): _cmd_backend,
         ("router", None): _cmd_router,
         ("teleop", None): _cmd_teleop,
+        ("console", None): _cmd_console,
+        ("demo", None): _cmd_demo,
     }
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:

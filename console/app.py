@@ -1,0 +1,397 @@
+"""The operator console: a viser server, one Zenoh link to the robot, and the loop between them.
+
+Threads: Zenoh callbacks (inside :class:`~backend.client.RobotClient`) store the newest
+state and events; viser callbacks record intents in each tab's
+:class:`~console.operator.Operator` or enqueue jobs; one worker thread runs the
+blocking queries (config, description, map, terrain upload); one loop thread
+(:meth:`Console.run`) is the single writer of the scene and the panels and the
+only sender of commands. It poses the scene at ``SCENE_HZ`` inside
+``server.atomic()`` and redraws plots at ``PLOT_HZ``.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+import urllib.parse
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import viser
+
+from backend.client import QueryError, RobotClient
+from backend.link import LinkOptions
+from backend.protocol import ProtocolError
+from console.history import StabilityHistory
+from console.operator import Operator
+from console.panels import OperatorPanel, SharedPanel, status_markdown
+from console.scenario import PushSequence
+from console.scene import RobotScene
+
+SCENE_HZ = 30.0
+PLOT_HZ = 10.0
+STATUS_HZ = 4.0
+REFRESH_RETRY_S = 3.0
+UPLOAD_TIMEOUT_S = 60.0
+MAX_UPLOAD_BYTES = 256 * 1024 * 1024
+EVENT_LOG_LINES = 8
+NOTIFY_KINDS = {"estop": "red", "adapt": "yellow", "reset": "blue"}
+
+log = logging.getLogger(__name__)
+
+
+class Console:
+    """``with Console(link, "hexapod", port=8080) as console: console.run(stop_event)``."""
+
+    def __init__(self, link: LinkOptions, robot_id: str = "hexapod", *, host: str = "127.0.0.1",
+                 port: int = 8080) -> None:  # fmt: skip
+        self.history = StabilityHistory()
+        self.robot = RobotClient(link, robot_id, operator="console", on_state=self.history.append)
+        try:
+            self.server = viser.ViserServer(host=host, port=port, label="hexapod console", verbose=False)
+        except BaseException:
+            self.robot.close()
+            raise
+        self.host, self.port = host, self.server.get_port()
+        self.scene = RobotScene(self.server)
+        self.shared = SharedPanel(self.server, self.scene.layers, self._layers_changed)
+        self.config: dict[str, Any] = {}
+        self.terrain_map: dict[str, Any] = {"kind": "flat"}
+        self._panels: dict[int, OperatorPanel] = {}
+        self._sequences: dict[int, PushSequence] = {}
+        self._departed: list[Operator] = []
+        self._lock = threading.Lock()
+        self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self._inbox: queue.Queue[Callable[[], None]] = queue.Queue()
+        self._worker = threading.Thread(target=self._work, name="console-queries", daemon=True)
+        self._worker.start()
+        self._layers_dirty = False
+        self._was_online = False
+        self._have_robot = False
+        self._refresh_pending = False
+        self._last_refresh_s = -np.inf
+        self._last_event: dict | None = None
+        self._event_lines: list[str] = []
+        self._follow_from: dict[int, np.ndarray] = {}
+        self.last_upload: dict[str, Any] | None = None  # for tests and benchmarks
+        self.scene_update_cpu_s = 0.0
+        self.server.on_client_connect(self._client_connected)
+        self.server.on_client_disconnect(self._client_disconnected)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    @property
+    def state(self) -> dict[str, Any] | None:
+        return self.robot.state
+
+    def __enter__(self) -> Console:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._worker.join(timeout=UPLOAD_TIMEOUT_S)
+        self.server.stop()
+        self.robot.close()
+
+    # ------------------------------------------------------------ viser callbacks (record only)
+
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        operator = Operator(f"console-{client.client_id}")
+        panel = OperatorPanel(client, operator, self)
+        self._inbox.put(lambda: self._attach(panel))
+
+    def _attach(self, panel: OperatorPanel) -> None:
+        if self.config:
+            panel.set_config(self.config)
+        panel.metrics.content = terrain_metrics_markdown(self.terrain_map)
+        self._panels[panel.client.client_id] = panel
+
+    def _client_disconnected(self, client: viser.ClientHandle) -> None:
+        def detach() -> None:
+            panel = self._panels.pop(client.client_id, None)
+            self._sequences.pop(client.client_id, None)
+            if panel is not None:
+                panel.operator.stop()
+                self._departed.append(panel.operator)
+
+        self._inbox.put(detach)
+
+    def _layers_changed(self) -> None:
+        self._layers_dirty = True
+
+    def upload_terrain(self, panel: OperatorPanel, name: str, content: bytes) -> None:
+        """Send a file to the backend's terrain queryable (on the worker thread); the page shows the outcome."""
+        size_mb = len(content) / 1e6
+        note = panel.client.add_notification(
+            f"Uploading {name}", f"{size_mb:.2f} MB to the backend...", loading=True, with_close_button=False
+        )
+        received_s = time.monotonic()
+        self._jobs.put(lambda: self._upload(panel, note, name, content, received_s))
+
+    def start_sequence(self, panel: OperatorPanel, *, walk: bool) -> None:
+        sequence = PushSequence(walk_mps=None) if not walk else PushSequence()
+        self._inbox.put(lambda: self._sequences.__setitem__(panel.client.client_id, sequence))
+
+    def stop_sequence(self, panel: OperatorPanel) -> None:
+        def stop() -> None:
+            sequence = self._sequences.pop(panel.client.client_id, None)
+            if sequence is not None and sequence.walk_mps is not None:
+                panel.operator.send("velocity", vx_mps=0.0, vy_mps=0.0, yaw_rate_rad_s=0.0)
+            panel.scenario_status.content = "stopped"
+
+        self._inbox.put(stop)
+
+    # ------------------------------------------------------------ worker thread (blocking queries)
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            try:
+                job()
+            except Exception:
+                log.exception("console job failed")
+
+    def _refresh(self) -> None:
+        """Ask config, description and map (at start and after the backend comes back)."""
+        try:
+            config = self.robot.query("config")
+            description = self.robot.query("description")
+            terrain_map = self.robot.query("map")
+        except (QueryError, ProtocolError) as err:
+            log.warning("backend queries failed: %s", err)
+            self._inbox.put(lambda: setattr(self, "_refresh_pending", False))
+            return
+
+        def apply() -> None:
+            self.config = config
+            with self.server.atomic():
+                self.scene.set_robot(description)
+                self.scene.set_terrain(terrain_map)
+            self.terrain_map = terrain_map
+            self._have_robot = True
+            self._refresh_pending = False
+            for panel in self._panels.values():
+                panel.set_config(config)
+                panel.metrics.content = terrain_metrics_markdown(terrain_map)
+
+        self._inbox.put(apply)
+
+    def _upload(self, panel: OperatorPanel, note: viser.NotificationHandle, name: str, content: bytes,
+                received_s: float) -> None:  # fmt: skip
+        t0 = time.monotonic()
+        if not content:
+            reason = "the file is empty"
+        elif len(content) > MAX_UPLOAD_BYTES:
+            reason = f"the file is larger than {MAX_UPLOAD_BYTES // 2**20} MiB"
+        else:
+            reason = None
+        reply: dict[str, Any] | None = None
+        new_map: dict[str, Any] | None = None
+        if reason is None:
+            selector = f"terrain?name={urllib.parse.quote(name, safe='')}"
+            try:
+                reply = self.robot.query(selector, payload=content, timeout_s=UPLOAD_TIMEOUT_S)
+                if reply.get("accepted") is False:
+                    reason = str(reply.get("reason", "refused"))
+                else:
+                    new_map = self.robot.query("map", timeout_s=UPLOAD_TIMEOUT_S)
+            except (QueryError, ProtocolError) as err:
+                reason = str(err).split(": ", 1)[-1]
+        replied_s = time.monotonic()
+
+        def apply() -> None:
+            if new_map is not None:
+                with self.server.atomic():
+                    self.scene.set_terrain(new_map)
+                self.terrain_map = new_map
+                self.server.flush()
+            shown_s = time.monotonic()
+            self.last_upload = {
+                "name": name, "bytes": len(content), "accepted": reason is None, "reason": reason,
+                "query_s": replied_s - t0, "upload_to_shown_s": shown_s - received_s,
+            }  # fmt: skip
+            if reason is None:
+                note.title, note.color = f"Terrain {name} loaded", "green"
+                note.body = f"{len(content) / 1e6:.2f} MB in {shown_s - received_s:.2f} s"
+                panel.terrain_status.content = f"terrain: **{name}**"
+                for p in self._panels.values():
+                    p.metrics.content = terrain_metrics_markdown(new_map or {})
+            else:
+                note.title, note.color, note.body = f"Terrain {name} refused", "red", reason
+                panel.terrain_status.content = f"**upload of {name} failed:** {reason}  \nthe terrain is unchanged"
+            note.loading, note.with_close_button = False, True
+
+        self._inbox.put(apply)
+
+    # ------------------------------------------------------------ the loop (single writer, single sender)
+
+    def run(self, stop: threading.Event) -> None:
+        period = 1.0 / SCENE_HZ
+        next_plot = next_status = 0.0
+        last_state: dict[str, Any] | None = None
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            self._drain_inbox()
+            online = self.robot.online
+            if online and (not self._was_online or not self._have_robot):
+                if not self._refresh_pending and now - self._last_refresh_s > REFRESH_RETRY_S:
+                    self._refresh_pending, self._last_refresh_s = True, now
+                    self._jobs.put(self._refresh)
+            if not online and self._was_online:
+                self._have_robot = False
+                for panel in self._panels.values():
+                    panel.operator.stop()
+            self._was_online = online
+            state = self.robot.state
+            if state is not None and state is not last_state and self._have_robot:
+                t0 = time.thread_time()
+                with self.server.atomic():
+                    self.scene.update(state)
+                    self._follow(state)
+                self.scene_update_cpu_s += time.thread_time() - t0
+                last_state = state
+                self._reflect(state)
+            self._send_commands(now, state, online)
+            self._handle_events()
+            if self._layers_dirty:
+                self._layers_dirty = False
+                with self.server.atomic():
+                    self.scene.apply_layers()
+            if now >= next_plot:
+                next_plot = now + 1.0 / PLOT_HZ
+                self.shared.update_plots(self.history, float(self.config.get("margin_threshold", 0.25)))
+            if now >= next_status:
+                next_status = now + 1.0 / STATUS_HZ
+                self._update_status(state, online)
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            else:
+                next_tick = time.monotonic()
+
+    def _drain_inbox(self) -> None:
+        while True:
+            try:
+                action = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            action()
+
+    def _reflect(self, state: dict[str, Any]) -> None:
+        for panel in self._panels.values():
+            panel.reflect_gait(state.get("operator_gait", state["gait"]))
+
+    def _follow(self, state: dict[str, Any]) -> None:
+        body = np.asarray(state["body"]["pos_m"], dtype=float)
+        for client_id, panel in self._panels.items():
+            if not panel.follow:
+                self._follow_from.pop(client_id, None)
+                continue
+            previous = self._follow_from.get(client_id)
+            self._follow_from[client_id] = body
+            if previous is None:
+                continue
+            try:
+                camera = panel.client.camera
+                camera.position = camera.position + (body - previous)
+            except AssertionError:
+                pass  # the browser has not reported its camera yet
+
+    def _send_commands(self, now: float, state: dict[str, Any] | None, online: bool) -> None:
+        holder = state.get("lease_holder") if state else None
+        for operator in self._departed:
+            if online and holder == operator.operator_id:
+                self._send(None, operator.operator_id, "velocity", {"vx_mps": 0.0})
+                self._send(None, operator.operator_id, "lease", {"action": "release"})
+        self._departed.clear()
+        for client_id, panel in list(self._panels.items()):
+            sequence = self._sequences.get(client_id)
+            if sequence is not None and state is not None and online:
+                for command in sequence.update(state):
+                    panel.operator.send(command.name, **command.fields)
+                if sequence.done:
+                    del self._sequences[client_id]
+                    panel.scenario_status.content = sequence.progress(state)
+            commands = panel.operator.tick(now, holder)
+            if not online:
+                continue
+            for command in commands:
+                self._send(panel, panel.operator.operator_id, command.name, dict(command.fields))
+
+    def _send(self, panel: OperatorPanel | None, operator_id: str, name: str, fields: dict[str, Any]) -> None:
+        if name == "velocity":
+            fields["stamp_s"] = time.time()
+        try:
+            self.robot.send(name, operator=operator_id, **fields)
+        except ProtocolError as err:
+            if panel is not None:
+                panel.notify(f"{name} not sent", str(err))
+
+    def _handle_events(self) -> None:
+        events = self.robot.events()
+        if not events or events[-1] is self._last_event:
+            return
+        start = 0
+        if self._last_event is not None:
+            for i in range(len(events) - 1, -1, -1):
+                if events[i] is self._last_event:
+                    start = i + 1
+                    break
+        fresh = events[start:]
+        self._last_event = events[-1]
+        by_operator = {p.operator.operator_id: p for p in self._panels.values()}
+        for event in fresh:
+            kind, message = event["kind"], event.get("message", "")
+            who = event.get("operator")
+            self._event_lines.append(f"`{event.get('t_s', 0):7.2f}` **{kind}**" + (f" ({who})" if who else "")
+                                     + f": {message}")  # fmt: skip
+            if kind == "refused" and who in by_operator:
+                by_operator[who].notify(f"{event.get('command', 'command')} refused", message)
+            elif kind in NOTIFY_KINDS:
+                for panel in self._panels.values():
+                    panel.notify(kind, message, color=NOTIFY_KINDS[kind], seconds=4.0)
+        self._event_lines = self._event_lines[-EVENT_LOG_LINES:]
+        self.shared.events.content = "  \n".join(reversed(self._event_lines))
+
+    def _update_status(self, state: dict[str, Any] | None, online: bool) -> None:
+        text = status_markdown(state, online, self.robot.state_age_s)
+        if text != self.shared.status.content:
+            self.shared.status.content = text
+        for client_id, panel in self._panels.items():
+            panel.show_control(state, online)
+            sequence = self._sequences.get(client_id)
+            if sequence is not None:
+                panel.scenario_status.content = sequence.progress(state)
+
+
+def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
+    """What the map says about the terrain (docs/protocol.md "map")."""
+    kind = terrain_map.get("kind", "unknown")
+    if kind == "flat":
+        return f"terrain metrics: flat floor at z = {float(terrain_map.get('ground_z_m') or 0.0):.2f} m"
+    lines = [f"terrain: **{kind}**"]
+    heights = terrain_map.get("heights")
+    if heights is not None and terrain_map.get("resolution_m"):
+        h = np.asarray(heights, dtype=float)
+        res = float(terrain_map["resolution_m"])
+        lines.append(f"grid {h.shape[1]} x {h.shape[0]} at {res * 100:.0f} cm, "
+                     f"height {np.nanmin(h):.2f} .. {np.nanmax(h):.2f} m")  # fmt: skip
+    for name, value in (terrain_map.get("metrics") or {}).items():
+        lines.append(f"{name}: {value:.3g}" if isinstance(value, (int, float)) else f"{name}: {value}")
+    return "  \n".join(lines)
+
+
+def run_console(link: LinkOptions, robot_id: str, host: str, port: int, stop: threading.Event) -> int:
+    with Console(link, robot_id, host=host, port=port) as console:
+        print(f"hexapod console for robot {robot_id!r}: open {console.url} (Ctrl-C stops)", flush=True)
+        console.run(stop)
+    return 0
