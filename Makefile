@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install test demo bench lint clean
+.PHONY: install test demo bench lint clean chromium
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -16,11 +16,15 @@ $(STAMP): pyproject.toml | $(PY)
 
 install: $(STAMP)
 
-test: $(STAMP)
+# The console's browser tests drive Debian chromium through Playwright (never `playwright install`).
+chromium:
+	@test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
+
+test: $(STAMP) chromium
 	$(PY) -m pytest -q
 
 demo: $(STAMP)
-	$(VENV)/bin/hexapod scenario stand --duration 10 --out out/stand
+	$(VENV)/bin/hexapod demo
 
 bench: $(STAMP)
 	$(PY) bench/run.py

@@ -237,12 +237,14 @@ class Backend:
         for _ in range(min(len(self._inbox), self.config.commands_per_tick)):
             key, payload, received_s = self._inbox.popleft()
             name = "?"
+            command = None
             try:
                 name = self.keys.command_name(key)
                 command = protocol.parse_command(name, payload)
                 message = self._apply(command, received_s)
             except ProtocolError as err:
-                events.append(self._loop_event("refused", f"{name}: {err}", command=name))
+                operator = command.operator if command is not None else None  # docs: when it could be read
+                events.append(self._loop_event("refused", f"{name}: {err}", command=name, operator=operator))
                 continue
             if message is not None:
                 events.append(self._loop_event(name, message, operator=command.operator, command=name))

@@ -15,7 +15,9 @@ import threading
 from dataclasses import dataclass, field
 from enum import Enum
 
-BUTTON_HOLD_S = 0.35  # a held button repeats at 10 Hz; its intent lapses this long after the last repeat
+# A held button repeats at 10 Hz and its release (a click) ends the intent at once; without a release
+# the intent lapses this long after the last repeat (a browser busy rendering in software can delay repeats).
+BUTTON_HOLD_S = 1.0
 KEY_HOLD_S = 0.6  # a key's intent lapses this long after its last (auto-repeated) press
 LEASE_RENEW_S = 1.0
 
@@ -81,6 +83,11 @@ class Operator:
         """A drive button is (still) held, or a key was (auto-repeat) pressed."""
         with self._lock:
             self._intents[motion] = max(self._intents.get(motion, -math.inf), now_s + for_s)
+
+    def release(self, motion: Motion) -> None:
+        """A drive button was let go."""
+        with self._lock:
+            self._intents.pop(motion, None)
 
     def key(self, key: str, now_s: float) -> None:
         self.hold(KEYS[key], now_s, KEY_HOLD_S)

@@ -129,6 +129,7 @@ class OperatorPanel:
         self.follow = False
         self._control_text = ""
         self._reflected_gait: str | None = None
+        self._shown: dict[tuple[str, str], float] = {}  # notification -> until when it shows
         gui = client.gui
         estop = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP, order=0,
                                hint="freeze the robot (any operator may; hotkey X)")  # fmt: skip
@@ -169,6 +170,7 @@ class OperatorPanel:
         for label, motion, key in DRIVE_BUTTONS:
             button = gui.add_button(f"{label} ({key})", hint=f"hold to walk; key {key}")
             button.on_hold(lambda _, m=motion: op.hold(m, time.monotonic()), callback_hz=10.0)
+            button.on_click(lambda _, m=motion: op.release(m))  # a click ends on release
         stop = gui.add_button("Stop (space)", color="gray")
         stop.on_click(lambda _: op.stop())
         with gui.add_folder("Speeds", expand_by_default=False):
@@ -344,5 +346,11 @@ class OperatorPanel:
             self.control.content = text
             self._control_text = text
 
-    def notify(self, title: str, body: str, color: str = "red", seconds: float = 6.0) -> viser.NotificationHandle:
-        return self.client.add_notification(title, body, color=color, auto_close_seconds=seconds)  # type: ignore
+    def notify(self, title: str, body: str, color: str = "red", seconds: float = 6.0) -> None:
+        """A notification, unless the same one is already showing (a refused 30 Hz stream is one message)."""
+        now = time.monotonic()
+        if self._shown.get((title, body), -math.inf) > now:
+            return
+        self._shown = {k: t for k, t in self._shown.items() if t > now}
+        self._shown[(title, body)] = now + seconds
+        self.client.add_notification(title, body, color=color, auto_close_seconds=seconds)  # type: ignore[arg-type]

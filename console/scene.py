@@ -87,7 +87,8 @@ class RobotScene:
         self._cog = self.scene.add_icosphere("/overlays/cog_ground", MARKER_RADIUS_M, color=COLORS["cog"])
         self._cog_line = self.scene.add_line_segments("/overlays/cog_drop", np.zeros((1, 2, 3)), COLORS["cog"],
                                                       thickness=0.006)  # fmt: skip
-        self._forces = self.scene.add_arrows("/overlays/foot_forces", np.zeros((6, 2, 3)), COLORS["force"],
+        hidden_arrows = np.tile([[0.0, 0.0, -10.0], [0.0, 0.0, -9.9]], (6, 1, 1))  # not zero length: no direction
+        self._forces = self.scene.add_arrows("/overlays/foot_forces", hidden_arrows, COLORS["force"],
                                              shaft_radius=0.012, head_radius=0.03, head_length=0.06)  # fmt: skip
         self._swing = self.scene.add_line_segments(
             "/overlays/swing_paths", np.zeros((6 * (TRAIL_POINTS - 1), 2, 3)), COLORS["swing"], thickness=0.008

@@ -131,6 +131,9 @@ def test_operator_holding_streams_velocity_then_one_stop():
     assert both["vx_mps"] > 0 and both["yaw_rate_rad_s"] > 0
     assert op.tick(0.1 + BUTTON_HOLD_S + 0.01, None)[0].fields["vx_mps"] == 0.0  # released: one zero velocity
     assert op.tick(0.1 + BUTTON_HOLD_S + 0.05, None) == []
+    op.hold(Motion.LEFT, 5.0)
+    op.release(Motion.LEFT)  # let go: stops at once
+    assert op.tick(5.01, None) == []
 
 
 def test_operator_key_intent_outlasts_the_keyboard_repeat_delay():
@@ -166,7 +169,7 @@ def _state(t, swing=(), yaw=0.0, margin=0.9):
         "t_s": t,
         "body": {"quat_wxyz": list(g.quat_about_z(yaw))},
         "legs": [{"leg": i + 1, "phase": "swing" if i + 1 in swing else "stance", "force_n": [0, 0, 200.0]}
-                 for i in range(6)],  # fmt: skip
+                 for i in range(6)],
         "stability": {"margin": margin, "margin_predicted": margin - 0.05},
     }
 
@@ -203,6 +206,7 @@ def test_history_windows_and_restarts():
     for k in range(100):
         h.append(_state(k * 0.02, swing=(1,) if k % 2 else ()))
     t, measured, predicted, threshold = h.margins(0.25)
+    assert np.all(measured == 0.9) and np.all(predicted < measured)
     assert t[0] == pytest.approx(0.98) and t[-1] == pytest.approx(1.98) and np.all(threshold == 0.25)
     rows = h.gait_timeline()
     assert set(np.round(rows[1], 3)) == {6.0, 6.6} and set(rows[6]) == {1.0}

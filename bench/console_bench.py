@@ -1,0 +1,180 @@
+"""Console benchmarks: pose updates delivered to 1 and 10 clients, console CPU per update, terrain timing.
+
+A real backend runs as a subprocess; the console runs in this process (so its CPU
+time can be read); the clients are raw WebSocket connections speaking viser's
+wire protocol (zstd-compressed msgpack), which count the frames that carry a
+robot pose update. They do not render, so the figures are what the console
+delivers, not what a browser's software WebGL can draw.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import viser
+import websockets.sync.client
+import zstandard
+
+from backend.link import LinkOptions
+from console.app import Console
+
+WARMUP_S = 3.0
+MEASURE_S = 10.0
+POSE_KEY = b"batched_positions"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Counter(threading.Thread):
+    """One WebSocket client: counts the frames with a pose update, once ``armed``."""
+
+    def __init__(self, url: str, armed: threading.Event, done: threading.Event) -> None:
+        super().__init__(daemon=True)
+        self.url, self.armed, self.done = url, armed, done
+        self.pose_frames = 0
+        self.connected = threading.Event()
+
+    def run(self) -> None:
+        unzstd = zstandard.ZstdDecompressor()
+        protocol = f"viser-v{viser.__version__}"
+        with websockets.sync.client.connect(self.url, subprotocols=[protocol], max_size=None) as ws:  # type: ignore[list-item]
+            self.connected.set()
+            while not self.done.is_set():
+                try:
+                    frame = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                if not isinstance(frame, bytes):
+                    continue
+                inner_len = int.from_bytes(frame[:8], "little")
+                packed_len = int.from_bytes(frame[8:16], "little")
+                inner = unzstd.decompress(frame[16 : 16 + packed_len], max_output_size=inner_len)
+                if self.armed.is_set() and POSE_KEY in inner:
+                    self.pose_frames += 1
+
+
+def _deliver(console: Console, n_clients: int) -> dict[str, float]:
+    armed, done = threading.Event(), threading.Event()
+    clients = [_Counter(f"ws://127.0.0.1:{console.port}", armed, done) for _ in range(n_clients)]
+    for c in clients:
+        c.start()
+        c.connected.wait(10.0)
+    time.sleep(WARMUP_S)
+    updates0, cpu0, loop_cpu0 = console.scene.updates, time.process_time(), console.scene_update_cpu_s
+    armed.set()
+    t0 = time.monotonic()
+    time.sleep(MEASURE_S)
+    armed.clear()
+    elapsed = time.monotonic() - t0
+    updates, cpu = console.scene.updates - updates0, time.process_time() - cpu0
+    loop_cpu = console.scene_update_cpu_s - loop_cpu0
+    done.set()
+    for c in clients:
+        c.join(5.0)
+    rates = [c.pose_frames / elapsed for c in clients]
+    return {
+        "clients": n_clients,
+        "scene_updates_per_s": updates / elapsed,
+        "pose_updates_per_s_per_client_mean": float(np.mean(rates)),
+        "pose_updates_per_s_per_client_min": float(np.min(rates)),
+        "console_cpu_per_update_ms": cpu / max(updates, 1) * 1e3,
+        "scene_update_cpu_per_update_ms": loop_cpu / max(updates, 1) * 1e3,
+        "console_cpu_fraction": cpu / elapsed,
+    }
+
+
+def _terrain(console: Console) -> dict[str, Any]:
+    """Upload round trip (the backend refuses uploads until terrain loading lands) and the console's draw."""
+    payload = (b"# .PCD v0.7\nFIELDS x y z\n" + b"0.1 0.2 0.3\n" * 80_000)[:1_000_000]
+    t0 = time.perf_counter()
+    try:
+        reply: Any = console.robot.query("terrain?name=bench.pcd", payload=payload, timeout_s=30.0)
+    except Exception as err:  # the refusal comes back as an error reply
+        reply = str(err)
+    upload_s = time.perf_counter() - t0
+    rows = cols = 200
+    y, x = np.mgrid[0:rows, 0:cols] * 0.02
+    grid = {"kind": "grid", "resolution_m": 0.02, "origin_m": [-2.0, -2.0],
+            "heights": (0.05 * np.sin(x * 3) * np.cos(y * 2)).tolist()}  # fmt: skip
+    t1 = time.perf_counter()
+    with console.server.atomic():
+        console.scene.set_terrain(grid)
+    console.server.flush()
+    draw_s = time.perf_counter() - t1
+    with console.server.atomic():
+        console.scene.set_terrain({"kind": "flat"})
+    return {
+        "upload_1mb_round_trip_s": upload_s,
+        "upload_reply": str(reply)[:120],
+        "draw_200x200_grid_s": draw_s,
+    }
+
+
+def run_console_bench() -> dict[str, Any]:
+    zenoh_port, web_port = _free_port(), _free_port()
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    backend = subprocess.Popen(
+        [sys.executable, "-m", "backend.cli", "backend", "--listen", endpoint],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    stop = threading.Event()
+    try:
+        with Console(LinkOptions(connect=(endpoint,)), port=web_port) as console:
+            loop = threading.Thread(target=console.run, args=(stop,), daemon=True)
+            loop.start()
+            deadline = time.monotonic() + 90.0
+            while not (console._have_robot and console.state is not None) and time.monotonic() < deadline:
+                time.sleep(0.2)
+            if console.state is None:
+                raise RuntimeError("the backend did not come online")
+            out = {"deliver": [_deliver(console, n) for n in (1, 10)], "terrain": _terrain(console)}
+            out["backend_rtf"] = console.state.get("rtf")
+            stop.set()
+            loop.join(5.0)
+            return out
+    finally:
+        stop.set()
+        backend.terminate()
+        backend.wait(15.0)
+
+
+def console_markdown(results: dict[str, Any]) -> list[str]:
+    lines = [
+        "",
+        "| console, clients | scene updates/s | pose updates/s per client (mean, min) | console CPU per update | "
+        "of which scene posing | console CPU |",
+        "|---|---|---|---|---|---|",
+    ]
+    for d in results["deliver"]:
+        lines.append(
+            f"| {d['clients']} | {d['scene_updates_per_s']:.1f} | {d['pose_updates_per_s_per_client_mean']:.1f}, "
+            f"{d['pose_updates_per_s_per_client_min']:.1f} | {d['console_cpu_per_update_ms']:.2f} ms | "
+            f"{d['scene_update_cpu_per_update_ms']:.2f} ms | {100 * d['console_cpu_fraction']:.0f} % |"
+        )
+    t = results["terrain"]
+    lines += [
+        "",
+        "| terrain | value |",
+        "|---|---|",
+        f"| 1 MB upload to the backend's reply | {1e3 * t['upload_1mb_round_trip_s']:.0f} ms |",
+        f"| draw a 200 x 200 height grid (mesh + send) | {1e3 * t['draw_200x200_grid_s']:.0f} ms |",
+    ]
+    return lines
+
+
+if __name__ == "__main__":
+    import json
+
+    res = run_console_bench()
+    print(json.dumps(res, indent=2))
+    print("\n".join(console_markdown(res)))

@@ -1,0 +1,289 @@
+"""The operator console in a real browser (Playwright driving Debian chromium) against a real backend.
+
+One backend, one console (``hexapod console``, a subprocess) and one chromium per
+file; tests run in file order and share them. An observer session reads the
+robot's state over Zenoh and never commands. The screenshot goes to
+``out/console-screenshot.png``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tests.procs import backend, client, free_port, running, wait_online, wait_until
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+]  # fmt: skip
+FIRST_LOAD_TIMEOUT_MS = 120_000  # software WebGL on a loaded 2-core machine
+UI_TIMEOUT_MS = 30_000
+VIEWPORT = {"width": 1100, "height": 760}  # software WebGL: fewer pixels, a livelier page
+SCREENSHOT = Path(__file__).resolve().parents[1] / "out" / "console-screenshot.png"
+
+
+class Rig:
+    """The backend (restartable), the console process, the observer and the browser."""
+
+    def __init__(self, zenoh_port: int, web_port: int) -> None:
+        self.zenoh_port, self.web_port = zenoh_port, web_port
+        self.url = f"http://127.0.0.1:{web_port}"
+        self._backend_cm = None
+        self.backend = None
+
+    def start_backend(self) -> None:
+        self._backend_cm = backend(self.zenoh_port, "--lease-timeout", "3")
+        self.backend = self._backend_cm.__enter__()
+
+    def stop_backend(self) -> None:
+        if self._backend_cm is not None:
+            self._backend_cm.__exit__(None, None, None)
+            self._backend_cm = None
+
+
+@pytest.fixture(scope="module")
+def rig():
+    # Browser tests must not silently skip: `make test` installs chromium (Makefile).
+    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
+    from playwright.sync_api import sync_playwright
+
+    r = Rig(free_port(), free_port())
+    r.start_backend()
+    try:
+        with (
+            client(r.zenoh_port, operator="observer") as observer,
+            running(["console", "--connect", f"tcp/127.0.0.1:{r.zenoh_port}", "--port", str(r.web_port)]) as console,
+            sync_playwright() as pw,
+        ):
+            wait_online(observer, r.backend)
+            assert wait_until(lambda: _http_ok(r.url), 60.0) is not None, console.log()
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            r.observer, r.console, r.browser = observer, console, browser
+            r.page = _open_page(r)
+            yield r
+            browser.close()
+    finally:
+        r.stop_backend()
+
+
+def _http_ok(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=2) as reply:
+            return reply.status == 200
+    except OSError:
+        return False
+
+
+def _open_page(r: Rig):
+    context = r.browser.new_context(viewport=VIEWPORT)
+    page = context.new_page()
+    page.goto(r.url)
+    page.get_by_role("button", name="E-STOP").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
+    page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)
+    return page
+
+
+def _operator_id(page) -> str:
+    text = page.get_by_text(re.compile(r"you are console-\d+")).first.inner_text(timeout=UI_TIMEOUT_MS)
+    return re.search(r"console-\d+", text).group(0)
+
+
+def _tab(page, name: str) -> None:
+    page.get_by_role("tab", name=name).click(timeout=UI_TIMEOUT_MS)
+
+
+def _reset(r: Rig) -> None:
+    page = r.page
+    page.get_by_role("button", name="Reset robot").click(timeout=UI_TIMEOUT_MS)
+    ok = r.observer.wait_for(lambda c: not c.state["estop"] and abs(c.state["body"]["pos_m"][0]) < 0.02, 15.0)
+    assert ok, r.observer.state["body"]
+    time.sleep(0.5)
+
+
+def _hold(page, button_name: str, seconds: float) -> None:
+    page.get_by_role("button", name=button_name).hover(timeout=UI_TIMEOUT_MS)
+    page.mouse.down()
+    try:
+        time.sleep(seconds)
+    finally:
+        page.mouse.up()
+
+
+def test_console_page_shows_the_robot_and_saves_a_screenshot(rig):
+    page = rig.page
+    page.get_by_text("control is free").first.wait_for(timeout=UI_TIMEOUT_MS)
+    page.get_by_text(re.compile(r"sim time \d+\.\d s")).first.wait_for(timeout=UI_TIMEOUT_MS)
+    time.sleep(2.0)  # a few pose updates and plot redraws
+    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT), timeout=FIRST_LOAD_TIMEOUT_MS)
+    print(f"console screenshot: {SCREENSHOT}")
+    assert SCREENSHOT.stat().st_size > 20_000
+
+
+def test_console_gait_picked_in_the_page_reaches_the_backend(rig):
+    page = rig.page
+    _tab(page, "Gait")
+    page.get_by_label("gait").first.click(timeout=UI_TIMEOUT_MS)
+    page.get_by_role("option", name=re.compile("^quadruped")).click(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.wait_for(lambda c: c.state["operator_gait"] == "quadruped", 10.0)
+    assert rig.observer.wait_for(lambda c: c.state["gait"] == "quadruped", 20.0)
+    assert rig.observer.state["lease_holder"] == _operator_id(page)
+    page.get_by_label("gait").first.click(timeout=UI_TIMEOUT_MS)
+    page.get_by_role("option", name=re.compile("^tripod")).click(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.wait_for(lambda c: c.state["gait"] == "tripod", 20.0)
+
+
+def test_console_holding_forward_walks_the_body_forward(rig):
+    _reset(rig)
+    page = rig.page
+    _tab(page, "Drive")
+    x0 = rig.observer.state["body"]["pos_m"][0]
+    requested = []
+    page.get_by_role("button", name="Forward (W)").hover(timeout=UI_TIMEOUT_MS)
+    page.mouse.down()
+    try:
+        t_end = time.monotonic() + 8.0
+        while time.monotonic() < t_end:
+            requested.append(rig.observer.state["velocity_request"]["vx_mps"])
+            time.sleep(0.1)
+    finally:
+        page.mouse.up()
+    x1 = rig.observer.state["body"]["pos_m"][0]
+    # the hold streamed: the backend held the request for most of the hold (a browser rendering in software
+    # on a loaded machine can delay its 10 Hz repeats past the console's 1 s lapse now and then)
+    first = next(i for i, v in enumerate(requested) if v > 0)
+    held = [v > 0.1 for v in requested[first:]]
+    assert sum(held) >= 0.7 * len(held), requested
+    assert x1 - x0 > 0.02, (x0, x1, rig.observer.state["rtf"])
+    # released: the console sends zero at once, the robot halts
+    assert rig.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] == 0.0, 2.0)
+
+
+def test_console_keyboard_key_drives(rig):
+    page = rig.page
+    page.mouse.click(300, 600)  # focus the 3D view, not a GUI input
+    page.keyboard.down("w")
+    try:
+        assert rig.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] > 0.1, 5.0)
+    finally:
+        page.keyboard.up("w")
+    assert rig.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] == 0.0, 3.0)
+
+
+def test_console_push_dips_the_margin(rig):
+    _reset(rig)
+    page = rig.page
+    _tab(page, "Push")
+    margins = [rig.observer.state["stability"]["margin"]]
+    page.get_by_role("button", name="Push", exact=True).click(timeout=UI_TIMEOUT_MS)
+    t_end = time.monotonic() + 6.0
+    while time.monotonic() < t_end:
+        margins.append(rig.observer.state["stability"]["margin"])
+        time.sleep(0.01)
+    assert margins[0] > 0.9 and min(margins) < 0.85, (margins[0], min(margins))
+    assert any(e["kind"] == "push" for e in rig.observer.events()[-20:])
+
+
+def test_console_corrupt_upload_shows_the_error_and_keeps_the_terrain(rig):
+    page = rig.page
+    _tab(page, "Terrain")
+    before = rig.observer.query("map")
+    page.locator("input[type=file]").first.set_input_files(
+        files=[{"name": "corrupt.pcd", "mimeType": "application/octet-stream", "buffer": b"\x00garbage\xff" * 100}]
+    )
+    page.get_by_text("upload of corrupt.pcd failed").first.wait_for(timeout=UI_TIMEOUT_MS)
+    page.get_by_text("the terrain is unchanged").first.wait_for(timeout=UI_TIMEOUT_MS)
+    page.get_by_text("Terrain corrupt.pcd refused").first.wait_for(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.query("map") == before
+
+
+def test_console_pcd_upload_replaces_the_terrain(rig):
+    config = rig.observer.query("config")
+    if not config.get("terrain_upload"):
+        pytest.skip("the backend's config does not advertise terrain_upload: terrain loading has not landed yet")
+    page = rig.page
+    _tab(page, "Terrain")
+    rows = [f"{x * 0.1:.1f} {y * 0.1:.1f} {0.05 if x > 10 else 0.0}" for x in range(-20, 21) for y in range(-20, 21)]
+    header = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+              f"WIDTH {len(rows)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(rows)}\nDATA ascii\n")  # fmt: skip
+    pcd = (header + "\n".join(rows)).encode()
+    page.locator("input[type=file]").first.set_input_files(
+        files=[{"name": "step.pcd", "mimeType": "application/octet-stream", "buffer": pcd}]
+    )
+    page.get_by_text("Terrain step.pcd loaded").first.wait_for(timeout=60_000)
+    assert rig.observer.query("map")["kind"] != "flat"
+
+
+def test_console_estop_stops_the_robot(rig):
+    _reset(rig)
+    page = rig.page
+    _tab(page, "Drive")
+    page.get_by_text("Cruise", exact=True).click(timeout=UI_TIMEOUT_MS)  # open the folder
+    cruise = page.get_by_label("cruise on")
+    cruise.check(timeout=UI_TIMEOUT_MS)  # streams vx 0.1 m/s until switched off
+    try:
+        assert rig.observer.wait_for(lambda c: c.state["speed_mps"] > 0.03, 30.0), rig.observer.state["speed_mps"]
+        page.get_by_role("button", name="E-STOP").click(timeout=UI_TIMEOUT_MS)
+        assert rig.observer.wait_for(lambda c: c.state["estop"], 5.0)
+        time.sleep(0.5)
+        x0 = rig.observer.state["body"]["pos_m"][0]
+        time.sleep(2.0)  # still cruising: the velocity stream is refused while the e-stop holds
+        assert abs(rig.observer.state["body"]["pos_m"][0] - x0) < 0.01
+        page.get_by_text("E-STOP ENGAGED").first.wait_for(timeout=UI_TIMEOUT_MS)
+    finally:
+        cruise.uncheck(timeout=UI_TIMEOUT_MS)
+    _reset(rig)
+
+
+def test_console_two_browsers_each_their_own_controls_and_the_one_without_the_lease_is_told(rig):
+    a = rig.page
+    a.get_by_role("button", name="Take control").click(timeout=UI_TIMEOUT_MS)
+    a_id = _operator_id(a)
+    assert rig.observer.wait_for(lambda c: c.state["lease_holder"] == a_id, 5.0)
+    b = _open_page(rig)
+    try:
+        b_id = _operator_id(b)
+        assert b_id != a_id
+        b.get_by_text(f"control is held by {a_id}").first.wait_for(timeout=UI_TIMEOUT_MS)
+        _hold(b, "Forward (W)", 1.5)
+        b.get_by_text("velocity refused").first.wait_for(timeout=UI_TIMEOUT_MS)
+        b.get_by_text(f"control is held by '{a_id}'").first.wait_for(timeout=UI_TIMEOUT_MS)
+        assert rig.observer.state["velocity_request"]["vx_mps"] == 0.0
+        time.sleep(4.0)  # longer than the 3 s lease timeout: A's console renews A's lease while A is idle
+        assert rig.observer.state["lease_holder"] == a_id
+        # A drives through its own controls while B watches the same robot
+        _hold(a, "Turn left (Q)", 2.0)
+        assert rig.observer.state["lease_holder"] == a_id
+        refused_b = [e for e in rig.observer.events() if e["kind"] == "refused" and e.get("operator") == b_id]
+        assert refused_b and all("held by" in e["message"] for e in refused_b)
+    finally:
+        b.context.close()
+
+
+def test_console_survives_a_page_refresh_and_a_backend_restart(rig):
+    page = rig.page
+    page.reload()
+    page.get_by_role("button", name="E-STOP").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
+    page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)
+    rig.stop_backend()
+    page.get_by_text("backend: OFFLINE").first.wait_for(timeout=UI_TIMEOUT_MS)
+    rig.start_backend()
+    wait_online(rig.observer, rig.backend)
+    page.get_by_text("backend: online").first.wait_for(timeout=60_000)
+    assert rig.observer.wait_for(lambda c: c.state["t_s"] < 30.0, 10.0)  # the new backend's clock
+    _tab(page, "Drive")
+    page.get_by_role("button", name="Forward (W)").hover(timeout=UI_TIMEOUT_MS)
+    page.mouse.down()
+    try:
+        assert rig.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] > 0.1, 10.0)
+    finally:
+        page.mouse.up()
+    assert rig.console.proc.poll() is None
