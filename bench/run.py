@@ -19,6 +19,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from console_bench import console_markdown, run_console_bench  # bench/ is on sys.path: run as bench/run.py
 
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait
@@ -145,6 +146,8 @@ def markdown(results: dict) -> str:
             f"{w['physics_tick_median_us']:.0f} us | {w['full_stack_rtf']:.2f} | {w['bare_physics_rtf']:.2f} | "
             f"{w['ratio_full_to_bare']:.2f} |"
         )
+    if "console" in results:
+        lines += console_markdown(results["console"])
     return "\n".join(lines)
 
 
@@ -212,6 +215,7 @@ def main() -> int:
             "ticks_per_physics_ms": sim.config.substeps,
         },
         "walking": walk,
+        "console": run_console_bench(),
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -229,6 +233,11 @@ def main() -> int:
             f"{name:12s} {w['controller_tick_median_us']:8.0f} us {w['controller_tick_p99_us']:6.0f} us "
             f"{w['physics_tick_median_us']:6.0f} us {w['full_stack_rtf']:9.2f} {w['bare_physics_rtf']:9.2f} "
             f"{w['ratio_full_to_bare']:6.2f}"
+        )
+    for d in results["console"]["deliver"]:
+        print(
+            f"console, {d['clients']:2d} clients: {d['pose_updates_per_s_per_client_mean']:5.1f} pose updates/s each "
+            f"(min {d['pose_updates_per_s_per_client_min']:.1f}), {d['console_cpu_per_update_ms']:.2f} ms CPU/update"
         )
     print(f"wrote {RESULTS}")
     if "--markdown" in sys.argv:
