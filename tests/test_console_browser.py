@@ -184,13 +184,15 @@ def test_console_push_dips_the_margin(rig):
     page = rig.page
     _tab(page, "Push")
     margins = [rig.observer.state["stability"]["margin"]]
+    since = len(rig.observer.events())
     page.get_by_role("button", name="Push", exact=True).click(timeout=UI_TIMEOUT_MS)
-    t_end = time.monotonic() + 6.0
+    # a starved software-WebGL page may deliver the click late: time the dip from the backend's push event
+    assert rig.observer.wait_for(lambda c: any(e["kind"] == "push" for e in c.events()[since:]), 30.0)
+    t_end = time.monotonic() + 4.0
     while time.monotonic() < t_end:
         margins.append(rig.observer.state["stability"]["margin"])
         time.sleep(0.01)
     assert margins[0] > 0.9 and min(margins) < 0.85, (margins[0], min(margins))
-    assert any(e["kind"] == "push" for e in rig.observer.events()[-20:])
 
 
 def test_console_corrupt_upload_shows_the_error_and_keeps_the_terrain(rig):
