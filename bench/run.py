@@ -22,6 +22,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from console_bench import console_markdown, run_console_bench  # bench/ is on sys.path: run as bench/run.py
 
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait
@@ -276,6 +277,8 @@ def markdown(results: dict) -> str:
         )
     if "perception" in results:
         lines += ["", perception_markdown(results["perception"])]
+    if "console" in results:
+        lines += console_markdown(results["console"])
     return "\n".join(lines)
 
 
@@ -348,6 +351,7 @@ def main() -> int:
         },
         "walking": walk,
         "perception": perception(),
+        "console": run_console_bench(),
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -367,6 +371,11 @@ def main() -> int:
             f"{w['ratio_full_to_bare']:6.2f}"
         )
     print(perception_markdown(results["perception"]))
+    for d in results["console"]["deliver"]:
+        print(
+            f"console, {d['clients']:2d} clients: {d['pose_updates_per_s_per_client_mean']:5.1f} pose updates/s each "
+            f"(min {d['pose_updates_per_s_per_client_min']:.1f}), {d['console_cpu_per_update_ms']:.2f} ms CPU/update"
+        )
     print(f"wrote {RESULTS}")
     if "--markdown" in sys.argv:
         print(markdown(results))
