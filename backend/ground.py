@@ -28,6 +28,7 @@ from robot_model.rotations import Array
 MAX_GRID_CELLS = 1024 * 1024  # a 20 m x 20 m map at 2 cm; MuJoCo compiles it in well under a second
 MIN_RELIEF_M = 0.001  # a heightfield needs a positive height range
 RAY_MESH_RIPPLE_M = 2e-5
+MAX_DRAWN_POINTS = 50_000  # of the raw cloud kept for the console (0.6 MB as float32)
 START_FROM_EDGE_M = 0.7  # the body's half length and the front legs' reach, plus a margin
 
 
@@ -36,6 +37,7 @@ class GroundGrid:
     """The ground: an elevation map (heights at cell centres, NaN unknown) the simulator stands on."""
 
     elevation: ElevationMap
+    points_m: Array | None = None  # the raw cloud it came from (subsampled), for drawing
 
     def __post_init__(self) -> None:
         heights = self.elevation.heights
@@ -135,4 +137,7 @@ def flat_ground(half_extent_m: float = 25.0) -> Ground:
 def ground_from_file(data: bytes, filename: str) -> GroundGrid:
     """The ground a point-cloud file describes (any format perception reads); ValueError saying why."""
     cloud = load_cloud_bytes(data, filename)
-    return GroundGrid(build_elevation_map(cloud.points_m))
+    points = cloud.points_m
+    if len(points) > MAX_DRAWN_POINTS:
+        points = points[np.random.default_rng(0).choice(len(points), MAX_DRAWN_POINTS, replace=False)]
+    return GroundGrid(build_elevation_map(cloud.points_m), points)

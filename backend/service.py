@@ -287,7 +287,7 @@ class Backend:
             self._velocity_heard_s = self._velocity_stamp_s = None
             self.terrain_name = job.name
             assert self.sim.ground is not None
-            self._map_bytes = protocol.encode(map_message(self.sim.ground, job.name))
+            self._map_bytes = result.map_bytes
             ny, nx = self.sim.ground.shape
             message = f"terrain {job.name} loaded ({nx} x {ny} cells) in {result.load_s:.2f} s; robot standing"
             self._async_events.append(self._loop_event("terrain", message, operator=job.operator, command="terrain"))
@@ -489,6 +489,7 @@ class Backend:
             "limits": {"max_speed_mps": 1.0, "max_yaw_rate_rad_s": 2.0, "max_push_n": 5000.0},
             "commands": list(protocol.COMMAND_NAMES),
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
+            "lidar_scan": True,  # cmd/lidar sweeps
         }
 
 

@@ -26,9 +26,12 @@ import numpy as np
 
 from backend import protocol
 from backend.ground import GroundGrid
+from backend.perception import detect_stairs, terrain_metrics
+from backend.perception.metrics import summarise
 from backend.sim import SimConfig, SimRobot
 from robot_model.geometry import RobotGeometry
 from robot_model.leg import WorkspaceError
+from robot_model.rotations import Array
 
 MAX_UPLOAD_BYTES = 256 * 1024 * 1024
 PENDING_JOBS = 2
@@ -53,6 +56,7 @@ class TerrainResult:
     sim: SimRobot | None
     reason: str | None  # why not, when ``sim`` is None
     load_s: float = 0.0
+    map_bytes: bytes = b""  # the ``map`` reply for the new terrain, encoded off the loop
 
 
 class TerrainWorker:
@@ -106,7 +110,8 @@ class TerrainWorker:
                         f"on this terrain ({err}); give another start pose"
                     ) from None
                 job = dataclasses.replace(job, start_xy_yaw=start)
-                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0))
+                map_bytes = protocol.encode(map_message(grid, job.name, with_metrics=True))
+                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0, map_bytes))
             except Exception as err:  # any failure is this job's refusal; the worker lives on
                 reason = str(err) or type(err).__name__
                 reason = reason if job.name in reason else f"{job.name}: {reason}"
@@ -117,8 +122,13 @@ def _refusal(reason: str) -> dict:
     return {"v": protocol.PROTOCOL_VERSION, "accepted": False, "reason": reason}
 
 
-def map_message(grid: GroundGrid | None, name: str | None) -> dict:
-    """The ``map`` reply: flat, or the height grid (float32 little-endian, base64, NaN = unknown)."""
+def _b64(values: Array) -> str:
+    return base64.b64encode(np.asarray(values, dtype="<f4").tobytes()).decode()
+
+
+def map_message(grid: GroundGrid | None, name: str | None, *, with_metrics: bool = False) -> dict:
+    """The ``map`` reply: flat, or the height grid (float32 little-endian, base64, NaN = unknown), with
+    per-cell traversability, terrain figures and stairs when ``with_metrics``, and the raw points if kept."""
     if grid is None:
         return {
             "v": protocol.PROTOCOL_VERSION,
@@ -127,14 +137,23 @@ def map_message(grid: GroundGrid | None, name: str | None) -> dict:
             "resolution_m": None,
             "heights": None,
         }
-    heights = np.asarray(grid.heights_m, dtype="<f4")
-    return {
+    message: dict = {
         "v": protocol.PROTOCOL_VERSION,
         "kind": "grid",
         "name": name,
         "origin_xy_m": grid.first_centre_xy_m.tolist(),
         "resolution_m": grid.resolution_m,
-        "shape": list(heights.shape),
+        "shape": list(grid.shape),
         "dtype": "<f4",
-        "heights_b64": base64.b64encode(heights.tobytes()).decode(),
+        "heights_b64": _b64(grid.heights_m),
     }
+    if with_metrics:
+        metrics = terrain_metrics(grid.elevation)
+        stairs = detect_stairs(grid.elevation)
+        message["traversability_b64"] = _b64(metrics.traversability)
+        message["metrics"] = summarise(metrics).to_dict()
+        message["stairs"] = None if stairs is None else stairs.to_dict()
+    if grid.points_m is not None:
+        message["points_count"] = len(grid.points_m)
+        message["points_b64"] = _b64(grid.points_m)
+    return message
