@@ -23,6 +23,7 @@ from backend.link import LinkOptions, open_session
 from backend.protocol import Keys, ProtocolError
 
 QUERY_TIMEOUT_S = 3.0
+MAX_LIDAR_POINTS = 100_000  # a sweep of the bundled terrains returns 25-45 k
 
 
 class QueryError(RuntimeError):
@@ -48,6 +49,10 @@ class RobotClient:
         self._state_received_s = 0.0
         self.states_received = 0
         self._events: collections.deque[dict[str, Any]] = collections.deque(maxlen=events_kept)
+        self.events_received = 0  # events seen since the start (the list keeps the newest ``events_kept``)
+        self._lidar_points: collections.deque[Any] = collections.deque()
+        self._lidar_progress = 0.0
+        self.lidar_messages = 0
         self._online = threading.Event()
         self._changed = threading.Condition()
         self._session = open_session(link)
@@ -56,6 +61,7 @@ class RobotClient:
                 self._session.declare_subscriber(self.keys.state, self._state_arrived),
                 self._session.declare_subscriber(self.keys.events, self._event_arrived),
                 self._session.liveliness().declare_subscriber(self.keys.alive, self._liveliness, history=True),
+                self._session.declare_subscriber(self.keys.lidar, self._lidar_arrived),
             ]
             self._publishers: dict[str, zenoh.Publisher] = {}
         except BaseException:
@@ -92,6 +98,28 @@ class RobotClient:
         if self._on_state is not None:
             self._on_state(state)
 
+    def _lidar_arrived(self, sample: zenoh.Sample) -> None:
+        try:
+            message = protocol.decode(sample.payload.to_bytes(), "lidar")
+            points = protocol.decode_floats(message["points_b64"], (int(message["count"]), 3))
+        except (ProtocolError, KeyError, ValueError):
+            return
+        with self._changed:
+            if message.get("sweep_progress", 1.0) < self._lidar_progress:  # a new sweep
+                self._lidar_points.clear()
+            self._lidar_progress = float(message.get("sweep_progress", 1.0))
+            self._lidar_points.append(points)
+            while sum(len(p) for p in self._lidar_points) > MAX_LIDAR_POINTS and len(self._lidar_points) > 1:
+                self._lidar_points.popleft()
+            self.lidar_messages += 1
+
+    def lidar_points(self) -> Any:
+        """The points of the latest LIDAR sweep so far (k, 3) [m], at most MAX_LIDAR_POINTS."""
+        import numpy as np
+
+        with self._changed:
+            return np.concatenate(self._lidar_points) if self._lidar_points else np.zeros((0, 3))
+
     def _event_arrived(self, sample: zenoh.Sample) -> None:
         try:
             event = protocol.decode(sample.payload.to_bytes(), "event")
@@ -99,6 +127,7 @@ class RobotClient:
             return
         with self._changed:
             self._events.append(event)
+            self.events_received += 1
             self._changed.notify_all()
 
     def _liveliness(self, sample: zenoh.Sample) -> None:
@@ -127,6 +156,12 @@ class RobotClient:
 
     def events(self) -> list[dict[str, Any]]:
         return list(self._events)
+
+    def events_after(self, count: int) -> list[dict[str, Any]]:
+        """The events that arrived after the first ``count`` (``count`` from :attr:`events_received`)."""
+        with self._changed:
+            new = self.events_received - count
+            return list(self._events)[-new:] if new > 0 else []
 
     def wait_for(self, predicate: Callable[[RobotClient], bool], timeout_s: float) -> bool:
         """Block until ``predicate(self)`` holds (re-checked on every arrival) or the timeout passes."""

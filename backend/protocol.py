@@ -355,3 +355,39 @@ def decode(payload: bytes | bytearray | memoryview, what: str = "message") -> di
     if not isinstance(value, dict):
         raise ProtocolError(f"{what} must be a JSON object")
     return value
+
+
+def decode_floats(text: str, shape: tuple[int, ...]) -> Any:
+    """A float32 array from a message's base64 field (``heights_b64``, ``points_b64``...); ProtocolError if
+    its size does not match ``shape``."""
+    import base64
+
+    import numpy as np
+
+    try:
+        values = np.frombuffer(base64.b64decode(text, validate=True), dtype="<f4")
+    except (ValueError, TypeError) as err:
+        raise ProtocolError(f"not base64 float32 data: {err}") from None
+    if values.size != int(np.prod(shape)):
+        raise ProtocolError(f"expected {int(np.prod(shape))} float32 values for shape {shape}, got {values.size}")
+    return values.reshape(shape).astype(float)
+
+
+def decode_grid(message: dict[str, Any]) -> dict[str, Any] | None:
+    """From a ``map`` message of kind ``grid``: ``heights`` (rows, cols) [m] (NaN unknown), ``first_centre_xy_m``,
+    ``resolution_m``, ``traversability`` (rows, cols) or None, ``points`` (k, 3) or None. None for flat ground."""
+    if message.get("kind") != "grid":
+        return None
+    shape = tuple(message["shape"])
+    grid = {
+        "heights": decode_floats(message["heights_b64"], shape),
+        "first_centre_xy_m": tuple(message["origin_xy_m"]),
+        "resolution_m": float(message["resolution_m"]),
+        "traversability": None,
+        "points": None,
+    }
+    if message.get("traversability_b64"):
+        grid["traversability"] = decode_floats(message["traversability_b64"], shape)
+    if message.get("points_b64"):
+        grid["points"] = decode_floats(message["points_b64"], (int(message["points_count"]), 3))
+    return grid

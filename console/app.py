@@ -24,7 +24,7 @@ import viser
 
 from backend.client import QueryError, RobotClient
 from backend.link import LinkOptions
-from backend.protocol import ProtocolError
+from backend.protocol import ProtocolError, decode_grid
 from console.history import StabilityHistory
 from console.operator import Operator
 from console.panels import OperatorPanel, SharedPanel, status_markdown
@@ -78,6 +78,7 @@ class Console:
         self._follow_from: dict[int, np.ndarray] = {}
         self.last_upload: dict[str, Any] | None = None  # for tests and benchmarks
         self.scene_update_cpu_s = 0.0
+        self._lidar_seen = 0
         self.server.on_client_connect(self._client_connected)
         self.server.on_client_disconnect(self._client_disconnected)
 
@@ -127,14 +128,17 @@ class Console:
     def _layers_changed(self) -> None:
         self._layers_dirty = True
 
-    def upload_terrain(self, panel: OperatorPanel, name: str, content: bytes) -> None:
-        """Send a file to the backend's terrain queryable (on the worker thread); the page shows the outcome."""
+    def upload_terrain(
+        self, panel: OperatorPanel, name: str, content: bytes, start: dict[str, float] | None = None
+    ) -> None:
+        """Send a file to the backend's terrain queryable (on the worker thread); the page shows the outcome.
+        ``start``: x_m, y_m, yaw_rad where the robot is stood on it (default: the terrain's edge)."""
         size_mb = len(content) / 1e6
         note = panel.client.add_notification(
             f"Uploading {name}", f"{size_mb:.2f} MB to the backend...", loading=True, with_close_button=False
         )
         received_s = time.monotonic()
-        self._jobs.put(lambda: self._upload(panel, note, name, content, received_s))
+        self._jobs.put(lambda: self._upload(panel, note, name, content, received_s, start))
 
     def start_sequence(self, panel: OperatorPanel, *, walk: bool) -> None:
         sequence = PushSequence(walk_mps=None) if not walk else PushSequence()
@@ -184,7 +188,7 @@ class Console:
         self._inbox.put(apply)
 
     def _upload(self, panel: OperatorPanel, note: viser.NotificationHandle, name: str, content: bytes,
-                received_s: float) -> None:  # fmt: skip
+                received_s: float, start: dict[str, float] | None = None) -> None:  # fmt: skip
         t0 = time.monotonic()
         if not content:
             reason = "the file is empty"
@@ -195,7 +199,8 @@ class Console:
         reply: dict[str, Any] | None = None
         new_map: dict[str, Any] | None = None
         if reason is None:
-            selector = f"terrain?name={urllib.parse.quote(name, safe='')}"
+            params = {"name": name, "operator": panel.operator.operator_id, **(start or {})}
+            selector = "terrain?" + ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
             try:
                 reply = self.robot.query(selector, payload=content, timeout_s=UPLOAD_TIMEOUT_S)
                 if reply.get("accepted") is False:
@@ -253,8 +258,11 @@ class Console:
             state = self.robot.state
             if state is not None and state is not last_state and self._have_robot:
                 t0 = time.thread_time()
+                lidar = None
+                if self.robot.lidar_messages != self._lidar_seen:
+                    self._lidar_seen, lidar = self.robot.lidar_messages, self.robot.lidar_points()
                 with self.server.atomic():
-                    self.scene.update(state)
+                    self.scene.update(state, lidar)
                     self._follow(state)
                 self.scene_update_cpu_s += time.thread_time() - t0
                 last_state = state
@@ -378,15 +386,23 @@ def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
     kind = terrain_map.get("kind", "unknown")
     if kind == "flat":
         return f"terrain metrics: flat floor at z = {float(terrain_map.get('ground_z_m') or 0.0):.2f} m"
-    lines = [f"terrain: **{kind}**"]
-    heights = terrain_map.get("heights")
-    if heights is not None and terrain_map.get("resolution_m"):
-        h = np.asarray(heights, dtype=float)
-        res = float(terrain_map["resolution_m"])
+    lines = [f"terrain: **{terrain_map.get('name') or kind}**"]
+    grid = decode_grid(terrain_map)
+    if grid is not None:
+        h, res = grid["heights"], grid["resolution_m"]
         lines.append(f"grid {h.shape[1]} x {h.shape[0]} at {res * 100:.0f} cm, "
                      f"height {np.nanmin(h):.2f} .. {np.nanmax(h):.2f} m")  # fmt: skip
-    for name, value in (terrain_map.get("metrics") or {}).items():
-        lines.append(f"{name}: {value:.3g}" if isinstance(value, (int, float)) else f"{name}: {value}")
+    figures = terrain_map.get("metrics") or {}
+    for name, label, scale, unit in (("p95_step_m", "step (95 %)", 100, "cm"), ("p95_slope_rad", "slope (95 %)",
+                                     57.2958, "deg"), ("p95_roughness_m", "roughness (95 %)", 1000, "mm"),
+                                     ("mean_traversability", "traversability (mean)", 1, ""),
+                                     ("unknown_fraction", "unknown", 100, "%")):  # fmt: skip
+        if isinstance(figures.get(name), (int, float)):
+            lines.append(f"{label}: {figures[name] * scale:.1f} {unit}".rstrip())
+    stairs = terrain_map.get("stairs")
+    if stairs:
+        lines.append(f"stairs: {stairs['count']} steps, rise {stairs['rise_m'] * 100:.0f} cm, "
+                     f"run {stairs['run_m'] * 100:.0f} cm")  # fmt: skip
     return "  \n".join(lines)
 
 

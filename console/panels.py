@@ -6,9 +6,11 @@ or enqueue jobs for the console; the console loop sends, queries and redraws.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,7 +32,24 @@ DRIVE_BUTTONS = (
 )  # fmt: skip
 NO_TERRAIN_UPLOAD = "terrain upload is not available in this backend"
 NO_LIDAR = "LIDAR scans are not available in this backend yet"
-NO_SAMPLES = "no bundled sample terrains yet (static/ has none)"
+NO_SAMPLES = "no bundled sample terrains found (static/terrains/index.json)"
+SAMPLES_INDEX = Path(__file__).parents[1] / "static" / "terrains" / "index.json"
+
+
+def bundled_terrains(index: Path = SAMPLES_INDEX) -> dict[str, tuple[Path, dict[str, float]]]:
+    """Name -> (file, start pose) of the sample terrains listed in static/terrains/index.json."""
+    try:
+        entries = json.loads(index.read_text())["terrains"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    samples = {}
+    for entry in entries:
+        x, y, yaw = entry.get("start_pose_xy_yaw", (None, None, None))
+        path = index.parent / entry["file"]
+        if path.is_file():
+            start = {} if x is None else {"x_m": x, "y_m": y, "yaw_rad": yaw}
+            samples[f"{entry['name']} ({entry['file']})"] = (path, start)
+    return samples
 
 
 def _plot(gui: viser.GuiApi, title: str, series: tuple, n: int, y_range: tuple[float, float] | None, order: float):
@@ -284,9 +303,27 @@ class OperatorPanel:
             file = event.target.value
             self.console.upload_terrain(self, file.name, file.content)
 
-        self.samples = gui.add_dropdown("bundled samples", ("(none)",), disabled=True, hint=NO_SAMPLES)
+        samples = bundled_terrains()
+        names = tuple(samples) or ("(none)",)
+        hint = None if samples else NO_SAMPLES
+        self.samples = gui.add_dropdown("bundled samples", names, disabled=not samples, hint=hint)
+        self.load_sample = gui.add_button("Load sample", disabled=not samples, icon=viser.Icon.MAP)
+
+        @self.load_sample.on_click
+        def _(_: viser.GuiEvent) -> None:
+            sample = samples.get(self.samples.value)
+            if sample is not None:
+                path, start = sample
+                self.console.upload_terrain(self, path.name, path.read_bytes(), start)
+
         self.lidar = gui.add_button("LIDAR scan", disabled=True, hint=NO_LIDAR)
-        self.lidar.on_click(lambda _: self.notify("LIDAR", NO_LIDAR, color="yellow"))
+
+        @self.lidar.on_click
+        def _(_: viser.GuiEvent) -> None:
+            if self.lidar.disabled:
+                self.notify("LIDAR", NO_LIDAR, color="yellow")
+            else:
+                self.operator.send("lidar", action="sweep")
         self.metrics = gui.add_markdown("")
 
     # ------------------------------------------------------------ push

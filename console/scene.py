@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 import viser
 
+from backend.protocol import decode_grid
 from console import geometry as g
 
 SUPPORT_SLOTS = 6
@@ -95,6 +96,7 @@ class RobotScene:
         )
         self._lidar = self.scene.add_point_cloud("/overlays/lidar", np.zeros((1, 3)), COLORS["lidar"],
                                                  point_size=0.02, visible=False)  # fmt: skip
+        self._lidar_drawn = 0
         self._last_body: np.ndarray | None = None
 
     # ------------------------------------------------------------ robot and terrain (rare)
@@ -134,24 +136,23 @@ class RobotScene:
             self._cloud = None
         self._map, self._drawn_coloring = terrain_map, self.layers.terrain_coloring
         self._ground_z_m = float(terrain_map.get("ground_z_m") or 0.0)
-        heights = terrain_map.get("heights")
-        if heights is not None and terrain_map.get("resolution_m"):
-            h = np.asarray(heights, dtype=float)
-            origin = terrain_map.get("origin_m") or [-h.shape[1] * terrain_map["resolution_m"] / 2,
-                                                     -h.shape[0] * terrain_map["resolution_m"] / 2]  # fmt: skip
-            vertices, faces = g.heightfield_mesh(h, float(terrain_map["resolution_m"]), np.asarray(origin[:2]))
-            score = terrain_map.get("traversability")
+        grid = decode_grid(terrain_map)
+        if grid is not None:
+            h, res = grid["heights"], grid["resolution_m"]
+            vertices, faces = g.heightfield_mesh(h, res, np.asarray(grid["first_centre_xy_m"]))
+            score = grid["traversability"]
             if self.layers.terrain_coloring == "traversability" and score is not None:
-                colors = g.traversability_colors(np.asarray(score, dtype=float).ravel())
+                colors = g.traversability_colors(np.nan_to_num(score, nan=0.0).ravel())
             else:
                 colors = g.height_colors(vertices[:, 2])
             mesh = trimesh.Trimesh(vertices, faces, vertex_colors=colors, process=False)
             self._terrain = self.scene.add_mesh_trimesh("/terrain/surface", mesh, visible=self.layers.terrain)
+            self._ground_z_m = float(np.nanmin(h))
         else:
             self._terrain = self.scene.add_box("/terrain/surface", color=(150, 145, 135), dimensions=(20.0, 20.0, 0.02),
                                                position=(0.0, 0.0, self._ground_z_m - 0.01),
                                                visible=self.layers.terrain)  # fmt: skip
-        points = terrain_map.get("points_m")
+        points = None if grid is None else grid["points"]
         if points is not None and len(points):
             pts = np.asarray(points, dtype=np.float32)
             self._cloud = self.scene.add_point_cloud("/terrain/points", pts, g.height_colors(pts[:, 2]),
@@ -174,7 +175,7 @@ class RobotScene:
 
     # ------------------------------------------------------------ every pose update (~30 Hz)
 
-    def update(self, state: dict[str, Any]) -> None:
+    def update(self, state: dict[str, Any], lidar_points: Any = None) -> None:
         """Pose the robot and the overlays from one state message (call inside ``server.atomic()``)."""
         links = np.asarray(state["links"], dtype=float)
         if self._robot and len(links) > max(int(b.link_index.max()) for b, _ in self._robot):
@@ -195,10 +196,11 @@ class RobotScene:
             feet = links[self._foot_links, :3] - [0.0, 0.0, self._foot_radius_m]
             self._forces.points = g.force_arrows(feet, [leg["force_n"] for leg in state["legs"]])
         self._swing.points = self._swing_segments(state["legs"])
-        lidar = state.get("lidar_points_m")
-        if lidar:
-            self._lidar.points = np.asarray(lidar, dtype=np.float32)
+        if lidar_points is not None and len(lidar_points) and len(lidar_points) != self._lidar_drawn:
+            self._lidar.points = np.asarray(lidar_points, dtype=np.float32)
+            self._lidar.colors = np.broadcast_to(np.array(COLORS["lidar"], np.uint8), (len(lidar_points), 3))
             self._lidar.visible = self.layers.lidar
+            self._lidar_drawn = len(lidar_points)
         self._last_body = np.asarray(state["body"]["pos_m"], dtype=float)
         self.updates += 1
 

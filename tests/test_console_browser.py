@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -102,7 +103,10 @@ def _tab(page, name: str) -> None:
 
 def _reset(r: Rig) -> None:
     page = r.page
+    since = r.observer.events_received
     page.get_by_role("button", name="Reset robot").click(timeout=UI_TIMEOUT_MS)
+    # the click may reach the backend late (software WebGL starves the page): wait for the reset itself
+    assert r.observer.wait_for(lambda c: any(e["kind"] == "reset" for e in c.events_after(since)), 30.0)
     ok = r.observer.wait_for(lambda c: not c.state["estop"] and abs(c.state["body"]["pos_m"][0]) < 0.02, 15.0)
     assert ok, r.observer.state["body"]
     time.sleep(0.5)
@@ -183,16 +187,28 @@ def test_console_push_dips_the_margin(rig):
     _reset(rig)
     page = rig.page
     _tab(page, "Push")
-    margins = [rig.observer.state["stability"]["margin"]]
-    since = len(rig.observer.events())
-    page.get_by_role("button", name="Push", exact=True).click(timeout=UI_TIMEOUT_MS)
-    # a starved software-WebGL page may deliver the click late: time the dip from the backend's push event
-    assert rig.observer.wait_for(lambda c: any(e["kind"] == "push" for e in c.events()[since:]), 30.0)
-    t_end = time.monotonic() + 4.0
-    while time.monotonic() < t_end:
-        margins.append(rig.observer.state["stability"]["margin"])
-        time.sleep(0.01)
-    assert margins[0] > 0.9 and min(margins) < 0.85, (margins[0], min(margins))
+    since = rig.observer.events_received
+    samples, done = [], threading.Event()
+
+    def sample() -> None:  # from before the click: a starved page may apply the push while the click still runs
+        while not done.is_set():
+            state = rig.observer.state
+            samples.append((state["t_s"], state["stability"]["margin"]))
+            time.sleep(0.005)
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    try:
+        page.get_by_role("button", name="Push", exact=True).click(timeout=UI_TIMEOUT_MS)
+        assert rig.observer.wait_for(lambda c: any(e["kind"] == "push" for e in c.events_after(since)), 30.0)
+        time.sleep(2.0)
+    finally:
+        done.set()
+        sampler.join()
+    t_push = next(e["t_s"] for e in rig.observer.events_after(since) if e["kind"] == "push")
+    before = [m for t, m in samples if t < t_push]
+    after = [m for t, m in samples if t_push <= t <= t_push + 1.5]
+    assert before and after and before[-1] > 0.9 and min(after) < 0.85, (before[-1:], min(after, default=None))
 
 
 def test_console_corrupt_upload_shows_the_error_and_keeps_the_terrain(rig):

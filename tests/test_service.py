@@ -21,7 +21,7 @@ def robot():
 
 
 def _reset(robot):
-    since = len(robot.events())
+    since = robot.events_received
     robot.send("reset")
     assert robot.wait_for(lambda c: _new_events(c, since, "reset"), 10)
     t_reset = _new_events(robot, since, "reset")[0]["t_s"]
@@ -30,7 +30,7 @@ def _reset(robot):
 
 
 def _new_events(robot, since, kind=None):
-    return [e for e in robot.events()[since:] if kind is None or e["kind"] == kind]
+    return [e for e in robot.events_after(since) if kind is None or e["kind"] == kind]
 
 
 def test_service_state_arrives_at_the_configured_rate(robot):
@@ -81,7 +81,7 @@ def test_service_gait_and_params_commands_change_the_gait(robot):
     _reset(robot)
     robot.send("gait", gait="quadruped")
     assert robot.wait_for(lambda c: c.state["gait"] == "quadruped", 5.0)
-    since = len(robot.events())
+    since = robot.events_received
     robot.send("params", step_period_s=9.0)  # beyond its bounds
     assert robot.wait_for(lambda c: _new_events(c, since, "refused"), 3.0)
     assert "step_period_s" in _new_events(robot, since, "refused")[0]["message"]
@@ -107,7 +107,7 @@ def test_service_estop_freezes_motion_until_reset(robot):
     for _ in range(20):
         robot.drive(0.15)
         time.sleep(0.1)
-    since = len(robot.events())
+    since = robot.events_received
     robot.send("estop")
     assert robot.wait_for(lambda c: c.state["estop"], 3.0)
     time.sleep(0.3)
@@ -128,7 +128,7 @@ def test_service_one_operator_holds_the_lease_and_it_lapses(robot):
         assert other.wait_for(lambda c: c.state is not None, 20)
         robot.send("lease", action="acquire")
         assert other.wait_for(lambda c: c.state["lease_holder"] == "op-a", 3.0)
-        since = len(other.events())
+        since = other.events_received
         other.send("gait", gait="one-by-one")
         assert other.wait_for(lambda c: _new_events(c, since, "refused"), 3.0)
         assert "held by 'op-a'" in _new_events(other, since, "refused")[0]["message"]
@@ -164,7 +164,7 @@ GARBAGE = [
 def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, rng):
     _reset(robot)
     state0 = robot.state
-    since = len(robot.events())
+    since = robot.events_received
     n0 = robot.states_received
     t0 = time.monotonic()
     sent = 0

@@ -72,10 +72,10 @@ def test_service_terrain_bad_uploads_are_refused_and_the_terrain_stays(robot, da
 
 
 def test_service_terrain_command_loads_a_file_on_the_backend_machine(robot):
-    since = len(robot.events())
+    since = robot.events_received
     robot.send("terrain", path=str(TERRAINS / "no-such-terrain.pcd"))
-    assert robot.wait_for(lambda c: any(e["kind"] == "refused" for e in c.events()[since:]), 10.0)
-    assert "no-such-terrain.pcd" in next(e for e in robot.events()[since:] if e["kind"] == "refused")["message"]
+    assert robot.wait_for(lambda c: any(e["kind"] == "refused" for e in c.events_after(since)), 10.0)
+    assert "no-such-terrain.pcd" in next(e for e in robot.events_after(since) if e["kind"] == "refused")["message"]
     robot.send("terrain", path=str(TERRAINS / "bricks.laz"))
     assert robot.wait_for(lambda c: c.query("map").get("name") == "bricks.laz", UPLOAD_TIMEOUT_S)
 
@@ -94,12 +94,12 @@ def test_service_lidar_sweep_maps_the_loaded_terrain(robot):
     arrived = []
     sub = robot._session.declare_subscriber(robot.keys.lidar, lambda s: arrived.append(s.payload.to_bytes()))
     try:
-        since = len(robot.events())
+        since = robot.events_received
         robot.send("lidar", action="sweep")
         robot.send("lidar", action="sweep")
-        done = lambda c: any(e["kind"] == "lidar" and "done" in e["message"] for e in c.events()[since:])  # noqa: E731
+        done = lambda c: any(e["kind"] == "lidar" and "done" in e["message"] for e in c.events_after(since))  # noqa: E731
         assert robot.wait_for(done, 60.0)
-        assert any("already running" in e["message"] for e in robot.events()[since:] if e["kind"] == "refused")
+        assert any("already running" in e["message"] for e in robot.events_after(since) if e["kind"] == "refused")
         time.sleep(0.5)  # the last points go out just after the event
     finally:
         sub.undeclare()
