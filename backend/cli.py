@@ -94,7 +94,34 @@ def _parser() -> argparse.ArgumentParser:
     limit = scenarios.add_parser("push-limit", help="bisect the largest 0.3 s sideways push the robot survives")
     limit.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
     limit.add_argument("--out", type=Path, default=Path("out/push-limit"), help="output folder")
+
+    rough = scenarios.add_parser("rough-terrain", help="blind walking over bricks on the floor (paper 5.1)")
+    rough.add_argument("--brick-height", type=_brick_height, default=0.02, help="brick height [m] (default 0.02)")
+    rough.add_argument("--rubble", action="store_true", help="random rubble: heights in [0, brick height]")
+    rough.add_argument("--seed", type=_seed, default=0, help="terrain seed (default 0)")
+    rough.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
+    rough.add_argument("--no-compliance", action="store_true", help="switch compliance and posture off")
+    rough.add_argument("--out", type=Path, default=Path("out/rough-terrain"), help="output folder")
     return parser
+
+
+def _brick_height(text: str) -> float:
+    from backend.terrain import MAX_BRICK_HEIGHT_M
+
+    value = _finite(text)
+    if not 0.0 < value <= MAX_BRICK_HEIGHT_M:
+        raise argparse.ArgumentTypeError(f"brick height must be in (0, {MAX_BRICK_HEIGHT_M}] m, got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seed must be a whole number, got {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"seed must be in [0, 2^32), got {text}")
+    return value
 
 
 def _forces(text: str) -> tuple[float, ...]:
@@ -189,6 +216,31 @@ def _cmd_push_limit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_rough_terrain(args: argparse.Namespace) -> int:
+    from backend.scenarios.common import write_summary
+    from backend.scenarios.rough import RoughSpec, plot_brick_step, run_rough
+    from robot_model import REFERENCE
+
+    spec = RoughSpec(
+        brick_height_m=args.brick_height,
+        rubble=args.rubble,
+        seed=args.seed,
+        gait=args.gait,
+        compliance=not args.no_compliance,
+    )
+    summary, brick_step = run_rough(REFERENCE, spec)
+    path = write_summary(args.out, summary)
+    keys = ("fell", "distance_m", "max_body_tilt_deg", "early_touchdowns", "late_touchdowns", "peak_foot_force_n")
+    print(json.dumps({k: summary[k] for k in (*keys, "brick_step", "sim_rtf")}, indent=2))
+    written = [str(path)]
+    if brick_step is not None:
+        png = Path(args.out) / "brick_step.png"
+        plot_brick_step(brick_step, png)
+        written.append(str(png))
+    print(f"wrote {', '.join(written)}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -198,6 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("scenario", "walk"): _cmd_walk,
         ("scenario", "push-recovery"): _cmd_push_recovery,
         ("scenario", "push-limit"): _cmd_push_limit,
+        ("scenario", "rough-terrain"): _cmd_rough_terrain,
     }
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:

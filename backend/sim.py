@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
+from backend.terrain import Brick
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
 from robot_model.mjcf import PHYSICS_DT_S, actuator_names, build_model, foot_site_names, loop_site_pairs, qpos_for_pose
@@ -59,10 +60,12 @@ class _Push:
 class SimRobot:
     """The hexapod in MuJoCo, stepped one control tick at a time."""
 
-    def __init__(self, geom: RobotGeometry, config: SimConfig | None = None) -> None:
+    def __init__(self, geom: RobotGeometry, config: SimConfig | None = None, bricks: tuple[Brick, ...] = ()) -> None:
+        """``bricks`` stand on the floor as static boxes (the robot's reset footholds stay on the floor)."""
         self.geom = geom
         self.config = config or SimConfig()
-        self.model = build_model(geom)
+        self.bricks = tuple(bricks)
+        self.model = build_model(geom, [b.box() for b in self.bricks])
         self.model.opt.timestep = self.config.physics_dt_s
         self.data = mujoco.MjData(self.model)
         m = self.model

@@ -15,6 +15,8 @@ This is the only module of robot_model that imports MuJoCo.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import mujoco
 import numpy as np
 
@@ -277,6 +279,21 @@ def build_spec(geom: RobotGeometry) -> mujoco.MjSpec:
     return spec
 
 
+Box = tuple[Sequence[float], Sequence[float], float]  # centre (3,), half sizes (3,), yaw about z [rad]
+
+
+def add_boxes(spec: mujoco.MjSpec, boxes: Sequence[Box]) -> None:
+    """Static boxes in the world (terrain such as bricks): feet and torso collide with them."""
+    for i, (centre, half, yaw) in enumerate(boxes):
+        box = spec.worldbody.add_geom(
+            name=f"terrain_box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(centre)
+        )
+        box.quat = [np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)]
+        box.contype, box.conaffinity = _WORLD_BITS, _WORLD_BITS | _FOOT_BITS | _TORSO_BITS
+        box.friction = [FOOT_FRICTION, 0.005, 0.0001]
+        box.rgba = [0.7, 0.35, 0.25, 1]
+
+
 def qpos_for_pose(model: mujoco.MjModel, p0: Array, R0: Array, pose: LegPose) -> Array:
     """Full qpos for a body pose and a six-leg pose (loops closed exactly)."""
     qpos = model.qpos0.copy()
@@ -288,9 +305,10 @@ def qpos_for_pose(model: mujoco.MjModel, p0: Array, R0: Array, pose: LegPose) ->
     return qpos
 
 
-def _spec_with_stand_key(geom: RobotGeometry) -> mujoco.MjSpec:
+def _spec_with_stand_key(geom: RobotGeometry, boxes: Sequence[Box] = ()) -> mujoco.MjSpec:
     """The spec plus keyframe ``stand``: hip plane at standing height, feet on the nominal footholds."""
     spec = build_spec(geom)
+    add_boxes(spec, boxes)
     model = spec.compile()
     p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
     pose = body_ik(geom, p0, np.eye(3), p0 + geom.nominal_feet_in_body)
@@ -298,9 +316,9 @@ def _spec_with_stand_key(geom: RobotGeometry) -> mujoco.MjSpec:
     return spec
 
 
-def build_model(geom: RobotGeometry) -> mujoco.MjModel:
-    """Compile the model, with the nominal stance as keyframe ``stand``."""
-    return _spec_with_stand_key(geom).compile()
+def build_model(geom: RobotGeometry, boxes: Sequence[Box] = ()) -> mujoco.MjModel:
+    """Compile the model, with the nominal stance as keyframe ``stand`` and any terrain ``boxes``."""
+    return _spec_with_stand_key(geom, boxes).compile()
 
 
 def write_xml(geom: RobotGeometry, path: str) -> None:

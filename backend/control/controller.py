@@ -1,7 +1,10 @@
 """The controller: the paper's blocks called in diagram order once per 2 ms tick.
 
     sensors -> stability observer -> (adaptation) -> gait & trajectory planner
-            -> joint motion calculator -> joint servo -> actuators
+            -> (posture, compliance) -> joint motion calculator -> joint servo -> actuators
+
+Posture and compliance run when a ``compliance_config`` is given (and enabled):
+blind walking over rough terrain, with touch-down sensing in the planner.
 
 ``Controller.step(sensors, command) -> (ActuatorCommand, Telemetry)`` is a plain
 call: tests and scenarios run it with no network and no browser.
@@ -15,9 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.control.adaptation import AdaptationConfig, Adapter
+from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams, LegPhase
 from backend.control.joint_motion import JointMotionCalculator
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
+from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
@@ -65,6 +70,7 @@ class Telemetry:
     adapting: bool  # the adapter overrides the operator's gait
     operator_gait: Gait
     events: tuple[PlannerEvent, ...]  # raised during this tick
+    compliance_offset_w_m: Array | None = None  # eq (18) dX per foot (6, 3); None without compliance
 
 
 def validate_command(command: Command, geom: RobotGeometry = REFERENCE) -> str | None:
@@ -100,7 +106,11 @@ class Controller:
         servo_config: ServoConfig | None = None,
         observer_config: ObserverConfig | None = None,
         adaptation_config: AdaptationConfig | None = None,
+        compliance_config: ComplianceConfig | None = None,
+        posture_config: PostureConfig | None = None,
     ) -> None:
+        """``compliance_config`` (None: off) switches on the foot impedances, touch-down sensing and
+        the posture block (``posture_config``, its defaults when None); ``enabled=False`` keeps them off."""
         self.geom = geom
         self.control_dt_s = control_dt_s
         self.observer = StabilityObserver(geom, observer_config, dt_s=control_dt_s)
@@ -108,6 +118,12 @@ class Controller:
         self.planner = GaitPlanner(geom, planner_config)
         self.joint_motion = JointMotionCalculator(geom)
         self.servo = JointServo.for_robot(geom, servo_config)
+        self.compliance = ComplianceController(
+            geom, compliance_config or ComplianceConfig(enabled=False), dt_s=control_dt_s
+        )
+        self.posture = PostureController(posture_config, planned_ground_z_m=geom.leg.foot_radius_m, dt_s=control_dt_s)
+        self._commanded: PlannedState | None = None  # the plan after posture and compliance
+        self._offset: Array | None = None
         self._tick = 0
         self._t0 = 0.0
         self._last_command = Command()
@@ -129,7 +145,11 @@ class Controller:
         self._velocity, self._gait, self._params = BodyVelocity(), Gait.TRIPOD, DEFAULT_PARAMS[Gait.TRIPOD]
         self.planner.request(self._velocity, self._gait, self._params)
         self.planner.reset(sensors.time_s, sensors.body_pos_w_m, yaw, feet)
-        self._plan = self.planner.update(sensors.time_s)
+        self.planner.sense_touch_down(self.compliance.config.landing_depth_m if self.compliance.enabled else None)
+        self._plan = self._commanded = self.planner.update(sensors.time_s)
+        self.compliance.reset()
+        self.posture.reset()
+        self._offset = None
         self.observer.reset()
         self.adapter.reset(sensors.time_s)
         self.servo.reset()
@@ -152,10 +172,12 @@ class Controller:
         events, push = self._apply_command(command)
         self._tick += 1
         t = self.time_s
-        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._plan))
+        assert self._commanded is not None
+        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._commanded))
         events += self._adapt(t, estimate, sensors)
-        plan = self._plan = self.planner.update(t)
-        targets = self.joint_motion.update(plan)
+        plan = self._plan = self.planner.update(t, estimate.contact)
+        commanded = self._commanded = self._comply(t, plan, sensors, estimate)
+        targets = self.joint_motion.update(commanded)
         servo_out = self.servo.update(
             sensors.actuator_pos_m, sensors.actuator_vel_mps, targets.q_ref_m, targets.qd_ref_mps
         )
@@ -183,6 +205,7 @@ class Controller:
             adapting=self.adapter.active,
             operator_gait=self._gait,
             events=tuple(events),
+            compliance_offset_w_m=self._offset,
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
 
@@ -203,6 +226,18 @@ class Controller:
         self.planner.hold_swings(adaptation.hold_swings)
         self.planner.request(self._velocity, adaptation.gait, adaptation.params)
         return events
+
+    def _comply(self, t: float, plan: PlannedState, sensors: SensorFrame, estimate: StabilityEstimate) -> PlannedState:
+        """Posture (body level, at its height above the footholds), then eqs (18)-(20) on the feet;
+        feet that touched down are handed to the planner (they support from the next tick)."""
+        if not self.compliance.enabled:
+            return plan
+        leveled = self.posture.update(plan, self.planner.footholds_w_m, quat_to_rpy(sensors.imu_quat_wxyz))
+        out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m)
+        for leg, foot in out.touch_downs.items():
+            self.planner.land(t, leg, foot)
+        self._offset = out.offset_w_m
+        return out.plan
 
     @staticmethod
     def _measured_feet(sensors: SensorFrame, plan: PlannedState) -> Array:

@@ -12,6 +12,16 @@ speed: it stretches the step a little when the screws are too slow, and
 shortens the stride (bisection on the command) when a foot would leave the
 workspace. A planned point outside the workspace is never commanded.
 
+Touch-down sensing (on when the compliance block asks for it, see
+:meth:`GaitPlanner.sense_touch_down`): swings reach ``landing_depth_m`` below
+the expected ground, so a foot meets flat ground before its swing ends. A
+swing foot that touches down while lowering (:meth:`GaitPlanner.land`) stops
+where it is and is a support from then on, at its actual position, while the
+other swing feet finish (early touch-down: ground higher than planned). A
+swing that ends without contact is rolled on downward in a seek step until
+the foot touches or the workspace ends (late touch-down: ground lower than
+planned); the body comes to rest meanwhile.
+
 World frame = the controller's odometry frame, initialised from the measured
 body pose at reset; the ground is flat at z = 0 until terrain lands.
 """
@@ -24,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
-from backend.control.trajectory import LandingTrajectory, Quintic, SwingTrajectory
+from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import actuator_rates, feet_in_leg_frames
@@ -33,6 +43,12 @@ from robot_model.rotations import Array
 
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
+EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold counts as early
+SEEK_PEAK_SPEED_MPS = 0.08  # a late foot reaches down this fast at most (a rest-to-rest quintic)
+MAX_SEEK_DEPTH_M = 0.15  # never reach further below the planned foothold (the leg's reach down ~0.165 m)
+SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the deepest the workspace allows
+
+Trajectory = SwingTrajectory | LandingTrajectory | HoldTrajectory
 
 
 @dataclass(frozen=True)
@@ -91,6 +107,7 @@ class PlannedState:
     step_index: int
     step_fraction: float
     command: BodyVelocity  # as applied to this step (limited)
+    landing: tuple[bool, ...] = ()  # per leg: a swing foot on its way down (where a touch-down is expected)
 
 
 def yaw_rotation(yaw_rad: Array | float) -> Array:
@@ -124,9 +141,15 @@ class _Step:
     params: GaitParams
     swing_legs: frozenset[int]
     body: Quintic  # axes x, y, z, yaw
-    swings: dict[int, SwingTrajectory | LandingTrajectory]
+    swings: dict[int, Trajectory]  # a foot that touched down early holds (HoldTrajectory)
     command: BodyVelocity
     stepped_out: bool = False  # an interrupted swing already re-aimed into a push
+    seeking: bool = False  # a seek step: late feet reach down for the ground
+    planned: dict[int, Trajectory] = field(default_factory=dict)  # the swings as planned, before touch-downs
+
+    def __post_init__(self) -> None:
+        if not self.planned:
+            self.planned = dict(self.swings)
 
     @property
     def t_end_s(self) -> float:
@@ -156,6 +179,48 @@ class GaitPlanner:
         self._table_index = 0
         self._step: _Step | None = None
         self._hold_swings = False
+        self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
+        self._contact: tuple[bool, ...] | None = None
+
+    def sense_touch_down(self, landing_depth_m: float | None) -> None:
+        """Switch touch-down sensing on (swings reach ``landing_depth_m`` below the expected ground,
+        late feet seek the ground) or off (None: swings end on the expected ground, contact is ignored)."""
+        if landing_depth_m is not None and not (math.isfinite(landing_depth_m) and 0.0 <= landing_depth_m <= 0.05):
+            raise ValueError(f"landing depth must be in [0, 0.05] m, got {landing_depth_m!r}")
+        self._landing_depth_m = landing_depth_m
+
+    def land(self, time_s: float, leg: int, foot_w_m: Array) -> bool:
+        """A swing foot has touched down at ``foot_w_m`` (its actual position, planner frame): from now it
+        holds there and supports. Ends a seek step once its last seeking foot is down. False if not swinging."""
+        step = self._step
+        if step is None or leg not in step.swings or isinstance(step.swings[leg], HoldTrajectory):
+            return False
+        foot = np.array(foot_w_m, dtype=float)
+        step.swings[leg] = HoldTrajectory(foot)
+        height = float(foot[2] - self._ground_z)
+        if height > EARLY_TOLERANCE_M:
+            self._events.append(PlannerEvent(time_s, "early", f"leg {leg + 1} touched down {height:.3f} m early"))
+        elif step.seeking:
+            self._events.append(PlannerEvent(time_s, "seek", f"leg {leg + 1} touched down {-height:.3f} m low"))
+        if step.seeking and all(isinstance(s, HoldTrajectory) for s in step.swings.values()):
+            step.duration_s = max(time_s - step.t_start_s, 1e-6)  # the next step starts now
+        return True
+
+    def swing_plan(self, leg: int) -> tuple[float, Trajectory] | None:
+        """(start time, trajectory as planned) of the leg's swing in the current step, or None."""
+        if self._step is None or leg not in self._step.planned:
+            return None
+        return self._step.t_start_s, self._step.planned[leg]
+
+    @property
+    def footholds_w_m(self) -> Array:
+        """Where each foot stands or last stood (6, 3): touched-down feet at their actual position."""
+        feet = self._feet_w.copy()
+        if self._step is not None:
+            for leg, swing in self._step.swings.items():
+                if isinstance(swing, HoldTrajectory):
+                    feet[leg] = swing.end_w_m
+        return feet
 
     # --- operator side -------------------------------------------------------------
     def request(self, command: BodyVelocity, gait: Gait | None = None, params: GaitParams | None = None) -> None:
@@ -224,9 +289,12 @@ class GaitPlanner:
         zero = np.zeros(4)
         body = Quintic.through(pos, vel, acc, rest, zero, zero, TOUCH_DOWN_S)
         step_out = np.zeros(2) if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float)[:2]
-        current = {leg: swing(tau) for leg, swing in step.swings.items()}
+        current = {leg: swing(tau) for leg, swing in step.swings.items() if not isinstance(swing, HoldTrajectory)}
+        held = {leg: swing for leg, swing in step.swings.items() if isinstance(swing, HoldTrajectory)}
+        if not current:
+            return False
         for scale in (1.0, 0.5, 0.0):  # the largest step-out whose landing is reachable
-            landings: dict[int, SwingTrajectory | LandingTrajectory] = {}
+            landings: dict[int, Trajectory] = dict(held)
             for leg, (foot, foot_vel) in current.items():
                 target = np.array([foot[0] + scale * step_out[0], foot[1] + scale * step_out[1], self._ground_z])
                 landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
@@ -254,21 +322,56 @@ class GaitPlanner:
         self._step = candidate
         return True
 
-    def update(self, time_s: float) -> PlannedState:
-        """The plan at ``time_s``; re-plans first when a step boundary has been reached."""
+    def update(self, time_s: float, contact: tuple[bool, ...] | None = None) -> PlannedState:
+        """The plan at ``time_s``; re-plans first when a step boundary has been reached.
+
+        ``contact`` (per foot, from the stability observer) is used with touch-down sensing: a swing
+        that ends without contact is rolled on downward (a seek step) instead of becoming a support.
+        """
         if self._step is None:
             raise RuntimeError("GaitPlanner.update before reset")
+        self._contact = contact
         while time_s >= self._step.t_end_s - 1e-9:
-            self._finish_step(self._step)
-            self._step = self._plan_step(self._step)
+            late = self._finish_step(self._step)
+            self._step = self._seek_step(self._step, late) if late else self._plan_step(self._step)
         return self._evaluate(self._step, time_s)
 
     # --- planning ----------------------------------------------------------------------
-    def _finish_step(self, step: _Step) -> None:
+    def _finish_step(self, step: _Step) -> frozenset[int]:
+        """Commit the step's footholds; returns the feet that should have touched down but did not."""
+        late = set()
         for leg, swing in step.swings.items():
             self._feet_w[leg] = swing.end_w_m
-            if isinstance(swing, SwingTrajectory):  # an interrupted swing still owes its step
+            if isinstance(swing, SwingTrajectory | HoldTrajectory):  # an interrupted swing still owes its step
                 self._last_swing[leg] = step.index
+            sensing = self._landing_depth_m is not None and self._contact is not None
+            if sensing and not isinstance(swing, HoldTrajectory) and not self._contact[leg]:
+                late.add(leg)
+        if step.seeking and late:  # reached as deep as it may: support where it is
+            legs = ", ".join(str(leg + 1) for leg in sorted(late))
+            self._emit(step.t_end_s, "late", f"legs {legs} found no ground within reach: support where they are")
+            return frozenset()
+        return frozenset(late)
+
+    def _seek_step(self, prev: _Step, late: frozenset[int]) -> _Step:
+        """Late touch-down: the body comes to rest and the late feet reach on down, as deep as the
+        workspace allows (at most MAX_SEEK_DEPTH_M), until they touch (``land``) or reach the bottom."""
+        index = prev.index + 1
+        for depth in SEEK_DEPTHS_M:
+            duration = 1.875 * depth / SEEK_PEAK_SPEED_MPS  # rest-to-rest quintic peak speed 1.875 d / T
+            hold = self._hold_step(prev, index, prev.gait, prev.params, duration)
+            swings: dict[int, Trajectory] = {}
+            for leg in late:
+                start = self._feet_w[leg].copy()
+                swings[leg] = LandingTrajectory(start, np.zeros(3), start - [0.0, 0.0, depth], duration)
+            candidate = replace(hold, swing_legs=frozenset(late), swings=swings, seeking=True, planned={})
+            if self._check(candidate)[0] is None:
+                for leg in sorted(late):
+                    message = f"leg {leg + 1} not down at the end of its swing: reaching down up to {depth:.2f} m"
+                    self._events.append(PlannerEvent(prev.t_end_s, "late", message))
+                return candidate
+        self._emit(prev.t_end_s, "late", "late feet cannot reach lower: support where they are")
+        return self._plan_step(prev)
 
     def _body_end_state(self, step: _Step) -> tuple[Array, Array, Array]:
         return step.body(step.duration_s)
@@ -363,7 +466,8 @@ class GaitPlanner:
         rot_mid = yaw_rotation(float(mid_yaw))[:2, :2]
         swings = {}
         for leg in swing_legs:
-            target = np.array([*(mid_xy + rot_mid @ self._nominal_xy[leg]), self._ground_z])
+            reach_z = self._ground_z - (self._landing_depth_m or 0.0)  # below the expected ground: feel for it
+            target = np.array([*(mid_xy + rot_mid @ self._nominal_xy[leg]), reach_z])
             swings[leg] = SwingTrajectory(self._feet_w[leg].copy(), target, params.step_height_m, T)
         return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command)
 
@@ -449,7 +553,12 @@ class GaitPlanner:
     def _evaluate(self, step: _Step, time_s: float) -> PlannedState:
         tau = time_s - step.t_start_s
         pos, vel, feet, feet_vel = self._sample(step, tau)
-        phases = tuple(LegPhase.SWING if leg in step.swings else LegPhase.STANCE for leg in range(N_LEGS))
+        swinging = [leg in step.swings and not isinstance(step.swings[leg], HoldTrajectory) for leg in range(N_LEGS)]
+        phases = tuple(LegPhase.SWING if s else LegPhase.STANCE for s in swinging)
+        landing = tuple(
+            swinging[leg] and (not isinstance(step.swings[leg], SwingTrajectory) or tau > 0.5 * step.duration_s)
+            for leg in range(N_LEGS)
+        )
         return PlannedState(
             time_s=time_s,
             body_pos_w_m=pos[:3],
@@ -464,4 +573,5 @@ class GaitPlanner:
             step_index=step.index,
             step_fraction=min(1.0, tau / step.duration_s),
             command=step.command,
+            landing=landing,
         )

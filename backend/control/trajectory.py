@@ -144,3 +144,13 @@ class LandingTrajectory:
     def __call__(self, t_s: float) -> tuple[Array, Array]:
         pos, vel, _ = self._segment(t_s)
         return pos, vel
+
+
+@dataclass(frozen=True)
+class HoldTrajectory:
+    """A foot that has touched down: it stays at ``end_w_m`` (world, (3,)) with zero velocity."""
+
+    end_w_m: Array
+
+    def __call__(self, t_s: float) -> tuple[Array, Array]:
+        return self.end_w_m.copy(), np.zeros(3)

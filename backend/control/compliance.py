@@ -1,0 +1,225 @@
+"""Compliance controller: one impedance per foot on the planned foot position, paper eqs (18)-(20).
+
+    (18) Md dX'' + Bd dX' + Kd dX = dF          (Md, Bd, Kd diagonal: x, y, z)
+    (19) dX(s) = dF(s) / (Md s^2 + Bd s + Kd)
+    (20) commanded foot = planned foot + dX
+
+Sign: F is the ground's force on the foot (world frame, as ``SensorFrame``
+reports it) and dF = F_measured - F_desired. The paper writes dF = Fd - Fact
+with F the foot's force on the ground, which is the same quantity. So an
+unexpected upward ground force gives dX > 0 in z: the foot retracts, and a
+foot pressed sideways gives way sideways.
+
+Discretisation at the control tick is the exact zero-order hold of (18): with
+state s = (dX, dX'), s(k+1) = Ad s(k) + Bd dF(k), Ad = exp(A dt), Bd = the
+integral of exp(A t) b over one tick, A = [[0, 1], [-Kd/Md, -Bd/Md]],
+b = (0, 1/Md). Its step response equals the analytic second-order response at
+every tick (tested), and it is stable for every stable (Md, Bd, Kd).
+
+Desired force per phase: swing zero (any force is unexpected); stance a
+tracked value, the measured force itself, so dF = 0 and a support foot's
+offset relaxes to zero with the impedance's own dynamics. A support foot
+must not chase its load: with the ground rigid and the servo stiff, a force
+loop closed through the impedance rings at ~20 Hz (measured with the
+Kalman-filtered force as the tracked value). Load and level are the posture
+block's job (:mod:`backend.control.posture`).
+
+Touch-downs: a swing foot on its way down whose contact the observer reports
+has touched down: the block measures where it is (forward kinematics of the
+actuator encoders, placed at the commanded body pose) and hands that to the
+planner, which holds the foot there as a support; the impedance offset is
+re-based so the command does not jump, and its rate is zeroed so the foot does
+not rebound off the ground (the difference then relaxes with the impedance's
+own dynamics).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.linalg import expm
+
+from backend.control.gaits import LegPhase
+from backend.control.planner import PlannedState
+from backend.params import tunable, validate
+from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kinematics import nominal_feet_in_leg_frames
+from robot_model.leg import leg_fk
+from robot_model.rotations import Array
+
+
+@dataclass(frozen=True, kw_only=True)
+class ComplianceConfig:
+    """Diagonal impedance of every foot (eq 18), its limits, and how far a swing reaches for the ground.
+
+    Defaults: z is overdamped (natural frequency sqrt(Kd/Md) = 45 rad/s, damping ratio 2.2) and
+    yields ~1 mm per 8 N; x-y are 2.5x stiffer (the legs' sideways servo stiffness is already low).
+    """
+
+    enabled: bool = True
+    mass_xy_kg: float = tunable(10.0, 0.5, 200.0, 0.5, "kg")
+    mass_z_kg: float = tunable(4.0, 0.5, 200.0, 0.5, "kg")
+    damping_xy_n_s_per_m: float = tunable(2000.0, 10.0, 1e5, 10.0, "N s/m")
+    damping_z_n_s_per_m: float = tunable(800.0, 10.0, 1e5, 10.0, "N s/m")
+    stiffness_xy_n_per_m: float = tunable(20000.0, 100.0, 1e6, 100.0, "N/m")
+    stiffness_z_n_per_m: float = tunable(8000.0, 100.0, 1e6, 100.0, "N/m")
+    max_offset_xy_m: float = tunable(0.03, 0.0, 0.1, 0.005, "m")
+    max_offset_z_m: float = tunable(0.08, 0.0, 0.15, 0.005, "m")
+    # Swings end this far below the expected ground, so a foot meets flat ground before its swing
+    # ends (Kd * depth = 120 N > the observer's 40 N contact threshold) and the impedance softens it.
+    landing_depth_m: float = tunable(0.015, 0.0, 0.05, 0.001, "m")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def mass_kg(self) -> Array:
+        return np.array([self.mass_xy_kg, self.mass_xy_kg, self.mass_z_kg])
+
+    @property
+    def damping_n_s_per_m(self) -> Array:
+        return np.array([self.damping_xy_n_s_per_m, self.damping_xy_n_s_per_m, self.damping_z_n_s_per_m])
+
+    @property
+    def stiffness_n_per_m(self) -> Array:
+        return np.array([self.stiffness_xy_n_per_m, self.stiffness_xy_n_per_m, self.stiffness_z_n_per_m])
+
+    @property
+    def max_offset_m(self) -> Array:
+        return np.array([self.max_offset_xy_m, self.max_offset_xy_m, self.max_offset_z_m])
+
+
+def discretise_impedance(
+    mass_kg: float, damping_n_s_per_m: float, stiffness_n_per_m: float, dt_s: float
+) -> tuple[Array, Array]:
+    """Exact zero-order-hold discretisation of eq (18) for one axis: (Ad (2, 2), Bd (2,)).
+
+    s(k+1) = Ad s(k) + Bd dF(k), s = (dX [m], dX' [m/s]), dF [N] held over the tick.
+    """
+    values = {"mass_kg": mass_kg, "damping_n_s_per_m": damping_n_s_per_m, "stiffness_n_per_m": stiffness_n_per_m}
+    for name, value in values.items():
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"impedance {name} must be a positive finite number, got {value!r}")
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        raise ValueError(f"impedance tick must be a positive number of seconds, got {dt_s!r}")
+    augmented = np.zeros((3, 3))  # expm([[A, b], [0, 0]] dt) = [[Ad, Bd], [0, 1]]
+    augmented[0, 1] = 1.0
+    augmented[1, 0] = -stiffness_n_per_m / mass_kg
+    augmented[1, 1] = -damping_n_s_per_m / mass_kg
+    augmented[1, 2] = 1.0 / mass_kg
+    phi = expm(augmented * dt_s)
+    return phi[:2, :2], phi[:2, 2]
+
+
+def step_response_m(
+    force_n: float, mass_kg: float, damping_n_s_per_m: float, stiffness_n_per_m: float, t_s: Array
+) -> Array:
+    """Analytic response of eq (18) from rest to a force step: dX(t) [m] (under-, critically or over-damped)."""
+    t = np.asarray(t_s, dtype=float)
+    omega = math.sqrt(stiffness_n_per_m / mass_kg)
+    zeta = damping_n_s_per_m / (2.0 * math.sqrt(stiffness_n_per_m * mass_kg))
+    static = force_n / stiffness_n_per_m
+    if abs(zeta - 1.0) < 1e-9:
+        return static * (1.0 - np.exp(-omega * t) * (1.0 + omega * t))
+    if zeta < 1.0:
+        wd = omega * math.sqrt(1.0 - zeta**2)
+        decay = np.exp(-zeta * omega * t)
+        return static * (1.0 - decay * (np.cos(wd * t) + zeta / math.sqrt(1.0 - zeta**2) * np.sin(wd * t)))
+    root = math.sqrt(zeta**2 - 1.0)
+    s1, s2 = -omega * (zeta - root), -omega * (zeta + root)  # both real and negative
+    return static * (1.0 + (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s1 - s2))
+
+
+def desired_forces_n(phases: tuple[LegPhase, ...], measured_n: Array) -> Array:
+    """Desired ground force per foot (6, 3): zero in swing, the measured force in stance (tracked)."""
+    stance = np.array([p is LegPhase.STANCE for p in phases])
+    return np.where(stance[:, None], measured_n, 0.0)
+
+
+class FootImpedance:
+    """Eq (18) for six feet and three axes at once, discretised at ``dt_s``; offsets clamped per axis."""
+
+    def __init__(self, config: ComplianceConfig, dt_s: float) -> None:
+        self.config = config
+        self.dt_s = dt_s
+        parts = [
+            discretise_impedance(m, b, k, dt_s)
+            for m, b, k in zip(config.mass_kg, config.damping_n_s_per_m, config.stiffness_n_per_m, strict=True)
+        ]
+        # plain per-axis coefficients (3,): the update is a handful of elementwise operations
+        self._a = np.array([a for a, _ in parts]).transpose(1, 2, 0)  # (2, 2, 3)
+        self._b = np.array([b for _, b in parts]).T  # (2, 3)
+        self._limit = config.max_offset_m
+        self.offset_m = np.zeros((N_LEGS, 3))
+        self.rate_mps = np.zeros((N_LEGS, 3))
+
+    def reset(self) -> None:
+        self.offset_m = np.zeros((N_LEGS, 3))
+        self.rate_mps = np.zeros((N_LEGS, 3))
+
+    def update(self, force_error_n: Array) -> tuple[Array, Array]:
+        """One tick with dF (6, 3) [N] held over it: returns (dX [m], dX' [m/s]), each (6, 3)."""
+        a, b = self._a, self._b
+        x, v = self.offset_m, self.rate_mps
+        x_new = a[0, 0] * x + a[0, 1] * v + b[0] * force_error_n
+        v_new = a[1, 0] * x + a[1, 1] * v + b[1] * force_error_n
+        clamped = np.clip(x_new, -self._limit, self._limit)
+        hit = clamped != x_new  # at a limit: stop there (no wind-up)
+        self.offset_m = clamped
+        self.rate_mps = np.where(hit, 0.0, v_new)
+        return self.offset_m, self.rate_mps
+
+    def rebase(self, leg: int, shift_m: Array) -> None:
+        """The planned foot moved by ``shift_m``: move the offset the other way (the command stays) and
+        stop it there (a touched-down foot must not keep retracting)."""
+        self.offset_m[leg] = np.clip(self.offset_m[leg] - shift_m, -self._limit, self._limit)
+        self.rate_mps[leg] = 0.0
+
+
+@dataclass(frozen=True)
+class ComplianceOutput:
+    plan: PlannedState  # the plan with the compliant feet (eq 20)
+    offset_w_m: Array  # dX (6, 3)
+    touch_downs: dict[int, Array]  # leg -> actual foot position (planner frame) of feet that touched down
+
+
+class ComplianceController:
+    """Thin stateful block: impedances, desired forces per phase, touch-down detection."""
+
+    def __init__(self, geom: RobotGeometry, config: ComplianceConfig | None = None, *, dt_s: float = 0.002) -> None:
+        self.geom = geom
+        self.config = config or ComplianceConfig()
+        self.impedance = FootImpedance(self.config, dt_s)
+        self._fk_guess = nominal_feet_in_leg_frames(geom)
+
+    @property
+    def enabled(self) -> bool:
+        return self.config.enabled
+
+    def reset(self) -> None:
+        self.impedance.reset()
+
+    def update(
+        self, plan: PlannedState, foot_force_w_n: Array, contact: tuple[bool, ...], actuator_pos_m: Array
+    ) -> ComplianceOutput:
+        """One tick: the plan (after posture), measured ground forces (6, 3), the observer's contacts
+        and the encoder extensions (6, 3) -> compliant plan and touch-downs."""
+        desired = desired_forces_n(plan.phases, foot_force_w_n)
+        offset, rate = self.impedance.update(np.asarray(foot_force_w_n, dtype=float) - desired)
+        feet = plan.feet_w_m + offset
+        compliant = replace(plan, feet_w_m=feet, feet_vel_w_mps=plan.feet_vel_w_mps + rate)
+        touch_downs: dict[int, Array] = {}
+        for leg in range(N_LEGS):
+            if plan.landing and plan.landing[leg] and contact[leg]:
+                actual = self.actual_foot_w(plan, actuator_pos_m, leg)
+                touch_downs[leg] = actual
+                self.impedance.rebase(leg, actual - plan.feet_w_m[leg])
+        return ComplianceOutput(compliant, offset.copy(), touch_downs)
+
+    def actual_foot_w(self, plan: PlannedState, actuator_pos_m: Array, leg: int) -> Array:
+        """Eq (1) with the leg FK of the measured extensions, at the commanded body pose (planner frame)."""
+        foot_leg = leg_fk(np.asarray(actuator_pos_m, dtype=float)[leg], self.geom.leg, self._fk_guess[leg])
+        R0 = plan.body_rot_w
+        return plan.body_pos_w_m + R0 @ (self.geom.hip_in_body[leg] + self.geom.R_body_leg[leg] @ foot_leg)

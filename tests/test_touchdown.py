@@ -1,0 +1,97 @@
+"""Touch-down sensing in the planner without physics: early touch-downs hold, late ones seek the ground."""
+
+import numpy as np
+import pytest
+
+from backend.control.gaits import Gait, GaitParams, LegPhase
+from backend.control.planner import MAX_SEEK_DEPTH_M, BodyVelocity, GaitPlanner
+
+DT = 0.002
+DEPTH_M = 0.015
+PARAMS = GaitParams(step_period_s=2.5)
+
+
+@pytest.fixture
+def planner(geom):
+    p = GaitPlanner(geom)
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    p.request(BodyVelocity(0.1), Gait.TRIPOD, PARAMS)
+    p.reset(0.0, p0, 0.0, feet)
+    p.sense_touch_down(DEPTH_M)
+    return p
+
+
+def _advance(planner, t0, t1, contact):
+    state = None
+    for k in range(round(t0 / DT), round(t1 / DT)):
+        state = planner.update(k * DT, contact(k * DT))
+    return state
+
+
+def test_touchdown_swing_reaches_below_expected_ground(planner, geom) -> None:
+    state = _advance(planner, 0.0, 0.3, lambda t: (True,) * 6)
+    swing_legs = [leg for leg in range(6) if state.phases[leg] is LegPhase.SWING]
+    _, trajectory = planner.swing_plan(swing_legs[0])
+    assert trajectory.end_w_m[2] == pytest.approx(geom.leg.foot_radius_m - DEPTH_M)
+    assert not any(state.landing)  # rising: no touch-down expected yet
+
+
+def test_touchdown_early_foot_holds_while_others_finish(planner, geom) -> None:
+    state = _advance(planner, 0.0, 0.3, lambda t: (True,) * 6)
+    t_start, _ = planner.swing_plan(0)
+    swing_legs = [leg for leg in range(6) if state.phases[leg] is LegPhase.SWING]
+    t_lowering = t_start + 0.8 * 2.5
+    state = _advance(planner, 0.3, t_lowering, lambda t: (True,) * 6)
+    assert state.landing[swing_legs[0]]
+    brick_top = state.feet_w_m[swing_legs[0]].copy()
+    assert brick_top[2] > geom.leg.foot_radius_m + 0.01  # still well above the expected ground
+    assert planner.land(t_lowering, swing_legs[0], brick_top)
+    events = planner.drain_events()
+    assert [e.kind for e in events] == ["early"]
+    state = planner.update(t_lowering + DT, (True,) * 6)
+    assert state.phases[swing_legs[0]] is LegPhase.STANCE
+    assert np.array_equal(state.feet_w_m[swing_legs[0]], brick_top)
+    for other in swing_legs[1:]:
+        assert state.phases[other] is LegPhase.SWING
+    assert not planner.land(t_lowering + DT, swing_legs[0], brick_top)  # already down
+    assert np.array_equal(planner.footholds_w_m[swing_legs[0]], brick_top)
+
+
+def test_touchdown_late_feet_seek_until_contact(planner, geom) -> None:
+    state = _advance(planner, 0.0, 0.3, lambda t: (True,) * 6)
+    swing_legs = [leg for leg in range(6) if state.phases[leg] is LegPhase.SWING]
+    t_start, swing = planner.swing_plan(swing_legs[0])
+    t_end = t_start + swing.duration_s
+    # land all but one swing foot on time; the last one finds nothing at the end of its swing
+    state = _advance(planner, 0.3, t_end - 0.05, lambda t: (True,) * 6)
+    late_leg = swing_legs[-1]
+    for leg in swing_legs[:-1]:
+        planner.land(t_end - 0.05, leg, state.feet_w_m[leg])
+    no_contact = tuple(leg != late_leg for leg in range(6))
+    state = _advance(planner, t_end - 0.05, t_end + 0.5, lambda t: no_contact)
+    events = planner.drain_events()
+    assert "late" in [e.kind for e in events]
+    assert state.phases[late_leg] is LegPhase.SWING and state.landing[late_leg]
+    assert sum(p is LegPhase.SWING for p in state.phases) == 1  # nobody else lifts meanwhile
+    assert state.feet_w_m[late_leg, 2] < swing.end_w_m[2] - 0.002  # reaching on down
+    assert np.linalg.norm(state.body_vel_w_mps) < 0.1
+    planner.land(t_end + 0.5, late_leg, state.feet_w_m[late_leg])
+    assert [e.kind for e in planner.drain_events()] == ["seek"]
+    state = planner.update(t_end + 0.5 + DT, (True,) * 6)
+    assert state.phases[late_leg] is LegPhase.STANCE  # the seek step ended: walking goes on
+    assert sum(p is LegPhase.SWING for p in state.phases) == 3
+    assert MAX_SEEK_DEPTH_M <= 0.165  # the legs' reach down from a nominal foothold
+
+
+def test_touchdown_sensing_off_ignores_contact(geom) -> None:
+    p = GaitPlanner(geom)
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    p.request(BodyVelocity(0.1), Gait.TRIPOD, PARAMS)
+    p.reset(0.0, p0, 0.0, feet)
+    state = _advance(p, 0.0, 6.0, lambda t: (False,) * 6)
+    assert sum(s is LegPhase.SWING for s in state.phases) == 3
+    assert all(e.kind not in ("late", "seek", "early") for e in p.drain_events())
+    with pytest.raises(ValueError, match="landing depth"):
+        p.sense_touch_down(float("nan"))
