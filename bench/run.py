@@ -20,12 +20,16 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.controller import Command, Controller
-from backend.control.gaits import Gait
+from backend.control.gaits import Gait, LegPhase
+from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo
 from backend.control.stability import StabilityObserver
 from backend.frames import ActuatorCommand
+from backend.scenarios.rough import RoughSpec
 from backend.sim import SimRobot
+from backend.terrain import scatter_bricks
 from robot_model import REFERENCE
 from robot_model.kinematics import (
     body_fk,
@@ -114,6 +118,63 @@ def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[s
     }
 
 
+def compliance_tick_us(geom) -> float:
+    """Posture + six foot impedances + touch-down check for one tick, on a plan taken from a walk."""
+    sim = SimRobot(geom)
+    controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+    frame = sim.read()
+    controller.reset(frame)
+    command = Command(0.1, gait=Gait.TRIPOD)
+    for _ in range(300):
+        actuators, _ = controller.step(frame, command)
+        frame = sim.step(actuators)
+    plan = controller.plan
+    compliance = ComplianceController(geom, ComplianceConfig())
+    posture = PostureController(PostureConfig(), planned_ground_z_m=geom.leg.foot_radius_m)
+    footholds = controller.planner.footholds_w_m
+    contact = tuple(p is LegPhase.STANCE for p in plan.phases)
+    rpy = np.array([0.001, -0.002, 0.0])
+
+    def tick() -> None:
+        leveled = posture.update(plan, footholds, rpy)
+        compliance.update(leveled, frame.foot_force_w_n, contact, frame.actuator_pos_m)
+
+    return per_call_us(tick, 2000)
+
+
+def rough_terrain(warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, float]:
+    """The rough-terrain scenario's stack (20 mm bricks, tripod, 2.5 s swings, compliance on):
+    controller tick and real-time factor, against the bare physics of the same run."""
+    spec = RoughSpec(brick_height_m=0.02, seed=0)
+    sim = SimRobot(REFERENCE, bricks=scatter_bricks(spec.bricks()))
+    controller = Controller(REFERENCE, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+    frame = sim.read()
+    controller.reset(frame)
+    command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
+    dt = sim.config.control_dt_s
+    for _ in range(round(warmup_s / dt)):
+        actuators, _ = controller.step(frame, command)
+        frame = sim.step(actuators)
+    ctl_s, sim_s = [], []
+    for _ in range(round(measure_s / dt)):
+        t0 = time.perf_counter()
+        actuators, _ = controller.step(frame, command)
+        t1 = time.perf_counter()
+        frame = sim.step(actuators)
+        ctl_s.append(t1 - t0)
+        sim_s.append(time.perf_counter() - t1)
+    full_rtf = measure_s / (float(np.sum(sim_s)) + float(np.sum(ctl_s)))
+    bare_rtf = measure_s / float(np.sum(sim_s))
+    return {
+        "controller_tick_median_us": float(np.median(ctl_s) * 1e6),
+        "controller_tick_p99_us": float(np.percentile(ctl_s, 99) * 1e6),
+        "physics_tick_median_us": float(np.median(sim_s) * 1e6),
+        "full_stack_rtf": full_rtf,
+        "bare_physics_rtf": bare_rtf,
+        "ratio_full_to_bare": full_rtf / bare_rtf,
+    }
+
+
 def markdown(results: dict) -> str:
     """The figures as Markdown tables, for docs/performance.md."""
     lines = ["| benchmark | value | ratio |", "|---|---|---|"]
@@ -123,6 +184,7 @@ def markdown(results: dict) -> str:
         "six_leg_fk_newton_us": "six-leg FK (Newton)",
         "cog_jacobian_us": "COG Jacobian (3 x 24)",
         "stability_observer_tick_us": "stability observer, one tick",
+        "compliance_tick_us": "compliance (posture + 6 impedances + touch-downs), one tick",
     }
     for key, entry in results["kinematics"].items():
         lines.append(f"| {names[key]} | {entry['us']:.0f} us | {entry['ratio_to_ufunc']:.0f}x ufunc |")
@@ -145,6 +207,16 @@ def markdown(results: dict) -> str:
             f"{w['physics_tick_median_us']:.0f} us | {w['full_stack_rtf']:.2f} | {w['bare_physics_rtf']:.2f} | "
             f"{w['ratio_full_to_bare']:.2f} |"
         )
+    r = results["rough_terrain"]
+    lines += [
+        "",
+        "| rough terrain (20 mm bricks, tripod 2.5 s) | controller tick median | p99 | physics tick median "
+        "| RTF full stack | RTF bare physics | ratio |",
+        "|---|---|---|---|---|---|---|",
+        f"| compliance on | {r['controller_tick_median_us']:.0f} us | {r['controller_tick_p99_us']:.0f} us | "
+        f"{r['physics_tick_median_us']:.0f} us | {r['full_stack_rtf']:.2f} | {r['bare_physics_rtf']:.2f} | "
+        f"{r['ratio_full_to_bare']:.2f} |",
+    ]
     return "\n".join(lines)
 
 
@@ -179,6 +251,7 @@ def main() -> int:
         "six_leg_fk_newton_us": per_call_us(lambda: body_fk(geom, p0, R0, pose.q_m, guess), 500),
         "cog_jacobian_us": per_call_us(lambda: cog_jacobian(geom, p0, R0, pose), 500),
         "stability_observer_tick_us": per_call_us(observer_tick, 2000),
+        "compliance_tick_us": compliance_tick_us(geom),
     }
 
     sphere_model, sphere_data = baseline_sphere()
@@ -196,6 +269,7 @@ def main() -> int:
     tick_us = per_call_us(control_tick, 300)
 
     walk = {gait.value: walking(gait) for gait in Gait}
+    rough = rough_terrain()
 
     results = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__},
@@ -212,6 +286,7 @@ def main() -> int:
             "ticks_per_physics_ms": sim.config.substeps,
         },
         "walking": walk,
+        "rough_terrain": rough,
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -230,6 +305,11 @@ def main() -> int:
             f"{w['physics_tick_median_us']:6.0f} us {w['full_stack_rtf']:9.2f} {w['bare_physics_rtf']:9.2f} "
             f"{w['ratio_full_to_bare']:6.2f}"
         )
+    print(
+        f"{'rough terrain':12s} {rough['controller_tick_median_us']:8.0f} us {rough['controller_tick_p99_us']:6.0f} us "
+        f"{rough['physics_tick_median_us']:6.0f} us {rough['full_stack_rtf']:9.2f} {rough['bare_physics_rtf']:9.2f} "
+        f"{rough['ratio_full_to_bare']:6.2f}"
+    )
     print(f"wrote {RESULTS}")
     if "--markdown" in sys.argv:
         print(markdown(results))

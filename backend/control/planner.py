@@ -33,12 +33,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
-from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory
+from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
-from robot_model.kinematics import actuator_rates, feet_in_leg_frames
-from robot_model.leg import LIMIT_NAMES, leg_ik, limit_margins
 from robot_model.rotations import Array
 
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
@@ -47,8 +46,6 @@ EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold co
 SEEK_PEAK_SPEED_MPS = 0.08  # a late foot reaches down this fast at most (a rest-to-rest quintic)
 MAX_SEEK_DEPTH_M = 0.15  # never reach further below the planned foothold (the leg's reach down ~0.165 m)
 SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the deepest the workspace allows
-
-Trajectory = SwingTrajectory | LandingTrajectory | HoldTrajectory
 
 
 @dataclass(frozen=True)
@@ -108,16 +105,6 @@ class PlannedState:
     step_fraction: float
     command: BodyVelocity  # as applied to this step (limited)
     landing: tuple[bool, ...] = ()  # per leg: a swing foot on its way down (where a touch-down is expected)
-
-
-def yaw_rotation(yaw_rad: Array | float) -> Array:
-    """Rz(yaw), (..., 3, 3)."""
-    if isinstance(yaw_rad, float):
-        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    zero, one = np.zeros_like(c), np.ones_like(c)
-    return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2)
 
 
 def advance_pose(xy: Array, yaw: float, command: BodyVelocity, duration_s: float) -> tuple[Array, float]:
@@ -473,39 +460,17 @@ class GaitPlanner:
 
     def _check(self, step: _Step) -> tuple[str | None, float]:
         """(violated limit or None, worst actuator speed / screw speed) over samples of the step."""
-        times = np.linspace(0.0, step.duration_s, self.config.samples_per_step)
-        states = [self._sample(step, t) for t in times]
-        body_pos = np.array([s[0] for s in states])
-        body_vel = np.array([s[1] for s in states])
-        feet = np.array([s[2] for s in states])
-        feet_vel = np.array([s[3] for s in states])
-        rot = yaw_rotation(body_pos[:, 3])
-        p0 = body_pos[:, :3]
-        pose = leg_ik(feet_in_leg_frames(self.geom, p0, rot, feet), self.geom.leg)
-        margins = limit_margins(pose)
-        needed = np.concatenate(
-            [np.full(3, self.config.stroke_margin_m), np.full(5, math.radians(self.config.cone_margin_deg))]
+        cfg = self.config
+        return check_motion(
+            self.geom,
+            step.body,
+            step.swings,
+            self._feet_w,
+            step.duration_s,
+            samples=cfg.samples_per_step,
+            stroke_margin_m=cfg.stroke_margin_m,
+            cone_margin_deg=cfg.cone_margin_deg,
         )
-        short = margins - needed
-        # A limit already inside its safety margin at the start (after a push, say) may stay there but
-        # must not get worse; every other limit keeps its margin. So a tight stance can always step out.
-        allowed = np.minimum(short[0], 0.0) - 1e-9
-        excess = short - allowed
-        if excess.min() < 0.0:
-            _, leg, limit = np.unravel_index(int(np.argmin(excess)), excess.shape)
-            return f"leg {leg + 1} {LIMIT_NAMES[limit]}", math.inf
-        w0 = np.zeros((len(times), 3))
-        w0[:, 2] = body_vel[:, 3]
-        rates = actuator_rates(self.geom, p0, rot, pose, body_vel[:, :3], w0, feet, feet_vel)
-        return None, float(np.abs(rates).max()) / self.geom.leg.screw_speed_mps
-
-    def _sample(self, step: _Step, t: float) -> tuple[Array, Array, Array, Array]:
-        pos, vel, _ = step.body(t)
-        feet = self._feet_w.copy()
-        feet_vel = np.zeros((N_LEGS, 3))
-        for leg, swing in step.swings.items():
-            feet[leg], feet_vel[leg] = swing(t)
-        return pos, vel, feet, feet_vel
 
     def _feasible_step(
         self, prev: _Step, index: int, gait: Gait, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
@@ -552,7 +517,7 @@ class GaitPlanner:
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self, step: _Step, time_s: float) -> PlannedState:
         tau = time_s - step.t_start_s
-        pos, vel, feet, feet_vel = self._sample(step, tau)
+        pos, vel, feet, feet_vel = sample_motion(step.body, step.swings, self._feet_w, tau)
         swinging = [leg in step.swings and not isinstance(step.swings[leg], HoldTrajectory) for leg in range(N_LEGS)]
         phases = tuple(LegPhase.SWING if s else LegPhase.STANCE for s in swinging)
         landing = tuple(

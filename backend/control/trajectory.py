@@ -154,3 +154,6 @@ class HoldTrajectory:
 
     def __call__(self, t_s: float) -> tuple[Array, Array]:
         return self.end_w_m.copy(), np.zeros(3)
+
+
+Trajectory = SwingTrajectory | LandingTrajectory | HoldTrajectory  # what a foot in a step follows

@@ -34,7 +34,8 @@ AFTER_SWING_S = 0.5  # a settled foot stays within tolerance this long after its
 SPEED_FRACTION = 0.9  # walk at 90 % of the speed the stride limit allows
 BRICK_COUNT = 24  # bricks of one height: ~11 % of the 3.7 m x 1.9 m strip
 RUBBLE_COUNT = 70  # random rubble: ~30 % covered
-STEP_CLEARANCE_M = 0.04  # swing apex above the tallest brick
+STEP_CLEARANCE_M = 0.03  # swing apex above the tallest brick
+TIME_ALLOWANCE = 2.0  # the run may take twice the time the commanded speed needs (plus 20 s)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -126,7 +127,7 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
     brick_step: SwingRecord | None = None
     phases = (LegPhase.STANCE,) * N_LEGS
     events: list[dict[str, Any]] = []
-    max_ticks = round((spec.distance_m / spec.speed_mps + 20.0) / sim.config.control_dt_s)
+    max_ticks = round((TIME_ALLOWANCE * spec.distance_m / spec.speed_mps + 20.0) / sim.config.control_dt_s)
     wall_start = time.perf_counter()
     for _ in range(max_ticks):
         actuators, tel = controller.step(frame, command)

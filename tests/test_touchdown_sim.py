@@ -1,0 +1,38 @@
+"""Touch-down sensing in real MuJoCo: a late touch-down (ground lower than planned) is found by seeking."""
+
+import re
+from dataclasses import replace
+
+import numpy as np
+
+from backend.control.compliance import ComplianceConfig
+from backend.control.controller import Command, Controller
+from backend.control.gaits import Gait, GaitParams
+from backend.control.posture import PostureConfig
+from backend.scenarios.common import has_fallen
+from backend.sim import SimRobot
+
+BIAS_M = 0.03  # the controller believes the body 3 cm lower than it is: the real floor is lower than planned
+
+
+def test_touchdown_late_feet_find_the_lower_floor(geom) -> None:
+    sim = SimRobot(geom)
+    controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+    frame = sim.read()
+    controller.reset(replace(frame, body_pos_w_m=frame.body_pos_w_m - [0.0, 0.0, BIAS_M]))
+    command = Command(0.1, gait=Gait.TRIPOD, params=GaitParams(step_period_s=2.0))
+    events, fell = [], False
+    for _ in range(round(7.0 / controller.control_dt_s)):
+        actuators, tel = controller.step(frame, command)
+        frame = sim.step(actuators)
+        events += tel.events
+        fell = fell or has_fallen(frame, geom)
+    assert not fell
+    late = [e for e in events if e.kind == "late"]
+    found = [float(re.search(r"([\d.]+) m low", e.message).group(1)) for e in events if e.kind == "seek"]
+    assert len(late) >= 3  # the first tripod's swings all end in the air ...
+    # ... and each finds the floor 30 mm below its planned foothold (less a few mm: the legs' sag under load
+    # puts the measured foot, placed at the commanded body pose, a little high)
+    assert found and all(abs(d - BIAS_M) < 0.008 for d in found)
+    assert frame.body_pos_w_m[0] > 0.2  # and walking goes on
+    assert np.all(frame.foot_force_w_n[:, 2] > -50.0)
