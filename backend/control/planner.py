@@ -46,6 +46,9 @@ EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold co
 SEEK_PEAK_SPEED_MPS = 0.08  # a late foot reaches down this fast at most (a rest-to-rest quintic)
 MAX_SEEK_DEPTH_M = 0.15  # never reach further below the planned foothold (the leg's reach down ~0.165 m)
 SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the deepest the workspace allows
+# With touch-down sensing the ground is unknown: a swing clears ``step height`` above the expected ground
+# (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
+MIN_LIFT_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -455,7 +458,11 @@ class GaitPlanner:
         for leg in swing_legs:
             reach_z = self._ground_z - (self._landing_depth_m or 0.0)  # below the expected ground: feel for it
             target = np.array([*(mid_xy + rot_mid @ self._nominal_xy[leg]), reach_z])
-            swings[leg] = SwingTrajectory(self._feet_w[leg].copy(), target, params.step_height_m, T)
+            start = self._feet_w[leg].copy()
+            apex = None
+            if self._landing_depth_m is not None:
+                apex = max(start[2] + MIN_LIFT_M, self._ground_z + params.step_height_m)
+            swings[leg] = SwingTrajectory(start, target, params.step_height_m, T, apex_z_m=apex)
         return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command)
 
     def _check(self, step: _Step) -> tuple[str | None, float]:

@@ -79,7 +79,7 @@ SWING_TRAVEL_LAG = 0.08  # of the swing spent lifting before any travel (and lan
 class SwingTrajectory:
     """Lift, travel, lower: a foot from ``start`` to ``end`` (world, (3,)) in ``duration_s``.
 
-    z rises by eq (17) to ``max(z0, z1) + step_height`` over the first
+    z rises by eq (17) to ``max(z0, z1) + step_height`` (or ``apex_z_m`` when given) over the first
     SWING_LIFT_FRACTION of the swing, holds, and falls to z1 over the last; x and
     y follow eq (17) between SWING_TRAVEL_LAG and 1 - SWING_TRAVEL_LAG, so the
     foot leaves and lands vertically, with zero velocity and acceleration at
@@ -91,20 +91,21 @@ class SwingTrajectory:
     end_w_m: Array
     step_height_m: float
     duration_s: float
+    apex_z_m: float | None = None  # None: max(z0, z1) + step height
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0.0:
             raise ValueError(f"swing duration must be positive, got {self.duration_s}")
+        if self.apex_z_m is not None and not self.apex_z_m >= max(float(self.start_w_m[2]), float(self.end_w_m[2])):
+            raise ValueError(f"swing apex {self.apex_z_m} m is below its start or end")
         # plain floats: this is evaluated every tick, and numpy scalars are slow
         x0, y0, z0 = (float(v) for v in self.start_w_m)
         x1, y1, z1 = (float(v) for v in self.end_w_m)
         object.__setattr__(self, "_start", (x0, y0, z0))
         object.__setattr__(self, "_delta_xy", (x1 - x0, y1 - y0))
         object.__setattr__(self, "_z_end", z1)
-
-    @property
-    def apex_z_m(self) -> float:
-        return max(self._start[2], self._z_end) + self.step_height_m
+        apex = max(z0, z1) + self.step_height_m if self.apex_z_m is None else float(self.apex_z_m)
+        object.__setattr__(self, "_apex", apex)
 
     def __call__(self, t_s: float) -> tuple[Array, Array]:
         """Foot position and velocity (world, (3,)) at time t into the swing."""
@@ -115,7 +116,7 @@ class SwingTrajectory:
         dx, dy = self._delta_xy
         rate = db / travel_s
         lift = SWING_LIFT_FRACTION * T
-        apex = self.apex_z_m
+        apex = self._apex
         if t_s < 0.5 * T:
             bz, dbz, _ = quintic_blend(t_s / lift)
             z, vz = z_start + (apex - z_start) * bz, (apex - z_start) * dbz / lift

@@ -35,6 +35,7 @@ SPEED_FRACTION = 0.9  # walk at 90 % of the speed the stride limit allows
 BRICK_COUNT = 24  # bricks of one height: ~11 % of the 3.7 m x 1.9 m strip
 RUBBLE_COUNT = 70  # random rubble: ~30 % covered
 STEP_CLEARANCE_M = 0.03  # swing apex above the tallest brick
+HIGH_STEP_M = 0.08  # steps higher than this raise the body by the excess
 TIME_ALLOWANCE = 2.0  # the run may take twice the time the commanded speed needs (plus 20 s)
 
 
@@ -64,8 +65,15 @@ class RoughSpec:
         return min(max(0.06, self.brick_height_m + STEP_CLEARANCE_M), 0.15)
 
     @property
+    def body_height_m(self) -> float:
+        """Standing height, raised for tall steps: the legs reach only ~0.175 m up from a nominal foothold."""
+        return min(0.82 + max(0.0, self.step_height_m - HIGH_STEP_M), 0.92)
+
+    @property
     def params(self) -> GaitParams:
-        return GaitParams(step_period_s=self.step_period_s, step_height_m=self.step_height_m)
+        return GaitParams(
+            step_period_s=self.step_period_s, step_height_m=self.step_height_m, body_height_m=self.body_height_m
+        )
 
     @property
     def speed_mps(self) -> float:
@@ -176,6 +184,7 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
         "speed_command_mps": spec.speed_mps,
         "step_period_s": spec.step_period_s,
         "step_height_m": spec.step_height_m,
+        "body_height_m": spec.body_height_m,
         "duration_s": frame.time_s,
         "fell": fell,
         "distance_m": float(np.linalg.norm(frame.body_pos_w_m[:2] - start_xy)),
