@@ -130,13 +130,12 @@ def compliance_tick_us(geom) -> float:
         frame = sim.step(actuators)
     plan = controller.plan
     compliance = ComplianceController(geom, ComplianceConfig())
-    posture = PostureController(PostureConfig(), planned_ground_z_m=geom.leg.foot_radius_m)
-    footholds = controller.planner.footholds_w_m
+    posture = PostureController(PostureConfig())
     contact = tuple(p is LegPhase.STANCE for p in plan.phases)
     rpy = np.array([0.001, -0.002, 0.0])
 
     def tick() -> None:
-        leveled = posture.update(plan, footholds, rpy)
+        leveled = posture.update(plan, rpy)
         compliance.update(leveled, frame.foot_force_w_n, contact, frame.actuator_pos_m)
 
     return per_call_us(tick, 2000)

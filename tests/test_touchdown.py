@@ -95,3 +95,21 @@ def test_touchdown_sensing_off_ignores_contact(geom) -> None:
     assert all(e.kind not in ("late", "seek", "early") for e in p.drain_events())
     with pytest.raises(ValueError, match="landing depth"):
         p.sense_touch_down(float("nan"))
+
+
+def test_touchdown_body_follows_the_local_ground(planner, geom) -> None:
+    """Feet that touched down high raise the next step's body by the mean foothold height."""
+    state = _advance(planner, 0.0, 0.3, lambda t: (True,) * 6)
+    swing_legs = [leg for leg in range(6) if state.phases[leg] is LegPhase.SWING]
+    t_start, swing = planner.swing_plan(swing_legs[0])
+    t_land = t_start + 0.9 * swing.duration_s
+    state = _advance(planner, 0.3, t_land, lambda t: (True,) * 6)
+    for leg in swing_legs:
+        planner.land(t_land, leg, state.feet_w_m[leg] * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m + 0.04])
+    expected = PARAMS.body_height_m + np.mean(planner.footholds_w_m[:, 2]) - geom.leg.foot_radius_m
+    assert expected == pytest.approx(PARAMS.body_height_m + 0.02)  # three of six feet 4 cm up
+    t_next = t_start + swing.duration_s
+    _advance(planner, t_land, t_next + DT, lambda t: (True,) * 6)
+    _, next_swing = planner.swing_plan(next(leg for leg in range(6) if leg not in swing_legs))
+    end = planner.update(t_next + next_swing.duration_s - DT, (True,) * 6)
+    assert end.body_pos_w_m[2] == pytest.approx(expected, abs=1e-3)

@@ -121,7 +121,7 @@ class Controller:
         self.compliance = ComplianceController(
             geom, compliance_config or ComplianceConfig(enabled=False), dt_s=control_dt_s
         )
-        self.posture = PostureController(posture_config, planned_ground_z_m=geom.leg.foot_radius_m, dt_s=control_dt_s)
+        self.posture = PostureController(posture_config, dt_s=control_dt_s)
         self._commanded: PlannedState | None = None  # the plan after posture and compliance
         self._offset: Array | None = None
         self._tick = 0
@@ -232,7 +232,7 @@ class Controller:
         feet that touched down are handed to the planner (they support from the next tick)."""
         if not self.compliance.enabled:
             return plan
-        leveled = self.posture.update(plan, self.planner.footholds_w_m, quat_to_rpy(sensors.imu_quat_wxyz))
+        leveled = self.posture.update(plan, quat_to_rpy(sensors.imu_quat_wxyz))
         out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m)
         for leg, foot in out.touch_downs.items():
             self.planner.land(t, leg, foot)

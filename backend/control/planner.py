@@ -49,6 +49,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # With touch-down sensing the ground is unknown: a swing clears ``step height`` above the expected ground
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
+MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
 
 
 @dataclass(frozen=True)
@@ -201,6 +202,14 @@ class GaitPlanner:
         if self._step is None or leg not in self._step.planned:
             return None
         return self._step.t_start_s, self._step.planned[leg]
+
+    def _body_z(self, body_height_m: float) -> float:
+        """The body's planned z: ``body_height_m`` above the expected ground, and with touch-down sensing
+        above the local ground, the mean height of the footholds (feet at their measured positions)."""
+        if self._landing_depth_m is None:
+            return body_height_m
+        offset = float(np.mean(self.footholds_w_m[:, 2])) - self._ground_z
+        return body_height_m + min(max(offset, -MAX_GROUND_OFFSET_M), MAX_GROUND_OFFSET_M)
 
     @property
     def footholds_w_m(self) -> Array:
@@ -405,7 +414,7 @@ class GaitPlanner:
         pos, vel, _ = self._body_end_state(prev)
         if self._hold_swings:
             return self._hold_step(prev, index, gait, params)
-        at_rest = float(np.abs(vel).max()) < 1e-6 and abs(pos[2] - params.body_height_m) < 1e-4
+        at_rest = float(np.abs(vel).max()) < 1e-6 and abs(pos[2] - self._body_z(params.body_height_m)) < 1e-4
         if command.is_zero and at_rest and self._feet_near_nominal(pos[:2], pos[3]):
             return self._hold_step(prev, index, gait, params)
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
@@ -449,7 +458,7 @@ class GaitPlanner:
         v_end_xy = np.array([c * command.vx_mps - s * command.vy_mps, s * command.vx_mps + c * command.vy_mps])
         vel1 = np.array([v_end_xy[0], v_end_xy[1], 0.0, command.yaw_rate_rad_s])
         pos1 = pos0 + 0.5 * (vel0 + vel1) * T
-        pos1[2] = params.body_height_m
+        pos1[2] = self._body_z(params.body_height_m)
         body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), T)
         stance_s = PHASE_TABLES[gait].stance_steps * params.step_period_s
         mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
@@ -516,7 +525,7 @@ class GaitPlanner:
                 bad, _ = self._check(best)
             if bad is not None:  # cannot even stand still and step: bring the body to its standing height
                 self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}; body back to standing height")
-                height = self.geom.body.standing_height_m
+                height = self._body_z(self.geom.body.standing_height_m)
                 return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
         self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
         return best

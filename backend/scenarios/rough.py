@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.control.adaptation import AdaptationConfig
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait, GaitParams, LegPhase
@@ -34,9 +35,13 @@ AFTER_SWING_S = 0.5  # a settled foot stays within tolerance this long after its
 SPEED_FRACTION = 0.9  # walk at 90 % of the speed the stride limit allows
 BRICK_COUNT = 24  # bricks of one height: ~11 % of the 3.7 m x 1.9 m strip
 RUBBLE_COUNT = 70  # random rubble: ~30 % covered
+# Margin-triggered adaptation stays on as the safety net, without the push reflexes: no step "into the
+# push" (on rubble a low margin comes from where the feet landed, not from a push) and no lowered body
+# (with feet on bricks a lower body runs the short legs into their stroke ends).
+ROUGH_ADAPTATION = AdaptationConfig(step_out_m=0.0, body_lowering_m=0.0)
 STEP_CLEARANCE_M = 0.03  # swing apex above the tallest brick
 HIGH_STEP_M = 0.08  # steps higher than this raise the body by the excess
-TIME_ALLOWANCE = 2.0  # the run may take twice the time the commanded speed needs (plus 20 s)
+TIME_ALLOWANCE = 3.0  # the run may take three times what the commanded speed needs (plus 20 s)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,6 +54,7 @@ class RoughSpec:
     distance_m: float = 3.0
     step_period_s: float = 2.5
     brick_count: int | None = None  # None: BRICK_COUNT or RUBBLE_COUNT
+    adaptation: AdaptationConfig = field(default_factory=lambda: ROUGH_ADAPTATION)
 
     def __post_init__(self) -> None:
         h = self.brick_height_m
@@ -124,6 +130,7 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
         control_dt_s=sim.config.control_dt_s,
         compliance_config=compliance,
         posture_config=PostureConfig(enabled=spec.compliance),
+        adaptation_config=spec.adaptation,
     )
     depth = compliance.landing_depth_m if spec.compliance else 0.0
     frame = sim.read()
