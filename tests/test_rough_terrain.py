@@ -14,7 +14,7 @@ def runs(tmp_path_factory):
     from robot_model import REFERENCE
 
     on, record = run_rough(REFERENCE, RoughSpec(brick_height_m=0.02, seed=0))
-    off, _ = run_rough(REFERENCE, RoughSpec(brick_height_m=0.02, seed=0, compliance=False, distance_m=1.0))
+    off, _ = run_rough(REFERENCE, RoughSpec(brick_height_m=0.02, seed=0, compliance=False))
     out = tmp_path_factory.mktemp("rough")
     write_summary(out, on)
     plot_brick_step(record, out / "brick_step.png")
