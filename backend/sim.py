@@ -15,6 +15,7 @@ import numpy as np
 
 from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
 from backend.ground import GroundGrid, flat_ground
+from backend.terrain import Brick
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
 from robot_model.mjcf import (
@@ -81,14 +82,17 @@ class SimRobot:
         config: SimConfig | None = None,
         ground: GroundGrid | None = None,
         start_xy_yaw: tuple[float, float, float] | None = None,
+        bricks: tuple[Brick, ...] = (),
     ) -> None:
-        """``ground``: terrain (a heightfield and its ray mesh), None for the flat floor; the robot starts
-        standing at ``start_xy_yaw`` (default: the origin, or the terrain's start). WorkspaceError when
-        it cannot stand there."""
+        """``ground``: terrain (a heightfield and its ray mesh), None for the flat floor; ``bricks`` stand on
+        the floor as static boxes (the reset footholds stay on the floor). The robot starts standing at
+        ``start_xy_yaw`` (default: the origin, or the terrain's start); WorkspaceError when it cannot."""
         self.geom = geom
         self.config = config or SimConfig()
         self.ground = ground
-        self.model = build_model(geom, flat_ground() if ground is None else ground.mjcf())
+        self.bricks = tuple(bricks)
+        ground_spec = flat_ground() if ground is None else ground.mjcf()
+        self.model = build_model(geom, ground_spec, [b.box() for b in self.bricks])
         self.model.opt.timestep = self.config.physics_dt_s
         self.data = mujoco.MjData(self.model)
         m = self.model

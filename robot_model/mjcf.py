@@ -15,6 +15,7 @@ This is the only module of robot_model that imports MuJoCo.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -279,6 +280,21 @@ def build_spec(geom: RobotGeometry) -> mujoco.MjSpec:
     return spec
 
 
+Box = tuple[Sequence[float], Sequence[float], float]  # centre (3,), half sizes (3,), yaw about z [rad]
+
+
+def add_boxes(spec: mujoco.MjSpec, boxes: Sequence[Box]) -> None:
+    """Static boxes in the world (terrain such as bricks): feet and torso collide with them."""
+    for i, (centre, half, yaw) in enumerate(boxes):
+        box = spec.worldbody.add_geom(
+            name=f"terrain_box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(centre)
+        )
+        box.quat = [np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)]
+        box.contype, box.conaffinity = _WORLD_BITS, _WORLD_BITS | _FOOT_BITS | _TORSO_BITS
+        box.friction = [FOOT_FRICTION, 0.005, 0.0001]
+        box.rgba = [0.7, 0.35, 0.25, 1]
+
+
 def qpos_for_pose(model: mujoco.MjModel, p0: Array, R0: Array, pose: LegPose) -> Array:
     """Full qpos for a body pose and a six-leg pose (loops closed exactly)."""
     qpos = model.qpos0.copy()
@@ -335,11 +351,14 @@ def add_ground(spec: mujoco.MjSpec, ground: Ground) -> None:
     spec.geom("floor").pos = [0.0, 0.0, ground.floor_z_m]
 
 
-def _spec_with_stand_key(geom: RobotGeometry, ground: Ground | None = None) -> mujoco.MjSpec:
+def _spec_with_stand_key(
+    geom: RobotGeometry, ground: Ground | None = None, boxes: Sequence[Box] = ()
+) -> mujoco.MjSpec:
     """The spec plus keyframe ``stand``: hip plane at standing height, feet on the nominal footholds."""
     spec = build_spec(geom)
     if ground is not None:
         add_ground(spec, ground)
+    add_boxes(spec, boxes)
     model = spec.compile()
     p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
     pose = body_ik(geom, p0, np.eye(3), p0 + geom.nominal_feet_in_body)
@@ -347,9 +366,9 @@ def _spec_with_stand_key(geom: RobotGeometry, ground: Ground | None = None) -> m
     return spec
 
 
-def build_model(geom: RobotGeometry, ground: Ground | None = None) -> mujoco.MjModel:
-    """Compile the model, with the nominal stance as keyframe ``stand`` (and the terrain, if any)."""
-    return _spec_with_stand_key(geom, ground).compile()
+def build_model(geom: RobotGeometry, ground: Ground | None = None, boxes: Sequence[Box] = ()) -> mujoco.MjModel:
+    """Compile the model, with the nominal stance as keyframe ``stand``, the terrain if any, and ``boxes``."""
+    return _spec_with_stand_key(geom, ground, boxes).compile()
 
 
 def write_xml(geom: RobotGeometry, path: str) -> None:
