@@ -19,6 +19,7 @@ from backend.perception import (
     simulate_sweep,
 )
 from backend.perception.lidar import beam_angles_rad, returns, scan_rays, sensor_pose_w
+from backend.perception.mapping import TerrainMapper
 from backend.perception.raycast import heightfield_caster, raycast_box, raycast_plane, union
 from backend.perception.samples import TERRAINS, scan_terrain, truth_map
 from robot_model import REFERENCE
@@ -179,3 +180,23 @@ def test_perception_bundled_terrains_total_size():
     files = [p for p in TERRAIN_DIR.iterdir() if p.suffix != ".json"]
     assert {p.suffix for p in files} >= {".ply", ".pcd", ".laz"}
     assert sum(p.stat().st_size for p in files) < 10_000_000
+
+
+def test_perception_mapper_maps_what_the_robot_walks_into(rng):
+    truth = truth_map(TERRAINS[2])  # stairs: first riser at x = 0
+    cast = heightfield_caster(truth)
+    mapper = TerrainMapper((-2.0, 2.0, -1.5, 1.5), max_pending_points=5000)
+    assert mapper.ahead((-1.3, 0.0, 0.0)).unknown_fraction == 1.0  # nothing seen yet
+    config = LidarConfig()
+    body = np.array([-1.3, 0.0, REFERENCE.body.standing_height_m])
+    for k, phi in enumerate(np.linspace(0.0, np.pi, 30, endpoint=False)):  # a sweep at 6 deg steps, scan by scan
+        mapper.update(simulate_scan(cast, body, np.eye(3), phi, MOUNT, config, rng).points_w)
+        if k == 15:
+            first = mapper.map
+    final = mapper.map
+    assert final.observed.sum() > first.observed.sum() > 0
+    assert not first.heights.flags.writeable  # the published maps are immutable snapshots
+    ahead = mapper.ahead((-0.6, 0.0, 0.0))  # the first risers lie 0.3-1.3 m ahead
+    assert ahead.unknown_fraction < 0.5
+    assert 0.10 < ahead.max_step_m < 0.20  # a 0.12 m riser, seen through 12 mm range noise
+    assert mapper.metrics is mapper.metrics  # cached until new points arrive

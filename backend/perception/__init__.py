@@ -9,6 +9,7 @@ The simulator passes its ray cast (``mj_multiRay`` on a ray-only mesh) to
 | ``readers`` | file formats -> raw float64 points, ``TerrainError`` |
 | ``cloud`` | units, noise, outliers, levelling, recentring, crop -> ``Cloud`` |
 | ``elevation`` | ``ElevationMap``: binning, despiking, hole filling, fusion of new points |
+| ``mapping`` | ``TerrainMapper``: scans fused into the map as the robot walks |
 | ``metrics`` | slope, step height, roughness, traversability; ``terrain_ahead`` |
 | ``stairs`` | stair count, rise and run |
 | ``mujoco_terrain`` | heightfield data (normalised, MuJoCo's layout) and a triangle mesh |
@@ -29,6 +30,7 @@ from backend.perception.elevation import (
     fuse_points,
 )
 from backend.perception.lidar import LidarConfig, LidarScan, RayCast, simulate_scan, simulate_sweep
+from backend.perception.mapping import TerrainMapper
 from backend.perception.metrics import MetricsConfig, TerrainMetrics, TerrainSummary, terrain_ahead, terrain_metrics
 from backend.perception.mujoco_terrain import HeightfieldData, UnknownFill, heightfield_data, terrain_mesh
 from backend.perception.readers import MAX_POINTS, TerrainError
@@ -49,6 +51,7 @@ __all__ = [
     "StairConfig",
     "Stairs",
     "TerrainError",
+    "TerrainMapper",
     "TerrainMetrics",
     "TerrainSummary",
     "UnknownFill",
