@@ -48,7 +48,7 @@ class CloudConfig:
     outlier_min_neighbours: float = tunable(4, 0, 100, 1, "points")  # in the 3x3x3 voxels around a point
     ransac_threshold_m: float = tunable(0.03, 0.002, 0.5, 0.001, "m")
     ransac_iterations: float = tunable(200, 10, 5000, 10, "")
-    level: bool = True
+    level: bool = True  # rotate the dominant ground plane to z = 0 (False: keep the file's orientation and z)
     recentre: bool = True
     drop_noise_classes: bool = True
     drop_outliers: bool = True
@@ -132,52 +132,18 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
     if not keep.any():
         raise TerrainError(f"{source}: no finite points ({n_read:,} read, all NaN or infinite)")
     if config.drop_noise_classes and raw.noise is not None:
-        noise = raw.noise & keep
-        dropped["noise_class"] = int(noise.sum())
+        dropped["noise_class"] = int((raw.noise & keep).sum())
         keep &= ~raw.noise
     xyz = xyz if keep.all() else xyz[keep]
-    xyz = xyz * config.scale if config.scale != 1.0 else xyz.copy()
-    offset = raw.offset_m * config.scale
+    xyz = xyz * config.scale if config.scale != 1.0 else xyz.copy()  # a fresh array: shifted in place below
     if len(xyz) == 0:
         raise TerrainError(f"{source}: no points left after dropping noise classes")
     robust_lo, robust_hi = robust_bounds(xyz)
-    robust = robust_hi - robust_lo  # stray points cannot trip this one
-    if robust.max() > config.max_extent_m:
-        raise TerrainError(
-            f"{source}: absurd extent {robust[0]:.3g} x {robust[1]:.3g} x {robust[2]:.3g} m "
-            f"(limit {config.max_extent_m:g} m per axis; wrong units? use a scale or crop)"
-        )
-    extent = column_max(xyz) - column_min(xyz)
+    _check_extent(robust_hi - robust_lo, source, config)  # stray points cannot trip this one
     if config.drop_outliers:
-        # Points far outside the robust box are outliers outright (and would overflow the voxel keys).
-        q_lo, q_hi = robust_lo, robust_hi
-        near = np.all((xyz >= q_lo - config.max_extent_m) & (xyz <= q_hi + config.max_extent_m), axis=1)
-        inliers = near.copy()
-        inliers[near] = isolated_mask(xyz[near], config.outlier_voxel_m, int(config.outlier_min_neighbours))
-        dropped["outliers"] = int(len(xyz) - inliers.sum())
-        xyz = xyz if inliers.all() else xyz[inliers]
-        if len(xyz) == 0:
-            raise TerrainError(f"{source}: every point is an isolated outlier")
-        extent = column_max(xyz) - column_min(xyz)
-    if extent.max() > config.max_extent_m:
-        raise TerrainError(
-            f"{source}: absurd extent {extent[0]:.3g} x {extent[1]:.3g} x {extent[2]:.3g} m "
-            f"(limit {config.max_extent_m:g} m per axis; wrong units? use a scale or crop)"
-        )
-    rng = np.random.default_rng(config.seed)
-    if config.level and len(xyz) >= 3:
-        normal, d = ground_plane(xyz, config.ransac_threshold_m, int(config.ransac_iterations), rng)
-        R = rotation_to_z(normal)
-    else:
-        normal, d, R = np.array([0.0, 0.0, 1.0]), float(np.median(xyz[:, 2])), np.eye(3)
-    xyz = rotate(xyz, R) if not np.array_equal(R, np.eye(3)) else xyz
-    shift = np.array([0.0, 0.0, -d])  # the plane n.p = d lands on z = d after the rotation
-    if config.recentre:
-        lo, hi = column_min(xyz[:, :2]), column_max(xyz[:, :2])
-        shift[:2] = -(lo + hi) / 2.0
-    elif not config.level:
-        shift[2] = 0.0
-    xyz += shift
+        xyz = _drop_outliers(xyz, robust_lo, robust_hi, config, source, dropped)
+    _check_extent(column_max(xyz) - column_min(xyz), source, config)
+    xyz, normal, R, shift = _level_and_centre(xyz, config)
     if config.crop_xy_m is not None:
         x0, x1, y0, y1 = config.crop_xy_m
         inside = (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
@@ -191,13 +157,56 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
         units=raw.units,
         n_read=n_read,
         dropped=dropped,
-        offset_m=offset,
+        offset_m=raw.offset_m * config.scale,
         R_level=R,
         shift_m=shift,
         ground_normal_raw=normal,
         unit_scale=raw.unit_scale_m * config.scale,
         notes=(f"units: {raw.units}",),
     )
+
+
+def _check_extent(extent: Array, source: str, config: CloudConfig) -> None:
+    if extent.max() > config.max_extent_m:
+        raise TerrainError(
+            f"{source}: absurd extent {extent[0]:.3g} x {extent[1]:.3g} x {extent[2]:.3g} m "
+            f"(limit {config.max_extent_m:g} m per axis; wrong units? use a scale or crop)"
+        )
+
+
+def _drop_outliers(
+    xyz: Array, robust_lo: Array, robust_hi: Array, config: CloudConfig, source: str, dropped: dict[str, int]
+) -> Array:
+    """Points far outside the robust box are outliers outright (they would also overflow the voxel keys)."""
+    lo, hi = robust_lo - config.max_extent_m, robust_hi + config.max_extent_m
+    near = np.ones(len(xyz), dtype=bool)
+    for k in range(3):
+        near &= (xyz[:, k] >= lo[k]) & (xyz[:, k] <= hi[k])
+    inliers = near.copy()
+    inliers[near] = isolated_mask(xyz[near], config.outlier_voxel_m, int(config.outlier_min_neighbours))
+    dropped["outliers"] = int(len(xyz) - inliers.sum())
+    if not inliers.any():
+        raise TerrainError(f"{source}: every point is an isolated outlier")
+    return xyz if inliers.all() else xyz[inliers]
+
+
+def _level_and_centre(xyz: Array, config: CloudConfig) -> tuple[Array, Array, Array, Array]:
+    """Rotate the ground plane to z = 0 and centre the xy bounds: (points, raw normal, R, shift)."""
+    normal, R, shift = np.array([0.0, 0.0, 1.0]), np.eye(3), np.zeros(3)
+    if config.level and len(xyz) >= 3:
+        normal, d = ground_plane(xyz, config.ransac_threshold_m, int(config.ransac_iterations), rng_for(config))
+        R = rotation_to_z(normal)
+        xyz = rotate(xyz, R)
+        shift[2] = -d  # the plane n.p = d lands on z = d after the rotation
+    if config.recentre:
+        shift[:2] = -(column_min(xyz[:, :2]) + column_max(xyz[:, :2])) / 2.0
+    xyz += shift
+    return xyz, normal, R, shift
+
+
+def rng_for(config: CloudConfig) -> np.random.Generator:
+    """The seeded generator of the RANSAC sampling: the same file always levels the same way."""
+    return np.random.default_rng(config.seed)
 
 
 def rotate(points: Array, R: Array) -> Array:
