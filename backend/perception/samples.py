@@ -14,6 +14,7 @@ class 7 in the LAS/LAZ files).
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import sys
 from collections.abc import Callable
@@ -39,6 +40,7 @@ DUST_FRACTION = 0.002
 LAS_OFFSET_M = np.array([512_000.0, 4_105_000.0, 231.0])  # a UTM-like position, as survey files have
 STAIR_RISE_M, STAIR_RUN_M, STAIR_COUNT = 0.12, 0.30, 4
 RAMP_SLOPE_DEG = 12.0
+SAMPLES_DATE = datetime.date(2026, 12, 14)
 
 
 @dataclass(frozen=True)
@@ -146,7 +148,7 @@ def make_terrains(out_dir: Path, seed: int = 20261214) -> list[dict]:
         path = out_dir / spec.filename
         if path.suffix in (".las", ".laz"):
             classes = np.where(dust, 7, 2).astype(np.uint8)
-            write_cloud(points + LAS_OFFSET_M, path, classification=classes)
+            write_cloud(points + LAS_OFFSET_M, path, classification=classes, las_date=SAMPLES_DATE)
         else:
             write_cloud(points, path)
         cloud = load_cloud(path)

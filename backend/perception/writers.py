@@ -9,6 +9,7 @@ be written in feet (``las_unit``) with the matching GeoTIFF unit keys.
 
 from __future__ import annotations
 
+import datetime
 import io
 from pathlib import Path
 
@@ -41,6 +42,7 @@ def cloud_bytes(
     las_unit: str = "metre",
     classification: Array | None = None,
     intensity: Array | None = None,
+    las_date: datetime.date | None = None,
 ) -> bytes:
     """The bytes of a point-cloud file of ``points`` (n, 3) [m]; the format from ``filename``'s suffix."""
     points = np.asarray(points, dtype=np.float64)
@@ -50,7 +52,7 @@ def cloud_bytes(
     if suffix == ".pcd":
         return _pcd(points, pcd_encoding, intensity)
     if suffix in (".las", ".laz"):
-        return _las(points, suffix == ".laz", las_scale, las_unit, classification, intensity)
+        return _las(points, suffix == ".laz", las_scale, las_unit, classification, intensity, las_date)
     if suffix == ".npy":
         buf = io.BytesIO()
         np.save(buf, points, allow_pickle=False)
@@ -91,7 +93,13 @@ def _pcd(points: Array, encoding: str, intensity: Array | None) -> bytes:
 
 
 def _las(
-    points: Array, compress: bool, scale_m: float, unit: str, classification: Array | None, intensity: Array | None
+    points: Array,
+    compress: bool,
+    scale_m: float,
+    unit: str,
+    classification: Array | None,
+    intensity: Array | None,
+    date: datetime.date | None,
 ) -> bytes:
     import laspy
     from laspy.vlrs.known import GeoKeyDirectoryVlr, GeoKeyEntryStruct
@@ -101,6 +109,8 @@ def _las(
     header = laspy.LasHeader(point_format=3, version="1.2")
     header.scales = np.full(3, scale_m / metres_per_unit)
     header.offsets = np.floor(coords.min(axis=0))
+    if date is not None:  # laspy stamps today's date by default: fixed, a generator writes the same bytes each time
+        header.creation_date = date
     geo = GeoKeyDirectoryVlr()
     geo.geo_keys_header.key_directory_version = 1
     geo.geo_keys_header.key_revision = 1
