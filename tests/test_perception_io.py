@@ -254,3 +254,16 @@ def test_perception_io_missing_file_and_failed_load_leave_the_map_alone(tmp_path
         load_cloud_bytes(b"garbage", "g.pcd")
     np.testing.assert_array_equal(elevation.heights, before)
     assert not elevation.heights.flags.writeable
+
+
+def test_perception_io_cap_is_checked_from_the_header_before_reading():
+    """A header claiming tens of millions of points is refused without allocating them."""
+    pcd = b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 50000000\nHEIGHT 1\nPOINTS 50000000\n"
+    _refused(pcd + b"DATA binary\n" + bytes(120), "huge.pcd", "50,000,000 points is over the cap")
+    npy = _npy(np.zeros((4, 3)))
+    _refused(npy.replace(b"(4, 3)", b"(50000000, 3)"), "huge.npy", "over the cap")
+    ply = b"ply\nformat binary_little_endian 1.0\nelement vertex 50000000\nproperty float x\nproperty float y\n"
+    _refused(ply + b"property float z\nend_header\n" + bytes(120), "huge.ply", "over the cap")
+    las = bytearray(cloud_bytes(np.zeros((4, 3)) + [1.0, 2.0, 3.0], "huge.las"))
+    las[107:111] = (50_000_000).to_bytes(4, "little")  # LAS 1.2 legacy point count
+    _refused(bytes(las), "huge.las", "over the cap")
