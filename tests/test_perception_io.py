@@ -264,6 +264,6 @@ def test_perception_io_cap_is_checked_from_the_header_before_reading():
     _refused(npy.replace(b"(4, 3)", b"(50000000, 3)"), "huge.npy", "over the cap")
     ply = b"ply\nformat binary_little_endian 1.0\nelement vertex 50000000\nproperty float x\nproperty float y\n"
     _refused(ply + b"property float z\nend_header\n" + bytes(120), "huge.ply", "over the cap")
-    las = bytearray(cloud_bytes(np.zeros((4, 3)) + [1.0, 2.0, 3.0], "huge.las"))
+    las = bytearray(cloud_bytes(np.tile([1.0, 2.0, 3.0], (4, 1)), "huge.las"))
     las[107:111] = (50_000_000).to_bytes(4, "little")  # LAS 1.2 legacy point count
     _refused(bytes(las), "huge.las", "over the cap")
