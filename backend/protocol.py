@@ -134,10 +134,13 @@ class VelocityCmd:
     stamp_s: float | None = None  # sender's clock, echoed in the state for latency measurement
 
 
+AUTO_GAIT = "auto"  # the gait command's rolling choice (backend.control.gait_selector)
+
+
 @dataclass(frozen=True)
 class GaitCmd:
     operator: str
-    gait: Gait
+    gait: Gait | None  # None: auto
 
 
 @dataclass(frozen=True)
@@ -288,7 +291,9 @@ def parse_command(name: str, payload: bytes | bytearray | memoryview | str) -> C
         _only(fields, ("gait",), name)
         gait = fields.get("gait")
         if not isinstance(gait, str):
-            raise ProtocolError(f"field 'gait' must be one of {', '.join(g.value for g in Gait)}")
+            raise ProtocolError(f"field 'gait' must be one of {', '.join(g.value for g in Gait)}, {AUTO_GAIT}")
+        if gait.strip().lower() == AUTO_GAIT:
+            return GaitCmd(operator, None)
         try:
             return GaitCmd(operator, Gait.parse(gait))
         except ValueError as err:

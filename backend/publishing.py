@@ -163,7 +163,7 @@ def state_message(robot_id: str, seq: int, out: Outgoing) -> dict:
             "cog_m": _r(out.cog_w_m),
         },
         "gait": tel.gait.value,
-        "operator_gait": tel.operator_gait.value,
+        "operator_gait": "auto" if tel.auto_gait else tel.operator_gait.value,
         "adapting": tel.adapting,
         "estop": tel.estopped,
         "command": {

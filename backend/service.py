@@ -283,6 +283,7 @@ class Backend:
             assert job.start_xy_yaw is not None
             self.frame = self.sim.reset(*self.sim.standing_pose(*job.start_xy_yaw), time_s=self.frame.time_s)
             self.controller.reset(self.frame)
+            self.controller.set_terrain(result.metrics)
             self._command = Command()
             self._velocity_heard_s = self._velocity_stamp_s = None
             self.terrain_name = job.name
@@ -367,8 +368,12 @@ class Backend:
         if isinstance(command, protocol.VelocityCmd):
             return self._apply_velocity(command, received_s)
         if isinstance(command, protocol.GaitCmd):
-            self._set(dataclasses.replace(self._command, gait=command.gait, params=DEFAULT_PARAMS[command.gait]))
-            return f"gait {command.gait.value} requested by {command.operator}"
+            if command.gait is None:
+                self._set(dataclasses.replace(self._command, auto_gait=True))
+                return f"auto gait requested by {command.operator}: chosen from the terrain ahead and the margin"
+            gait = command.gait
+            self._set(dataclasses.replace(self._command, gait=gait, params=DEFAULT_PARAMS[gait], auto_gait=False))
+            return f"gait {gait.value} requested by {command.operator}"
         if isinstance(command, protocol.ParamsCmd):
             gait = self._command.gait or Gait.TRIPOD
             current = self._command.params or DEFAULT_PARAMS[gait]
@@ -478,7 +483,8 @@ class Backend:
                     "defaults": dataclasses.asdict(DEFAULT_PARAMS[g]),
                 }
                 for g in Gait
-            },
+            }
+            | {protocol.AUTO_GAIT: {"label": "rolling choice", "duty_factor": None, "defaults": None}},
             "gait_param_bounds": {k: dataclasses.asdict(b) for k, b in bounds_of(GaitParams).items()},
             "state_rate_hz": cfg.state_rate_hz,
             "deadman_s": cfg.deadman_s,

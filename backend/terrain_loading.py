@@ -27,7 +27,7 @@ import numpy as np
 from backend import protocol
 from backend.ground import GroundGrid
 from backend.perception import detect_stairs, terrain_metrics
-from backend.perception.metrics import summarise
+from backend.perception.metrics import TerrainMetrics, summarise
 from backend.sim import SimConfig, SimRobot
 from robot_model.geometry import RobotGeometry
 from robot_model.leg import WorkspaceError
@@ -57,6 +57,7 @@ class TerrainResult:
     reason: str | None  # why not, when ``sim`` is None
     load_s: float = 0.0
     map_bytes: bytes = b""  # the ``map`` reply for the new terrain, encoded off the loop
+    metrics: TerrainMetrics | None = None  # per-cell slope, step, roughness, traversability
 
 
 class TerrainWorker:
@@ -110,8 +111,9 @@ class TerrainWorker:
                         f"on this terrain ({err}); give another start pose"
                     ) from None
                 job = dataclasses.replace(job, start_xy_yaw=start)
-                map_bytes = protocol.encode(map_message(grid, job.name, with_metrics=True))
-                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0, map_bytes))
+                metrics = terrain_metrics(grid.elevation)
+                map_bytes = protocol.encode(map_message(grid, job.name, metrics=metrics))
+                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0, map_bytes, metrics))
             except Exception as err:  # any failure is this job's refusal; the worker lives on
                 reason = str(err) or type(err).__name__
                 reason = reason if job.name in reason else f"{job.name}: {reason}"
@@ -126,9 +128,9 @@ def _b64(values: Array) -> str:
     return base64.b64encode(np.asarray(values, dtype="<f4").tobytes()).decode()
 
 
-def map_message(grid: GroundGrid | None, name: str | None, *, with_metrics: bool = False) -> dict:
+def map_message(grid: GroundGrid | None, name: str | None, *, metrics: TerrainMetrics | None = None) -> dict:
     """The ``map`` reply: flat, or the height grid (float32 little-endian, base64, NaN = unknown), with
-    per-cell traversability, terrain figures and stairs when ``with_metrics``, and the raw points if kept."""
+    per-cell traversability, terrain figures and stairs when ``metrics`` are given, and the raw points if kept."""
     if grid is None:
         return {
             "v": protocol.PROTOCOL_VERSION,
@@ -147,8 +149,7 @@ def map_message(grid: GroundGrid | None, name: str | None, *, with_metrics: bool
         "dtype": "<f4",
         "heights_b64": _b64(grid.heights_m),
     }
-    if with_metrics:
-        metrics = terrain_metrics(grid.elevation)
+    if metrics is not None:
         stairs = detect_stairs(grid.elevation)
         message["traversability_b64"] = _b64(metrics.traversability)
         message["metrics"] = summarise(metrics).to_dict()

@@ -19,6 +19,7 @@ import numpy as np
 
 from backend.control.adaptation import AdaptationConfig, Adapter
 from backend.control.compliance import ComplianceConfig, ComplianceController
+from backend.control.gait_selector import GaitSelector, SelectorConfig
 from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams, LegPhase
 from backend.control.joint_motion import JointMotionCalculator, JointTargets
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
@@ -26,12 +27,15 @@ from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
+from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
 from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
 MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
 MAX_YAW_RATE_RAD_S = 2.0
+GAIT_SELECTION_PERIOD_S = 0.25  # the auto gait looks at the terrain ahead this often
+OBSERVER_WARMUP_S = 0.5  # after a reset the Kalman-filtered forces (and so the margin) start from zero
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,7 @@ class Command:
     gait: Gait | None = None
     params: GaitParams | None = None
     push: PushRequest | None = None  # applied once per PushRequest object
+    auto_gait: bool = False  # rolling gait choice from the terrain ahead and the margin (``gait`` ignored)
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,7 @@ class Telemetry:
     events: tuple[PlannerEvent, ...]  # raised during this tick
     estopped: bool = False  # motion frozen by an emergency stop until reset
     compliance_offset_w_m: Array | None = None  # eq (18) dX per foot (6, 3); None without compliance
+    auto_gait: bool = False  # the gait is chosen by the rolling gait selection
 
 
 def validate_command(command: Command, geom: RobotGeometry = REFERENCE) -> str | None:
@@ -109,6 +115,7 @@ class Controller:
         adaptation_config: AdaptationConfig | None = None,
         compliance_config: ComplianceConfig | None = None,
         posture_config: PostureConfig | None = None,
+        selector_config: SelectorConfig | None = None,
     ) -> None:
         """``compliance_config`` (None: off) switches on the foot impedances, touch-down sensing and
         the posture block (``posture_config``, its defaults when None); ``enabled=False`` keeps them off."""
@@ -133,6 +140,10 @@ class Controller:
         self._gait = Gait.TRIPOD
         self._params = DEFAULT_PARAMS[Gait.TRIPOD]
         self._plan: PlannedState | None = None
+        self.selector = GaitSelector(selector_config)
+        self._auto_gait = False
+        self._next_selection_s = 0.0
+        self._terrain: TerrainMetrics | None = None
         self._targets: JointTargets | None = None
         self._held: JointTargets | None = None  # e-stop: the set-points frozen at the stop
 
@@ -146,6 +157,9 @@ class Controller:
         self._t0, self._tick = sensors.time_s, 0
         self._last_command, self._last_push = Command(), None
         self._velocity, self._gait, self._params = BodyVelocity(), Gait.TRIPOD, DEFAULT_PARAMS[Gait.TRIPOD]
+        self._auto_gait = False
+        self._next_selection_s = sensors.time_s + OBSERVER_WARMUP_S
+        self.selector.reset(Gait.TRIPOD, sensors.time_s)
         self.planner.request(self._velocity, self._gait, self._params)
         self.planner.reset(sensors.time_s, sensors.body_pos_w_m, yaw, feet)
         self.planner.sense_touch_down(self.compliance.config.landing_depth_m if self.compliance.enabled else None)
@@ -205,6 +219,7 @@ class Controller:
         assert self._commanded is not None
         estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._commanded))
         if self._held is None:
+            events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
             self._plan = self.planner.update(t, estimate.contact)
             self._commanded = self._comply(t, self._plan, sensors, estimate)
@@ -240,8 +255,28 @@ class Controller:
             events=tuple(events),
             estopped=self._held is not None,
             compliance_offset_w_m=self._offset,
+            auto_gait=self._auto_gait,
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
+
+    def set_terrain(self, metrics: TerrainMetrics | None) -> None:
+        """The terrain the robot knows (its map's metrics, world frame), for the rolling gait choice."""
+        self._terrain = metrics
+
+    def _select_gait(self, t: float, estimate: StabilityEstimate, sensors: SensorFrame) -> list[PlannerEvent]:
+        """Rolling gait selection (``auto``): the gait from the terrain ahead and the predicted margin."""
+        if not self._auto_gait or t < self._next_selection_s:
+            return []
+        self._next_selection_s = t + GAIT_SELECTION_PERIOD_S
+        ahead = None
+        if self._terrain is not None:
+            yaw = float(quat_to_rpy(sensors.body_quat_wxyz)[2])
+            ahead = terrain_ahead(self._terrain, (float(sensors.body_pos_w_m[0]), float(sensors.body_pos_w_m[1]), yaw))
+        gait, reason = self.selector.update(t, ahead, estimate.margin_predicted)
+        if reason is None:
+            return []
+        self._gait, self._params = gait, DEFAULT_PARAMS[gait]
+        return [PlannerEvent(t, "gait", reason)]
 
     def _adapt(self, t: float, estimate: StabilityEstimate, sensors: SensorFrame) -> list[PlannerEvent]:
         """Rolling planning: let the adapter amend the operator's request before the planner runs."""
@@ -287,13 +322,21 @@ class Controller:
         if command == self._last_command and command.push is self._last_push:
             return [], None
         reason = validate_command(command, self.geom)
+        fired = self._last_push
         self._last_command, self._last_push = command, command.push  # a repeated bad command reports once
         if reason is not None:
             return [PlannerEvent(self.time_s, "refused", f"command refused: {reason}")], None
         self._velocity = BodyVelocity(float(command.vx_mps), float(command.vy_mps), float(command.yaw_rate_rad_s))
+        new_push = command.push if command.push is not fired else None  # another field changed: no second push
+        if command.auto_gait != self._auto_gait:
+            self._auto_gait = command.auto_gait
+            self._next_selection_s = max(self._next_selection_s, self.time_s)
+            self.selector.reset(self._gait, self.time_s)
+        if command.auto_gait:
+            return [], new_push
         if command.gait is not None and command.gait != self._gait:
             self._gait = command.gait
             self._params = command.params or DEFAULT_PARAMS[command.gait]
         elif command.params is not None:
             self._params = command.params
-        return [], command.push
+        return [], new_push
