@@ -50,6 +50,10 @@ def _gait(text: str) -> Gait:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
+def _gait_or_auto(text: str) -> Gait | str:
+    return "auto" if text.strip().lower() == "auto" else _gait(text)
+
+
 def _switch(text: str) -> tuple[float, Gait]:
     time_text, sep, gait_text = text.partition(":")
     if not sep:
@@ -100,6 +104,14 @@ def _parser() -> argparse.ArgumentParser:
     terrain.add_argument("file", type=Path, help="PLY, PCD, LAS/LAZ, XYZ/CSV/TXT or NPY point cloud")
     terrain.add_argument("--resolution", type=_positive, default=0.02, help="grid cell size [m] (default 0.02)")
     terrain.add_argument("--out", type=Path, default=Path("out/terrain"), help="folder for summary.json, elevation.png")
+
+    walk_terrain = scenarios.add_parser("terrain", help="walk across a point-cloud terrain (gait or auto)")
+    walk_terrain.add_argument("--terrain", type=Path, required=True, metavar="FILE", help="point-cloud file")
+    walk_terrain.add_argument(
+        "--gait", type=_gait_or_auto, default="auto", help="tripod | quadruped | one-by-one | auto (default)"
+    )
+    walk_terrain.add_argument("--vx", type=_finite, default=0.08, help="forward speed command [m/s] (default 0.08)")
+    walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
 
     _add_service_parsers(commands)
 
@@ -280,6 +292,22 @@ def _cmd_push_limit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_terrain_walk(args: argparse.Namespace) -> int:
+    from backend.scenarios.common import write_summary
+    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
+    from robot_model import REFERENCE
+
+    gait = None if args.gait == "auto" else args.gait
+    summary = run_terrain_walk(REFERENCE, TerrainWalkSpec(terrain=args.terrain, gait=gait, speed_mps=args.vx))
+    path = write_summary(args.out, summary)
+    keys = ("terrain", "gait", "fell", "distance_m", "target_distance_m", "reached_far_edge", "min_margin")
+    print(json.dumps({k: summary[k] for k in keys}, indent=2))
+    for change in summary["gait_changes"]:
+        print(f"  {change['t_s']:7.2f} s  {change['from']} -> {change['to']}: {change['reason']}")
+    print(f"wrote {path}")
+    return 0
+
+
 def _cmd_terrain(args: argparse.Namespace) -> int:
     from backend.perception.report import run_terrain_command
 
@@ -402,6 +430,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("console", None): _cmd_console,
         ("demo", None): _cmd_demo,
         ("scenario", "rough-terrain"): _cmd_rough_terrain,
+        ("scenario", "terrain"): _cmd_terrain_walk,
     }
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:

@@ -71,3 +71,16 @@ def test_cli_backend_refuses_a_bad_terrain_file_naming_it(tmp_path):
     args = ("backend", "--listen", f"tcp/127.0.0.1:{free_port()}", "--speed", "max", "--duration", "0.1")
     result = _hexapod(*args, "--terrain", str(bad))
     assert result.returncode == 1 and "broken.pcd" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "status", "message"),
+    [
+        (["--terrain", "/no/such.pcd"], 1, "No such file"),
+        (["--terrain", "static/terrains/ramp.laz", "--gait", "flying"], 2, "unknown gait"),
+        (["--terrain", "static/terrains/ramp.laz", "--vx", "5"], 1, "speed must be in"),
+    ],
+)
+def test_cli_scenario_terrain_refuses_bad_arguments(args, status, message, tmp_path):
+    result = _hexapod("scenario", "terrain", *args, "--out", str(tmp_path))
+    assert result.returncode == status and message in result.stderr, result.stderr

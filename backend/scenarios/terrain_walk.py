@@ -1,0 +1,103 @@
+"""Walking across a point-cloud terrain, with the operator's gait or the rolling (``auto``) choice.
+
+The terrain file becomes the simulated ground (heightfield) and the robot's
+prior map (its metrics feed the auto gait). The robot starts at the terrain's
+start pose (``static/terrains/index.json`` for a bundled sample, else the -x
+edge), walks forward with compliance on (touch-downs sensed, feet soft) and
+stops when it reaches the far edge, falls, or runs out of time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from backend.control.compliance import ComplianceConfig
+from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
+from backend.control.gaits import Gait
+from backend.control.posture import PostureConfig
+from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
+from backend.perception import terrain_metrics
+from backend.scenarios.common import has_fallen
+from backend.sim import SimRobot
+from robot_model.geometry import RobotGeometry
+
+TIME_ALLOWANCE = 3.0  # times the nominal crossing time, plus a margin, before giving up
+EXTRA_TIME_S = 20.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class TerrainWalkSpec:
+    terrain: Path
+    gait: Gait | None = None  # None: auto
+    speed_mps: float = 0.08
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_mps) and 0.0 < self.speed_mps <= 0.2):
+            raise ValueError(f"speed must be in (0, 0.2] m/s, got {self.speed_mps}")
+
+
+def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
+    """The bundled sample's documented start pose, else the terrain's -x edge."""
+    index = terrain.parent / "index.json"
+    try:
+        for entry in json.loads(index.read_text())["terrains"]:
+            if entry.get("file") == terrain.name:
+                x, y, yaw = entry["start_pose_xy_yaw"]
+                return float(x), float(y), float(yaw)
+    except (OSError, ValueError, KeyError):
+        pass
+    return grid.default_start_xy_yaw
+
+
+def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
+    """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
+    grid = ground_from_file(spec.terrain.read_bytes(), spec.terrain.name)
+    start = start_pose(grid, spec.terrain)
+    sim = SimRobot(geom, ground=grid, start_xy_yaw=start)
+    controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+    frame = sim.read()
+    controller.reset(frame)
+    controller.set_terrain(terrain_metrics(grid.elevation))
+    x_end = grid.elevation.extent_xy_m[1] - START_FROM_EDGE_M
+    distance_m = max(0.0, x_end - start[0])
+    command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
+    max_ticks = round((TIME_ALLOWANCE * distance_m / spec.speed_mps + EXTRA_TIME_S) / sim.config.control_dt_s)
+    fell, min_margin, changes, adaptations = False, 1.0, [], []
+    t_start = frame.time_s
+    wall0 = time.perf_counter()
+    for _ in range(max_ticks):
+        actuators, tel = controller.step(frame, command)
+        frame = sim.step(actuators)
+        for e in tel.events:
+            if e.kind == "gait" and e.message.startswith("auto: "):
+                gaits, _, reason = e.message[len("auto: ") :].partition(": ")
+                before, _, after = gaits.partition(" -> ")
+                changes.append({"t_s": e.time_s, "from": before, "to": after, "reason": reason})
+            elif e.kind == "adapt":
+                adaptations.append({"t_s": e.time_s, "message": e.message})
+        if tel.time_s - t_start > OBSERVER_WARMUP_S:
+            min_margin = min(min_margin, tel.stability.margin)
+        if has_fallen(frame, geom):
+            fell = True
+            break
+        if frame.body_pos_w_m[0] >= x_end:
+            break
+    return {
+        "terrain": spec.terrain.name,
+        "gait": "auto" if spec.gait is None else spec.gait.value,
+        "fell": fell,
+        "start_xy_yaw": list(start),
+        "distance_m": float(frame.body_pos_w_m[0] - start[0]),
+        "target_distance_m": distance_m,
+        "reached_far_edge": bool(frame.body_pos_w_m[0] >= x_end),
+        "duration_s": frame.time_s,
+        "gait_changes": changes,
+        "adaptations": adaptations,
+        "min_margin": min_margin,
+        "sim_rtf": frame.time_s / max(time.perf_counter() - wall0, 1e-9),
+    }
