@@ -225,9 +225,7 @@ def test_console_corrupt_upload_shows_the_error_and_keeps_the_terrain(rig):
 
 
 def test_console_pcd_upload_replaces_the_terrain(rig):
-    config = rig.observer.query("config")
-    if not config.get("terrain_upload"):
-        pytest.skip("the backend's config does not advertise terrain_upload: terrain loading has not landed yet")
+    assert rig.observer.query("config")["terrain_upload"] is True
     page = rig.page
     _tab(page, "Terrain")
     rows = [f"{x * 0.1:.1f} {y * 0.1:.1f} {0.05 if x > 10 else 0.0}" for x in range(-20, 21) for y in range(-20, 21)]
