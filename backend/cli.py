@@ -8,39 +8,15 @@ hexapod terrain FILE --resolution 0.02 --out DIR  point cloud -> elevation map, 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import math
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 from pathlib import Path
 
+from backend.cli_args import duration, finite, positive
+from backend.cli_service import HANDLERS as SERVICE_HANDLERS
+from backend.cli_service import add_service_parsers
 from backend.control.gaits import Gait
-
-MAX_SCENARIO_DURATION_S = 3600.0
-BACKEND_CONNECT_TIMEOUT_S = 60.0
-
-
-def _duration(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"duration must be a number of seconds, got {text!r}") from None
-    if not (math.isfinite(value) and 0.0 < value <= MAX_SCENARIO_DURATION_S):
-        raise argparse.ArgumentTypeError(f"duration must be in (0, {MAX_SCENARIO_DURATION_S:.0f}] s, got {text}")
-    return value
-
-
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
-    return value
 
 
 def _gait(text: str) -> Gait:
@@ -58,7 +34,7 @@ def _switch(text: str) -> tuple[float, Gait]:
     time_text, sep, gait_text = text.partition(":")
     if not sep:
         raise argparse.ArgumentTypeError(f"a switch is TIME:GAIT, e.g. 8:one-by-one, got {text!r}")
-    when = _finite(time_text)
+    when = finite(time_text)
     if when < 0.0:
         raise argparse.ArgumentTypeError(f"switch time must be >= 0 s, got {time_text}")
     return when, _gait(gait_text)
@@ -74,15 +50,15 @@ def _parser() -> argparse.ArgumentParser:
     scenario = commands.add_parser("scenario", help="run a headless scenario")
     scenarios = scenario.add_subparsers(dest="scenario", required=True)
     stand = scenarios.add_parser("stand", help="the joint servo holds the nominal stance")
-    stand.add_argument("--duration", type=_duration, default=10.0, help="simulated seconds (default 10)")
+    stand.add_argument("--duration", type=duration, default=10.0, help="simulated seconds (default 10)")
     stand.add_argument("--out", type=Path, default=Path("out/stand"), help="output folder for summary.json")
 
     walk = scenarios.add_parser("walk", help="walk on flat ground with a constant command")
     walk.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
-    walk.add_argument("--vx", type=_finite, default=0.15, help="forward speed command [m/s] (default 0.15)")
-    walk.add_argument("--vy", type=_finite, default=0.0, help="sideways speed command, left positive [m/s]")
-    walk.add_argument("--yaw-rate", type=_finite, default=0.0, help="turn rate command, left positive [rad/s]")
-    walk.add_argument("--duration", type=_duration, default=20.0, help="simulated seconds (default 20)")
+    walk.add_argument("--vx", type=finite, default=0.15, help="forward speed command [m/s] (default 0.15)")
+    walk.add_argument("--vy", type=finite, default=0.0, help="sideways speed command, left positive [m/s]")
+    walk.add_argument("--yaw-rate", type=finite, default=0.0, help="turn rate command, left positive [rad/s]")
+    walk.add_argument("--duration", type=duration, default=20.0, help="simulated seconds (default 20)")
     walk.add_argument(
         "--switch",
         type=_switch,
@@ -102,7 +78,7 @@ def _parser() -> argparse.ArgumentParser:
 
     terrain = commands.add_parser("terrain", help="point cloud -> elevation map, terrain metrics and stairs")
     terrain.add_argument("file", type=Path, help="PLY, PCD, LAS/LAZ, XYZ/CSV/TXT or NPY point cloud")
-    terrain.add_argument("--resolution", type=_positive, default=0.02, help="grid cell size [m] (default 0.02)")
+    terrain.add_argument("--resolution", type=positive, default=0.02, help="grid cell size [m] (default 0.02)")
     terrain.add_argument("--out", type=Path, default=Path("out/terrain"), help="folder for summary.json, elevation.png")
 
     walk_terrain = scenarios.add_parser("terrain", help="walk across a point-cloud terrain (gait or auto)")
@@ -110,10 +86,10 @@ def _parser() -> argparse.ArgumentParser:
     walk_terrain.add_argument(
         "--gait", type=_gait_or_auto, default="auto", help="tripod | quadruped | one-by-one | auto (default)"
     )
-    walk_terrain.add_argument("--vx", type=_finite, default=0.08, help="forward speed command [m/s] (default 0.08)")
+    walk_terrain.add_argument("--vx", type=finite, default=0.08, help="forward speed command [m/s] (default 0.08)")
     walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
 
-    _add_service_parsers(commands)
+    add_service_parsers(commands)
 
     limit = scenarios.add_parser("push-limit", help="bisect the largest 0.3 s sideways push the robot survives")
     limit.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
@@ -129,62 +105,10 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _positive(text: str) -> float:
-    value = _finite(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
-
-
-def _speed(text: str) -> float | None:
-    if text.strip().lower() == "max":
-        return None
-    return _positive(text)
-
-
-def _add_service_parsers(commands: argparse._SubParsersAction) -> None:
-    from backend.link import DEFAULT_ENDPOINT, add_link_arguments
-
-    backend = commands.add_parser("backend", help="run the robot (sim + controller) as a Zenoh service")
-    backend.add_argument("--robot-id", default="hexapod", help="key prefix hexapod/<id>/ (default hexapod)")
-    backend.add_argument("--rate", type=_positive, default=50.0, help="state messages per second (default 50)")
-    backend.add_argument(
-        "--speed", type=_speed, default=1.0, help="simulated seconds per wall second, or 'max' (default 1)"
-    )
-    backend.add_argument("--deadman", type=_positive, default=0.5, help="velocity commands expire after [s]")
-    backend.add_argument("--lease-timeout", type=_positive, default=3.0, help="a silent operator loses control [s]")
-    backend.add_argument("--duration", type=_duration, default=None, help="stop after this many simulated seconds")
-    backend.add_argument(
-        "--terrain", type=Path, default=None, metavar="FILE", help="start on this point-cloud terrain (any format)"
-    )
-    add_link_arguments(backend, listener=True)
-    backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
-
-    teleop = commands.add_parser("teleop", help="drive a robot from the terminal keyboard over Zenoh")
-    teleop.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
-    add_link_arguments(teleop, listener=False)
-    teleop.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
-
-    console = commands.add_parser("console", help="the operator console (viser, in a browser) for a running backend")
-    console.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
-    console.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
-    console.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
-    add_link_arguments(console, listener=False)
-    console.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
-
-    demo = commands.add_parser("demo", help="backend and console together on loopback; prints the URL to open")
-    demo.add_argument("--robot-id", default="hexapod", help="robot id (default hexapod)")
-    demo.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
-    demo.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
-    demo.add_argument("--zenoh-port", type=int, default=7447, help="backend's loopback Zenoh port (default 7447)")
-
-    router = commands.add_parser("router", help="a Zenoh router (a Python session in router mode)")
-    add_link_arguments(router, listener=True)
-    router.set_defaults(default_listen=(DEFAULT_ENDPOINT,), mode="router")
 def _brick_height(text: str) -> float:
     from backend.terrain import MAX_BRICK_HEIGHT_M
 
-    value = _finite(text)
+    value = finite(text)
     if not 0.0 < value <= MAX_BRICK_HEIGHT_M:
         raise argparse.ArgumentTypeError(f"brick height must be in (0, {MAX_BRICK_HEIGHT_M}] m, got {text}")
     return value
@@ -204,7 +128,7 @@ def _forces(text: str) -> tuple[float, ...]:
     parts = [p for p in text.split(",") if p.strip()]
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"give three forces F1,F2,F3 in N, got {text!r}")
-    values = tuple(_finite(p) for p in parts)
+    values = tuple(finite(p) for p in parts)
     if any(not 0.0 <= v <= 5000.0 for v in values):
         raise argparse.ArgumentTypeError(f"push forces must be in [0, 5000] N, got {text}")
     return values
@@ -317,78 +241,6 @@ def _cmd_terrain(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_backend(args: argparse.Namespace) -> int:
-    from backend.ground import ground_from_file
-    from backend.link import link_options
-    from backend.service import ServiceConfig, run_backend
-
-    config = ServiceConfig(
-        robot_id=args.robot_id,
-        state_rate_hz=args.rate,
-        speed=args.speed,
-        deadman_s=args.deadman,
-        lease_timeout_s=args.lease_timeout,
-    )
-    link = link_options(args, default_listen=args.default_listen)
-    with _stop_on_signals() as stop:
-        print(
-            f"hexapod backend {config.robot_id!r}: {link.mode}, listen {list(link.listen)}, "
-            f"connect {list(link.connect)}; Ctrl-C stops",
-            flush=True,
-        )
-        backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=ground_from_file)
-    print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)
-    return 0
-
-
-def _cmd_teleop(args: argparse.Namespace) -> int:
-    from backend.link import link_options
-    from backend.teleop import run_teleop
-
-    if not args.connect and not args.listen:
-        args.connect = list(args.default_connect)
-    return run_teleop(link_options(args), args.robot_id)
-
-
-def _cmd_console(args: argparse.Namespace) -> int:
-    from backend.link import link_options
-    from console.app import run_console
-
-    if not args.connect and not args.listen:
-        args.connect = list(args.default_connect)
-    with _stop_on_signals() as stop:
-        return run_console(link_options(args), args.robot_id, args.host, args.port, stop)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from console.demo import run_demo
-
-    with _stop_on_signals() as stop:
-        return run_demo(args.robot_id, args.host, args.port, args.zenoh_port, stop)
-
-
-def _cmd_router(args: argparse.Namespace) -> int:
-    from backend.link import link_options, open_session
-
-    link = link_options(args, default_listen=args.default_listen)
-    with _stop_on_signals() as stop, open_session(link):
-        print(f"hexapod router: listening on {list(link.listen)}; Ctrl-C stops", flush=True)
-        stop.wait()
-    return 0
-
-
-@contextlib.contextmanager
-def _stop_on_signals():
-    """An Event set by SIGINT or SIGTERM, so services close their sessions and exit cleanly."""
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def _cmd_rough_terrain(args: argparse.Namespace) -> int:
     from backend.scenarios.common import write_summary
     from backend.scenarios.rough import RoughSpec, plot_brick_step, run_rough
@@ -423,15 +275,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("scenario", "walk"): _cmd_walk,
         ("scenario", "push-recovery"): _cmd_push_recovery,
         ("scenario", "push-limit"): _cmd_push_limit,
-        ("backend", None): _cmd_backend,
-        ("router", None): _cmd_router,
-        ("teleop", None): _cmd_teleop,
         ("terrain", None): _cmd_terrain,
-        ("console", None): _cmd_console,
-        ("demo", None): _cmd_demo,
         ("scenario", "rough-terrain"): _cmd_rough_terrain,
         ("scenario", "terrain"): _cmd_terrain_walk,
     }
+    handlers.update({(name, None): cmd for name, cmd in SERVICE_HANDLERS.items()})
     handler = handlers[(args.command, getattr(args, "scenario", None))]
     try:
         return handler(args)

@@ -1,0 +1,133 @@
+"""The service sub-commands of ``hexapod``: backend, teleop, console, demo and router (all over Zenoh)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import threading
+from pathlib import Path
+
+from backend.cli_args import duration, positive, speed
+
+
+def add_service_parsers(commands: argparse._SubParsersAction) -> None:
+    from backend.link import DEFAULT_ENDPOINT, add_link_arguments
+
+    backend = commands.add_parser("backend", help="run the robot (sim + controller) as a Zenoh service")
+    backend.add_argument("--robot-id", default="hexapod", help="key prefix hexapod/<id>/ (default hexapod)")
+    backend.add_argument("--rate", type=positive, default=50.0, help="state messages per second (default 50)")
+    backend.add_argument(
+        "--speed", type=speed, default=1.0, help="simulated seconds per wall second, or 'max' (default 1)"
+    )
+    backend.add_argument("--deadman", type=positive, default=0.5, help="velocity commands expire after [s]")
+    backend.add_argument("--lease-timeout", type=positive, default=3.0, help="a silent operator loses control [s]")
+    backend.add_argument("--duration", type=duration, default=None, help="stop after this many simulated seconds")
+    backend.add_argument(
+        "--terrain", type=Path, default=None, metavar="FILE", help="start on this point-cloud terrain (any format)"
+    )
+    add_link_arguments(backend, listener=True)
+    backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
+
+    teleop = commands.add_parser("teleop", help="drive a robot from the terminal keyboard over Zenoh")
+    teleop.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
+    add_link_arguments(teleop, listener=False)
+    teleop.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
+
+    console = commands.add_parser("console", help="the operator console (viser, in a browser) for a running backend")
+    console.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
+    console.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
+    console.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+    add_link_arguments(console, listener=False)
+    console.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
+
+    demo = commands.add_parser("demo", help="backend and console together on loopback; prints the URL to open")
+    demo.add_argument("--robot-id", default="hexapod", help="robot id (default hexapod)")
+    demo.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
+    demo.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+    demo.add_argument("--zenoh-port", type=int, default=7447, help="backend's loopback Zenoh port (default 7447)")
+
+    router = commands.add_parser("router", help="a Zenoh router (a Python session in router mode)")
+    add_link_arguments(router, listener=True)
+    router.set_defaults(default_listen=(DEFAULT_ENDPOINT,), mode="router")
+
+
+def _cmd_backend(args: argparse.Namespace) -> int:
+    from backend.ground import ground_from_file
+    from backend.link import link_options
+    from backend.service import ServiceConfig, run_backend
+
+    config = ServiceConfig(
+        robot_id=args.robot_id,
+        state_rate_hz=args.rate,
+        speed=args.speed,
+        deadman_s=args.deadman,
+        lease_timeout_s=args.lease_timeout,
+    )
+    link = link_options(args, default_listen=args.default_listen)
+    with _stop_on_signals() as stop:
+        print(
+            f"hexapod backend {config.robot_id!r}: {link.mode}, listen {list(link.listen)}, "
+            f"connect {list(link.connect)}; Ctrl-C stops",
+            flush=True,
+        )
+        backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=ground_from_file)
+    print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)
+    return 0
+
+
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from backend.link import link_options
+    from backend.teleop import run_teleop
+
+    if not args.connect and not args.listen:
+        args.connect = list(args.default_connect)
+    return run_teleop(link_options(args), args.robot_id)
+
+
+def _cmd_console(args: argparse.Namespace) -> int:
+    from backend.link import link_options
+    from console.app import run_console
+
+    if not args.connect and not args.listen:
+        args.connect = list(args.default_connect)
+    with _stop_on_signals() as stop:
+        return run_console(link_options(args), args.robot_id, args.host, args.port, stop)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from console.demo import run_demo
+
+    with _stop_on_signals() as stop:
+        return run_demo(args.robot_id, args.host, args.port, args.zenoh_port, stop)
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from backend.link import link_options, open_session
+
+    link = link_options(args, default_listen=args.default_listen)
+    with _stop_on_signals() as stop, open_session(link):
+        print(f"hexapod router: listening on {list(link.listen)}; Ctrl-C stops", flush=True)
+        stop.wait()
+    return 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """An Event set by SIGINT or SIGTERM, so services close their sessions and exit cleanly."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+HANDLERS = {
+    "backend": _cmd_backend,
+    "router": _cmd_router,
+    "teleop": _cmd_teleop,
+    "console": _cmd_console,
+    "demo": _cmd_demo,
+}
