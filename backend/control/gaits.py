@@ -4,6 +4,12 @@ A phase table lists the steps of one gait cycle; each step names the legs
 (0..5) that swing during it while the others support. A leg that swings in
 one of n steps has duty factor (n - 1) / n: tripod "3+3" 1/2, quadruped "4+2"
 2/3, one-by-one "5+1" 5/6 (paper section 4.1).
+
+The carrying gaits (paper 4.1.2) hold one or two legs off the ground (``held``:
+they carry the object and never walk); the other legs walk one at a time:
+carrying with one leg is a "4+1" wave over five legs, carrying with two legs
+(1 and 2, the front pair) a crawl on legs 3..6 in which the COG is moved into
+the support triangle before each lift (``backend.control.carry``).
 """
 
 from __future__ import annotations
@@ -19,10 +25,12 @@ class Gait(enum.Enum):
     TRIPOD = "tripod"
     QUADRUPED = "quadruped"
     ONE_BY_ONE = "one-by-one"
+    CARRY_ONE = "carry-one"
+    CARRY_TWO = "carry-two"
 
     @classmethod
     def parse(cls, text: str) -> Gait:
-        """Gait from its name ("tripod", "quadruped", "one-by-one"); ValueError naming the choices."""
+        """Gait from its name ("tripod", "one-by-one", "carry-two", ...); ValueError naming the choices."""
         try:
             return cls(str(text).strip().lower())
         except ValueError:
@@ -33,19 +41,34 @@ class Gait(enum.Enum):
 class LegPhase(enum.Enum):
     STANCE = "stance"
     SWING = "swing"
+    HELD = "held"  # lifted, holding an object: neither supports nor walks
 
 
 @dataclass(frozen=True)
 class PhaseTable:
-    """The steps of one gait cycle: ``steps[k]`` is the set of legs (0..5) swinging in step k."""
+    """The steps of one gait cycle: ``steps[k]`` is the set of legs (0..5) swinging in step k.
+
+    ``held`` legs hold an object (carrying gaits): they never swing; every other leg swings
+    exactly once per cycle, and at least three walking legs support in every step.
+    """
 
     label: str
     steps: tuple[frozenset[int], ...]
+    held: frozenset[int] = frozenset()
 
     def __post_init__(self) -> None:
+        if not self.held <= set(range(N_LEGS)):
+            raise ValueError(f"{self.label}: held legs must be in 0..{N_LEGS - 1}, got {sorted(self.held)}")
         swings = [leg for step in self.steps for leg in step]
-        if sorted(swings) != list(range(N_LEGS)):
-            raise ValueError(f"{self.label}: every leg must swing exactly once per cycle")
+        if sorted(swings) != sorted(self.walking_legs):
+            raise ValueError(f"{self.label}: every walking leg must swing exactly once per cycle (held legs never)")
+        if any(len(self.walking_legs) - len(step) < 3 for step in self.steps):
+            raise ValueError(f"{self.label}: every step needs at least three supporting legs")
+
+    @property
+    def walking_legs(self) -> frozenset[int]:
+        """The legs that walk (all but the held ones)."""
+        return frozenset(range(N_LEGS)) - self.held
 
     @property
     def n_steps(self) -> int:
@@ -62,8 +85,24 @@ class PhaseTable:
         return self.n_steps - 1
 
 
-def _table(label: str, *steps_1based: tuple[int, ...]) -> PhaseTable:
-    return PhaseTable(label, tuple(frozenset(leg - 1 for leg in step) for step in steps_1based))
+def _table(label: str, *steps_1based: tuple[int, ...], held_1based: tuple[int, ...] = ()) -> PhaseTable:
+    steps = tuple(frozenset(leg - 1 for leg in step) for step in steps_1based)
+    return PhaseTable(label, steps, frozenset(leg - 1 for leg in held_1based))
+
+
+# The wave of "5+1", rear to front on each side; a carrying gait walks it without its held legs.
+WAVE_ORDER_1BASED = (4, 3, 2, 5, 6, 1)
+# Legs 3..6 as a quadruped crawl (hind then fore on each side: RR, MR, RL, ML): each lift leaves
+# a triangle, and the COG moves only while all four are down (backend.control.carry).
+CRAWL_ORDER_1BASED = (4, 3, 5, 6)
+
+
+def carry_one_table(held_leg: int) -> PhaseTable:
+    """Carrying with one leg (index 0..5): a "4+1" wave over the other five."""
+    if isinstance(held_leg, bool) or not isinstance(held_leg, int) or not 0 <= held_leg < N_LEGS:
+        raise ValueError(f"held leg must be an index in 0..{N_LEGS - 1} (legs 1..{N_LEGS}), got {held_leg!r}")
+    order = [(leg,) for leg in WAVE_ORDER_1BASED if leg != held_leg + 1]
+    return _table("4+1", *order, held_1based=(held_leg + 1,))
 
 
 # Legs named 1..6 clockwise from front-left: 1 FL, 2 FR, 3 MR, 4 RR, 5 RL, 6 ML.
@@ -72,8 +111,11 @@ PHASE_TABLES: dict[Gait, PhaseTable] = {
     # diagonal pairs, so the four supports always form a wide quadrilateral
     Gait.QUADRUPED: _table("4+2", (1, 4), (3, 6), (2, 5)),
     # a wave, rear to front on each side
-    Gait.ONE_BY_ONE: _table("5+1", (4,), (3,), (2,), (5,), (6,), (1,)),
+    Gait.ONE_BY_ONE: _table("5+1", *((leg,) for leg in WAVE_ORDER_1BASED)),
+    Gait.CARRY_ONE: carry_one_table(0),
+    Gait.CARRY_TWO: _table("2 held + crawl", *((leg,) for leg in CRAWL_ORDER_1BASED), held_1based=(1, 2)),
 }
+CARRY_GAITS = frozenset({Gait.CARRY_ONE, Gait.CARRY_TWO})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,4 +136,7 @@ DEFAULT_PARAMS: dict[Gait, GaitParams] = {
     Gait.TRIPOD: GaitParams(step_period_s=1.7),
     Gait.QUADRUPED: GaitParams(step_period_s=1.6),
     Gait.ONE_BY_ONE: GaitParams(step_period_s=1.4),
+    # carrying: the body stands still while a foot swings, so a swing covers the whole stride
+    Gait.CARRY_ONE: GaitParams(step_period_s=1.2, step_height_m=0.05, stride_limit_m=0.25),
+    Gait.CARRY_TWO: GaitParams(step_period_s=1.2, step_height_m=0.05, stride_limit_m=0.20),
 }

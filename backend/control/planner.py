@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
 from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
@@ -137,6 +138,7 @@ class _Step:
     stepped_out: bool = False  # an interrupted swing already re-aimed into a push
     seeking: bool = False  # a seek step: late feet reach down for the ground
     planned: dict[int, Trajectory] = field(default_factory=dict)  # the swings as planned, before touch-downs
+    held: frozenset[int] = frozenset()  # carrying: legs holding the load (their feet follow the body)
 
     def __post_init__(self) -> None:
         if not self.planned:
@@ -157,9 +159,12 @@ class _Request:
 class GaitPlanner:
     """Rolling step planner (see module docstring). ``update(t)`` once per control tick."""
 
-    def __init__(self, geom: RobotGeometry, config: PlannerConfig | None = None) -> None:
+    def __init__(
+        self, geom: RobotGeometry, config: PlannerConfig | None = None, carry_config: CarryConfig | None = None
+    ) -> None:
         self.geom = geom
         self.config = config or PlannerConfig()
+        self.carry = CarryPlanner(geom, carry_config)  # the carrying gaits' steps (backend.control.carry)
         self._nominal_xy = geom.nominal_feet_in_body[:, :2]
         self._ground_z = geom.leg.foot_radius_m
         self._events: list[PlannerEvent] = []
@@ -256,6 +261,7 @@ class GaitPlanner:
         self._feet_w = np.array(feet_w_m, dtype=float)
         self._last_swing[:] = -1
         self._table_index = 0
+        self.carry.reset()
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -273,7 +279,7 @@ class GaitPlanner:
         as usual (with whatever gait is then requested). Returns False when there is nothing to do.
         """
         step = self._step
-        if step is None or not step.swings:
+        if step is None or not step.swings or step.held:  # carrying: a static crawl finishes its step
             return False
         landing = not any(isinstance(s, SwingTrajectory) for s in step.swings.values())
         if landing and (step_out_w_m is None or step.stepped_out):
@@ -344,7 +350,7 @@ class GaitPlanner:
             if isinstance(swing, SwingTrajectory | HoldTrajectory):  # an interrupted swing still owes its step
                 self._last_swing[leg] = step.index
             sensing = self._landing_depth_m is not None and self._contact is not None
-            if sensing and not isinstance(swing, HoldTrajectory) and not self._contact[leg]:
+            if sensing and not isinstance(swing, HoldTrajectory) and leg not in step.held and not self._contact[leg]:
                 late.add(leg)
         if step.seeking and late:  # reached as deep as it may: support where it is
             legs = ", ".join(str(leg + 1) for leg in sorted(late))
@@ -406,6 +412,8 @@ class GaitPlanner:
     def _plan_step(self, prev: _Step) -> _Step:
         req = self._request
         t0, index = prev.t_end_s, prev.index + 1
+        if self.carry.wants(req.gait):
+            return self._carry_step(prev, index)
         if req.gait != prev.gait:
             self._table_index = self._choose_table_index(req.gait, index)
             self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
@@ -420,6 +428,58 @@ class GaitPlanner:
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
         step = self._feasible_step(prev, index, gait, params, swing_legs, command)
         self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
+        return step
+
+    def _carry_step(self, prev: _Step, index: int) -> _Step:
+        """Carrying gaits: the carrying planner proposes the step, this planner checks it (stretching it
+        once when the screws are too slow) and holds still when it is not feasible."""
+        req = self._request
+        pos, vel, _ = self._body_end_state(prev)
+        c, s = math.cos(pos[3]), math.sin(pos[3])
+        v_xy = np.array(
+            [c * req.command.vx_mps - s * req.command.vy_mps, s * req.command.vx_mps + c * req.command.vy_mps]
+        )
+        state = dict(time_s=prev.t_end_s, body_pos=pos, body_vel=vel, feet_w_m=self._feet_w, gait=req.gait)
+        state |= dict(params=req.params, velocity_xy_mps=v_xy, ground_z_m=self._ground_z)
+        for stretch in (1.0, self.config.max_step_stretch):
+            seg = self.carry.propose(**state, stretch=stretch)
+            command = req.command if seg.kind in ("shift", "swing") else BodyVelocity()
+            feet = dict(seg.feet)
+            step = _Step(
+                index,
+                prev.t_end_s,
+                seg.duration_s,
+                seg.gait,
+                req.params,
+                seg.swing_legs,
+                seg.body,
+                feet,
+                command,
+                held=seg.held,
+            )
+            bad, ratio = self._check(step)
+            if bad is None and ratio <= 1.0 + 1e-9:
+                break
+        else:
+            self._emit(prev.t_end_s, "carry", f"carry {seg.kind} not feasible ({bad or 'screw speed'}): holding still")
+            seg = self.carry.rest(pos, HOLD_STEP_S, self.carry.carrying or req.gait)
+            step = _Step(
+                index,
+                prev.t_end_s,
+                seg.duration_s,
+                seg.gait,
+                req.params,
+                frozenset(),
+                seg.body,
+                dict(seg.feet),
+                BodyVelocity(),
+                held=seg.held,
+            )
+        if seg.gait != prev.gait:
+            self._emit(prev.t_end_s, "gait", f"gait {prev.gait.value} -> {seg.gait.value}")
+        if seg.message is not None:
+            self._emit(prev.t_end_s, "carry", seg.message)
+        self.carry.commit(seg, prev.t_end_s, step.body(step.duration_s)[0])
         return step
 
     def _hold_step(
@@ -534,8 +594,14 @@ class GaitPlanner:
     def _evaluate(self, step: _Step, time_s: float) -> PlannedState:
         tau = time_s - step.t_start_s
         pos, vel, feet, feet_vel = sample_motion(step.body, step.swings, self._feet_w, tau)
-        swinging = [leg in step.swings and not isinstance(step.swings[leg], HoldTrajectory) for leg in range(N_LEGS)]
-        phases = tuple(LegPhase.SWING if s else LegPhase.STANCE for s in swinging)
+        swinging = [
+            leg in step.swings and not isinstance(step.swings[leg], HoldTrajectory) and leg not in step.held
+            for leg in range(N_LEGS)
+        ]
+        phases = tuple(
+            LegPhase.HELD if leg in step.held else LegPhase.SWING if swinging[leg] else LegPhase.STANCE
+            for leg in range(N_LEGS)
+        )
         landing = tuple(
             swinging[leg] and (not isinstance(step.swings[leg], SwingTrajectory) or tau > 0.5 * step.duration_s)
             for leg in range(N_LEGS)

@@ -23,7 +23,13 @@ Paper eqs (23)-(26).
   nominal COG projection inside the polygon of the *nominal* footholds of the
   same legs. So the ideal stance of every pattern (six legs, a tripod, four
   legs...) scores 1, eta = 0 means the ZMP is on an edge (tipping), and eta is
-  clipped to [0, 1]. Fewer than three feet in contact give eta = 0.
+  clipped to [0, 1]. Fewer than three feet in contact give eta = 0. Some
+  patterns do not surround the nominal COG (the carrying gaits' supports: legs
+  3..6 with 1 and 2 held have the middle feet's line as front edge, a triangle
+  such as 4, 5, 6 lies behind and beside it); there the COG must be moved, and
+  H is the polygon's inradius (the largest edge distance any point inside can
+  have) whenever the nominal COG is not at least REFERENCE_FLOOR of that
+  inside.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
+from scipy.optimize import linprog
 
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
@@ -132,15 +139,39 @@ def zmp_from_forces(feet_xy: Array, force_z_n: Array) -> Array | None:
     return (feet_xy * f[:, None]).sum(axis=0) / total
 
 
+# A pattern whose nominal COG lies less than this fraction of its inradius inside is scored
+# against the inradius: a COG on (or beyond) an edge of the nominal polygon is no reference.
+REFERENCE_FLOOR = 0.5
+
+
+def inradius_m(hull: Array) -> float:
+    """Largest min edge distance of any point in a counter-clockwise convex hull (m, 2) [m] (an LP:
+    maximise r subject to r <= h_j(x) for every edge j; h_j linear in x)."""
+    if len(hull) < 3:
+        return 0.0
+    a, b = hull, np.roll(hull, -1, axis=0)
+    edge = b - a
+    length = np.hypot(edge[:, 0], edge[:, 1])
+    inward = np.column_stack([-edge[:, 1], edge[:, 0]]) / length[:, None]  # h_j(x) = n_j . (x - a_j)
+    # r - n_j . x <= -n_j . a_j
+    a_ub = np.column_stack([-inward, np.ones(len(hull))])
+    b_ub = -np.einsum("ij,ij->i", inward, a)
+    result = linprog([0.0, 0.0, -1.0], A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * 3, method="highs")
+    return float(result.x[2]) if result.success else 0.0
+
+
 def reference_margin_m(geom: RobotGeometry, legs: frozenset[int]) -> float:
-    """H of a support pattern: nominal COG projection to the nearest edge of the nominal polygon of ``legs``."""
+    """H of a support pattern: nominal COG projection to the nearest edge of the nominal polygon of ``legs``,
+    or the polygon's inradius where the nominal COG is not well inside (see the module docstring)."""
     if len(legs) < 3:
         return 0.0
     p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
     feet = p0 + geom.nominal_feet_in_body
     cog = cog_world(geom, p0, np.eye(3), body_ik(geom, p0, np.eye(3), feet))[:2]
     hull = convex_hull(feet[sorted(legs), :2])
-    return float(edge_distances(cog, hull).min())
+    nominal = float(edge_distances(cog, hull).min())
+    best = inradius_m(hull)
+    return nominal if nominal >= REFERENCE_FLOOR * best else best
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,713 @@
+"""Carrying gaits (paper 4.1.2): held legs, payload mass model, COG-shift planning, take-up and put-down.
+
+Carrying with one leg holds a small object (5 kg) at one foot (default leg 1);
+carrying with two legs holds a box (15 kg) between the front feet (legs 1, 2).
+The other legs walk one at a time as a static crawl: the body moves only while
+every walking foot is down, and each move is a **COG shift** that brings the
+centre of gravity of robot *and* payload into the support polygon the next
+lift leaves, at least ``cog_margin_m`` inside it. The held feet are fixed in the
+body frame (their actuators hold still, q_i' = 0) and the payload moves with them.
+
+COG shift (eqs 10-17). The COG follows a quintic (eq 17) from where it is to
+its target, c_d(t). The body velocity that produces it comes from the COG
+Jacobian with the support feet fixed and the held legs rigid
+(:func:`backend.control.cog_motion.body_velocity_for_cog`, eqs 10-16):
+
+    v0(t) = solve_J(c_d'(t) + k_c (c_d(t) - c(t)))
+
+closed on the mass model's COG c(t) with gain ``cog_gain_per_s`` (the paper's
+"track this trajectory strictly using close loop controller"), integrated at
+COG_SHIFT_DT_S into a sampled body trajectory. The joint motion then follows
+from the body and feet as usual (eqs 3, 7), i.e. from the COG trajectory and
+the swing feet.
+
+Mass model with payload: c_s = (M c + m_p g) / (M + m_p), g the payload COM
+(the mean of the holding feet plus a body-fixed offset); its Jacobian is
+(M J_c + m_p J_g) / (M + m_p), J_g = mean over holding legs of
+[I, -S(g - p0), Jbar_i] (eq 5 at the grip point).
+
+Taking up (switching into a carrying gait from rest): a COG shift into the
+polygon of the feet that stay down, then the held feet rise ``hold_lift_m``
+(the lift keeps their mutual distance: the box is rigid). Putting down
+(switching out): the held feet are lowered to the ground; the next gait then
+steps the feet back to its stance. :func:`carry_refusal` says why a robot
+cannot take up a load now (pure: another gait, say stairs, can call it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.control.cog_motion import body_velocity_for_cog
+from backend.control.feasibility import yaw_rotation
+from backend.control.gaits import CARRY_GAITS, PHASE_TABLES, Gait, GaitParams, PhaseTable, carry_one_table
+from backend.control.stability import convex_hull, edge_distances
+from backend.control.trajectory import LandingTrajectory, Quintic, SwingTrajectory
+from backend.params import tunable, validate
+from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kinematics import body_ik, jbar
+from robot_model.leg import limit_margins
+from robot_model.mass import cog_jacobian, cog_world
+from robot_model.rotations import Array, skew
+
+COG_SHIFT_DT_S = 0.04  # integration step of a COG shift (the control tick interpolates between samples)
+TWO_LEGS = (0, 1)  # carrying with two legs: the front pair, legs 1 and 2 (paper Fig. 9)
+# Payload COM relative to the mean of its holding feet, body frame [m]: the 5 kg object sits in a
+# gripper 8 cm above the foot centre; the box's centre is 14 cm above the feet, midway between them.
+PAYLOAD_ONE_OFFSET_M = (0.0, 0.0, 0.08)
+PAYLOAD_TWO_OFFSET_M = (0.0, 0.0, 0.14)
+PAYLOAD_ONE_HALF_SIZE_M = (0.05, 0.05, 0.05)
+PAYLOAD_TWO_HALF_SIZE_M = (0.12, 0.40, 0.10)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CarryConfig:
+    """Tunables of the carrying gaits, their payloads and the take-up checks."""
+
+    held_leg: int = 0  # carrying with one leg: which leg (index 0..5, legs 1..6) holds the object
+    payload_one_kg: float = tunable(5.0, 0.0, 20.0, 0.5, "kg")
+    payload_two_kg: float = tunable(15.0, 0.0, 30.0, 0.5, "kg")
+    hold_lift_m: float = tunable(0.12, 0.04, 0.16, 0.01, "m")  # held feet this far above the ground
+    cog_margin_m: float = tunable(0.04, 0.0, 0.12, 0.005, "m")  # COG this far inside the support polygon
+    shift_period_s: float = tunable(1.2, 0.4, 4.0, 0.1, "s")
+    lift_period_s: float = tunable(1.5, 0.5, 4.0, 0.1, "s")
+    cog_gain_per_s: float = tunable(10.0, 0.0, 40.0, 1.0, "1/s")  # closed loop on the model COG
+    # Carrying with two legs: the walking feet stand this much further forward relative to the body
+    # (the payload pulls the COG forward; legs 3..6 alone have the middle feet's line as front edge).
+    two_stance_forward_m: float = tunable(0.10, 0.0, 0.2, 0.01, "m")
+    # take-up checks (carry_refusal)
+    level_tolerance_m: float = tunable(0.02, 0.005, 0.1, 0.005, "m")  # spread of the feet heights
+    tilt_limit_deg: float = tunable(3.0, 0.5, 10.0, 0.5, "deg")
+    min_margin: float = tunable(0.3, 0.0, 0.9, 0.05)  # measured margin needed to start a take-up
+    rest_speed_mps: float = tunable(0.01, 0.001, 0.05, 0.001, "m/s")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        carry_one_table(self.held_leg)  # ValueError for a bad index
+
+
+@dataclass(frozen=True)
+class Payload:
+    """An object held by ``legs`` (indices): mass [kg] and its COM relative to the mean of their feet
+    (body frame, (3,) [m])."""
+
+    mass_kg: float
+    legs: tuple[int, ...]
+    offset_body_m: tuple[float, float, float]
+    half_size_m: tuple[float, float, float]  # the box the simulation makes of it
+
+    def __post_init__(self) -> None:
+        if isinstance(self.mass_kg, bool) or not (
+            isinstance(self.mass_kg, int | float) and math.isfinite(self.mass_kg) and self.mass_kg >= 0.0
+        ):
+            raise ValueError(f"payload mass must be a finite number >= 0 kg, got {self.mass_kg!r}")
+        if not self.legs or any(not (isinstance(leg, int) and 0 <= leg < N_LEGS) for leg in self.legs):
+            raise ValueError(f"payload legs must be indices in 0..{N_LEGS - 1}, got {self.legs!r}")
+
+    def grip_w(self, R0: Array, feet_w_m: Array) -> Array:
+        """Payload COM in the world (3,) [m] for feet (6, 3) and body rotation R0."""
+        return np.asarray(feet_w_m, dtype=float)[list(self.legs)].mean(axis=0) + R0 @ np.array(self.offset_body_m)
+
+
+def phase_table(gait: Gait, config: CarryConfig) -> PhaseTable:
+    """The phase table of a carrying gait (carrying with one leg holds ``config.held_leg``)."""
+    if gait is Gait.CARRY_ONE:
+        return carry_one_table(config.held_leg)
+    return PHASE_TABLES[gait]
+
+
+def payload_for(gait: Gait, config: CarryConfig) -> Payload:
+    """The object a carrying gait holds (what the mass model and the simulation both use)."""
+    if gait is Gait.CARRY_ONE:
+        return Payload(config.payload_one_kg, (config.held_leg,), PAYLOAD_ONE_OFFSET_M, PAYLOAD_ONE_HALF_SIZE_M)
+    if gait is Gait.CARRY_TWO:
+        return Payload(config.payload_two_kg, TWO_LEGS, PAYLOAD_TWO_OFFSET_M, PAYLOAD_TWO_HALF_SIZE_M)
+    raise ValueError(f"{gait.value} is not a carrying gait")
+
+
+# --- mass model with payload -------------------------------------------------------------------
+
+
+def cog_with_payload(geom: RobotGeometry, p0: Array, R0: Array, feet_w_m: Array, payload: Payload | None) -> Array:
+    """COG of robot and payload (3,) [m]: (M c + m_p g) / (M + m_p), the legs by IK to ``feet_w_m``."""
+    c = cog_world(geom, p0, R0, body_ik(geom, p0, R0, feet_w_m))
+    if payload is None or payload.mass_kg == 0.0:
+        return c
+    m_r, m_p = geom.total_mass_kg, payload.mass_kg
+    return (m_r * c + m_p * payload.grip_w(R0, feet_w_m)) / (m_r + m_p)
+
+
+def cog_jacobian_with_payload(
+    geom: RobotGeometry, p0: Array, R0: Array, feet_w_m: Array, payload: Payload | None
+) -> Array:
+    """Jacobian (3, 24) of :func:`cog_with_payload` in [v0; w0; q'] (see the module docstring)."""
+    pose = body_ik(geom, p0, R0, feet_w_m)
+    jac = cog_jacobian(geom, p0, R0, pose)
+    if payload is None or payload.mass_kg == 0.0:
+        return jac
+    grip = payload.grip_w(R0, feet_w_m)
+    jbars = jbar(geom, R0, pose)  # (6, 3, 3)
+    j_grip = np.zeros_like(jac)
+    j_grip[:, :3] = np.eye(3)
+    j_grip[:, 3:6] = -skew(grip - np.asarray(p0, dtype=float))
+    for leg in payload.legs:
+        j_grip[:, 6 + 3 * leg : 9 + 3 * leg] += jbars[leg] / len(payload.legs)
+    m_r, m_p = geom.total_mass_kg, payload.mass_kg
+    return (m_r * jac + m_p * j_grip) / (m_r + m_p)
+
+
+# --- support polygons ------------------------------------------------------------------------------
+
+
+def shrunk_polygon(hull: Array, margin_m: float) -> Array | None:
+    """The counter-clockwise convex polygon (m, 2) moved ``margin_m`` inward (None when nothing is left)."""
+    n = len(hull)
+    if n < 3:
+        return None
+    a, b = hull, np.roll(hull, -1, axis=0)
+    edge = b - a
+    inward = np.column_stack([-edge[:, 1], edge[:, 0]]) / np.hypot(edge[:, 0], edge[:, 1])[:, None]
+    offset = a + margin_m * inward  # a point on each moved edge
+    vertices = []
+    for j in range(n):  # vertex between moved edge j-1 and edge j
+        p, d = offset[j - 1], edge[j - 1]
+        q, e = offset[j], edge[j]
+        det = d[0] * (-e[1]) - d[1] * (-e[0])
+        if abs(det) < 1e-12:
+            return None
+        s = ((q - p)[0] * (-e[1]) - (q - p)[1] * (-e[0])) / det
+        vertices.append(p + s * d)
+    shrunk = np.array(vertices)
+    area = 0.5 * float(np.sum(shrunk[:, 0] * np.roll(shrunk[:, 1], -1) - np.roll(shrunk[:, 0], -1) * shrunk[:, 1]))
+    if area <= 0.0 or edge_distances(shrunk.mean(axis=0), hull).min() < margin_m - 1e-9:
+        return None
+    return shrunk
+
+
+def closest_point_in(polygon: Array, point: Array) -> Array:
+    """The point of a counter-clockwise convex polygon (m, 2) nearest to ``point`` (itself when inside)."""
+    p = np.asarray(point, dtype=float)
+    if edge_distances(p, polygon).min() >= 0.0:
+        return p.copy()
+    best, best_d = polygon[0], math.inf
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        t = float(np.clip(np.dot(p - a, b - a) / max(float(np.dot(b - a, b - a)), 1e-12), 0.0, 1.0))
+        q = a + t * (b - a)
+        d = float(np.hypot(*(p - q)))
+        if d < best_d:
+            best, best_d = q, d
+    return np.array(best)
+
+
+def cog_target(feet_xy: Array, supports: frozenset[int], wanted_xy: Array, margin_m: float) -> Array | None:
+    """Where the COG should go: the point at least ``margin_m`` inside the supports' polygon nearest to
+    ``wanted_xy`` (None when the polygon is too small for the margin)."""
+    polygon = shrunk_polygon(convex_hull(np.asarray(feet_xy)[sorted(supports)]), margin_m)
+    return None if polygon is None else closest_point_in(polygon, wanted_xy)
+
+
+# --- trajectories -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class BodyFixedFoot:
+    """A held foot: fixed at ``foot_in_body_m`` (3,) in the body frame while the body follows ``body``."""
+
+    body: object  # a body trajectory: (tau) -> (x, y, z, yaw) position, rate, acceleration
+    foot_in_body_m: Array
+    duration_s: float
+
+    def __call__(self, t_s: float) -> tuple[Array, Array]:
+        pos, vel, _ = self.body(t_s)  # type: ignore[operator]
+        r = yaw_rotation(float(pos[3])) @ self.foot_in_body_m
+        w = np.array([0.0, 0.0, vel[3]])
+        return pos[:3] + r, vel[:3] + np.cross(w, r)
+
+    @property
+    def end_w_m(self) -> Array:
+        return self(self.duration_s)[0]
+
+
+class CogShiftTrajectory:
+    """Body (x, y, z, yaw) that makes the model COG follow a quintic to ``target_xy`` (module docstring).
+
+    Sampled at COG_SHIFT_DT_S on construction; evaluation interpolates linearly. ``planned_cog(t)``
+    is the quintic c_d(t) (horizontal), ``model_cog`` the COG the model reaches at each sample.
+    """
+
+    def __init__(
+        self,
+        geom: RobotGeometry,
+        body_start: Array,
+        feet_w_m: Array,
+        held_in_body_m: dict[int, Array],
+        payload: Payload | None,
+        target_xy: Array,
+        duration_s: float,
+        gain_per_s: float,
+    ) -> None:
+        self.duration_s = float(duration_s)
+        n = max(2, math.ceil(self.duration_s / COG_SHIFT_DT_S))
+        self.times_s = np.linspace(0.0, self.duration_s, n + 1)
+        body = np.array(body_start, dtype=float)
+        R0 = yaw_rotation(float(body[3]))
+        rigid = frozenset(held_in_body_m)
+        feet = np.array(feet_w_m, dtype=float)
+
+        def feet_at(p0: Array) -> Array:
+            out = feet.copy()
+            for leg, r in held_in_body_m.items():
+                out[leg] = p0 + R0 @ r
+            return out
+
+        c0 = cog_with_payload(geom, body[:3], R0, feet_at(body[:3]), payload)
+        self.start_cog_xy = c0[:2].copy()
+        self.target_xy = np.asarray(target_xy, dtype=float)
+        self._cog = Quintic.rest_to_rest(c0[:2], self.target_xy, self.duration_s)
+        positions, velocities, model = [], [], []
+        dt = self.times_s[1] - self.times_s[0]
+        offset = np.zeros(3) if payload is None else R0 @ np.array(payload.offset_body_m)
+        for t in self.times_s:
+            p0 = body[:3]
+            feet_now = feet_at(p0)
+            c = cog_with_payload(geom, p0, R0, feet_now, payload)
+            c_d, c_d_rate, _ = self._cog(t)
+            wanted = np.zeros(3)
+            wanted[:2] = c_d_rate + gain_per_s * (c_d - c[:2])
+            v0 = body_velocity_for_cog(
+                geom,
+                p0,
+                R0,
+                body_ik(geom, p0, R0, feet_now),
+                feet_now,
+                np.zeros((N_LEGS, 3)),
+                wanted,
+                rigid_legs=rigid,
+                payload_kg=0.0 if payload is None else payload.mass_kg,
+                grip_legs=() if payload is None else payload.legs,
+                grip_offset_w_m=offset,
+                horizontal_only=True,
+            )
+            positions.append(body.copy())
+            velocities.append(np.array([v0[0], v0[1], 0.0, 0.0]))
+            model.append(c[:2])
+            body = body + dt * velocities[-1]
+        self._pos = np.array(positions)
+        self._vel = np.array(velocities)
+        self._vel[-1] = 0.0  # rest at the end (the quintic's rate is zero there; the residual is ~mm/s)
+        self._acc = np.gradient(self._vel, self.times_s, axis=0)
+        self.model_cog_xy = np.array(model)
+
+    def __call__(self, t_s: float) -> tuple[Array, Array, Array]:
+        t = min(max(t_s, 0.0), self.duration_s)
+        k = min(int(t / (self.times_s[1] - self.times_s[0])), len(self.times_s) - 2)
+        f = (t - self.times_s[k]) / (self.times_s[k + 1] - self.times_s[k])
+        pos = (1 - f) * self._pos[k] + f * self._pos[k + 1]
+        vel = (1 - f) * self._vel[k] + f * self._vel[k + 1]
+        acc = (1 - f) * self._acc[k] + f * self._acc[k + 1]
+        return pos, vel, acc
+
+    def planned_cog(self, t_s: float) -> Array:
+        """c_d(t) (2,) [m]: the planned COG ground projection."""
+        return self._cog(t_s)[0]
+
+
+def still_body(body_pos: Array, duration_s: float) -> Quintic:
+    """A body at rest at (x, y, z, yaw) for ``duration_s``."""
+    return Quintic.rest_to_rest(body_pos, body_pos, duration_s)
+
+
+# --- refusal ---------------------------------------------------------------------------------------
+
+
+def take_up_target(
+    geom: RobotGeometry, body_pos: Array, feet_w_m: Array, payload: Payload, lift_m: float, margin_m: float
+) -> tuple[Array | None, Array, dict[int, Array]]:
+    """(COG target (2,) or None, COG now with the load lifted (3,), held feet in the body frame after the lift).
+
+    The target is the point ``margin_m`` inside the polygon of the feet that stay down nearest to the
+    COG the robot would have with the load lifted where it stands.
+    """
+    R0 = yaw_rotation(float(body_pos[3]))
+    p0 = np.asarray(body_pos[:3], dtype=float)
+    feet = np.asarray(feet_w_m, dtype=float)
+    held = hold_pose(geom, p0, R0, feet, payload.legs, lift_m)
+    lifted = feet.copy()
+    for leg, r in held.items():
+        lifted[leg] = p0 + R0 @ r
+    c_lifted = cog_with_payload(geom, p0, R0, lifted, payload)
+    supports = frozenset(range(N_LEGS)) - set(payload.legs)
+    return cog_target(feet[:, :2], supports, c_lifted[:2], margin_m), c_lifted, held
+
+
+def hold_pose(
+    geom: RobotGeometry, p0: Array, R0: Array, feet_w_m: Array, legs: tuple[int, ...], lift_m: float
+) -> dict[int, Array]:
+    """Held feet in the body frame: the feet as they stand now, all moved by one vector (the load is rigid)
+    toward their nominal footholds and ``lift_m`` up."""
+    in_body = (np.asarray(feet_w_m, dtype=float)[list(legs)] - p0) @ R0
+    goal = geom.nominal_feet_in_body[list(legs)] + [0.0, 0.0, lift_m]
+    shift = (goal - in_body).mean(axis=0)
+    return {leg: in_body[k] + shift for k, leg in enumerate(legs)}
+
+
+def carry_refusal(
+    geom: RobotGeometry,
+    gait: Gait,
+    *,
+    current_gait: Gait,
+    body_pos_w_m: Array,
+    body_yaw_rad: float,
+    body_speed_mps: float,
+    swinging: bool,
+    body_rpy_rad: Array,
+    feet_w_m: Array,
+    margin: float | None,
+    config: CarryConfig,
+    stroke_margin_m: float = 0.008,
+) -> str | None:
+    """Why the robot cannot take up a load for ``gait`` now, or None. Pure (no state): a planner, the
+    controller or another gait (stairs) can ask it.
+
+    Refused: another carrying gait is active (put the load down first), the robot is moving or a foot
+    swings, the body is tilted or the feet are not on level ground, the measured margin is low, or
+    lifting the held legs would leave the COG (with the load) outside the polygon of the remaining feet
+    by less than the margin, even after a reachable body shift.
+    """
+    if gait not in CARRY_GAITS or gait == current_gait:
+        return None
+    if current_gait in CARRY_GAITS:
+        return f"already carrying ({current_gait.value}): put the load down first"
+    if swinging or body_speed_mps > config.rest_speed_mps:
+        return f"robot is moving ({body_speed_mps:.2f} m/s{', a foot swings' if swinging else ''}): stop first"
+    tilt = math.degrees(max(abs(float(body_rpy_rad[0])), abs(float(body_rpy_rad[1]))))
+    if tilt > config.tilt_limit_deg:
+        return f"body tilted {tilt:.1f} deg (more than {config.tilt_limit_deg:.1f}): not on level ground"
+    feet = np.asarray(feet_w_m, dtype=float)
+    spread = float(np.ptp(feet[:, 2]))
+    if spread > config.level_tolerance_m:
+        return f"feet heights differ by {spread:.3f} m (more than {config.level_tolerance_m:.3f}): not level"
+    if margin is None or margin < config.min_margin:
+        shown = "unknown" if margin is None else f"{margin:.2f}"
+        return f"stability margin {shown} is below {config.min_margin:.2f}"
+    payload = payload_for(gait, config)
+    body = np.array([*np.asarray(body_pos_w_m, dtype=float)[:3], float(body_yaw_rad)])
+    target, c_lifted, held = take_up_target(geom, body, feet, payload, config.hold_lift_m, config.cog_margin_m)
+    legs = ", ".join(str(leg + 1) for leg in payload.legs)
+    if target is None:
+        return f"the feet left down when legs {legs} lift enclose no point {config.cog_margin_m:.2f} m inside"
+    # body shift for the COG shift (to first order the COG moves with the body; the legs lag, see cog_motion)
+    R0 = yaw_rotation(float(body_yaw_rad))
+    p_end = body[:3].copy()
+    p_end[:2] += 1.3 * (target - c_lifted[:2])
+    end_feet = feet.copy()
+    for leg, r in held.items():
+        end_feet[leg] = p_end + R0 @ r
+    margins = limit_margins(body_ik(geom, p_end, R0, end_feet))
+    if margins[:, :3].min() < stroke_margin_m or margins[:, 3:].min() < 0.0:
+        shift = float(np.hypot(*(target - c_lifted[:2])))
+        return f"lifting legs {legs} needs a {shift:.2f} m COG shift the legs cannot reach"
+    return None
+
+
+# --- the carrying planner --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CarrySegment:
+    """One planned step of a carrying gait, for the gait planner to wrap and check."""
+
+    kind: str  # "shift", "swing", "lift", "lower", "rest"
+    duration_s: float
+    body: object  # Quintic or CogShiftTrajectory: (tau) -> (x, y, z, yaw) pos, rate, acc
+    feet: dict[int, object]  # leg -> foot trajectory (swing feet and held feet)
+    swing_legs: frozenset[int]
+    held: frozenset[int]
+    gait: Gait  # the gait this step belongs to
+    swing_leg: int | None = None
+    message: str | None = None
+    ref_xy: Array | None = None  # a crawl shift: the reference pose it advances to
+
+
+@dataclass
+class _Carrying:
+    gait: Gait
+    payload: Payload
+    held_in_body_m: dict[int, Array]
+    table: PhaseTable
+    table_index: int = 0
+    shifted: bool = False  # the COG has been moved for the next swing
+    ref_xy: Array | None = None  # where a body moving steadily with the command would be
+
+
+class CarryPlanner:
+    """The carrying gaits' state: what is held, the crawl's position in its table, the current shift.
+
+    ``propose`` plans the next segment without changing state; ``commit`` takes it.
+    """
+
+    def __init__(self, geom: RobotGeometry, config: CarryConfig | None = None) -> None:
+        self.geom = geom
+        self.config = config or CarryConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self._carrying: _Carrying | None = None
+        self._pending: _Carrying | None = None  # taking up: shifted, not yet lifted
+        self._shift: tuple[float, CogShiftTrajectory] | None = None
+
+    @property
+    def carrying(self) -> Gait | None:
+        """The carrying gait whose load is up (or being taken up), else None."""
+        state = self._carrying or self._pending
+        return None if state is None else state.gait
+
+    @property
+    def payload(self) -> Payload | None:
+        state = self._carrying or self._pending
+        return None if state is None else state.payload
+
+    @property
+    def held_legs(self) -> frozenset[int]:
+        return frozenset() if self._carrying is None else frozenset(self._carrying.held_in_body_m)
+
+    def planned_cog(self, time_s: float) -> Array | None:
+        """The planned COG ground projection (2,) during a COG shift, else None."""
+        if self._shift is None:
+            return None
+        t0, shift = self._shift
+        if not 0.0 <= time_s - t0 <= shift.duration_s:
+            return None
+        return shift.planned_cog(time_s - t0)
+
+    def wants(self, gait: Gait) -> bool:
+        """Whether the planner must hand this step to the carrying planner."""
+        return gait in CARRY_GAITS or self.carrying is not None
+
+    def propose(
+        self,
+        *,
+        time_s: float,
+        body_pos: Array,
+        body_vel: Array,
+        feet_w_m: Array,
+        gait: Gait,
+        params: GaitParams,
+        velocity_xy_mps: Array,
+        ground_z_m: float,
+        stretch: float = 1.0,
+    ) -> CarrySegment:
+        """The next segment from rest-or-moving body state ``body_pos`` (x, y, z, yaw)."""
+        cfg = self.config
+        feet = np.asarray(feet_w_m, dtype=float)
+        body_pos = np.asarray(body_pos, dtype=float)
+        if float(np.abs(body_vel).max()) > 1e-6:  # come to rest first (take-up after a walk)
+            return self.rest(
+                body_pos + 0.5 * np.asarray(body_vel) * 0.4,
+                0.4,
+                gait,
+                kind="rest",
+                from_vel=body_vel,
+                from_pos=body_pos,
+            )
+        state = self._carrying
+        if state is None and self._pending is None:  # take up: shift the COG, then lift
+            payload = payload_for(gait, cfg)
+            target, c_lifted, held = take_up_target(
+                self.geom, body_pos, feet, payload, cfg.hold_lift_m, cfg.cog_margin_m
+            )
+            if target is None:
+                return self.rest(body_pos, 0.2, gait, message="take-up impossible: support polygon too small")
+            # the shift moves the COG of the standing robot; aim it so that the COG after the lift lands on target
+            R0 = yaw_rotation(float(body_pos[3]))
+            c_now = cog_with_payload(self.geom, body_pos[:3], R0, feet, payload)
+            aim = target + (c_now[:2] - c_lifted[:2])
+            shift = CogShiftTrajectory(
+                self.geom, body_pos, feet, {}, payload, aim, cfg.shift_period_s * stretch, cfg.cog_gain_per_s
+            )
+            legs = ", ".join(str(leg + 1) for leg in payload.legs)
+            return CarrySegment(
+                "shift",
+                shift.duration_s,
+                shift,
+                {},
+                frozenset(),
+                frozenset(),
+                gait,
+                message=f"taking up {payload.mass_kg:.1f} kg with legs {legs}: COG "
+                f"{float(np.hypot(*(aim - c_now[:2]))):.3f} m toward the remaining supports",
+            )
+        if state is None:  # shifted: lift the held feet
+            pending = self._pending
+            assert pending is not None
+            R0 = yaw_rotation(float(body_pos[3]))
+            held = hold_pose(self.geom, body_pos[:3], R0, feet, pending.payload.legs, cfg.hold_lift_m)
+            duration = cfg.lift_period_s * stretch
+            moves = {
+                leg: LandingTrajectory(feet[leg], np.zeros(3), body_pos[:3] + R0 @ r, duration)
+                for leg, r in held.items()
+            }
+            return CarrySegment(
+                "lift", duration, still_body(body_pos, duration), moves, frozenset(), frozenset(held), pending.gait
+            )
+        if gait != state.gait:  # put down where the feet are held
+            duration = cfg.lift_period_s * stretch
+            R0 = yaw_rotation(float(body_pos[3]))
+            moves = {}
+            for leg, r in state.held_in_body_m.items():
+                start = body_pos[:3] + R0 @ r
+                moves[leg] = LandingTrajectory(start, np.zeros(3), np.array([start[0], start[1], ground_z_m]), duration)
+            legs = ", ".join(str(leg + 1) for leg in sorted(moves))
+            return CarrySegment(
+                "lower",
+                duration,
+                still_body(body_pos, duration),
+                moves,
+                frozenset(),
+                frozenset(moves),
+                state.gait,
+                message=f"putting the load down: legs {legs} lowered",
+            )
+        return self._crawl(state, time_s, body_pos, feet, params, velocity_xy_mps, ground_z_m, stretch)
+
+    def _held_feet(self, state: _Carrying, body: object, duration_s: float) -> dict[int, object]:
+        return {leg: BodyFixedFoot(body, r, duration_s) for leg, r in state.held_in_body_m.items()}
+
+    def rest(
+        self,
+        end: Array,
+        duration: float,
+        gait: Gait,
+        *,
+        kind: str = "rest",
+        message: str | None = None,
+        from_vel: Array | None = None,
+        from_pos: Array | None = None,
+    ) -> CarrySegment:
+        start = end if from_pos is None else from_pos
+        v0 = np.zeros(4) if from_vel is None else np.asarray(from_vel, dtype=float)
+        body = Quintic.through(start, v0, np.zeros(4), end, np.zeros(4), np.zeros(4), duration)
+        feet = {} if self._carrying is None else self._held_feet(self._carrying, body, duration)
+        return CarrySegment(kind, duration, body, feet, frozenset(), frozenset(feet), gait, message=message)
+
+    def _stance_offsets(self, state: _Carrying) -> Array:
+        """Walking feet relative to the body in the carrying stance (6, 3), body frame."""
+        offsets = self.geom.nominal_feet_in_body.copy()
+        if state.gait is Gait.CARRY_TWO:
+            offsets[:, 0] += self.config.two_stance_forward_m
+        return offsets
+
+    def _crawl(
+        self,
+        state: _Carrying,
+        time_s: float,
+        body_pos: Array,
+        feet: Array,
+        params: GaitParams,
+        velocity_xy: Array,
+        ground_z_m: float,
+        stretch: float,
+    ) -> CarrySegment:
+        cfg = self.config
+        n_walk = len(state.table.walking_legs)
+        pair_s = cfg.shift_period_s + params.step_period_s
+        v = np.asarray(velocity_xy, dtype=float)
+        stride = float(np.hypot(*v)) * n_walk * pair_s
+        message = None
+        if stride > params.stride_limit_m:
+            v = v * params.stride_limit_m / stride
+            message = f"carry speed limited to {float(np.hypot(*v)):.3f} m/s (stride {params.stride_limit_m:.2f} m)"
+        R0 = yaw_rotation(float(body_pos[3]))
+        offsets = self._stance_offsets(state)
+        ref = body_pos[:2] if state.ref_xy is None else state.ref_xy
+        walking = sorted(state.table.walking_legs)
+        at_stance = np.linalg.norm(feet[walking, :2] - (ref + offsets[walking, :2] @ R0[:2, :2].T), axis=1).max()
+        if not v.any() and at_stance < 0.01 and not state.shifted:
+            return self.rest(body_pos, 0.2, state.gait, message=message)
+        leg = next(iter(state.table.steps[state.table_index]))
+        supports = state.table.walking_legs - {leg}
+        stance_s = (n_walk - 1) * pair_s
+
+        def landing(ref_xy: Array) -> Array:  # under its stance offset at the middle of its coming stance
+            return np.array([*(ref_xy + v * 0.5 * stance_s + R0[:2, :2] @ offsets[leg, :2]), ground_z_m])
+
+        if not state.shifted:
+            ref_next = ref + v * pair_s
+            c_now = cog_with_payload(self.geom, body_pos[:3], R0, feet, state.payload)
+            # The swing leg's own mass moves the COG as it travels: keep the margin at both ends of the swing.
+            landed = feet.copy()
+            landed[leg] = landing(ref_next)
+            c_landed = cog_with_payload(self.geom, body_pos[:3], R0, landed, state.payload)
+            margin = cfg.cog_margin_m + float(np.hypot(*(c_landed - c_now)[:2]))
+            wanted = c_now[:2] + (ref_next - body_pos[:2])  # the COG of a body at the reference pose
+            target = cog_target(feet[:, :2], frozenset(supports), wanted, margin)
+            if target is None:
+                return self.rest(body_pos, 0.2, state.gait, message=f"no room for the COG to lift leg {leg + 1}")
+            shift = CogShiftTrajectory(
+                self.geom,
+                body_pos,
+                feet,
+                state.held_in_body_m,
+                state.payload,
+                target,
+                cfg.shift_period_s * stretch,
+                cfg.cog_gain_per_s,
+            )
+            return CarrySegment(
+                "shift",
+                shift.duration_s,
+                shift,
+                self._held_feet(state, shift, shift.duration_s),
+                frozenset(),
+                frozenset(state.held_in_body_m),
+                state.gait,
+                swing_leg=leg,
+                message=message,
+                ref_xy=ref_next,
+            )
+        duration = params.step_period_s * stretch
+        body = still_body(body_pos, duration)
+        moves = self._held_feet(state, body, duration)
+        moves[leg] = SwingTrajectory(feet[leg].copy(), landing(ref), params.step_height_m, duration)
+        return CarrySegment(
+            "swing",
+            duration,
+            body,
+            moves,
+            frozenset({leg}),
+            frozenset(state.held_in_body_m),
+            state.gait,
+            swing_leg=leg,
+            message=message,
+        )
+
+    def commit(self, segment: CarrySegment, time_s: float, body_end: Array) -> None:
+        """Take a proposed segment: advance the take-up, the crawl or the put-down."""
+        self._shift = (time_s, segment.body) if isinstance(segment.body, CogShiftTrajectory) else None
+        cfg = self.config
+        if segment.kind == "shift" and self._carrying is None:
+            payload = payload_for(segment.gait, cfg)
+            table = phase_table(segment.gait, cfg)
+            self._pending = _Carrying(segment.gait, payload, {}, table)
+        elif segment.kind == "lift":
+            pending = self._pending
+            assert pending is not None
+            R0 = yaw_rotation(float(body_end[3]))
+            held = {leg: (traj.end_w_m - body_end[:3]) @ R0 for leg, traj in segment.feet.items()}  # type: ignore[attr-defined]
+            self._carrying = _Carrying(pending.gait, pending.payload, held, pending.table, ref_xy=body_end[:2].copy())
+            self._pending = None
+        elif segment.kind == "lower":
+            self._carrying = None
+        elif segment.kind == "shift":
+            state = self._carrying
+            assert state is not None
+            state.shifted = True
+            state.ref_xy = segment.ref_xy
+        elif segment.kind == "swing":
+            state = self._carrying
+            assert state is not None
+            state.shifted = False
+            state.table_index = (state.table_index + 1) % state.table.n_steps
