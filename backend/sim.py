@@ -19,15 +19,18 @@ from backend.terrain import Brick
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
 from robot_model.mjcf import (
+    PAYLOAD_BODY,
     PHYSICS_DT_S,
     RAY_GROUP,
+    HeldObject,
     actuator_names,
     build_model,
     foot_site_names,
     loop_site_pairs,
+    payload_grip_site_names,
     qpos_for_pose,
 )
-from robot_model.rotations import Array, quat_to_mat
+from robot_model.rotations import Array, mat_to_quat, quat_to_mat
 
 CONTROL_DT_S = 0.002  # the embedded controller's servo cycle
 FOOT_FORCE_NOISE_N = 8.0
@@ -83,16 +86,19 @@ class SimRobot:
         ground: GroundGrid | None = None,
         start_xy_yaw: tuple[float, float, float] | None = None,
         bricks: tuple[Brick, ...] = (),
+        held: HeldObject | None = None,
     ) -> None:
         """``ground``: terrain (a heightfield and its ray mesh), None for the flat floor; ``bricks`` stand on
         the floor as static boxes (the reset footholds stay on the floor). The robot starts standing at
-        ``start_xy_yaw`` (default: the origin, or the terrain's start); WorkspaceError when it cannot."""
+        ``start_xy_yaw`` (default: the origin, or the terrain's start); WorkspaceError when it cannot.
+        ``held``: an object gripped by one or two feet (the carrying gaits' payload), held from the start."""
         self.geom = geom
         self.config = config or SimConfig()
         self.ground = ground
         self.bricks = tuple(bricks)
+        self.held = held
         ground_spec = flat_ground() if ground is None else ground.mjcf()
-        self.model = build_model(geom, ground_spec, [b.box() for b in self.bricks])
+        self.model = build_model(geom, ground_spec, [b.box() for b in self.bricks], held)
         self.model.opt.timestep = self.config.physics_dt_s
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -117,6 +123,11 @@ class SimRobot:
         self._ray_groups = np.array([int(g == RAY_GROUP) for g in range(6)], dtype=np.uint8)
         self._rng = np.random.default_rng(self.config.noise_seed)
         self._body_masses = m.body_mass[1:].copy()
+        self._payload: tuple[int, int, int, np.ndarray] | None = None  # body, qpos address, geom, grip site pairs
+        if held is not None:
+            grips = np.array([[m.site(a).id, m.site(b).id] for a, b in payload_grip_site_names(held)])
+            body = m.body(PAYLOAD_BODY).id
+            self._payload = (body, m.jnt_qposadr[m.body_jntadr[body]], m.geom("payload_geom").id, grips)
         self._com_history: tuple[Array | None, Array | None, Array] = (None, None, np.zeros((m.nbody - 1, 3)))
         if start_xy_yaw is None:
             start_xy_yaw = (0.0, 0.0, 0.0) if ground is None else ground.default_start_xy_yaw
@@ -164,6 +175,16 @@ class SimRobot:
         self.data.time = time_s
         self._push = None
         mujoco.mj_forward(self.model, self.data)
+        if self._payload is not None:  # the object at its grip: its sites on the feet (the stand key, moved)
+            body, adr, _, grips = self._payload
+            d = self.data
+            offset = d.xpos[body] - d.site_xpos[grips[0, 0]]  # from its first grip site, at the key's pose
+            heading = R0[:2, :2] / max(float(np.linalg.norm(R0[:2, 0])), 1e-9)
+            yaw = np.eye(3)
+            yaw[:2, :2] = heading
+            d.qpos[adr : adr + 3] = d.site_xpos[grips[0, 1]] + yaw @ offset
+            d.qpos[adr + 3 : adr + 7] = mat_to_quat(yaw)
+            mujoco.mj_forward(self.model, self.data)
         self._com_history = (None, None, self.data.xipos[1:].copy())
         return self.read()
 
@@ -327,6 +348,29 @@ class SimRobot:
     def cog_w(self) -> Array:
         """Ground-truth whole-robot centre of mass (3,) [m]."""
         return self.data.subtree_com[self._torso].copy()
+
+    def system_cog_w(self) -> Array:
+        """Ground-truth centre of mass of everything that moves (3,) [m]: the robot and a held object."""
+        return self.data.subtree_com[0].copy()
+
+    def payload_grip_error_m(self) -> float:
+        """Largest distance between a held object's grip sites and their feet [m] (0 without an object)."""
+        if self._payload is None:
+            return 0.0
+        grips = self._payload[3]
+        xpos = self.data.site_xpos
+        return float(np.linalg.norm(xpos[grips[:, 0]] - xpos[grips[:, 1]], axis=1).max())
+
+    def payload_on_ground(self) -> bool:
+        """Whether the held object touches the ground (or anything of the world)."""
+        if self._payload is None or self.data.ncon == 0:
+            return False
+        geoms = self.data.contact.geom[: self.data.ncon]
+        return bool(np.any(geoms == self._payload[2]))
+
+    def payload_pos_w(self) -> Array | None:
+        """Centre of the held object (3,) [m], None without one."""
+        return None if self._payload is None else self.data.xpos[self._payload[0]].copy()
 
     def body_rotation(self) -> Array:
         """Ground-truth body rotation matrix (3, 3)."""

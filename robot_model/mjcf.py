@@ -8,8 +8,11 @@ any RobotGeometry). Per leg i (1..6) the tree is
     torso -> leg{i}_ups{k}_cyl (hinges u{k}a, u{k}b) -> leg{i}_ups{k}_rod (slide q{k}), k = 2, 3
 
 and each UPS rod's end is tied to the thigh by one ``connect`` equality (the
-spherical joint S{k}). The 18 slides carry force actuators limited to the
-peak thrust; the joint servo closes the position loop in the controller.
+spherical joint S{k}). A held object (:class:`HeldObject`, the carrying gaits'
+payload) is a free box welded to its first holding foot and, when two feet hold
+it, tied to the second by a ``connect``: it is really carried and loads the legs.
+The 18 slides carry force actuators limited to the peak thrust; the joint servo
+closes the position loop in the controller.
 This is the only module of robot_model that imports MuJoCo.
 """
 
@@ -34,8 +37,26 @@ LIDAR_SPINDLE_KV = 0.5  # N m s/rad: velocity servo of the LIDAR spindle
 FLOOR_HALF_SIZE_M = 25.0
 LIMB_RADIUS_M = 0.03  # visual radius of cylinders and rods, also used for their inertia
 
-# Collision bits: feet and torso touch the world, never each other.
-_WORLD_BITS, _FOOT_BITS, _TORSO_BITS = 1, 2, 4
+# Collision bits: feet and torso touch the world, never each other; a held object touches only the world.
+_WORLD_BITS, _FOOT_BITS, _TORSO_BITS, _PAYLOAD_BITS = 1, 2, 4, 8
+PAYLOAD_GRIP_SOLREF = (0.01, 1.0)  # a gripper is not a rigid joint: softer than the loop closures
+PAYLOAD_BODY = "payload"
+
+
+@dataclass(frozen=True)
+class HeldObject:
+    """A box of ``mass_kg`` held by the feet of ``legs`` (indices), its centre ``offset_body_m`` from the
+    mean of those feet (body frame) at the standing pose."""
+
+    mass_kg: float
+    half_size_m: tuple[float, float, float]
+    legs: tuple[int, ...]
+    offset_body_m: tuple[float, float, float]
+
+
+def payload_grip_site_names(obj: HeldObject) -> list[tuple[str, str]]:
+    """(site on the object, foot site) per holding leg."""
+    return [(f"payload_grip{leg + 1}", f"leg{leg + 1}_foot") for leg in obj.legs]
 
 
 def joint_names(leg: int) -> dict[str, str]:
@@ -351,10 +372,50 @@ def add_ground(spec: mujoco.MjSpec, ground: Ground) -> None:
     spec.geom("floor").pos = [0.0, 0.0, ground.floor_z_m]
 
 
+def add_held_object(spec: mujoco.MjSpec, model: mujoco.MjModel, stand_qpos: Array, obj: HeldObject) -> None:
+    """Add ``obj`` at its grip on the standing robot (``model`` at ``stand_qpos``, compiled from ``spec``)."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = stand_qpos
+    mujoco.mj_kinematics(model, data)
+    feet = [model.site(f"leg{leg + 1}_foot").id for leg in obj.legs]
+    torso = model.body("torso").id
+    R_torso = data.xmat[torso].reshape(3, 3)
+    centre = data.site_xpos[feet].mean(axis=0) + R_torso @ np.array(obj.offset_body_m)
+    body = spec.worldbody.add_body(name=PAYLOAD_BODY, pos=centre, quat=mat_to_quat(R_torso))
+    body.add_freejoint(name="payload_free")
+    half = np.array(obj.half_size_m)
+    inertia = (
+        obj.mass_kg
+        / 3.0
+        * np.array([half[1] ** 2 + half[2] ** 2, half[0] ** 2 + half[2] ** 2, half[0] ** 2 + half[1] ** 2])
+    )
+    _set_inertial(body, obj.mass_kg, [0.0, 0.0, 0.0], list(inertia))
+    box = body.add_geom(name="payload_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half))
+    box.contype, box.conaffinity = _PAYLOAD_BITS, _WORLD_BITS
+    box.rgba = [0.85, 0.45, 0.15, 1]
+    for k, ((grip, foot), site) in enumerate(zip(payload_grip_site_names(obj), feet, strict=True)):
+        R_site = data.site_xmat[site].reshape(3, 3)
+        body.add_site(
+            name=grip,
+            pos=R_torso.T @ (data.site_xpos[site] - centre),
+            quat=mat_to_quat(R_torso.T @ R_site),
+            size=[0.015, 0, 0],
+        )
+        spec.add_equality(
+            name=f"{grip}_eq",
+            type=mujoco.mjtEq.mjEQ_WELD if k == 0 else mujoco.mjtEq.mjEQ_CONNECT,
+            objtype=mujoco.mjtObj.mjOBJ_SITE,
+            name1=grip,
+            name2=foot,
+            solref=list(PAYLOAD_GRIP_SOLREF),
+        )
+
+
 def _spec_with_stand_key(
-    geom: RobotGeometry, ground: Ground | None = None, boxes: Sequence[Box] = ()
+    geom: RobotGeometry, ground: Ground | None = None, boxes: Sequence[Box] = (), held: HeldObject | None = None
 ) -> mujoco.MjSpec:
-    """The spec plus keyframe ``stand``: hip plane at standing height, feet on the nominal footholds."""
+    """The spec plus keyframe ``stand``: hip plane at standing height, feet on the nominal footholds
+    (and the held object, if any, at its grip)."""
     spec = build_spec(geom)
     if ground is not None:
         add_ground(spec, ground)
@@ -362,13 +423,19 @@ def _spec_with_stand_key(
     model = spec.compile()
     p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
     pose = body_ik(geom, p0, np.eye(3), p0 + geom.nominal_feet_in_body)
+    if held is not None:
+        add_held_object(spec, model, qpos_for_pose(model, p0, np.eye(3), pose), held)
+        model = spec.compile()
     spec.add_key(name="stand", qpos=qpos_for_pose(model, p0, np.eye(3), pose))
     return spec
 
 
-def build_model(geom: RobotGeometry, ground: Ground | None = None, boxes: Sequence[Box] = ()) -> mujoco.MjModel:
-    """Compile the model, with the nominal stance as keyframe ``stand``, the terrain if any, and ``boxes``."""
-    return _spec_with_stand_key(geom, ground, boxes).compile()
+def build_model(
+    geom: RobotGeometry, ground: Ground | None = None, boxes: Sequence[Box] = (), held: HeldObject | None = None
+) -> mujoco.MjModel:
+    """Compile the model, with the nominal stance as keyframe ``stand``, the terrain if any, ``boxes``, and
+    the held object if any."""
+    return _spec_with_stand_key(geom, ground, boxes, held).compile()
 
 
 def write_xml(geom: RobotGeometry, path: str) -> None:

@@ -72,12 +72,17 @@ class CarryConfig:
     payload_two_kg: float = tunable(15.0, 0.0, 30.0, 0.5, "kg")
     hold_lift_m: float = tunable(0.12, 0.04, 0.16, 0.01, "m")  # held feet this far above the ground
     cog_margin_m: float = tunable(0.04, 0.0, 0.12, 0.005, "m")  # COG this far inside the support polygon
-    shift_period_s: float = tunable(1.2, 0.4, 4.0, 0.1, "s")
+    # COG shifts: small ones with one leg held (the five-leg polygons are wide), large ones with two
+    shift_period_one_s: float = tunable(0.6, 0.3, 4.0, 0.1, "s")
+    shift_period_two_s: float = tunable(1.2, 0.4, 4.0, 0.1, "s")
     lift_period_s: float = tunable(1.5, 0.5, 4.0, 0.1, "s")
     cog_gain_per_s: float = tunable(10.0, 0.0, 40.0, 1.0, "1/s")  # closed loop on the model COG
     # Carrying with two legs: the walking feet stand this much further forward relative to the body
-    # (the payload pulls the COG forward; legs 3..6 alone have the middle feet's line as front edge).
-    two_stance_forward_m: float = tunable(0.10, 0.0, 0.2, 0.01, "m")
+    # (the payload pulls the COG forward; legs 3..6 alone have the middle feet's line as front edge):
+    # The COG must go round the crossing of the support quadrilateral's diagonals, ~0.3 m behind the hips'
+    # centre with the nominal footholds: beyond the body's reach over fixed feet (~0.2 m).
+    two_middle_forward_m: float = tunable(0.25, 0.0, 0.35, 0.01, "m")
+    two_rear_forward_m: float = tunable(0.30, 0.0, 0.40, 0.01, "m")
     # take-up checks (carry_refusal)
     level_tolerance_m: float = tunable(0.02, 0.005, 0.1, 0.005, "m")  # spread of the feet heights
     tilt_limit_deg: float = tunable(3.0, 0.5, 10.0, 0.5, "deg")
@@ -87,6 +92,9 @@ class CarryConfig:
     def __post_init__(self) -> None:
         validate(self)
         carry_one_table(self.held_leg)  # ValueError for a bad index
+
+    def shift_period_s(self, gait: Gait) -> float:
+        return self.shift_period_one_s if gait is Gait.CARRY_ONE else self.shift_period_two_s
 
 
 @dataclass(frozen=True)
@@ -429,7 +437,6 @@ class CarrySegment:
     gait: Gait  # the gait this step belongs to
     swing_leg: int | None = None
     message: str | None = None
-    ref_xy: Array | None = None  # a crawl shift: the reference pose it advances to
 
 
 @dataclass
@@ -440,7 +447,6 @@ class _Carrying:
     table: PhaseTable
     table_index: int = 0
     shifted: bool = False  # the COG has been moved for the next swing
-    ref_xy: Array | None = None  # where a body moving steadily with the command would be
 
 
 class CarryPlanner:
@@ -456,8 +462,10 @@ class CarryPlanner:
 
     def reset(self) -> None:
         self._carrying: _Carrying | None = None
+        self._lowered = None
         self._pending: _Carrying | None = None  # taking up: shifted, not yet lifted
         self._shift: tuple[float, CogShiftTrajectory] | None = None
+        self._lowered: Gait | None = None  # put down: the body still has to centre over the feet
 
     @property
     def carrying(self) -> Gait | None:
@@ -485,7 +493,7 @@ class CarryPlanner:
 
     def wants(self, gait: Gait) -> bool:
         """Whether the planner must hand this step to the carrying planner."""
-        return gait in CARRY_GAITS or self.carrying is not None
+        return gait in CARRY_GAITS or self.carrying is not None or self._lowered is not None
 
     def propose(
         self,
@@ -499,8 +507,10 @@ class CarryPlanner:
         velocity_xy_mps: Array,
         ground_z_m: float,
         stretch: float = 1.0,
+        stride_scale: float = 1.0,
     ) -> CarrySegment:
-        """The next segment from rest-or-moving body state ``body_pos`` (x, y, z, yaw)."""
+        """The next segment from rest-or-moving body state ``body_pos`` (x, y, z, yaw); ``stretch`` scales
+        its duration, ``stride_scale`` a swing's travel (the planner shortens what it cannot reach)."""
         cfg = self.config
         feet = np.asarray(feet_w_m, dtype=float)
         body_pos = np.asarray(body_pos, dtype=float)
@@ -514,6 +524,14 @@ class CarryPlanner:
                 from_pos=body_pos,
             )
         state = self._carrying
+        if self._lowered is not None:  # put down: centre the body over the six feet
+            duration = cfg.shift_period_s(self._lowered) * stretch
+            end = body_pos.copy()
+            end[:2] = feet[:, :2].mean(axis=0) - yaw_rotation(float(body_pos[3]))[
+                :2, :2
+            ] @ self.geom.nominal_feet_in_body[:, :2].mean(axis=0)
+            body = Quintic.rest_to_rest(body_pos, end, duration)
+            return CarrySegment("centre", duration, body, {}, frozenset(), frozenset(), self._lowered)
         if state is None and self._pending is None:  # take up: shift the COG, then lift
             payload = payload_for(gait, cfg)
             target, c_lifted, held = take_up_target(
@@ -526,7 +544,7 @@ class CarryPlanner:
             c_now = cog_with_payload(self.geom, body_pos[:3], R0, feet, payload)
             aim = target + (c_now[:2] - c_lifted[:2])
             shift = CogShiftTrajectory(
-                self.geom, body_pos, feet, {}, payload, aim, cfg.shift_period_s * stretch, cfg.cog_gain_per_s
+                self.geom, body_pos, feet, {}, payload, aim, cfg.shift_period_s(gait) * stretch, cfg.cog_gain_per_s
             )
             legs = ", ".join(str(leg + 1) for leg in payload.legs)
             return CarrySegment(
@@ -571,7 +589,7 @@ class CarryPlanner:
                 state.gait,
                 message=f"putting the load down: legs {legs} lowered",
             )
-        return self._crawl(state, time_s, body_pos, feet, params, velocity_xy_mps, ground_z_m, stretch)
+        return self._crawl(state, body_pos, feet, params, velocity_xy_mps, ground_z_m, stretch, stride_scale)
 
     def _held_feet(self, state: _Carrying, body: object, duration_s: float) -> dict[int, object]:
         return {leg: BodyFixedFoot(body, r, duration_s) for leg, r in state.held_in_body_m.items()}
@@ -597,23 +615,24 @@ class CarryPlanner:
         """Walking feet relative to the body in the carrying stance (6, 3), body frame."""
         offsets = self.geom.nominal_feet_in_body.copy()
         if state.gait is Gait.CARRY_TWO:
-            offsets[:, 0] += self.config.two_stance_forward_m
+            offsets[[2, 5], 0] += self.config.two_middle_forward_m
+            offsets[[3, 4], 0] += self.config.two_rear_forward_m
         return offsets
 
     def _crawl(
         self,
         state: _Carrying,
-        time_s: float,
         body_pos: Array,
         feet: Array,
         params: GaitParams,
         velocity_xy: Array,
         ground_z_m: float,
         stretch: float,
+        stride_scale: float,
     ) -> CarrySegment:
         cfg = self.config
         n_walk = len(state.table.walking_legs)
-        pair_s = cfg.shift_period_s + params.step_period_s
+        pair_s = cfg.shift_period_s(state.gait) + params.step_period_s
         v = np.asarray(velocity_xy, dtype=float)
         stride = float(np.hypot(*v)) * n_walk * pair_s
         message = None
@@ -622,8 +641,10 @@ class CarryPlanner:
             message = f"carry speed limited to {float(np.hypot(*v)):.3f} m/s (stride {params.stride_limit_m:.2f} m)"
         R0 = yaw_rotation(float(body_pos[3]))
         offsets = self._stance_offsets(state)
-        ref = body_pos[:2] if state.ref_xy is None else state.ref_xy
+        # Reference pose: where the body stands over the walking feet in the carrying stance (their mean
+        # less the stance offsets); stateless, so a shortened swing or a slipped foot corrects itself.
         walking = sorted(state.table.walking_legs)
+        ref = (feet[walking, :2] - offsets[walking, :2] @ R0[:2, :2].T).mean(axis=0)
         at_stance = np.linalg.norm(feet[walking, :2] - (ref + offsets[walking, :2] @ R0[:2, :2].T), axis=1).max()
         if not v.any() and at_stance < 0.01 and not state.shifted:
             return self.rest(body_pos, 0.2, state.gait, message=message)
@@ -634,8 +655,8 @@ class CarryPlanner:
         def landing(ref_xy: Array) -> Array:  # under its stance offset at the middle of its coming stance
             return np.array([*(ref_xy + v * 0.5 * stance_s + R0[:2, :2] @ offsets[leg, :2]), ground_z_m])
 
+        ref_next = ref + v * pair_s  # the feet stand still between a shift and its swing
         if not state.shifted:
-            ref_next = ref + v * pair_s
             c_now = cog_with_payload(self.geom, body_pos[:3], R0, feet, state.payload)
             # The swing leg's own mass moves the COG as it travels: keep the margin at both ends of the swing.
             landed = feet.copy()
@@ -653,7 +674,7 @@ class CarryPlanner:
                 state.held_in_body_m,
                 state.payload,
                 target,
-                cfg.shift_period_s * stretch,
+                cfg.shift_period_s(state.gait) * stretch,
                 cfg.cog_gain_per_s,
             )
             return CarrySegment(
@@ -666,12 +687,12 @@ class CarryPlanner:
                 state.gait,
                 swing_leg=leg,
                 message=message,
-                ref_xy=ref_next,
             )
         duration = params.step_period_s * stretch
         body = still_body(body_pos, duration)
         moves = self._held_feet(state, body, duration)
-        moves[leg] = SwingTrajectory(feet[leg].copy(), landing(ref), params.step_height_m, duration)
+        target = feet[leg] + stride_scale * (landing(ref_next) - feet[leg])
+        moves[leg] = SwingTrajectory(feet[leg].copy(), target, params.step_height_m, duration)
         return CarrySegment(
             "swing",
             duration,
@@ -684,7 +705,7 @@ class CarryPlanner:
             message=message,
         )
 
-    def commit(self, segment: CarrySegment, time_s: float, body_end: Array) -> None:
+    def commit(self, segment: CarrySegment, time_s: float, body_end: Array, feet_w_m: Array) -> None:
         """Take a proposed segment: advance the take-up, the crawl or the put-down."""
         self._shift = (time_s, segment.body) if isinstance(segment.body, CogShiftTrajectory) else None
         cfg = self.config
@@ -697,15 +718,16 @@ class CarryPlanner:
             assert pending is not None
             R0 = yaw_rotation(float(body_end[3]))
             held = {leg: (traj.end_w_m - body_end[:3]) @ R0 for leg, traj in segment.feet.items()}  # type: ignore[attr-defined]
-            self._carrying = _Carrying(pending.gait, pending.payload, held, pending.table, ref_xy=body_end[:2].copy())
+            self._carrying = _Carrying(pending.gait, pending.payload, held, pending.table)
             self._pending = None
         elif segment.kind == "lower":
-            self._carrying = None
+            self._carrying, self._lowered = None, segment.gait
+        elif segment.kind == "centre":
+            self._lowered = None
         elif segment.kind == "shift":
             state = self._carrying
             assert state is not None
             state.shifted = True
-            state.ref_xy = segment.ref_xy
         elif segment.kind == "swing":
             state = self._carrying
             assert state is not None

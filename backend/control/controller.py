@@ -18,9 +18,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from backend.control.adaptation import AdaptationConfig, Adapter
+from backend.control.carry import CarryConfig, carry_refusal
 from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.gait_selector import GaitSelector, SelectorConfig
-from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams, LegPhase
+from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, GaitParams, LegPhase
 from backend.control.joint_motion import JointMotionCalculator, JointTargets
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.posture import PostureConfig, PostureController
@@ -116,6 +117,7 @@ class Controller:
         compliance_config: ComplianceConfig | None = None,
         posture_config: PostureConfig | None = None,
         selector_config: SelectorConfig | None = None,
+        carry_config: CarryConfig | None = None,
     ) -> None:
         """``compliance_config`` (None: off) switches on the foot impedances, touch-down sensing and
         the posture block (``posture_config``, its defaults when None); ``enabled=False`` keeps them off."""
@@ -123,7 +125,7 @@ class Controller:
         self.control_dt_s = control_dt_s
         self.observer = StabilityObserver(geom, observer_config, dt_s=control_dt_s)
         self.adapter = Adapter(geom.weight_n, adaptation_config)
-        self.planner = GaitPlanner(geom, planner_config)
+        self.planner = GaitPlanner(geom, planner_config, carry_config)
         self.joint_motion = JointMotionCalculator(geom)
         self.servo = JointServo.for_robot(geom, servo_config)
         self.compliance = ComplianceController(
@@ -146,6 +148,8 @@ class Controller:
         self._terrain: TerrainMetrics | None = None
         self._targets: JointTargets | None = None
         self._held: JointTargets | None = None  # e-stop: the set-points frozen at the stop
+        self._estimate: StabilityEstimate | None = None  # the last tick's, for the carrying gaits' take-up check
+        self._body_rpy_rad = np.zeros(3)
 
     def reset(self, sensors: SensorFrame) -> None:
         """Start from the measured state: body pose from the sensors, feet from the FK of the actuators."""
@@ -165,6 +169,7 @@ class Controller:
         self.planner.sense_touch_down(self.compliance.config.landing_depth_m if self.compliance.enabled else None)
         self._plan = self._commanded = self.planner.update(sensors.time_s)
         self._targets, self._held = None, None
+        self._estimate, self._body_rpy_rad = None, quat_to_rpy(sensors.body_quat_wxyz)
         self.compliance.reset()
         self.posture.reset()
         self._offset = None
@@ -217,7 +222,7 @@ class Controller:
         self._tick += 1
         t = self.time_s
         assert self._commanded is not None
-        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._commanded))
+        estimate = self.observer.update(self._ground_forces(sensors), self._measured_feet(sensors, self._commanded))
         if self._held is None:
             events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
@@ -230,6 +235,7 @@ class Controller:
             sensors.actuator_pos_m, sensors.actuator_vel_mps, targets.q_ref_m, targets.qd_ref_mps
         )
         events += self.planner.drain_events()
+        self._estimate, self._body_rpy_rad = estimate, quat_to_rpy(sensors.imu_quat_wxyz)
         if targets.clipped:
             events.append(PlannerEvent(t, "clipped", "a set-point was clipped to the stroke"))
         telemetry = Telemetry(
@@ -265,7 +271,7 @@ class Controller:
 
     def _select_gait(self, t: float, estimate: StabilityEstimate, sensors: SensorFrame) -> list[PlannerEvent]:
         """Rolling gait selection (``auto``): the gait from the terrain ahead and the predicted margin."""
-        if not self._auto_gait or t < self._next_selection_s:
+        if not self._auto_gait or t < self._next_selection_s or self.carrying:
             return []
         self._next_selection_s = t + GAIT_SELECTION_PERIOD_S
         ahead = None
@@ -279,8 +285,15 @@ class Controller:
         return [PlannerEvent(t, "gait", reason)]
 
     def _adapt(self, t: float, estimate: StabilityEstimate, sensors: SensorFrame) -> list[PlannerEvent]:
-        """Rolling planning: let the adapter amend the operator's request before the planner runs."""
+        """Rolling planning: let the adapter amend the operator's request before the planner runs.
+
+        Not while carrying: the carrying gaits plan the COG into the support polygon (their margin is
+        planned), and no other gait may put the held legs down."""
         assert self._plan is not None
+        if self.carrying:
+            self.planner.hold_swings(False)
+            self.planner.request(self._velocity, self._gait, self._params)
+            return []
         adaptation = self.adapter.update(t, estimate, self._gait, self._params, LegPhase.SWING in self._plan.phases)
         events = [] if adaptation.message is None else [PlannerEvent(t, "adapt", adaptation.message)]
         if adaptation.touch_down:
@@ -307,6 +320,44 @@ class Controller:
             self.planner.land(t, leg, foot)
         self._offset = out.offset_w_m
         return out.plan
+
+    def _ground_forces(self, sensors: SensorFrame) -> Array:
+        """Vertical ground forces per foot (6,) [N]: a held foot's F/T sensor measures its load, not the
+        ground, so it counts as off the ground."""
+        force = sensors.foot_force_w_n[:, 2]
+        assert self._commanded is not None
+        held = [leg for leg, phase in enumerate(self._commanded.phases) if phase is LegPhase.HELD]
+        if not held:
+            return force
+        force = force.copy()
+        force[held] = 0.0
+        return force
+
+    @property
+    def carrying(self) -> bool:
+        """A carrying gait is asked for, or its load is still up."""
+        return self._gait in CARRY_GAITS or self.planner.carry.carrying is not None
+
+    def carry_refusal(self, gait: Gait) -> str | None:
+        """Why switching to ``gait`` must be refused now (carrying gaits: backend.control.carry), or None."""
+        if gait not in CARRY_GAITS or self._plan is None:
+            return None
+        plan = self._plan
+        trusted = self._estimate is not None and self.time_s >= self._t0 + OBSERVER_WARMUP_S
+        return carry_refusal(
+            self.geom,
+            gait,
+            current_gait=self.planner.carry.carrying or self._gait,
+            body_pos_w_m=plan.body_pos_w_m,
+            body_yaw_rad=plan.body_yaw_rad,
+            body_speed_mps=float(np.linalg.norm(plan.body_vel_w_mps)),
+            swinging=LegPhase.SWING in plan.phases,
+            body_rpy_rad=self._body_rpy_rad,
+            feet_w_m=self.planner.footholds_w_m,
+            margin=self._estimate.margin if trusted and self._estimate is not None else None,
+            config=self.planner.carry.config,
+            stroke_margin_m=self.planner.config.stroke_margin_m,
+        )
 
     @staticmethod
     def _measured_feet(sensors: SensorFrame, plan: PlannedState) -> Array:
@@ -335,6 +386,9 @@ class Controller:
         if command.auto_gait:
             return [], new_push
         if command.gait is not None and command.gait != self._gait:
+            refusal = self.carry_refusal(command.gait)
+            if refusal is not None:
+                return [PlannerEvent(self.time_s, "refused", f"gait {command.gait.value} refused: {refusal}")], new_push
             self._gait = command.gait
             self._params = command.params or DEFAULT_PARAMS[command.gait]
         elif command.params is not None:

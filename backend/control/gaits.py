@@ -92,9 +92,11 @@ def _table(label: str, *steps_1based: tuple[int, ...], held_1based: tuple[int, .
 
 # The wave of "5+1", rear to front on each side; a carrying gait walks it without its held legs.
 WAVE_ORDER_1BASED = (4, 3, 2, 5, 6, 1)
-# Legs 3..6 as a quadruped crawl (hind then fore on each side: RR, MR, RL, ML): each lift leaves
-# a triangle, and the COG moves only while all four are down (backend.control.carry).
-CRAWL_ORDER_1BASED = (4, 3, 5, 6)
+# Legs 3..6 as a crawl: each lift leaves a triangle, and the COG moves only while all four are down
+# (backend.control.carry). Right side rear to front, then left side front to rear (RR, MR, ML, RL):
+# consecutive triangles share two legs, so the COG goes round a loop (left front, left rear, right rear,
+# right front) instead of crossing diagonally, as the creep order 4, 3, 5, 6 would make it.
+CRAWL_ORDER_1BASED = (4, 3, 6, 5)
 
 
 def carry_one_table(held_leg: int) -> PhaseTable:

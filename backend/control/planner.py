@@ -432,7 +432,7 @@ class GaitPlanner:
 
     def _carry_step(self, prev: _Step, index: int) -> _Step:
         """Carrying gaits: the carrying planner proposes the step, this planner checks it (stretching it
-        once when the screws are too slow) and holds still when it is not feasible."""
+        when the screws are too slow, shortening a swing that cannot reach) and holds still otherwise."""
         req = self._request
         pos, vel, _ = self._body_end_state(prev)
         c, s = math.cos(pos[3]), math.sin(pos[3])
@@ -441,8 +441,11 @@ class GaitPlanner:
         )
         state = dict(time_s=prev.t_end_s, body_pos=pos, body_vel=vel, feet_w_m=self._feet_w, gait=req.gait)
         state |= dict(params=req.params, velocity_xy_mps=v_xy, ground_z_m=self._ground_z)
-        for stretch in (1.0, self.config.max_step_stretch):
-            seg = self.carry.propose(**state, stretch=stretch)
+        longer, first_bad = self.config.max_step_stretch, None
+        for stretch, scale in ((1.0, 1.0), (longer, 1.0), (longer, 0.6), (longer, 0.3), (longer, 0.0)):
+            seg = self.carry.propose(**state, stretch=stretch, stride_scale=scale)
+            if scale < 1.0 and seg.kind != "swing":
+                break  # only a swing can be shortened
             command = req.command if seg.kind in ("shift", "swing") else BodyVelocity()
             feet = dict(seg.feet)
             step = _Step(
@@ -459,8 +462,11 @@ class GaitPlanner:
             )
             bad, ratio = self._check(step)
             if bad is None and ratio <= 1.0 + 1e-9:
+                if scale < 1.0:
+                    self._emit(prev.t_end_s, "stride", f"carry swing shortened to {scale:.0%}: {first_bad}")
                 break
-        else:
+            first_bad = first_bad or bad or "screw speed"
+        if bad is not None or ratio > 1.0 + 1e-9:
             self._emit(prev.t_end_s, "carry", f"carry {seg.kind} not feasible ({bad or 'screw speed'}): holding still")
             seg = self.carry.rest(pos, HOLD_STEP_S, self.carry.carrying or req.gait)
             step = _Step(
@@ -479,7 +485,7 @@ class GaitPlanner:
             self._emit(prev.t_end_s, "gait", f"gait {prev.gait.value} -> {seg.gait.value}")
         if seg.message is not None:
             self._emit(prev.t_end_s, "carry", seg.message)
-        self.carry.commit(seg, prev.t_end_s, step.body(step.duration_s)[0])
+        self.carry.commit(seg, prev.t_end_s, step.body(step.duration_s)[0], self._feet_w)
         return step
 
     def _hold_step(
