@@ -54,7 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     stand.add_argument("--out", type=Path, default=Path("out/stand"), help="output folder for summary.json")
 
     walk = scenarios.add_parser("walk", help="walk on flat ground with a constant command")
-    walk.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
+    walk.add_argument(
+        "--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one | carry-one | carry-two"
+    )
     walk.add_argument("--vx", type=finite, default=0.15, help="forward speed command [m/s] (default 0.15)")
     walk.add_argument("--vy", type=finite, default=0.0, help="sideways speed command, left positive [m/s]")
     walk.add_argument("--yaw-rate", type=finite, default=0.0, help="turn rate command, left positive [rad/s]")
@@ -99,9 +101,23 @@ def _parser() -> argparse.ArgumentParser:
     rough.add_argument("--brick-height", type=_brick_height, default=0.02, help="brick height [m] (default 0.02)")
     rough.add_argument("--rubble", action="store_true", help="random rubble: heights in [0, brick height]")
     rough.add_argument("--seed", type=_seed, default=0, help="terrain seed (default 0)")
-    rough.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
+    rough.add_argument(
+        "--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one | carry-one | carry-two"
+    )
     rough.add_argument("--no-compliance", action="store_true", help="switch compliance and posture off")
     rough.add_argument("--out", type=Path, default=Path("out/rough-terrain"), help="output folder")
+
+    for name, load, distance in (
+        ("carry-one", "5 kg at foot 1", 2.0),
+        ("carry-two", "a 15 kg box between feet 1, 2", 1.0),
+    ):
+        carry = scenarios.add_parser(name, help=f"take up {load}, walk carrying it, put it down (paper 4.1.2)")
+        carry.add_argument(
+            "--distance", type=positive, default=distance, help=f"walk this far [m] (default {distance})"
+        )
+        carry.add_argument("--vx", type=positive, default=0.05, help="speed asked for [m/s]; the crawl limits it")
+        carry.add_argument("--max-duration", type=duration, default=200.0, help="give up after this [s]")
+        carry.add_argument("--out", type=Path, default=Path(f"out/{name}"), help="output folder")
     return parser
 
 
@@ -266,6 +282,23 @@ def _cmd_rough_terrain(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_carry(args: argparse.Namespace) -> int:
+    from backend.scenarios.carry import CarrySpec, run_carry
+    from backend.scenarios.common import write_summary
+    from robot_model import REFERENCE
+
+    spec = CarrySpec(
+        gait=Gait.parse(args.scenario), vx_mps=args.vx, distance_m=args.distance, max_duration_s=args.max_duration
+    )
+    summary = run_carry(REFERENCE, spec)
+    path = write_summary(args.out, summary)
+    keys = ("fell", "distance_m", "payload_dropped", "min_margin", "min_margin_at_lift", "min_cog_edge_at_lift_m")
+    keys += ("cog_tracking_error_m",) if "cog_tracking_error_m" in summary else ()
+    print(json.dumps({k: summary[k] for k in (*keys, "sim_rtf")}, indent=2))
+    print(f"wrote {path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -278,6 +311,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("terrain", None): _cmd_terrain,
         ("scenario", "rough-terrain"): _cmd_rough_terrain,
         ("scenario", "terrain"): _cmd_terrain_walk,
+        ("scenario", "carry-one"): _cmd_carry,
+        ("scenario", "carry-two"): _cmd_carry,
     }
     handlers.update({(name, None): cmd for name, cmd in SERVICE_HANDLERS.items()})
     handler = handlers[(args.command, getattr(args, "scenario", None))]

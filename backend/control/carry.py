@@ -53,6 +53,7 @@ from robot_model.leg import limit_margins
 from robot_model.mass import cog_jacobian, cog_world
 from robot_model.rotations import Array, skew
 
+STANCE_TOLERANCE_M = 0.01  # a walking foot this close to its carrying-stance foothold stands there
 COG_SHIFT_DT_S = 0.04  # integration step of a COG shift (the control tick interpolates between samples)
 TWO_LEGS = (0, 1)  # carrying with two legs: the front pair, legs 1 and 2 (paper Fig. 9)
 # Payload COM relative to the mean of its holding feet, body frame [m]: the 5 kg object sits in a
@@ -72,6 +73,8 @@ class CarryConfig:
     payload_two_kg: float = tunable(15.0, 0.0, 30.0, 0.5, "kg")
     hold_lift_m: float = tunable(0.12, 0.04, 0.16, 0.01, "m")  # held feet this far above the ground
     cog_margin_m: float = tunable(0.04, 0.0, 0.12, 0.005, "m")  # COG this far inside the support polygon
+    # taking up: further inside, so that every foot left down keeps a share of the load
+    take_up_margin_m: float = tunable(0.08, 0.0, 0.15, 0.005, "m")
     # COG shifts: small ones with one leg held (the five-leg polygons are wide), large ones with two
     shift_period_one_s: float = tunable(0.6, 0.3, 4.0, 0.1, "s")
     shift_period_two_s: float = tunable(1.2, 0.4, 4.0, 0.1, "s")
@@ -403,10 +406,10 @@ def carry_refusal(
         return f"stability margin {shown} is below {config.min_margin:.2f}"
     payload = payload_for(gait, config)
     body = np.array([*np.asarray(body_pos_w_m, dtype=float)[:3], float(body_yaw_rad)])
-    target, c_lifted, held = take_up_target(geom, body, feet, payload, config.hold_lift_m, config.cog_margin_m)
+    target, c_lifted, held = take_up_target(geom, body, feet, payload, config.hold_lift_m, config.take_up_margin_m)
     legs = ", ".join(str(leg + 1) for leg in payload.legs)
     if target is None:
-        return f"the feet left down when legs {legs} lift enclose no point {config.cog_margin_m:.2f} m inside"
+        return f"the feet left down when legs {legs} lift enclose no point {config.take_up_margin_m:.2f} m inside"
     # body shift for the COG shift (to first order the COG moves with the body; the legs lag, see cog_motion)
     R0 = yaw_rotation(float(body_yaw_rad))
     p_end = body[:3].copy()
@@ -532,10 +535,13 @@ class CarryPlanner:
             ] @ self.geom.nominal_feet_in_body[:, :2].mean(axis=0)
             body = Quintic.rest_to_rest(body_pos, end, duration)
             return CarrySegment("centre", duration, body, {}, frozenset(), frozenset(), self._lowered)
-        if state is None and self._pending is None:  # take up: shift the COG, then lift
+        if state is None and self._pending is None:  # take up: step into the stance, shift the COG, then lift
+            stance = self._stance_step(gait, body_pos, feet, params, ground_z_m, stretch)
+            if stance is not None:
+                return stance
             payload = payload_for(gait, cfg)
             target, c_lifted, held = take_up_target(
-                self.geom, body_pos, feet, payload, cfg.hold_lift_m, cfg.cog_margin_m
+                self.geom, body_pos, feet, payload, cfg.hold_lift_m, cfg.take_up_margin_m
             )
             if target is None:
                 return self.rest(body_pos, 0.2, gait, message="take-up impossible: support polygon too small")
@@ -611,10 +617,37 @@ class CarryPlanner:
         feet = {} if self._carrying is None else self._held_feet(self._carrying, body, duration)
         return CarrySegment(kind, duration, body, feet, frozenset(), frozenset(feet), gait, message=message)
 
-    def _stance_offsets(self, state: _Carrying) -> Array:
+    def _stance_step(
+        self, gait: Gait, body_pos: Array, feet: Array, params: GaitParams, ground_z_m: float, stretch: float
+    ) -> CarrySegment | None:
+        """Before a take-up, with every foot still down: step the walking feet, one at a time and the body
+        still, to the carrying stance (None when they stand there)."""
+        R0 = yaw_rotation(float(body_pos[3]))
+        offsets = self._stance_offsets(gait)
+        table = phase_table(gait, self.config)
+        for step in table.steps:
+            leg = next(iter(step))
+            target = np.array([*(body_pos[:2] + R0[:2, :2] @ offsets[leg, :2]), ground_z_m])
+            if float(np.hypot(*(feet[leg, :2] - target[:2]))) > STANCE_TOLERANCE_M:
+                duration = params.step_period_s * stretch
+                swing = SwingTrajectory(feet[leg].copy(), target, params.step_height_m, duration)
+                return CarrySegment(
+                    "stance",
+                    duration,
+                    still_body(body_pos, duration),
+                    {leg: swing},
+                    frozenset({leg}),
+                    frozenset(),
+                    gait,
+                    swing_leg=leg,
+                    message=f"taking up: leg {leg + 1} steps into the {gait.value} stance",
+                )
+        return None
+
+    def _stance_offsets(self, gait: Gait) -> Array:
         """Walking feet relative to the body in the carrying stance (6, 3), body frame."""
         offsets = self.geom.nominal_feet_in_body.copy()
-        if state.gait is Gait.CARRY_TWO:
+        if gait is Gait.CARRY_TWO:
             offsets[[2, 5], 0] += self.config.two_middle_forward_m
             offsets[[3, 4], 0] += self.config.two_rear_forward_m
         return offsets
@@ -640,7 +673,7 @@ class CarryPlanner:
             v = v * params.stride_limit_m / stride
             message = f"carry speed limited to {float(np.hypot(*v)):.3f} m/s (stride {params.stride_limit_m:.2f} m)"
         R0 = yaw_rotation(float(body_pos[3]))
-        offsets = self._stance_offsets(state)
+        offsets = self._stance_offsets(state.gait)
         # Reference pose: where the body stands over the walking feet in the carrying stance (their mean
         # less the stance offsets); stateless, so a shortened swing or a slipped foot corrects itself.
         walking = sorted(state.table.walking_legs)
@@ -663,7 +696,8 @@ class CarryPlanner:
             landed[leg] = landing(ref_next)
             c_landed = cog_with_payload(self.geom, body_pos[:3], R0, landed, state.payload)
             margin = cfg.cog_margin_m + float(np.hypot(*(c_landed - c_now)[:2]))
-            wanted = c_now[:2] + (ref_next - body_pos[:2])  # the COG of a body at the reference pose
+            # the least motion that keeps the margin: the COG moves on with the command, into the triangle
+            wanted = c_now[:2] + v * pair_s
             target = cog_target(feet[:, :2], frozenset(supports), wanted, margin)
             if target is None:
                 return self.rest(body_pos, 0.2, state.gait, message=f"no room for the COG to lift leg {leg + 1}")
