@@ -72,7 +72,9 @@ class CarryConfig:
     payload_one_kg: float = tunable(5.0, 0.0, 20.0, 0.5, "kg")
     payload_two_kg: float = tunable(15.0, 0.0, 30.0, 0.5, "kg")
     hold_lift_m: float = tunable(0.12, 0.04, 0.16, 0.01, "m")  # held feet this far above the ground
-    cog_margin_m: float = tunable(0.04, 0.0, 0.12, 0.005, "m")  # COG this far inside the support polygon
+    # The COG this far inside the support polygon when a leg lifts. Measured: at 4 cm the farthest support
+    # of a triangle carries ~25 N (its contact flickers and its foot slides); 7 cm is beyond the reach here.
+    cog_margin_m: float = tunable(0.06, 0.0, 0.12, 0.005, "m")
     # taking up: further inside, so that every foot left down keeps a share of the load
     take_up_margin_m: float = tunable(0.08, 0.0, 0.15, 0.005, "m")
     # COG shifts: small ones with one leg held (the five-leg polygons are wide), large ones with two
@@ -85,7 +87,7 @@ class CarryConfig:
     # The COG must go round the crossing of the support quadrilateral's diagonals, ~0.3 m behind the hips'
     # centre with the nominal footholds: beyond the body's reach over fixed feet (~0.2 m).
     two_middle_forward_m: float = tunable(0.25, 0.0, 0.35, 0.01, "m")
-    two_rear_forward_m: float = tunable(0.30, 0.0, 0.40, 0.01, "m")
+    two_rear_forward_m: float = tunable(0.35, 0.0, 0.45, 0.01, "m")
     # take-up checks (carry_refusal)
     level_tolerance_m: float = tunable(0.02, 0.005, 0.1, 0.005, "m")  # spread of the feet heights
     tilt_limit_deg: float = tunable(3.0, 0.5, 10.0, 0.5, "deg")
@@ -418,7 +420,7 @@ def carry_refusal(
     for leg, r in held.items():
         end_feet[leg] = p_end + R0 @ r
     margins = limit_margins(body_ik(geom, p_end, R0, end_feet))
-    if margins[:, :3].min() < stroke_margin_m or margins[:, 3:].min() < 0.0:
+    if not (margins[:, :3].min() >= stroke_margin_m and margins[:, 3:].min() >= 0.0):  # NaN: out of reach
         shift = float(np.hypot(*(target - c_lifted[:2])))
         return f"lifting legs {legs} needs a {shift:.2f} m COG shift the legs cannot reach"
     return None

@@ -51,6 +51,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
 MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
+CARRY_RETRY_S = 1.0  # a carrying step that is not feasible is tried again after this (a COG shift costs ~0.2 s)
 
 
 @dataclass(frozen=True)
@@ -468,7 +469,7 @@ class GaitPlanner:
             first_bad = first_bad or bad or "screw speed"
         if bad is not None or ratio > 1.0 + 1e-9:
             self._emit(prev.t_end_s, "carry", f"carry {seg.kind} not feasible ({bad or 'screw speed'}): holding still")
-            seg = self.carry.rest(pos, HOLD_STEP_S, self.carry.carrying or req.gait)
+            seg = self.carry.rest(pos, CARRY_RETRY_S, self.carry.carrying or req.gait)
             step = _Step(
                 index,
                 prev.t_end_s,

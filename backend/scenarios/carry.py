@@ -134,7 +134,7 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
         for leg in watched:
             if tel.leg_phase[leg] is LegPhase.SWING and phases[leg] is LegPhase.STANCE:  # a lift
                 feet = sim.foot_positions_w()
-                supports = [i for i in watched if i != leg]
+                supports = [i for i in range(N_LEGS) if tel.leg_phase[i] is LegPhase.STANCE]
                 hull = convex_hull(feet[supports, :2])
                 lift_edges.append(float(edge_distances(sim.system_cog_w()[:2], hull).min()))
             if tel.leg_phase[leg] is LegPhase.SWING and not tel.contact[leg]:
