@@ -13,19 +13,24 @@ Measured (ground truth from MuJoCo where it says so):
   DROP_DISTANCE_M from its foot) or touched the ground, at any tick;
 - ``min_margin``: the observer's margin (eq 25, ZMP from the foot forces)
   from the take-up to the put-down;
-- ``min_margin_at_lift``: the smallest observer margin during the swings of
-  the walking legs (3..6 for carry-two), i.e. on three or four supports right
-  after each lift; ``min_cog_edge_at_lift_m``: the true COM's (robot and
-  object) distance to the nearest edge of the remaining feet's polygon at each
-  lift instant (MuJoCo foot positions), its minimum;
-- ``cog_tracking_error_m``: max horizontal |planned COG - true COM| during
-  the COG-shift phases, each relative to the mean of the support feet (planned:
-  the quintic c_d(t) and the planned feet, in the controller's frame; true:
-  MuJoCo's COM of robot and object and the MuJoCo feet). The controller's
-  frame is its odometry: it starts equal to the world frame, but the whole
-  robot creeps on its ball feet under the shifts' inertial loads (~2 cm per
-  10 s measured), so the world-frame figure (``cog_tracking_error_world_m``)
-  also counts that creep.
+- ``min_margin_at_lift``: at the instant each walking leg lifts (its observed
+  contact goes off while it swings), eq (25) for the observer's ZMP against the
+  polygon of the legs that stay down (MuJoCo foot positions), over that
+  pattern's H; the smallest. ``min_margin_during_swings``: the observer's own
+  margin (its contact set) over the whole swings, the smallest: a support
+  carrying little flickers out of contact (below 15 N) and the margin drops to 0.
+  ``min_cog_edge_at_lift_m``: the true COM's (robot and object) distance to the
+  nearest edge of the remaining feet's polygon at each lift instant, the smallest;
+- ``cog_shift_tracking_error_m``: max horizontal |(c_d(t) - c_d(t0)) -
+  (c(t) - c(t0))| over each COG shift from its start t0: how the true COM's
+  motion follows the planned COG trajectory (eqs 10-16 at work);
+  ``cog_tracking_error_m``: max horizontal |planned COG - true COM| during the
+  shifts, each relative to the mean of the support feet (planned: c_d(t) and the
+  planned feet in the controller's frame; true: MuJoCo's COM of robot and
+  object, MuJoCo's feet); it also holds the stance error the crawl has built up
+  (ball feet roll as the legs turn, feet land where a loaded leg's deflection
+  puts them); ``cog_tracking_error_world_m``: the same in the world frame, which
+  also counts the drift of the controller's odometry frame.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ import numpy as np
 from backend.control.carry import CarryConfig, payload_for
 from backend.control.controller import Command, Controller
 from backend.control.gaits import CARRY_GAITS, PHASE_TABLES, Gait, LegPhase
-from backend.control.stability import convex_hull, edge_distances
+from backend.control.stability import convex_hull, edge_distances, margin
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
 from robot_model.geometry import N_LEGS, RobotGeometry
@@ -90,6 +95,10 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
     lift_edges: list[float] = []
     tracking: list[float] = []
     tracking_world: list[float] = []
+    tracking_shift: list[float] = []
+    swing_margins: list[float] = []
+    shift_start = None
+    lifting: set[int] = set()
     events: list[dict[str, Any]] = []
     phases = (LegPhase.STANCE,) * N_LEGS
     stage, start_xy, walk_end_xy = "stand", None, None
@@ -124,7 +133,13 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
         if stage != "stand":
             margins.append(tel.stability.margin)
         planned = carry.planned_cog(tel.time_s)
-        if planned is not None:
+        if planned is None:
+            shift_start = None
+        else:
+            if shift_start is None:
+                shift_start = (planned.copy(), sim.system_cog_w()[:2].copy())
+            moved = (planned - shift_start[0]) - (sim.system_cog_w()[:2] - shift_start[1])
+            tracking_shift.append(float(np.hypot(*moved)))
             supports = [i for i in range(N_LEGS) if tel.leg_phase[i] is LegPhase.STANCE]
             planned_feet = controller.plan.feet_w_m[supports, :2].mean(axis=0)
             true_feet = sim.foot_positions_w()[supports, :2].mean(axis=0)
@@ -137,8 +152,17 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
                 supports = [i for i in range(N_LEGS) if tel.leg_phase[i] is LegPhase.STANCE]
                 hull = convex_hull(feet[supports, :2])
                 lift_edges.append(float(edge_distances(sim.system_cog_w()[:2], hull).min()))
+            if tel.leg_phase[leg] is LegPhase.SWING and phases[leg] is LegPhase.STANCE:
+                lifting.add(leg)
+            if leg in lifting and not tel.contact[leg] and tel.stability.zmp_w_m is not None:  # it is off
+                lifting.discard(leg)
+                feet = sim.foot_positions_w()
+                supports = [i for i in range(N_LEGS) if tel.leg_phase[i] is LegPhase.STANCE]
+                hull = convex_hull(feet[supports, :2])
+                h_ref = controller.observer.reference(frozenset(supports))
+                lift_margins.append(margin(tel.stability.zmp_w_m, hull, h_ref))
             if tel.leg_phase[leg] is LegPhase.SWING and not tel.contact[leg]:
-                lift_margins.append(tel.stability.margin)
+                swing_margins.append(tel.stability.margin)
         phases = tel.leg_phase
     wall_s = time.perf_counter() - wall_start
     end_xy = walk_end_xy if walk_end_xy is not None else frame.body_pos_w_m[:2]
@@ -156,6 +180,7 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
         "max_grip_error_m": max_grip,
         "min_margin": float(min(margins)) if margins else None,
         "min_margin_at_lift": float(min(lift_margins)) if lift_margins else None,
+        "min_margin_during_swings": float(min(swing_margins)) if swing_margins else None,
         "min_cog_edge_at_lift_m": float(min(lift_edges)) if lift_edges else None,
         "lifts": len(lift_edges),
         "put_down": controller.planner.carry.carrying is None,
@@ -164,6 +189,7 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
         "sim_rtf": frame.time_s / wall_s,
     }
     if spec.gait is Gait.CARRY_TWO:
+        summary["cog_shift_tracking_error_m"] = float(max(tracking_shift)) if tracking_shift else None
         summary["cog_tracking_error_m"] = float(max(tracking)) if tracking else None
         summary["cog_tracking_error_world_m"] = float(max(tracking_world)) if tracking_world else None
     return summary
