@@ -14,9 +14,9 @@ Measured (ground truth from MuJoCo where it says so):
 - ``min_margin``: the observer's margin (eq 25, ZMP from the foot forces)
   from the take-up to the put-down;
 - ``min_margin_at_lift``: at the instant each walking leg lifts (its observed
-  contact goes off while it swings), eq (25) for the observer's ZMP against the
-  polygon of the legs that stay down (MuJoCo foot positions), over that
-  pattern's H; the smallest. ``min_margin_during_swings``: the observer's own
+  contact goes off while it swings), eq (25) for the ZMP of the filtered foot
+  forces of the legs that stay down (eq 24, at the MuJoCo foot positions)
+  against their polygon, over that pattern's H; the smallest. ``min_margin_during_swings``: the observer's own
   margin (its contact set) over the whole swings, the smallest: a support
   carrying little flickers out of contact (below 15 N) and the margin drops to 0.
   ``min_cog_edge_at_lift_m``: the true COM's (robot and object) distance to the
@@ -45,7 +45,7 @@ import numpy as np
 from backend.control.carry import CarryConfig, payload_for
 from backend.control.controller import Command, Controller
 from backend.control.gaits import CARRY_GAITS, PHASE_TABLES, Gait, LegPhase
-from backend.control.stability import convex_hull, edge_distances, margin
+from backend.control.stability import convex_hull, edge_distances, margin, zmp_from_forces
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
 from robot_model.geometry import N_LEGS, RobotGeometry
@@ -154,13 +154,13 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
                 lift_edges.append(float(edge_distances(sim.system_cog_w()[:2], hull).min()))
             if tel.leg_phase[leg] is LegPhase.SWING and phases[leg] is LegPhase.STANCE:
                 lifting.add(leg)
-            if leg in lifting and not tel.contact[leg] and tel.stability.zmp_w_m is not None:  # it is off
+            if leg in lifting and not tel.contact[leg]:  # it is off the ground
                 lifting.discard(leg)
                 feet = sim.foot_positions_w()
                 supports = [i for i in range(N_LEGS) if tel.leg_phase[i] is LegPhase.STANCE]
+                zmp = zmp_from_forces(feet[supports, :2], tel.stability.force_filtered_n[supports])
                 hull = convex_hull(feet[supports, :2])
-                h_ref = controller.observer.reference(frozenset(supports))
-                lift_margins.append(margin(tel.stability.zmp_w_m, hull, h_ref))
+                lift_margins.append(margin(zmp, hull, controller.observer.reference(frozenset(supports))))
             if tel.leg_phase[leg] is LegPhase.SWING and not tel.contact[leg]:
                 swing_margins.append(tel.stability.margin)
         phases = tel.leg_phase
