@@ -515,7 +515,8 @@ class CarryPlanner:
         stride_scale: float = 1.0,
     ) -> CarrySegment:
         """The next segment from rest-or-moving body state ``body_pos`` (x, y, z, yaw); ``stretch`` scales
-        its duration, ``stride_scale`` a swing's travel (the planner shortens what it cannot reach)."""
+        its duration, ``stride_scale`` (1 .. 0) shortens a swing's travel (to zero) or a crawl shift's COG
+        margin (to half): the planner shortens what it cannot reach."""
         cfg = self.config
         feet = np.asarray(feet_w_m, dtype=float)
         body_pos = np.asarray(body_pos, dtype=float)
@@ -697,9 +698,12 @@ class CarryPlanner:
             landed = feet.copy()
             landed[leg] = landing(ref_next)
             c_landed = cog_with_payload(self.geom, body_pos[:3], R0, landed, state.payload)
-            margin = cfg.cog_margin_m + float(np.hypot(*(c_landed - c_now)[:2]))
-            # the least motion that keeps the margin: the COG moves on with the command, into the triangle
-            wanted = c_now[:2] + v * pair_s
+            # a shift the legs cannot reach is tried with less margin, down to half (stride_scale 1 .. 0)
+            margin = cfg.cog_margin_m * (0.5 + 0.5 * stride_scale) + float(np.hypot(*(c_landed - c_now)[:2]))
+            # the COG of a body over the reference pose (it keeps the body centred over its feet), brought
+            # into the triangle: moving only as little as the margin needs lets the body wander to the edge
+            # of its stance, where (measured) the crawl rocks onto two feet
+            wanted = c_now[:2] + (ref_next - body_pos[:2])
             target = cog_target(feet[:, :2], frozenset(supports), wanted, margin)
             if target is None:
                 return self.rest(body_pos, 0.2, state.gait, message=f"no room for the COG to lift leg {leg + 1}")

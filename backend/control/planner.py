@@ -445,8 +445,8 @@ class GaitPlanner:
         longer, first_bad = self.config.max_step_stretch, None
         for stretch, scale in ((1.0, 1.0), (longer, 1.0), (longer, 0.6), (longer, 0.3), (longer, 0.0)):
             seg = self.carry.propose(**state, stretch=stretch, stride_scale=scale)
-            if scale < 1.0 and seg.kind != "swing":
-                break  # only a swing can be shortened
+            if scale < 1.0 and (seg.kind not in ("swing", "shift") or not seg.held):
+                break  # only a crawl's swing (its travel) or shift (its COG margin) can be shortened
             command = req.command if seg.kind in ("shift", "swing") else BodyVelocity()
             feet = dict(seg.feet)
             step = _Step(
@@ -464,7 +464,8 @@ class GaitPlanner:
             bad, ratio = self._check(step)
             if bad is None and ratio <= 1.0 + 1e-9:
                 if scale < 1.0:
-                    self._emit(prev.t_end_s, "stride", f"carry swing shortened to {scale:.0%}: {first_bad}")
+                    what = "swing shortened" if seg.kind == "swing" else "COG margin reduced"
+                    self._emit(prev.t_end_s, "stride", f"carry {what} ({scale:.0%}): {first_bad}")
                 break
             first_bad = first_bad or bad or "screw speed"
         if bad is not None or ratio > 1.0 + 1e-9:
