@@ -248,3 +248,13 @@ def test_carry_protocol_gait_names():
     for gait in (Gait.CARRY_ONE, Gait.CARRY_TWO):
         cmd = parse_command("gait", f'{{"gait": "{gait.value}", "operator": "ana"}}')
         assert isinstance(cmd, GaitCmd) and cmd.gait is gait
+
+
+@pytest.mark.parametrize("args", [["--distance", "-1"], ["--vx", "nan"], ["--max-duration", "0"]])
+def test_carry_cli_rejects_bad_arguments(args, capsys):
+    from backend.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["scenario", "carry-two", *args])
+    assert exc.value.code == 2
+    assert "error: argument" in capsys.readouterr().err
