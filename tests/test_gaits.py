@@ -24,7 +24,7 @@ def test_gaits_table_rejects_leg_swinging_twice():
 def test_gaits_parse_names_and_rejects_garbage():
     assert Gait.parse("Tripod") is Gait.TRIPOD
     assert Gait.parse(" one-by-one ") is Gait.ONE_BY_ONE
-    with pytest.raises(ValueError, match="unknown gait 'gallop': choose one of tripod, quadruped, one-by-one"):
+    with pytest.raises(ValueError, match="unknown gait 'gallop': choose one of tripod, quadruped, one-by-one, stairs"):
         Gait.parse("gallop")
 
 

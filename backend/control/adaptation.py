@@ -18,7 +18,12 @@ from backend.params import tunable, validate
 SETTLE_S = 0.1  # after a reset the force filter settles before its margin is trusted
 MIN_LOAD_FRACTION = 0.5  # feet carrying less than half the weight: not standing, nothing to adapt
 
-MORE_STABLE = {Gait.TRIPOD: Gait.QUADRUPED, Gait.QUADRUPED: Gait.ONE_BY_ONE, Gait.ONE_BY_ONE: Gait.ONE_BY_ONE}
+MORE_STABLE = {
+    Gait.TRIPOD: Gait.QUADRUPED,
+    Gait.QUADRUPED: Gait.ONE_BY_ONE,
+    Gait.ONE_BY_ONE: Gait.ONE_BY_ONE,
+    Gait.STAIRS: Gait.STAIRS,  # on stairs the stairs gait stays (the adapter still lowers, shortens, holds)
+}
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -17,7 +17,7 @@ from backend.control.trajectory import Quintic, Trajectory
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import actuator_rates, feet_in_leg_frames
 from robot_model.leg import LIMIT_NAMES, leg_ik, limit_margins
-from robot_model.rotations import Array
+from robot_model.rotations import Array, rot_y_batch
 
 
 def yaw_rotation(yaw_rad: Array | float) -> Array:
@@ -53,8 +53,10 @@ def check_motion(
     samples: int,
     stroke_margin_m: float,
     cone_margin_deg: float,
+    pitch: Quintic | None = None,
 ) -> tuple[str | None, float]:
-    """(violated limit or None, worst actuator speed / screw speed) over ``samples`` instants of a step."""
+    """(violated limit or None, worst actuator speed / screw speed) over ``samples`` instants of a step;
+    ``pitch``: the body's rpy pitch over the step (R0 = Rz(yaw) Ry(pitch)), None for a level body."""
     times = np.linspace(0.0, duration_s, samples)
     states = [sample_motion(body, swings, feet_w_m, t) for t in times]
     body_pos = np.array([s[0] for s in states])
@@ -62,6 +64,14 @@ def check_motion(
     feet = np.array([s[2] for s in states])
     feet_vel = np.array([s[3] for s in states])
     rot = yaw_rotation(body_pos[:, 3])
+    w0 = np.zeros((len(times), 3))
+    w0[:, 2] = body_vel[:, 3]
+    if pitch is not None:
+        pitch_states = [pitch(t) for t in times]
+        angle = np.array([float(p[0]) for p, _, _ in pitch_states])
+        rate = np.array([float(v[0]) for _, v, _ in pitch_states])
+        w0 = w0 + rot[:, :, 1] * rate[:, None]  # about the yawed body y
+        rot = rot @ rot_y_batch(angle)
     p0 = body_pos[:, :3]
     pose = leg_ik(feet_in_leg_frames(geom, p0, rot, feet), geom.leg)
     margins = limit_margins(pose)
@@ -74,7 +84,5 @@ def check_motion(
     if excess.min() < 0.0:
         _, leg, limit = np.unravel_index(int(np.argmin(excess)), excess.shape)
         return f"leg {leg + 1} {LIMIT_NAMES[limit]}", math.inf
-    w0 = np.zeros((len(times), 3))
-    w0[:, 2] = body_vel[:, 3]
     rates = actuator_rates(geom, p0, rot, pose, body_vel[:, :3], w0, feet, feet_vel)
     return None, float(np.abs(rates).max()) / geom.leg.screw_speed_mps

@@ -4,6 +4,16 @@ A phase table lists the steps of one gait cycle; each step names the legs
 (0..5) that swing during it while the others support. A leg that swings in
 one of n steps has duty factor (n - 1) / n: tripod "3+3" 1/2, quadruped "4+2"
 2/3, one-by-one "5+1" 5/6 (paper section 4.1).
+
+The climbing-stairs gait (paper 4.1.1) mixes them: per cycle two 4+2 steps,
+then two 5+1 steps. The paper gives the reason, not the legs: "the projection
+of the center of gravity is behind the line connecting foot 3 and 6 due to the
+inclination of stairs". So the rear legs 4 and 5 must not swing together (the
+four supports 1, 2, 3, 6 would leave the COG behind their rear edge, the line
+3-6): the front pair (1, 2) and the middle pair (3, 6) swing as 4+2 steps, the
+rear legs one by one (4, then 5) as 5+1 steps, each with five supports whose
+rear edge runs from a middle foot to the other rear foot, behind the COG.
+Every leg still swings once per cycle of four steps (duty factor 3/4).
 """
 
 from __future__ import annotations
@@ -19,6 +29,7 @@ class Gait(enum.Enum):
     TRIPOD = "tripod"
     QUADRUPED = "quadruped"
     ONE_BY_ONE = "one-by-one"
+    STAIRS = "stairs"
 
     @classmethod
     def parse(cls, text: str) -> Gait:
@@ -57,6 +68,11 @@ class PhaseTable:
         return (self.n_steps - 1) / self.n_steps
 
     @property
+    def supports(self) -> tuple[int, ...]:
+        """Legs on the ground in each step: 4 for a 4+2 step, 5 for a 5+1 step."""
+        return tuple(N_LEGS - len(step) for step in self.steps)
+
+    @property
     def stance_steps(self) -> int:
         """Steps a leg stays on the ground between two swings."""
         return self.n_steps - 1
@@ -73,6 +89,8 @@ PHASE_TABLES: dict[Gait, PhaseTable] = {
     Gait.QUADRUPED: _table("4+2", (1, 4), (3, 6), (2, 5)),
     # a wave, rear to front on each side
     Gait.ONE_BY_ONE: _table("5+1", (4,), (3,), (2,), (5,), (6,), (1,)),
+    # two 4+2 steps (front pair, middle pair), then two 5+1 steps (rear legs one by one): see above
+    Gait.STAIRS: _table("4+2,4+2,5+1,5+1", (1, 2), (3, 6), (4,), (5,)),
 }
 
 
@@ -94,4 +112,6 @@ DEFAULT_PARAMS: dict[Gait, GaitParams] = {
     Gait.TRIPOD: GaitParams(step_period_s=1.7),
     Gait.QUADRUPED: GaitParams(step_period_s=1.6),
     Gait.ONE_BY_ONE: GaitParams(step_period_s=1.4),
+    # a 0.3 m stride over a 0.12 m rise: the swing lifts 0.17 m and travels 0.3 m (~2 s at 0.3 m/s screws)
+    Gait.STAIRS: GaitParams(step_period_s=2.2, step_height_m=0.05),
 }

@@ -35,10 +35,19 @@ import numpy as np
 
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
+from backend.control.stairs import (
+    StairProfile,
+    StairsConfig,
+    aim_foot_xy,
+    body_pose_on_stairs,
+    foothold_on_stairs,
+    on_stairs,
+    swing_apex_m,
+)
 from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
-from robot_model.rotations import Array
+from robot_model.rotations import Array, rot_y
 
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
@@ -50,6 +59,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
 MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
+MAX_LOOKAHEAD_M = 0.3  # stairs: the body's height and pitch anticipate the treads half a run ahead, at most this
 
 
 @dataclass(frozen=True)
@@ -137,6 +147,7 @@ class _Step:
     stepped_out: bool = False  # an interrupted swing already re-aimed into a push
     seeking: bool = False  # a seek step: late feet reach down for the ground
     planned: dict[int, Trajectory] = field(default_factory=dict)  # the swings as planned, before touch-downs
+    pitch: Quintic | None = None  # body rpy pitch (stairs); None: level
 
     def __post_init__(self) -> None:
         if not self.planned:
@@ -172,6 +183,80 @@ class GaitPlanner:
         self._hold_swings = False
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
         self._contact: tuple[bool, ...] | None = None
+        self._stairs: StairProfile | None = None
+        self._stairs_config = StairsConfig()
+
+    # --- stairs (Gait.STAIRS, see backend.control.stairs) ---------------------------------
+    def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
+        """The stairs ahead (planner frame), or None: the stairs gait then walks like on flat ground."""
+        self._stairs = profile
+        self._stairs_config = config or self._stairs_config
+
+    @property
+    def on_stairs(self) -> bool:
+        """Feet on treads of different heights or the body pitched: gaits that need level ground
+        (carrying) must not start now."""
+        return on_stairs(self.footholds_w_m, self.body_pitch_rad)
+
+    @property
+    def body_pitch_rad(self) -> float:
+        """The planned body pitch at the end of the current step [rad] (0 when level)."""
+        return 0.0 if self._step is None else self._pitch_end(self._step)[0]
+
+    def _stairs_active(self, gait: Gait) -> bool:
+        return gait is Gait.STAIRS and self._stairs is not None
+
+    @staticmethod
+    def _pitch_end(step: _Step) -> tuple[float, float, float]:
+        if step.pitch is None:
+            return 0.0, 0.0, 0.0
+        p, v, a = step.pitch(step.duration_s)
+        return float(p[0]), float(v[0]), float(a[0])
+
+    def _pitch_to(self, prev: _Step, pitch_rad: float | None, duration_s: float) -> Quintic | None:
+        """Pitch from the end of ``prev`` to rest at ``pitch_rad`` (None: coast to rest where it goes);
+        None when the body is and stays level."""
+        p, v, a = self._pitch_end(prev)
+        end = p + 0.5 * v * duration_s if pitch_rad is None else pitch_rad
+        if prev.pitch is None and end == 0.0:
+            return None
+        return Quintic.through([p], [v], [a], [end], [0.0], [0.0], duration_s)
+
+    def _make_stairs_step(
+        self,
+        prev: _Step,
+        index: int,
+        params: GaitParams,
+        swing_legs: frozenset[int],
+        command: BodyVelocity,
+        duration_s: float,
+    ) -> _Step:
+        """A stairs step: x, y, yaw as a walking step; hip-plane z and pitch from the tread profile, swing
+        feet onto the treads' safe parts, apexes clearing the highest tread on the way."""
+        assert self._stairs is not None
+        step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
+        cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
+        pos0, vel0, acc0 = self._body_end_state(prev)
+        pos1, vel1, _ = step.body(duration_s)
+        stance_s = PHASE_TABLES[Gait.STAIRS].stance_steps * params.step_period_s
+        mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
+        lookahead = math.copysign(0.5 * self._stairs.min_run_m, command.vx_mps) if command.vx_mps else 0.0
+        lookahead = min(max(lookahead, -MAX_LOOKAHEAD_M), MAX_LOOKAHEAD_M)
+        mid_z, mid_pitch = body_pose_on_stairs(
+            self._stairs, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
+        )
+        swings: dict[int, Trajectory] = {}
+        for leg in swing_legs:
+            aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, cfg.foot_lean)
+            start = self._feet_w[leg].copy()
+            target = foothold_on_stairs(self._stairs, aim, r, cfg.edge_margin_m, start[:2])
+            apex = swing_apex_m(self._stairs, start, target, r, params.step_height_m)
+            swings[leg] = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
+        pos1[2], pitch1 = body_pose_on_stairs(
+            self._stairs, self.geom, pos1[:2], float(pos1[3]), params.body_height_m, cfg.pitch_gain, lookahead
+        )
+        body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), duration_s)
+        return replace(step, body=body, swings=swings, planned={}, pitch=self._pitch_to(prev, pitch1, duration_s))
 
     def sense_touch_down(self, landing_depth_m: float | None) -> None:
         """Switch touch-down sensing on (swings reach ``landing_depth_m`` below the expected ground,
@@ -308,6 +393,7 @@ class GaitPlanner:
                 landings,
                 BodyVelocity(),
                 stepped_out=scale > 0.0,
+                pitch=self._pitch_to(step, None, TOUCH_DOWN_S) if step.pitch is not None else None,
             )
             if scale == 0.0 or self._check(candidate)[0] is None:
                 break
@@ -439,7 +525,8 @@ class GaitPlanner:
         if height_m is not None:
             end[2] = height_m
         body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
-        return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity())
+        pitch = self._pitch_to(prev, None, duration_s)
+        return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity(), pitch=pitch)
 
     def _make_step(
         self,
@@ -450,7 +537,11 @@ class GaitPlanner:
         swing_legs: frozenset[int],
         command: BodyVelocity,
         duration_s: float,
+        *,
+        stairs: bool = True,
     ) -> _Step:
+        if stairs and self._stairs_active(gait):
+            return self._make_stairs_step(prev, index, params, swing_legs, command, duration_s)
         pos0, vel0, acc0 = self._body_end_state(prev)
         T = duration_s
         yaw_end = pos0[3] + 0.5 * (vel0[3] + command.yaw_rate_rad_s) * T
@@ -472,7 +563,8 @@ class GaitPlanner:
             if self._landing_depth_m is not None:
                 apex = max(start[2] + MIN_LIFT_M, self._ground_z + params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, T, apex_z_m=apex)
-        return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command)
+        pitch = self._pitch_to(prev, 0.0, T)  # off the stairs: back to level
+        return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command, pitch=pitch)
 
     def _check(self, step: _Step) -> tuple[str | None, float]:
         """(violated limit or None, worst actuator speed / screw speed) over samples of the step."""
@@ -486,6 +578,7 @@ class GaitPlanner:
             samples=cfg.samples_per_step,
             stroke_margin_m=cfg.stroke_margin_m,
             cone_margin_deg=cfg.cone_margin_deg,
+            pitch=step.pitch,
         )
 
     def _feasible_step(
@@ -517,7 +610,7 @@ class GaitPlanner:
         if best is None:
             best = self._make_step(prev, index, gait, params, swing_legs, command.scaled(0.0), step.duration_s)
             bad, _ = self._check(best)
-            if bad is not None:  # a low step from the standing height is the last try before holding
+            if bad is not None and not self._stairs_active(gait):  # a low step from the standing height
                 low = replace(
                     params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
                 )
@@ -525,7 +618,7 @@ class GaitPlanner:
                 bad, _ = self._check(best)
             if bad is not None:  # cannot even stand still and step: bring the body to its standing height
                 self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}; body back to standing height")
-                height = self._body_z(self.geom.body.standing_height_m)
+                height = None if self._stairs_active(gait) else self._body_z(self.geom.body.standing_height_m)
                 return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
         self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
         return best
@@ -536,6 +629,11 @@ class GaitPlanner:
         pos, vel, feet, feet_vel = sample_motion(step.body, step.swings, self._feet_w, tau)
         swinging = [leg in step.swings and not isinstance(step.swings[leg], HoldTrajectory) for leg in range(N_LEGS)]
         phases = tuple(LegPhase.SWING if s else LegPhase.STANCE for s in swinging)
+        rot, angvel = yaw_rotation(float(pos[3])), np.array([0.0, 0.0, vel[3]])
+        if step.pitch is not None:
+            pitch, pitch_rate, _ = step.pitch(tau)
+            angvel = angvel + rot @ np.array([0.0, float(pitch_rate[0]), 0.0])  # about the yawed body y
+            rot = rot @ rot_y(float(pitch[0]))
         landing = tuple(
             swinging[leg] and (not isinstance(step.swings[leg], SwingTrajectory) or tau > 0.5 * step.duration_s)
             for leg in range(N_LEGS)
@@ -544,9 +642,9 @@ class GaitPlanner:
             time_s=time_s,
             body_pos_w_m=pos[:3],
             body_yaw_rad=float(pos[3]),
-            body_rot_w=yaw_rotation(float(pos[3])),
+            body_rot_w=rot,
             body_vel_w_mps=vel[:3],
-            body_angvel_w_rad_s=np.array([0.0, 0.0, vel[3]]),
+            body_angvel_w_rad_s=angvel,
             feet_w_m=feet,
             feet_vel_w_mps=feet_vel,
             phases=phases,

@@ -175,7 +175,7 @@ def detect_stairs(
             positions = [p for p, _ in part]
             rise = float(np.median([r for _, r in part]))
             run = float(np.median(np.diff(positions)))
-            key = (len(part), -run, rise > 0)
+            key = (len(part), -round(run, 3), rise > 0)  # runs equal to 1 mm tie (float noise)
             if best is None or key > best[0]:
                 c, sn = np.cos(heading), np.sin(heading)
                 first = (centre_xy[0] + c * positions[0], centre_xy[1] + sn * positions[0])

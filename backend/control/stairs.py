@@ -1,0 +1,224 @@
+"""Stairs planning (paper 4.1.1): tread profile, footholds on the treads, body height and pitch.
+
+The planner walks the climbing-stairs gait (``Gait.STAIRS``) with this module's
+help once it knows the stairs (:class:`StairProfile`, from the map's detected
+stairs or from given dimensions). Along the stairs' heading ``u`` the ground is
+a step function of the distance s = u . (xy - origin):
+
+    h(s) = base + sum_k rise_k [s >= s_k]          (risers at s_k, signed rises)
+
+Footholds: a swing foot aims where the planner would put it (under its hip at
+the middle of its coming stance, with the body pitched), then its s is moved to
+the nearest *safe* part of a tread, at least ``edge_margin_m`` from every
+riser (so never on a nosing nor against a riser face), at the tread's height.
+
+Body: with the feet at their nominal body-frame offsets x_i (legs 1..6), the
+smoothed profile g(s) = (1/w) int_{-w/2}^{w/2} h(s + u) du (w = one run, so g
+is continuous) is sampled under the feet, g_i = g(s_i), and fitted with a line
+g ~ a + b x_i (least squares over the six feet). The hip plane goes
+``body_height_m`` above a (the fit under the body centre) and the body pitches
+by  theta = -pitch_gain * atan(b)  (rpy pitch about body y, nose up when b > 0),
+so each foot deviates from its nominal offset by only its tread's offset from
+the fitted line (at most ~rise/2) instead of the whole height difference
+between front and rear feet (~1 m of stairs: 0.4 m at 0.12 / 0.30).
+
+The swing apex clears the highest tread between lift-off and touch-down by the
+gait's ``step_height_m``, so the lift follows the rise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.params import tunable, validate
+from backend.perception.elevation import ElevationMap
+from backend.perception.stairs import detect_stairs
+from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.rotations import Array
+
+ON_STAIRS_HEIGHT_M = 0.03  # footholds this far apart in height: the robot stands on stairs
+ON_STAIRS_PITCH_RAD = math.radians(2.0)  # or its body is pitched this much (planned)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StairsConfig:
+    """Tunables of the stairs planning."""
+
+    edge_margin_m: float = tunable(0.07, 0.03, 0.15, 0.005, "m")  # foot-sphere centre to a riser line
+    pitch_gain: float = tunable(1.0, 0.0, 1.2, 0.05)  # of the fitted stair slope the body pitches by
+    # of the footholds' forward shift that pitching the nominal stance brings (0: under the level hips):
+    # 1 keeps the feet at their nominal body-frame offsets, 0 keeps the COG centred over them; half
+    # balances the legs' stroke margins (static check along 4 x 0.12 / 0.30 m stairs, docs/architecture.md)
+    foot_lean: float = tunable(0.5, 0.0, 1.0, 0.05)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class StairProfile:
+    """Treads along a heading: risers at distances ``riser_s_m`` (increasing) from ``origin_xy_m`` along
+    ``heading_rad``, each changing the height by its signed ``rise_m``; ``base_z_m`` before the first."""
+
+    origin_xy_m: tuple[float, float]
+    heading_rad: float
+    riser_s_m: tuple[float, ...]
+    rise_m: tuple[float, ...]
+    base_z_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.riser_s_m, dtype=float)
+        if len(self.riser_s_m) != len(self.rise_m) or len(s) == 0:
+            raise ValueError("a stair profile needs one signed rise per riser, and at least one riser")
+        values = (*self.origin_xy_m, self.heading_rad, self.base_z_m, *self.riser_s_m, *self.rise_m)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError("stair profile values must be finite")
+        if np.any(np.diff(s) <= 0.0):
+            raise ValueError("risers must be in increasing order along the heading")
+
+    @property
+    def direction(self) -> Array:
+        return np.array([math.cos(self.heading_rad), math.sin(self.heading_rad)])
+
+    @property
+    def min_run_m(self) -> float:
+        """The shortest tread between two risers (inf with one riser)."""
+        return float(np.diff(self.riser_s_m).min()) if len(self.riser_s_m) > 1 else math.inf
+
+    def along_m(self, xy_m: Array) -> Array:
+        """s of points (..., 2) [m]."""
+        return (np.asarray(xy_m, dtype=float) - np.asarray(self.origin_xy_m)) @ self.direction
+
+    def height_m(self, s_m: Array) -> Array:
+        """h(s): the tread height at s (a riser belongs to the tread after it)."""
+        s = np.asarray(s_m, dtype=float)[..., None]
+        return self.base_z_m + np.sum(np.asarray(self.rise_m) * (s >= np.asarray(self.riser_s_m)), axis=-1)
+
+    def smoothed_height_m(self, s_m: Array, window_m: float) -> Array:
+        """g(s): h averaged over [s - w/2, s + w/2]; each riser becomes a ramp of length w."""
+        s = np.asarray(s_m, dtype=float)[..., None]
+        ramp = np.clip((s + 0.5 * window_m - np.asarray(self.riser_s_m)) / window_m, 0.0, 1.0)
+        return self.base_z_m + np.sum(np.asarray(self.rise_m) * ramp, axis=-1)
+
+    def tread_index(self, s_m: float) -> int:
+        """Which tread s lies on: 0 before the first riser, k after the k-th."""
+        return int(np.searchsorted(np.asarray(self.riser_s_m), s_m, side="right"))
+
+    def safe_s_m(self, s_m: float, margin_m: float, from_s_m: float | None = None) -> float:
+        """The nearest s at least ``margin_m`` from every riser (on a tread, not on its edges); with
+        ``from_s_m`` (where the foot lifts off), only on treads at most one riser away from there."""
+        risers = np.asarray(self.riser_s_m)
+        lo = np.concatenate([[-math.inf], risers + margin_m])
+        hi = np.concatenate([risers - margin_m, [math.inf]])
+        ok = hi >= lo  # treads shorter than two margins have no safe part
+        if from_s_m is not None:
+            near = np.abs(np.arange(len(lo)) - self.tread_index(from_s_m)) <= 1
+            ok = ok & near if (ok & near).any() else ok
+        nearest = np.clip(s_m, lo[ok], hi[ok])
+        if from_s_m is not None and s_m != from_s_m:  # an aim on an edge moves on the way it walks:
+            ahead = nearest[(nearest - s_m) * (s_m - from_s_m) >= 0.0]  # the foot lags less next time
+            if len(ahead):
+                nearest = ahead
+        return float(nearest[np.argmin(np.abs(nearest - s_m))])
+
+    def highest_between_m(self, s0_m: float, s1_m: float) -> float:
+        """The highest tread under [min(s0, s1), max(s0, s1)]."""
+        a, b = min(s0_m, s1_m), max(s0_m, s1_m)
+        inside = [s for s in self.riser_s_m if a < s <= b]
+        return float(np.max(self.height_m(np.array([a, b, *inside]))))
+
+
+def body_pose_on_stairs(
+    profile: StairProfile,
+    geom: RobotGeometry,
+    xy_m: Array,
+    yaw_rad: float,
+    body_height_m: float,
+    pitch_gain: float,
+    lookahead_m: float = 0.0,
+) -> tuple[float, float]:
+    """(hip-plane z [m], rpy pitch [rad]) for the body at (x, y, yaw): the line fit of the module docstring,
+    with g sampled ``lookahead_m`` ahead of each foot (along the body's x). Half a run ahead centres each
+    leg between the tread it stands on and the one it steps to next (up or down)."""
+    nominal = geom.nominal_feet_in_body[:, :2] + np.array([lookahead_m, 0.0])
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    feet_xy = np.asarray(xy_m, dtype=float)[:2] + nominal @ np.array([[c, -s], [s, c]]).T
+    window = min(profile.min_run_m, 2.0 * float(np.abs(nominal[:, 0]).max()))
+    g = profile.smoothed_height_m(profile.along_m(feet_xy), window)
+    A = np.column_stack([np.ones(N_LEGS), nominal[:, 0]])
+    (a, b), *_ = np.linalg.lstsq(A, g, rcond=None)
+    return float(a + body_height_m), float(-pitch_gain * math.atan(b))
+
+
+def aim_foot_xy(
+    geom: RobotGeometry, leg: int, body_pos_w_m: Array, yaw_rad: float, pitch_rad: float, foot_lean: float
+) -> Array:
+    """Where a foot aims (x, y) under a body at ``body_pos_w_m`` (3,) pitched by ``pitch_rad``: the level
+    nominal foothold, moved by ``foot_lean`` of the shift that pitching the nominal stance brings."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    yaw = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    pitched = yaw @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]]) @ geom.nominal_feet_in_body[leg]
+    level = yaw @ geom.nominal_feet_in_body[leg]
+    return np.asarray(body_pos_w_m, dtype=float)[:2] + level[:2] + foot_lean * (pitched[:2] - level[:2])
+
+
+def body_pose_over_feet(
+    points_w_m: Array, xy_m: Array, yaw_rad: float, body_height_m: float, pitch_gain: float
+) -> tuple[float, float]:
+    """(hip-plane z [m], rpy pitch [rad]) fitted to the points a step's feet must reach (n, 3): the line
+    z ~ a + b x over their body-frame x (heading ``yaw_rad`` through ``xy_m``), as in the module docstring."""
+    pts = np.asarray(points_w_m, dtype=float)
+    x = (pts[:, :2] - np.asarray(xy_m, dtype=float)[:2]) @ np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
+    A = np.column_stack([np.ones(len(x)), x])
+    (a, b), *_ = np.linalg.lstsq(A, pts[:, 2], rcond=None)
+    return float(a + body_height_m), float(-pitch_gain * math.atan(b))
+
+
+def foothold_on_stairs(
+    profile: StairProfile, foot_xy_m: Array, foot_radius_m: float, margin_m: float, from_xy_m: Array | None = None
+) -> Array:
+    """The foothold (foot-sphere centre, (3,)) nearest to the aimed point, on a tread's safe part; with
+    ``from_xy_m`` (lift-off) at most one riser from there, so that a swing climbs one step at most."""
+    xy = np.asarray(foot_xy_m, dtype=float)[:2]
+    s = float(profile.along_m(xy))
+    start = None if from_xy_m is None else float(profile.along_m(np.asarray(from_xy_m, dtype=float)[:2]))
+    safe = profile.safe_s_m(s, margin_m, start)
+    xy = xy + (safe - s) * profile.direction
+    return np.array([xy[0], xy[1], float(profile.height_m(safe)) + foot_radius_m])
+
+
+def swing_apex_m(
+    profile: StairProfile, start_w_m: Array, end_w_m: Array, foot_radius_m: float, clear_m: float
+) -> float:
+    """Swing apex z: ``clear_m`` above the highest tread between start and end (and above both)."""
+    top = profile.highest_between_m(float(profile.along_m(start_w_m[:2])), float(profile.along_m(end_w_m[:2])))
+    return max(top + foot_radius_m, float(start_w_m[2]), float(end_w_m[2])) + clear_m
+
+
+def on_stairs(feet_w_m: Array, pitch_rad: float) -> bool:
+    """Whether the robot stands on stairs: footholds at different tread heights, or the body pitched."""
+    z = np.asarray(feet_w_m, dtype=float)[:, 2]
+    return bool(float(z.max() - z.min()) > ON_STAIRS_HEIGHT_M or abs(pitch_rad) > ON_STAIRS_PITCH_RAD)
+
+
+def profile_from_map(elevation: ElevationMap, start_xy_m: tuple[float, float], heading_rad: float) -> StairProfile:
+    """The stairs ahead as the map shows them: the staircase going up along ``heading_rad`` through
+    ``start_xy_m`` (perception's count, rise, riser positions), and one going down further on (the
+    staircase seen going up the other way) when there is one. Ground height at the start as the base.
+
+    Raises ValueError when the map shows no stairs up ahead.
+    """
+    up = detect_stairs(elevation, heading_rad=heading_rad, centre_xy=start_xy_m)
+    if up is None or up.rise_m <= 0.0:
+        raise ValueError("the map shows no stairs going up ahead")
+    risers = [float(s) for s in up.riser_positions_m]
+    rises = [float(up.rise_m)] * up.count
+    down = detect_stairs(elevation, heading_rad=heading_rad + math.pi, centre_xy=start_xy_m)
+    if down is not None and down.rise_m > 0.0 and -max(down.riser_positions_m) > risers[-1]:
+        risers += sorted(-float(s) for s in down.riser_positions_m)
+        rises += [-float(down.rise_m)] * down.count
+    return StairProfile((float(start_xy_m[0]), float(start_xy_m[1])), float(heading_rad), tuple(risers), tuple(rises))
