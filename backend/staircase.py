@@ -36,6 +36,21 @@ MIN_LANDING_M = FOOT_SPAN_M + 2.0 * StairsConfig().edge_margin_m  # all six feet
 MAP_RESOLUTION_M = 0.02
 
 
+@dataclass(frozen=True)
+class Slab:
+    """A static box centred at (x, 0, z) with half sizes [m] (one step of the staircase)."""
+
+    x_m: float
+    z_m: float
+    half_length_m: float
+    half_width_m: float
+    half_height_m: float
+
+    def box(self) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+        """(centre (3,), half sizes (3,), yaw) for the MuJoCo model, as a brick gives it."""
+        return (self.x_m, 0.0, self.z_m), (self.half_length_m, self.half_width_m, self.half_height_m), 0.0
+
+
 @dataclass(frozen=True, kw_only=True)
 class StaircaseSpec:
     steps: int = 4
@@ -91,16 +106,17 @@ class StaircaseSpec:
         """Ground truth as a stair profile (heading +x from the origin)."""
         return StairProfile((0.0, 0.0), 0.0, self.riser_x_m, self.rises_m)
 
-    def boxes(self) -> list[tuple[tuple[float, float, float], tuple[float, float, float], float]]:
-        """One slab per step: (centre (3,), half sizes (3,), yaw) for the MuJoCo model."""
+    def slabs(self) -> tuple[Slab, ...]:
+        """One slab per step, for the simulator (``SimRobot(..., bricks=spec.slabs())``)."""
         out = []
         risers = self.riser_x_m
         for k in range(self.steps):
             x0 = risers[k]
             x1 = risers[len(risers) - 1 - k] if self.down else self.end_x_m
-            centre = (0.5 * (x0 + x1), 0.0, (k + 0.5) * self.rise_m)
-            out.append((centre, (0.5 * (x1 - x0), 0.5 * self.width_m, 0.5 * self.rise_m), 0.0))
-        return out
+            out.append(
+                Slab(0.5 * (x0 + x1), (k + 0.5) * self.rise_m, 0.5 * (x1 - x0), 0.5 * self.width_m, 0.5 * self.rise_m)
+            )
+        return tuple(out)
 
     def height_at(self, xy_m: Array) -> Array:
         """Ground truth height at points (..., 2) [m]."""

@@ -26,6 +26,7 @@ from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, Pla
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
+from backend.control.stairs import StairProfile, StairsConfig
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
@@ -258,6 +259,17 @@ class Controller:
             auto_gait=self._auto_gait,
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
+
+    def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
+        """The stairs ahead (world frame: the planner's frame starts at the measured pose), for the
+        stairs gait: from the map (``backend.control.stairs.profile_from_map``) or given dimensions."""
+        self.planner.set_stairs(profile, config)
+
+    @property
+    def on_stairs(self) -> bool:
+        """The robot stands on stairs (feet on treads of different heights, or the body pitched): a
+        carrying gait must be refused now (see ``GaitPlanner.on_stairs``)."""
+        return self.planner.on_stairs
 
     def set_terrain(self, metrics: TerrainMetrics | None) -> None:
         """The terrain the robot knows (its map's metrics, world frame), for the rolling gait choice."""

@@ -10,10 +10,15 @@ then two 5+1 steps. The paper gives the reason, not the legs: "the projection
 of the center of gravity is behind the line connecting foot 3 and 6 due to the
 inclination of stairs". So the rear legs 4 and 5 must not swing together (the
 four supports 1, 2, 3, 6 would leave the COG behind their rear edge, the line
-3-6): the front pair (1, 2) and the middle pair (3, 6) swing as 4+2 steps, the
-rear legs one by one (4, then 5) as 5+1 steps, each with five supports whose
-rear edge runs from a middle foot to the other rear foot, behind the COG.
-Every leg still swings once per cycle of four steps (duty factor 3/4).
+3-6), while the front pair may: its four supports 3, 4, 5, 6 have the line 3-6
+as their front edge, with the COG behind it. The cycle here: the middle pair
+(3, 6), then the front pair (1, 2) as 4+2 steps (the middle feet have just
+been placed ahead, so the COG is well behind the line 3-6 when 1 and 2 lift),
+then the rear legs one by one (4, then 5) as 5+1 steps, each with five
+supports whose rear edge runs from a middle foot to the other rear foot.
+Every leg swings once per cycle of four steps (duty factor 3/4). Going down
+the stairs the COG is ahead instead: the planner mirrors the table front to
+rear (``backend.control.stairs.swing_legs_for``).
 """
 
 from __future__ import annotations
@@ -89,8 +94,8 @@ PHASE_TABLES: dict[Gait, PhaseTable] = {
     Gait.QUADRUPED: _table("4+2", (1, 4), (3, 6), (2, 5)),
     # a wave, rear to front on each side
     Gait.ONE_BY_ONE: _table("5+1", (4,), (3,), (2,), (5,), (6,), (1,)),
-    # two 4+2 steps (front pair, middle pair), then two 5+1 steps (rear legs one by one): see above
-    Gait.STAIRS: _table("4+2,4+2,5+1,5+1", (1, 2), (3, 6), (4,), (5,)),
+    # two 4+2 steps (middle pair, front pair), then two 5+1 steps (rear legs one by one): see above
+    Gait.STAIRS: _table("4+2,4+2,5+1,5+1", (3, 6), (1, 2), (4,), (5,)),
 }
 
 

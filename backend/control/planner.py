@@ -40,9 +40,12 @@ from backend.control.stairs import (
     StairsConfig,
     aim_foot_xy,
     body_pose_on_stairs,
+    descending,
     foothold_on_stairs,
+    nominal_cog_in_body,
     on_stairs,
     swing_apex_m,
+    swing_legs_for,
 )
 from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
 from backend.params import tunable, validate
@@ -185,6 +188,7 @@ class GaitPlanner:
         self._contact: tuple[bool, ...] | None = None
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
+        self._cog_body = nominal_cog_in_body(geom)
 
     # --- stairs (Gait.STAIRS, see backend.control.stairs) ---------------------------------
     def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
@@ -234,9 +238,12 @@ class GaitPlanner:
         """A stairs step: x, y, yaw as a walking step; hip-plane z and pitch from the tread profile, swing
         feet onto the treads' safe parts, apexes clearing the highest tread on the way."""
         assert self._stairs is not None
-        step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
         cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
         pos0, vel0, acc0 = self._body_end_state(prev)
+        rear_reach = float(np.abs(self._nominal_xy[:, 0]).max()) + cfg.edge_margin_m
+        down = descending(self._stairs, pos0[:2], float(pos0[3]), rear_reach)
+        swing_legs = swing_legs_for(swing_legs, down)
+        step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
         pos1, vel1, _ = step.body(duration_s)
         stance_s = PHASE_TABLES[Gait.STAIRS].stance_steps * params.step_period_s
         mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
@@ -247,7 +254,8 @@ class GaitPlanner:
         )
         swings: dict[int, Trajectory] = {}
         for leg in swing_legs:
-            aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, cfg.foot_lean)
+            shift = -cfg.support_shift_m if down else cfg.support_shift_m
+            aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
             start = self._feet_w[leg].copy()
             target = foothold_on_stairs(self._stairs, aim, r, cfg.edge_margin_m, start[:2])
             apex = swing_apex_m(self._stairs, start, target, r, params.step_height_m)

@@ -37,6 +37,8 @@ from backend.params import tunable, validate
 from backend.perception.elevation import ElevationMap
 from backend.perception.stairs import detect_stairs
 from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kinematics import body_ik
+from robot_model.mass import cog_world
 from robot_model.rotations import Array
 
 ON_STAIRS_HEIGHT_M = 0.03  # footholds this far apart in height: the robot stands on stairs
@@ -49,10 +51,11 @@ class StairsConfig:
 
     edge_margin_m: float = tunable(0.07, 0.03, 0.15, 0.005, "m")  # foot-sphere centre to a riser line
     pitch_gain: float = tunable(1.0, 0.0, 1.2, 0.05)  # of the fitted stair slope the body pitches by
-    # of the footholds' forward shift that pitching the nominal stance brings (0: under the level hips):
-    # 1 keeps the feet at their nominal body-frame offsets, 0 keeps the COG centred over them; half
-    # balances the legs' stroke margins (static check along 4 x 0.12 / 0.30 m stairs, docs/architecture.md)
-    foot_lean: float = tunable(0.5, 0.0, 1.0, 0.05)
+    # Footholds centred this far ahead of the COG going up (behind it going down). The window, for a
+    # stride of one run (d = run / 4 per step): the COG must stay behind the line 3-6 while the front
+    # pair swings (A + d/2 > 0) and ahead of the line 4-6 (3-5) while leg 5 (4) swings (A < ~0.23 m):
+    # 0.1 m leaves ~0.13 m on both sides (docs/architecture.md).
+    support_shift_m: float = tunable(0.10, 0.0, 0.2, 0.01, "m")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -153,17 +156,34 @@ def body_pose_on_stairs(
     return float(a + body_height_m), float(-pitch_gain * math.atan(b))
 
 
+def nominal_cog_in_body(geom: RobotGeometry) -> Array:
+    """Eq (10) for the nominal stance: the whole robot's COG in the body frame (3,) [m]."""
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = geom.nominal_feet_in_body + p0
+    return cog_world(geom, p0, np.eye(3), body_ik(geom, p0, np.eye(3), feet)) - p0
+
+
 def aim_foot_xy(
-    geom: RobotGeometry, leg: int, body_pos_w_m: Array, yaw_rad: float, pitch_rad: float, foot_lean: float
+    geom: RobotGeometry,
+    leg: int,
+    body_pos_w_m: Array,
+    yaw_rad: float,
+    pitch_rad: float,
+    cog_body_m: Array,
+    shift_m: float,
 ) -> Array:
-    """Where a foot aims (x, y) under a body at ``body_pos_w_m`` (3,) pitched by ``pitch_rad``: the level
-    nominal foothold, moved by ``foot_lean`` of the shift that pitching the nominal stance brings."""
+    """Where a foot aims (x, y): its nominal offset (x, y) from the COG plus ``shift_m`` along the body's
+    heading, the COG being ``cog_body_m`` (body frame) of a body at ``body_pos_w_m`` (3,) pitched by
+    ``pitch_rad``. Pitching moves the COG (it hangs below the hip plane), so the feet follow it."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     yaw = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    pitched = yaw @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]]) @ geom.nominal_feet_in_body[leg]
-    level = yaw @ geom.nominal_feet_in_body[leg]
-    return np.asarray(body_pos_w_m, dtype=float)[:2] + level[:2] + foot_lean * (pitched[:2] - level[:2])
+    cog = (
+        np.asarray(body_pos_w_m, dtype=float)
+        + yaw @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]]) @ cog_body_m
+    )
+    offset = yaw @ (geom.nominal_feet_in_body[leg] + np.array([shift_m, 0.0, 0.0]))
+    return cog[:2] + offset[:2]
 
 
 def body_pose_over_feet(
@@ -197,6 +217,27 @@ def swing_apex_m(
     """Swing apex z: ``clear_m`` above the highest tread between start and end (and above both)."""
     top = profile.highest_between_m(float(profile.along_m(start_w_m[:2])), float(profile.along_m(end_w_m[:2])))
     return max(top + foot_radius_m, float(start_w_m[2]), float(end_w_m[2])) + clear_m
+
+
+# Going down, front and rear swap roles: legs 1 <-> 5, 2 <-> 4 (3 and 6 stay).
+DESCENT_MIRROR = {0: 4, 1: 3, 2: 2, 3: 1, 4: 0, 5: 5}
+
+
+def descending(profile: StairProfile, body_xy_m: Array, yaw_rad: float, rear_reach_m: float) -> bool:
+    """Whether the next riser still ahead of the rear feet (``rear_reach_m`` behind the body) goes down.
+    Past the stairs, or before them, the robot counts as climbing (the table as it is)."""
+    heading = np.array([math.cos(yaw_rad), math.sin(yaw_rad)]) @ profile.direction
+    s_rear = float(profile.along_m(np.asarray(body_xy_m, dtype=float)[:2])) - math.copysign(rear_reach_m, heading)
+    ahead = [rise for s, rise in zip(profile.riser_s_m, profile.rise_m, strict=True) if (s - s_rear) * heading > 0.0]
+    if not ahead:
+        return False
+    first = ahead[0] if heading > 0 else ahead[-1]
+    return bool(first * heading < 0.0)
+
+
+def swing_legs_for(step_legs: frozenset[int], down: bool) -> frozenset[int]:
+    """The legs of a stairs-gait step: the table's going up, mirrored front to rear going down."""
+    return frozenset(DESCENT_MIRROR[leg] for leg in step_legs) if down else step_legs
 
 
 def on_stairs(feet_w_m: Array, pitch_rad: float) -> bool:
