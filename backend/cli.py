@@ -3,6 +3,7 @@
 hexapod model --xml FILE                       write the generated MJCF
 hexapod scenario stand --duration 10 --out DIR stand and write DIR/summary.json
 hexapod terrain FILE --resolution 0.02 --out DIR  point cloud -> elevation map, metrics, stairs
+hexapod scenario stairs --steps 4 --rise 0.12 --run 0.30 --out DIR  climb up and down a staircase
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from backend.cli_args import duration, finite, positive
 from backend.cli_service import HANDLERS as SERVICE_HANDLERS
 from backend.cli_service import add_service_parsers
 from backend.control.gaits import Gait
+
+GAIT_CHOICES = " | ".join(g.value for g in Gait)
 
 
 def _gait(text: str) -> Gait:
@@ -54,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     stand.add_argument("--out", type=Path, default=Path("out/stand"), help="output folder for summary.json")
 
     walk = scenarios.add_parser("walk", help="walk on flat ground with a constant command")
-    walk.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
+    walk.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help=GAIT_CHOICES)
     walk.add_argument("--vx", type=finite, default=0.15, help="forward speed command [m/s] (default 0.15)")
     walk.add_argument("--vy", type=finite, default=0.0, help="sideways speed command, left positive [m/s]")
     walk.add_argument("--yaw-rate", type=finite, default=0.0, help="turn rate command, left positive [rad/s]")
@@ -83,9 +86,7 @@ def _parser() -> argparse.ArgumentParser:
 
     walk_terrain = scenarios.add_parser("terrain", help="walk across a point-cloud terrain (gait or auto)")
     walk_terrain.add_argument("--terrain", type=Path, required=True, metavar="FILE", help="point-cloud file")
-    walk_terrain.add_argument(
-        "--gait", type=_gait_or_auto, default="auto", help="tripod | quadruped | one-by-one | auto (default)"
-    )
+    walk_terrain.add_argument("--gait", type=_gait_or_auto, default="auto", help=f"{GAIT_CHOICES} | auto (default)")
     walk_terrain.add_argument("--vx", type=finite, default=0.08, help="forward speed command [m/s] (default 0.08)")
     walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
 
@@ -99,10 +100,26 @@ def _parser() -> argparse.ArgumentParser:
     rough.add_argument("--brick-height", type=_brick_height, default=0.02, help="brick height [m] (default 0.02)")
     rough.add_argument("--rubble", action="store_true", help="random rubble: heights in [0, brick height]")
     rough.add_argument("--seed", type=_seed, default=0, help="terrain seed (default 0)")
-    rough.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help="tripod | quadruped | one-by-one")
+    rough.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help=GAIT_CHOICES)
     rough.add_argument("--no-compliance", action="store_true", help="switch compliance and posture off")
     rough.add_argument("--out", type=Path, default=Path("out/rough-terrain"), help="output folder")
+
+    stairs = scenarios.add_parser("stairs", help="climbing-stairs gait: up a staircase, over the landing, down")
+    stairs.add_argument("--steps", type=_count, default=4, help="number of steps up (and down) (default 4)")
+    stairs.add_argument("--rise", type=finite, default=0.12, help="step rise [m] (default 0.12)")
+    stairs.add_argument("--run", type=finite, default=0.30, help="tread depth [m] (default 0.30)")
+    stairs.add_argument("--landing", type=finite, default=1.5, help="top landing length [m] (default 1.5)")
+    stairs.add_argument("--up-only", action="store_true", help="no way down: stop on the landing")
+    stairs.add_argument("--given", action="store_true", help="tell the controller the dimensions, not the map")
+    stairs.add_argument("--out", type=Path, default=Path("out/stairs"), help="output folder")
     return parser
+
+
+def _count(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"steps must be a whole number, got {text!r}") from None
 
 
 def _brick_height(text: str) -> float:
@@ -266,6 +283,25 @@ def _cmd_rough_terrain(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stairs(args: argparse.Namespace) -> int:
+    from backend.scenarios.common import write_summary
+    from backend.scenarios.stairs import StairsSpec, plot_stairs, run_stairs
+    from backend.staircase import StaircaseSpec
+    from robot_model import REFERENCE
+
+    staircase = StaircaseSpec(
+        steps=args.steps, rise_m=args.rise, run_m=args.run, landing_m=args.landing, down=not args.up_only
+    )
+    summary, series = run_stairs(REFERENCE, StairsSpec(staircase=staircase, use_map=not args.given))
+    path = write_summary(args.out, summary)
+    keys = ("fell", "steps_climbed_up", "steps_climbed_down", "min_margin", "min_cog_margin_m")
+    print(json.dumps({k: summary[k] for k in (*keys, "max_body_tilt_deg", "duration_s", "sim_rtf")}, indent=2))
+    png = Path(args.out) / "stairs.png"
+    plot_stairs(series, png)
+    print(f"wrote {path}, {png}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -278,6 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("terrain", None): _cmd_terrain,
         ("scenario", "rough-terrain"): _cmd_rough_terrain,
         ("scenario", "terrain"): _cmd_terrain_walk,
+        ("scenario", "stairs"): _cmd_stairs,
     }
     handlers.update({(name, None): cmd for name, cmd in SERVICE_HANDLERS.items()})
     handler = handlers[(args.command, getattr(args, "scenario", None))]

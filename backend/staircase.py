@@ -26,7 +26,10 @@ from backend.perception.elevation import ElevationMap
 from robot_model.geometry import REFERENCE
 from robot_model.rotations import Array
 
-MAX_RISE_M = 0.15  # the planner's workspace check finds every step feasible up to here (docs/architecture.md)
+# The highest rise whose whole climb (4 steps up, landing, 4 down at a 0.30 m run) the planner's workspace
+# check passes with the stairs gait: 0.13 m with the body at 0.91 m; 0.14 m gets stuck at the first
+# steps even at the highest body (0.92 m). Measured with the planner alone (docs/architecture.md).
+MAX_RISE_M = 0.13
 MIN_RISE_M = 0.01
 MIN_RUN_M = 2.0 * StairsConfig().edge_margin_m + 0.06  # a 6 cm safe part between the two edge margins
 MAX_RUN_M = 0.6  # the stride limit at nominal height: beyond, a tread is a landing, not a step

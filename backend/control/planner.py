@@ -36,6 +36,7 @@ import numpy as np
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
 from backend.control.stairs import (
+    FLAT,
     StairProfile,
     StairsConfig,
     aim_foot_xy,
@@ -192,7 +193,7 @@ class GaitPlanner:
 
     # --- stairs (Gait.STAIRS, see backend.control.stairs) ---------------------------------
     def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
-        """The stairs ahead (planner frame), or None: the stairs gait then walks like on flat ground."""
+        """The stairs ahead (planner frame), or None: the stairs gait then plans for flat ground."""
         self._stairs = profile
         self._stairs_config = config or self._stairs_config
 
@@ -207,8 +208,9 @@ class GaitPlanner:
         """The planned body pitch at the end of the current step [rad] (0 when level)."""
         return 0.0 if self._step is None else self._pitch_end(self._step)[0]
 
-    def _stairs_active(self, gait: Gait) -> bool:
-        return gait is Gait.STAIRS and self._stairs is not None
+    @staticmethod
+    def _stairs_active(gait: Gait) -> bool:
+        return gait is Gait.STAIRS
 
     @staticmethod
     def _pitch_end(step: _Step) -> tuple[float, float, float]:
@@ -237,31 +239,31 @@ class GaitPlanner:
     ) -> _Step:
         """A stairs step: x, y, yaw as a walking step; hip-plane z and pitch from the tread profile, swing
         feet onto the treads' safe parts, apexes clearing the highest tread on the way."""
-        assert self._stairs is not None
+        profile = self._stairs or FLAT
         cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
         pos0, vel0, acc0 = self._body_end_state(prev)
         rear_reach = float(np.abs(self._nominal_xy[:, 0]).max()) + cfg.edge_margin_m
-        down = descending(self._stairs, pos0[:2], float(pos0[3]), rear_reach)
+        down = descending(profile, pos0[:2], float(pos0[3]), rear_reach)
         swing_legs = swing_legs_for(swing_legs, down)
         step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
         pos1, vel1, _ = step.body(duration_s)
         stance_s = PHASE_TABLES[Gait.STAIRS].stance_steps * params.step_period_s
         mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
-        lookahead = math.copysign(0.5 * self._stairs.min_run_m, command.vx_mps) if command.vx_mps else 0.0
+        lookahead = math.copysign(0.5 * profile.min_run_m, command.vx_mps) if command.vx_mps else 0.0
         lookahead = min(max(lookahead, -MAX_LOOKAHEAD_M), MAX_LOOKAHEAD_M)
         mid_z, mid_pitch = body_pose_on_stairs(
-            self._stairs, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
+            profile, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
         )
         swings: dict[int, Trajectory] = {}
         for leg in swing_legs:
             shift = -cfg.support_shift_m if down else cfg.support_shift_m
             aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
             start = self._feet_w[leg].copy()
-            target = foothold_on_stairs(self._stairs, aim, r, cfg.edge_margin_m, start[:2])
-            apex = swing_apex_m(self._stairs, start, target, r, params.step_height_m)
+            target = foothold_on_stairs(profile, aim, r, cfg.edge_margin_m, start[:2])
+            apex = swing_apex_m(profile, start, target, r, params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
         pos1[2], pitch1 = body_pose_on_stairs(
-            self._stairs, self.geom, pos1[:2], float(pos1[3]), params.body_height_m, cfg.pitch_gain, lookahead
+            profile, self.geom, pos1[:2], float(pos1[3]), params.body_height_m, cfg.pitch_gain, lookahead
         )
         body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), duration_s)
         return replace(step, body=body, swings=swings, planned={}, pitch=self._pitch_to(prev, pitch1, duration_s))

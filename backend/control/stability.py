@@ -23,7 +23,9 @@ Paper eqs (23)-(26).
   nominal COG projection inside the polygon of the *nominal* footholds of the
   same legs. So the ideal stance of every pattern (six legs, a tripod, four
   legs...) scores 1, eta = 0 means the ZMP is on an edge (tipping), and eta is
-  clipped to [0, 1]. Fewer than three feet in contact give eta = 0.
+  clipped to [0, 1]. Fewer than three feet in contact give eta = 0. A pattern
+  whose nominal H is below MIN_REFERENCE_FRACTION of the six-leg H (the nominal
+  COG on one of its edges, e.g. legs 3, 4, 5, 6) is normalised by the six-leg H.
 """
 
 from __future__ import annotations
@@ -132,6 +134,9 @@ def zmp_from_forces(feet_xy: Array, force_z_n: Array) -> Array | None:
     return (feet_xy * f[:, None]).sum(axis=0) / total
 
 
+MIN_REFERENCE_FRACTION = 0.1  # a pattern's H below this share of the six-leg H is degenerate (see docstring)
+
+
 def reference_margin_m(geom: RobotGeometry, legs: frozenset[int]) -> float:
     """H of a support pattern: nominal COG projection to the nearest edge of the nominal polygon of ``legs``."""
     if len(legs) < 3:
@@ -140,7 +145,13 @@ def reference_margin_m(geom: RobotGeometry, legs: frozenset[int]) -> float:
     feet = p0 + geom.nominal_feet_in_body
     cog = cog_world(geom, p0, np.eye(3), body_ik(geom, p0, np.eye(3), feet))[:2]
     hull = convex_hull(feet[sorted(legs), :2])
-    return float(edge_distances(cog, hull).min())
+    h = float(edge_distances(cog, hull).min())
+    if len(legs) < N_LEGS and h < MIN_REFERENCE_FRACTION * reference_margin_m(geom, frozenset(range(N_LEGS))):
+        # The nominal COG sits on (or beyond) an edge of this pattern's nominal polygon (legs 3-6 with
+        # the front pair up, 1, 2, 3, 6 with the rear pair up): h / H would be 0 or blow up. Such a
+        # pattern is only stable with the feet placed for it (the stairs gait); normalise by six legs'.
+        return reference_margin_m(geom, frozenset(range(N_LEGS)))
+    return h
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,14 @@ from robot_model.kinematics import body_ik
 from robot_model.mass import cog_world
 from robot_model.rotations import Array
 
+# Hip-plane height above the fitted tread line for a rise: higher stairs need a higher body, since a
+# swing foot lifts a rise plus the clearance from behind its nominal foothold, where the leg reaches
+# least far up. 0.65 + 2 x rise: 0.85 m at 0.10, 0.89 m at 0.12, 0.91 m at 0.13 (each checked with the
+# planner along a whole staircase); clipped to the gait's body height range.
+BODY_HEIGHT_BASE_M = 0.65
+BODY_HEIGHT_PER_RISE = 2.0
+MIN_STAIRS_BODY_HEIGHT_M = 0.85
+MAX_STAIRS_BODY_HEIGHT_M = 0.92
 ON_STAIRS_HEIGHT_M = 0.03  # footholds this far apart in height: the robot stands on stairs
 ON_STAIRS_PITCH_RAD = math.radians(2.0)  # or its body is pitched this much (planned)
 
@@ -64,7 +72,8 @@ class StairsConfig:
 @dataclass(frozen=True)
 class StairProfile:
     """Treads along a heading: risers at distances ``riser_s_m`` (increasing) from ``origin_xy_m`` along
-    ``heading_rad``, each changing the height by its signed ``rise_m``; ``base_z_m`` before the first."""
+    ``heading_rad``, each changing the height by its signed ``rise_m``; ``base_z_m`` before the first.
+    No risers: flat ground (the stairs gait walks on it with the same footholds and timing)."""
 
     origin_xy_m: tuple[float, float]
     heading_rad: float
@@ -74,12 +83,12 @@ class StairProfile:
 
     def __post_init__(self) -> None:
         s = np.asarray(self.riser_s_m, dtype=float)
-        if len(self.riser_s_m) != len(self.rise_m) or len(s) == 0:
-            raise ValueError("a stair profile needs one signed rise per riser, and at least one riser")
+        if len(self.riser_s_m) != len(self.rise_m):
+            raise ValueError("a stair profile needs one signed rise per riser")
         values = (*self.origin_xy_m, self.heading_rad, self.base_z_m, *self.riser_s_m, *self.rise_m)
         if not all(math.isfinite(v) for v in values):
             raise ValueError("stair profile values must be finite")
-        if np.any(np.diff(s) <= 0.0):
+        if len(s) > 1 and np.any(np.diff(s) <= 0.0):
             raise ValueError("risers must be in increasing order along the heading")
 
     @property
@@ -132,6 +141,9 @@ class StairProfile:
         a, b = min(s0_m, s1_m), max(s0_m, s1_m)
         inside = [s for s in self.riser_s_m if a < s <= b]
         return float(np.max(self.height_m(np.array([a, b, *inside]))))
+
+
+FLAT = StairProfile((0.0, 0.0), 0.0, (), ())  # no stairs known: flat ground at z = 0
 
 
 def body_pose_on_stairs(
@@ -238,6 +250,12 @@ def descending(profile: StairProfile, body_xy_m: Array, yaw_rad: float, rear_rea
 def swing_legs_for(step_legs: frozenset[int], down: bool) -> frozenset[int]:
     """The legs of a stairs-gait step: the table's going up, mirrored front to rear going down."""
     return frozenset(DESCENT_MIRROR[leg] for leg in step_legs) if down else step_legs
+
+
+def body_height_for_rise_m(rise_m: float) -> float:
+    """The stairs gait's hip-plane height above the tread line for stairs of this rise [m]."""
+    height = BODY_HEIGHT_BASE_M + BODY_HEIGHT_PER_RISE * abs(rise_m)
+    return min(max(height, MIN_STAIRS_BODY_HEIGHT_M), MAX_STAIRS_BODY_HEIGHT_M)
 
 
 def on_stairs(feet_w_m: Array, pitch_rad: float) -> bool:

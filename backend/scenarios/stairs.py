@@ -14,7 +14,9 @@ afterwards (``steps`` = all back on the floor beyond the stairs); a foot
 stands on a tread when its sphere rests within ``REST_TOLERANCE_M`` of that
 tread's top. ``min_edge_distance_m``: the closest a resting foot came to a
 riser line (a foot on a nosing would show ~0). ``min_margin`` is the stability
-observer's eq (25) margin over the run (after its warm-up).
+observer's eq (25) margin over the run (after its warm-up); ``min_cog_margin_m``
+the ground truth beside it: the closest the COG's projection came to an edge of
+the polygon of the loaded feet (quasi-static, negative outside).
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ import numpy as np
 from backend.control.adaptation import AdaptationConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
-from backend.control.stairs import StairProfile, profile_from_map
+from backend.control.stability import convex_hull, edge_distances
+from backend.control.stairs import StairProfile, body_height_for_rise_m, profile_from_map
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
 from backend.staircase import FOOT_SPAN_M, StaircaseSpec
@@ -40,12 +43,10 @@ from robot_model.rotations import quat_to_rpy
 REST_TOLERANCE_M = 0.015  # a foot-sphere bottom this close to a tread top rests on it
 END_MARGIN_M = 0.15  # the run ends with the rear feet this far past the last riser
 TIME_ALLOWANCE = 1.6  # the run may take this much longer than the commanded speed needs (plus 20 s)
-# Stairs need the body higher than on flat ground: a swing foot lifts a rise plus the clearance from a
-# foot behind its nominal foothold, where the leg reaches least far up (docs/architecture.md).
-STAIRS_BODY_HEIGHT_M = 0.89
 STAIRS_STEP_PERIOD_S = 3.0  # a 0.15 m lift in 30 % of the swing at the 0.3 m/s screw speed needs ~0.9 s
 STAIRS_CLEARANCE_M = 0.03  # swing apex above the highest tread it passes
 RECORD_PERIOD_S = 0.05
+LOADED_FOOT_N = 20.0  # ground truth support: a foot pushing down at least this hard
 # No margin reflexes: an interrupted swing lands on the planner's flat ground, not on a tread. The
 # observer still measures the margin throughout.
 STAIRS_ADAPTATION = AdaptationConfig(enabled=False)
@@ -56,7 +57,7 @@ class StairsSpec:
     staircase: StaircaseSpec = field(default_factory=StaircaseSpec)
     use_map: bool = True  # stair dimensions from the map (perception), else as given
     step_period_s: float = STAIRS_STEP_PERIOD_S
-    body_height_m: float = STAIRS_BODY_HEIGHT_M
+    body_height_m: float | None = None  # None: body_height_for_rise_m of the staircase's rise
     clearance_m: float = STAIRS_CLEARANCE_M
     time_limit_s: float | None = None  # None: TIME_ALLOWANCE x what the commanded speed needs
 
@@ -68,7 +69,7 @@ class StairsSpec:
         return GaitParams(
             step_period_s=self.step_period_s,
             step_height_m=self.clearance_m,
-            body_height_m=self.body_height_m,
+            body_height_m=self.body_height_m or body_height_for_rise_m(self.staircase.rise_m),
             stride_limit_m=DEFAULT_PARAMS[Gait.STAIRS].stride_limit_m,
         )
 
@@ -110,7 +111,7 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
     risers = np.array(stairs.riser_x_m)
     limit_s = spec.time_limit_s or TIME_ALLOWANCE * spec.distance_m / spec.speed_mps + 20.0
     fell, min_margin, max_tilt, up, down_low = False, math.inf, 0.0, 0, stairs.steps
-    min_edge, on_stairs_seen = math.inf, False
+    min_edge, on_stairs_seen, min_cog = math.inf, False, math.inf
     counts: dict[str, int] = {}
     events: list[dict[str, Any]] = []
     series: dict[str, list] = {"t_s": [], "body_z_m": [], "pitch_deg": [], "feet_z_m": [], "margin": []}
@@ -137,6 +138,10 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
         for leg in np.flatnonzero(levels >= 0):
             min_edge = min(min_edge, float(np.abs(risers - feet[leg, 0]).min()))
         on_stairs_seen = on_stairs_seen or controller.on_stairs
+        loaded = frame.foot_force_w_n[:, 2] > LOADED_FOOT_N
+        if frame.time_s >= OBSERVER_WARMUP_S and loaded.sum() >= 3:
+            hull = convex_hull(feet[loaded, :2])
+            min_cog = min(min_cog, float(edge_distances(sim.cog_w()[:2], hull).min()) if len(hull) >= 3 else 0.0)
         if frame.time_s >= next_record:
             next_record += RECORD_PERIOD_S
             series["t_s"].append(frame.time_s)
@@ -163,13 +168,14 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
         },
         "speed_command_mps": spec.speed_mps,
         "step_period_s": spec.step_period_s,
-        "body_height_m": spec.body_height_m,
+        "body_height_m": spec.params.body_height_m,
         "clearance_m": spec.clearance_m,
         "fell": fell,
         "steps_climbed_up": up,
         "steps_climbed_down": (stairs.steps - down_low) if stairs.down and up == stairs.steps else 0,
         "reached_end": bool(frame.body_pos_w_m[0] >= spec.distance_m),
         "min_margin": min_margin,
+        "min_cog_margin_m": min_cog,
         "min_edge_distance_m": min_edge,
         "max_body_tilt_deg": max_tilt,
         "max_nose_up_deg": float(-pitch.min()) if len(pitch) else 0.0,
