@@ -45,6 +45,7 @@ from backend.control.stairs import (
     foothold_on_stairs,
     nominal_cog_in_body,
     on_stairs,
+    snap_forward,
     swing_apex_m,
     swing_legs_for,
 )
@@ -190,6 +191,7 @@ class GaitPlanner:
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
+        self._stairs_down = False  # the stairs gait's current cycle goes down (DESCENT_STEPS)
 
     # --- stairs (Gait.STAIRS, see backend.control.stairs) ---------------------------------
     def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
@@ -243,8 +245,13 @@ class GaitPlanner:
         cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
         pos0, vel0, acc0 = self._body_end_state(prev)
         rear_reach = float(np.abs(self._nominal_xy[:, 0]).max()) + cfg.edge_margin_m
-        down = descending(profile, pos0[:2], float(pos0[3]), rear_reach)
-        swing_legs = swing_legs_for(swing_legs, down)
+        cycle_step = (
+            PHASE_TABLES[Gait.STAIRS].steps.index(swing_legs) if swing_legs in PHASE_TABLES[Gait.STAIRS].steps else 0
+        )
+        if cycle_step == 0:  # up or down changes only between cycles: every leg swings once in each
+            self._stairs_down = descending(profile, pos0[:2], float(pos0[3]), rear_reach)
+        down = self._stairs_down
+        swing_legs = swing_legs_for(cycle_step, down)
         step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
         pos1, vel1, _ = step.body(duration_s)
         stance_s = PHASE_TABLES[Gait.STAIRS].stance_steps * params.step_period_s
@@ -259,7 +266,7 @@ class GaitPlanner:
             shift = -cfg.support_shift_m if down else cfg.support_shift_m
             aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
             start = self._feet_w[leg].copy()
-            target = foothold_on_stairs(profile, aim, r, cfg.edge_margin_m, start[:2])
+            target = foothold_on_stairs(profile, aim, r, cfg.edge_margin_m, start[:2], snap_forward(leg, down))
             apex = swing_apex_m(profile, start, target, r, params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
         pos1[2], pitch1 = body_pose_on_stairs(

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.control.gaits import PHASE_TABLES, Gait
 from backend.params import tunable, validate
 from backend.perception.elevation import ElevationMap
 from backend.perception.stairs import detect_stairs
@@ -119,9 +120,10 @@ class StairProfile:
         """Which tread s lies on: 0 before the first riser, k after the k-th."""
         return int(np.searchsorted(np.asarray(self.riser_s_m), s_m, side="right"))
 
-    def safe_s_m(self, s_m: float, margin_m: float, from_s_m: float | None = None) -> float:
+    def safe_s_m(self, s_m: float, margin_m: float, from_s_m: float | None = None, forward: bool = True) -> float:
         """The nearest s at least ``margin_m`` from every riser (on a tread, not on its edges); with
-        ``from_s_m`` (where the foot lifts off), only on treads at most one riser away from there."""
+        ``from_s_m`` (where the foot lifts off), only on treads at most one riser away from there, and an
+        aim on an edge goes on the way the foot moves (``forward``) or back."""
         risers = np.asarray(self.riser_s_m)
         lo = np.concatenate([[-math.inf], risers + margin_m])
         hi = np.concatenate([risers - margin_m, [math.inf]])
@@ -130,10 +132,11 @@ class StairProfile:
             near = np.abs(np.arange(len(lo)) - self.tread_index(from_s_m)) <= 1
             ok = ok & near if (ok & near).any() else ok
         nearest = np.clip(s_m, lo[ok], hi[ok])
-        if from_s_m is not None and s_m != from_s_m:  # an aim on an edge moves on the way it walks:
-            ahead = nearest[(nearest - s_m) * (s_m - from_s_m) >= 0.0]  # the foot lags less next time
-            if len(ahead):
-                nearest = ahead
+        if from_s_m is not None and s_m != from_s_m:
+            way = (s_m - from_s_m) * (1.0 if forward else -1.0)
+            preferred = nearest[(nearest - s_m) * way >= 0.0]
+            if len(preferred):
+                nearest = preferred
         return float(nearest[np.argmin(np.abs(nearest - s_m))])
 
     def highest_between_m(self, s0_m: float, s1_m: float) -> float:
@@ -211,14 +214,20 @@ def body_pose_over_feet(
 
 
 def foothold_on_stairs(
-    profile: StairProfile, foot_xy_m: Array, foot_radius_m: float, margin_m: float, from_xy_m: Array | None = None
+    profile: StairProfile,
+    foot_xy_m: Array,
+    foot_radius_m: float,
+    margin_m: float,
+    from_xy_m: Array | None = None,
+    forward: bool = True,
 ) -> Array:
     """The foothold (foot-sphere centre, (3,)) nearest to the aimed point, on a tread's safe part; with
-    ``from_xy_m`` (lift-off) at most one riser from there, so that a swing climbs one step at most."""
+    ``from_xy_m`` (lift-off) at most one riser from there, so that a swing climbs one step at most. An
+    aim on an edge moves ahead (``forward``: the foot lags less at its next swing) or back."""
     xy = np.asarray(foot_xy_m, dtype=float)[:2]
     s = float(profile.along_m(xy))
     start = None if from_xy_m is None else float(profile.along_m(np.asarray(from_xy_m, dtype=float)[:2]))
-    safe = profile.safe_s_m(s, margin_m, start)
+    safe = profile.safe_s_m(s, margin_m, start, forward)
     xy = xy + (safe - s) * profile.direction
     return np.array([xy[0], xy[1], float(profile.height_m(safe)) + foot_radius_m])
 
@@ -231,8 +240,11 @@ def swing_apex_m(
     return max(top + foot_radius_m, float(start_w_m[2]), float(end_w_m[2])) + clear_m
 
 
-# Going down, front and rear swap roles: legs 1 <-> 5, 2 <-> 4 (3 and 6 stay).
-DESCENT_MIRROR = {0: 4, 1: 3, 2: 2, 3: 1, 4: 0, 5: 5}
+# Going down the COG is ahead of the feet's centre instead of behind: the front legs swing one by one
+# and the rear pair together, while the middle feet are far behind (late in their stance), so the COG
+# is well ahead of the line 3-6 when 4 and 5 lift. Step k of the climbing table (gaits.py) becomes
+# step k of this one (cyclically still two 4+2 steps, then two 5+1): legs 3+6, 2, 1, then 4+5.
+DESCENT_STEPS = (frozenset({2, 5}), frozenset({1}), frozenset({0}), frozenset({3, 4}))
 
 
 def descending(profile: StairProfile, body_xy_m: Array, yaw_rad: float, rear_reach_m: float) -> bool:
@@ -247,9 +259,18 @@ def descending(profile: StairProfile, body_xy_m: Array, yaw_rad: float, rear_rea
     return bool(first * heading < 0.0)
 
 
-def swing_legs_for(step_legs: frozenset[int], down: bool) -> frozenset[int]:
-    """The legs of a stairs-gait step: the table's going up, mirrored front to rear going down."""
-    return frozenset(DESCENT_MIRROR[leg] for leg in step_legs) if down else step_legs
+MIDDLE_LEGS = frozenset({2, 5})
+
+
+def snap_forward(leg: int, down: bool) -> bool:
+    """Whether an aim on a tread edge moves ahead: always, except the middle feet going down, which
+    move back (the COG must be well ahead of the line 3-6 when the rear pair lifts)."""
+    return not (down and leg in MIDDLE_LEGS)
+
+
+def swing_legs_for(step_index: int, down: bool) -> frozenset[int]:
+    """The legs of step ``step_index`` of the stairs-gait cycle: the table's going up, DESCENT_STEPS down."""
+    return DESCENT_STEPS[step_index] if down else PHASE_TABLES[Gait.STAIRS].steps[step_index]
 
 
 def body_height_for_rise_m(rise_m: float) -> float:

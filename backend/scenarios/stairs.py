@@ -149,8 +149,8 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
             series["pitch_deg"].append(math.degrees(float(rpy[1])))
             series["feet_z_m"].append(feet[:, 2].copy())
             series["margin"].append(float(tel.stability.margin))
-        if fell or frame.body_pos_w_m[0] >= spec.distance_m:
-            break
+        if fell or frame.body_pos_w_m[0] >= spec.distance_m or (not stairs.down and up == stairs.steps):
+            break  # fell, past the stairs, or (no way down) all six feet on the landing
     wall_s = time.perf_counter() - wall_start
     pitch = np.array(series["pitch_deg"])
     summary = {
@@ -173,7 +173,7 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
         "fell": fell,
         "steps_climbed_up": up,
         "steps_climbed_down": (stairs.steps - down_low) if stairs.down and up == stairs.steps else 0,
-        "reached_end": bool(frame.body_pos_w_m[0] >= spec.distance_m),
+        "reached_end": bool(frame.body_pos_w_m[0] >= spec.distance_m or (not stairs.down and up == stairs.steps)),
         "min_margin": min_margin,
         "min_cog_margin_m": min_cog,
         "min_edge_distance_m": min_edge,
