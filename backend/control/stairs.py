@@ -36,7 +36,7 @@ import numpy as np
 from backend.control.gaits import PHASE_TABLES, Gait
 from backend.params import tunable, validate
 from backend.perception.elevation import ElevationMap
-from backend.perception.stairs import detect_stairs
+from backend.perception.stairs import StairConfig, detect_stairs
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik
 from robot_model.mass import cog_world
@@ -50,6 +50,7 @@ BODY_HEIGHT_BASE_M = 0.65
 BODY_HEIGHT_PER_RISE = 2.0
 MIN_STAIRS_BODY_HEIGHT_M = 0.85
 MAX_STAIRS_BODY_HEIGHT_M = 0.92
+MAP_MIN_STEPS = 2  # fewer risers in a map are a step, not stairs: give the dimensions instead
 ON_STAIRS_HEIGHT_M = 0.03  # footholds this far apart in height: the robot stands on stairs
 ON_STAIRS_PITCH_RAD = math.radians(2.0)  # or its body is pitched this much (planned)
 
@@ -290,14 +291,15 @@ def profile_from_map(elevation: ElevationMap, start_xy_m: tuple[float, float], h
     ``start_xy_m`` (perception's count, rise, riser positions), and one going down further on (the
     staircase seen going up the other way) when there is one. Ground height at the start as the base.
 
-    Raises ValueError when the map shows no stairs up ahead.
+    Raises ValueError when the map shows no stairs up ahead (perception needs MAP_MIN_STEPS risers).
     """
-    up = detect_stairs(elevation, heading_rad=heading_rad, centre_xy=start_xy_m)
+    config = StairConfig(min_steps=MAP_MIN_STEPS)
+    up = detect_stairs(elevation, heading_rad=heading_rad, centre_xy=start_xy_m, config=config)
     if up is None or up.rise_m <= 0.0:
-        raise ValueError("the map shows no stairs going up ahead")
+        raise ValueError(f"the map shows no stairs going up ahead (at least {MAP_MIN_STEPS} steps)")
     risers = [float(s) for s in up.riser_positions_m]
     rises = [float(up.rise_m)] * up.count
-    down = detect_stairs(elevation, heading_rad=heading_rad + math.pi, centre_xy=start_xy_m)
+    down = detect_stairs(elevation, heading_rad=heading_rad + math.pi, centre_xy=start_xy_m, config=config)
     if down is not None and down.rise_m > 0.0 and -max(down.riser_positions_m) > risers[-1]:
         risers += sorted(-float(s) for s in down.riser_positions_m)
         rises += [-float(down.rise_m)] * down.count
