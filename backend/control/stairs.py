@@ -66,6 +66,11 @@ class StairsConfig:
     # pair swings (A + d/2 > 0) and ahead of the line 4-6 (3-5) while leg 5 (4) swings (A < ~0.23 m):
     # 0.1 m leaves ~0.13 m on both sides (docs/architecture.md).
     support_shift_m: float = tunable(0.10, 0.0, 0.2, 0.01, "m")
+    # Going down the body goes this much lower than going up: the swings lift only the clearance, and
+    # the front legs must reach down a rise from the tread they stand on (reach down ~0.165 m vs up 0.175)
+    descent_drop_m: float = tunable(0.0, -0.05, 0.1, 0.01, "m")
+    descent_shift_m: float = tunable(0.15, 0.0, 0.2, 0.01, "m")  # support_shift_m going down (behind the COG)
+    middle_back_down: bool = False  # going down, middle feet on an edge move back (not by default)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -263,10 +268,10 @@ def descending(profile: StairProfile, body_xy_m: Array, yaw_rad: float, rear_rea
 MIDDLE_LEGS = frozenset({2, 5})
 
 
-def snap_forward(leg: int, down: bool) -> bool:
+def snap_forward(leg: int, down: bool, middle_back: bool = True) -> bool:
     """Whether an aim on a tread edge moves ahead: always, except the middle feet going down, which
     move back (the COG must be well ahead of the line 3-6 when the rear pair lifts)."""
-    return not (down and leg in MIDDLE_LEGS)
+    return not (down and middle_back and leg in MIDDLE_LEGS)
 
 
 def swing_legs_for(step_index: int, down: bool) -> frozenset[int]:
