@@ -6,7 +6,7 @@ backend stops the robot within its deadman time).
 
     w / s   faster forward / backward      a / d   sideways left / right
     q / e   turn left / right              space   stop (zero velocity)
-    1 2 3   tripod, quadruped, one-by-one  x       e-stop     r   reset (clears an e-stop)
+    1 2 3 4 tripod, quadruped, one-by-one, stairs    x  e-stop   r  reset (clears an e-stop)
     p       push 300 N to the left, 0.3 s  l       release / take the control lease
     Ctrl-C  quit (stops the robot and releases the lease)
 """
@@ -30,7 +30,7 @@ from backend.protocol import ProtocolError
 SEND_RATE_HZ = 10.0
 VX_STEP_MPS, VY_STEP_MPS, YAW_STEP_RAD_S = 0.02, 0.02, 0.05
 VX_MAX_MPS, VY_MAX_MPS, YAW_MAX_RAD_S = 0.2, 0.12, 0.3
-GAIT_KEYS = {"1": "tripod", "2": "quadruped", "3": "one-by-one"}
+GAIT_KEYS = {"1": "tripod", "2": "quadruped", "3": "one-by-one", "4": "stairs"}
 QUIT_KEYS = {"\x03", "\x04"}  # Ctrl-C, Ctrl-D
 
 
