@@ -37,6 +37,7 @@ MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
 MAX_YAW_RATE_RAD_S = 2.0
 GAIT_SELECTION_PERIOD_S = 0.25  # the auto gait looks at the terrain ahead this often
 OBSERVER_WARMUP_S = 0.5  # after a reset the Kalman-filtered forces (and so the margin) start from zero
+STAIRS_RELOCALISE_S = 0.5  # the known stairs are re-placed in the drifting planner frame this often
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,8 @@ class Controller:
         self._terrain: TerrainMetrics | None = None
         self._targets: JointTargets | None = None
         self._held: JointTargets | None = None  # e-stop: the set-points frozen at the stop
+        self._stairs_world: StairProfile | None = None  # the known stairs in the world frame
+        self._next_relocalise_s = -math.inf
 
     def reset(self, sensors: SensorFrame) -> None:
         """Start from the measured state: body pose from the sensors, feet from the FK of the actuators."""
@@ -222,6 +225,7 @@ class Controller:
         if self._held is None:
             events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
+            self._relocalise_stairs(t, sensors)
             self._plan = self.planner.update(t, estimate.contact)
             self._commanded = self._comply(t, self._plan, sensors, estimate)
             self._targets = self.joint_motion.update(self._commanded)
@@ -261,9 +265,23 @@ class Controller:
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
 
     def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
-        """The stairs ahead (world frame: the planner's frame starts at the measured pose), for the
-        stairs gait: from the map (``backend.control.stairs.profile_from_map``) or given dimensions."""
+        """The stairs ahead (world frame), for the stairs gait: from the map
+        (``backend.control.stairs.profile_from_map``) or given dimensions. The planner's frame drifts
+        from the world as the feet creep (~8 cm over a 4-step climb and the landing, measured), so the
+        stairs are re-placed in it every STAIRS_RELOCALISE_S from the measured body pose (what LIDAR
+        localisation against the map would give a real robot)."""
+        self._stairs_world = profile
+        self._next_relocalise_s = -math.inf
         self.planner.set_stairs(profile, config)
+
+    def _relocalise_stairs(self, t: float, sensors: SensorFrame) -> None:
+        """Express the known stairs in the planner's frame: shifted by the planned-minus-measured body xy."""
+        if self._stairs_world is None or t < self._next_relocalise_s or self._plan is None:
+            return
+        self._next_relocalise_s = t + STAIRS_RELOCALISE_S
+        drift = self._plan.body_pos_w_m[:2] - np.asarray(sensors.body_pos_w_m, dtype=float)[:2]
+        origin = np.asarray(self._stairs_world.origin_xy_m) + drift
+        self.planner.set_stairs(replace(self._stairs_world, origin_xy_m=(float(origin[0]), float(origin[1]))))
 
     @property
     def on_stairs(self) -> bool:
