@@ -33,7 +33,7 @@ from backend.control.adaptation import AdaptationConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.stability import convex_hull, edge_distances
-from backend.control.stairs import StairProfile, body_height_for_rise_m, profile_from_map
+from backend.control.stairs import StairProfile, StairsConfig, body_height_for_rise_m, profile_from_map
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
 from backend.staircase import FOOT_SPAN_M, StaircaseSpec
@@ -60,6 +60,7 @@ class StairsSpec:
     body_height_m: float | None = None  # None: body_height_for_rise_m of the staircase's rise
     clearance_m: float = STAIRS_CLEARANCE_M
     time_limit_s: float | None = None  # None: TIME_ALLOWANCE x what the commanded speed needs
+    stairs_config: StairsConfig | None = None  # None: the stairs planning defaults
 
     def __post_init__(self) -> None:
         _ = self.params  # validates period, clearance and height against GaitParams' bounds
@@ -105,13 +106,13 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
     frame = sim.read()
     controller.reset(frame)
     profile = stairs_profile(spec)
-    controller.set_stairs(profile)
+    controller.set_stairs(profile, spec.stairs_config)
     command = Command(spec.speed_mps, gait=Gait.STAIRS, params=spec.params)
     r = geom.leg.foot_radius_m
     risers = np.array(stairs.riser_x_m)
     limit_s = spec.time_limit_s or TIME_ALLOWANCE * spec.distance_m / spec.speed_mps + 20.0
     fell, min_margin, max_tilt, up, down_low = False, math.inf, 0.0, 0, stairs.steps
-    min_edge, on_stairs_seen, min_cog = math.inf, False, math.inf
+    min_edge, on_stairs_seen, min_cog, min_margin_t_s = math.inf, False, math.inf, math.nan
     counts: dict[str, int] = {}
     events: list[dict[str, Any]] = []
     series: dict[str, list] = {"t_s": [], "body_z_m": [], "pitch_deg": [], "feet_z_m": [], "margin": []}
@@ -123,8 +124,8 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
         fell = fell or has_fallen(frame, geom)
         rpy = quat_to_rpy(frame.body_quat_wxyz)
         max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, math.cos(rpy[0]) * math.cos(rpy[1])))))
-        if frame.time_s >= OBSERVER_WARMUP_S:
-            min_margin = min(min_margin, tel.stability.margin)
+        if frame.time_s >= OBSERVER_WARMUP_S and tel.stability.margin < min_margin:
+            min_margin, min_margin_t_s = tel.stability.margin, frame.time_s
         for e in tel.events:
             counts[e.kind] = counts.get(e.kind, 0) + 1
             events.append({"t_s": e.time_s, "kind": e.kind, "message": e.message})
@@ -175,6 +176,7 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
         "steps_climbed_down": (stairs.steps - down_low) if stairs.down and up == stairs.steps else 0,
         "reached_end": bool(frame.body_pos_w_m[0] >= spec.distance_m or (not stairs.down and up == stairs.steps)),
         "min_margin": min_margin,
+        "min_margin_t_s": min_margin_t_s,
         "min_cog_margin_m": min_cog,
         "min_edge_distance_m": min_edge,
         "max_body_tilt_deg": max_tilt,
