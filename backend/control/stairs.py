@@ -64,8 +64,8 @@ class StairsConfig:
     # Footholds centred this far ahead of the COG going up (behind it going down). The window, for a
     # stride of one run (d = run / 4 per step): the COG must stay behind the line 3-6 while the front
     # pair swings (A + d/2 > 0) and ahead of the line 4-6 (3-5) while leg 5 (4) swings (A < ~0.23 m):
-    # 0.1 m leaves ~0.13 m on both sides (docs/architecture.md).
-    support_shift_m: float = tunable(0.10, 0.0, 0.2, 0.01, "m")
+    # 0.08 m: in MuJoCo the observer's margin stayed >= 0.027 up and down (0.10 m let it touch 0 once).
+    support_shift_m: float = tunable(0.08, 0.0, 0.2, 0.01, "m")
     # Going down the body goes this much lower than going up: the swings lift only the clearance, and
     # the front legs must reach down a rise from the tread they stand on (reach down ~0.165 m vs up 0.175)
     descent_drop_m: float = tunable(0.0, -0.05, 0.1, 0.01, "m")

@@ -41,7 +41,7 @@ from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.rotations import quat_to_rpy
 
 REST_TOLERANCE_M = 0.015  # a foot-sphere bottom this close to a tread top rests on it
-END_MARGIN_M = 0.15  # the run ends with the rear feet this far past the last riser
+END_MARGIN_M = 0.3  # the run ends with the rear feet this far past the last riser
 TIME_ALLOWANCE = 1.6  # the run may take this much longer than the commanded speed needs (plus 20 s)
 STAIRS_STEP_PERIOD_S = 3.0  # a 0.15 m lift in 30 % of the swing at the 0.3 m/s screw speed needs ~0.9 s
 STAIRS_CLEARANCE_M = 0.03  # swing apex above the highest tread it passes
