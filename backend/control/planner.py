@@ -45,7 +45,6 @@ from backend.control.stairs import (
     foothold_on_stairs,
     nominal_cog_in_body,
     on_stairs,
-    snap_forward,
     swing_apex_m,
     swing_legs_for,
 )
@@ -252,26 +251,25 @@ class GaitPlanner:
             self._stairs_down = descending(profile, pos0[:2], float(pos0[3]), rear_reach)
         down = self._stairs_down
         swing_legs = swing_legs_for(cycle_step, down)
-        height = params.body_height_m - (cfg.descent_drop_m if down else 0.0)
         step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
         pos1, vel1, _ = step.body(duration_s)
         stance_s = PHASE_TABLES[Gait.STAIRS].stance_steps * params.step_period_s
         mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
         lookahead = math.copysign(0.5 * profile.min_run_m, command.vx_mps) if command.vx_mps else 0.0
         lookahead = min(max(lookahead, -MAX_LOOKAHEAD_M), MAX_LOOKAHEAD_M)
-        mid_z, mid_pitch = body_pose_on_stairs(profile, self.geom, mid_xy, mid_yaw, height, cfg.pitch_gain, lookahead)
+        mid_z, mid_pitch = body_pose_on_stairs(
+            profile, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
+        )
         swings: dict[int, Trajectory] = {}
         for leg in swing_legs:
             shift = -cfg.descent_shift_m if down else cfg.support_shift_m
             aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
             start = self._feet_w[leg].copy()
-            target = foothold_on_stairs(
-                profile, aim, r, cfg.edge_margin_m, start[:2], snap_forward(leg, down, cfg.middle_back_down)
-            )
+            target = foothold_on_stairs(profile, aim, r, cfg.edge_margin_m, start[:2])
             apex = swing_apex_m(profile, start, target, r, params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
         pos1[2], pitch1 = body_pose_on_stairs(
-            profile, self.geom, pos1[:2], float(pos1[3]), height, cfg.pitch_gain, lookahead
+            profile, self.geom, pos1[:2], float(pos1[3]), params.body_height_m, cfg.pitch_gain, lookahead
         )
         body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), duration_s)
         return replace(step, body=body, swings=swings, planned={}, pitch=self._pitch_to(prev, pitch1, duration_s))

@@ -66,11 +66,7 @@ class StairsConfig:
     # pair swings (A + d/2 > 0) and ahead of the line 4-6 (3-5) while leg 5 (4) swings (A < ~0.23 m):
     # 0.08 m: in MuJoCo the observer's margin stayed >= 0.027 up and down (0.10 m let it touch 0 once).
     support_shift_m: float = tunable(0.08, 0.0, 0.2, 0.01, "m")
-    # Going down the body goes this much lower than going up: the swings lift only the clearance, and
-    # the front legs must reach down a rise from the tread they stand on (reach down ~0.165 m vs up 0.175)
-    descent_drop_m: float = tunable(0.0, -0.05, 0.1, 0.01, "m")
     descent_shift_m: float = tunable(0.15, 0.0, 0.2, 0.01, "m")  # support_shift_m going down (behind the COG)
-    middle_back_down: bool = False  # going down, middle feet on an edge move back (not by default)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -207,18 +203,6 @@ def aim_foot_xy(
     return cog[:2] + offset[:2]
 
 
-def body_pose_over_feet(
-    points_w_m: Array, xy_m: Array, yaw_rad: float, body_height_m: float, pitch_gain: float
-) -> tuple[float, float]:
-    """(hip-plane z [m], rpy pitch [rad]) fitted to the points a step's feet must reach (n, 3): the line
-    z ~ a + b x over their body-frame x (heading ``yaw_rad`` through ``xy_m``), as in the module docstring."""
-    pts = np.asarray(points_w_m, dtype=float)
-    x = (pts[:, :2] - np.asarray(xy_m, dtype=float)[:2]) @ np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
-    A = np.column_stack([np.ones(len(x)), x])
-    (a, b), *_ = np.linalg.lstsq(A, pts[:, 2], rcond=None)
-    return float(a + body_height_m), float(-pitch_gain * math.atan(b))
-
-
 def foothold_on_stairs(
     profile: StairProfile,
     foot_xy_m: Array,
@@ -263,15 +247,6 @@ def descending(profile: StairProfile, body_xy_m: Array, yaw_rad: float, rear_rea
         return False
     first = ahead[0] if heading > 0 else ahead[-1]
     return bool(first * heading < 0.0)
-
-
-MIDDLE_LEGS = frozenset({2, 5})
-
-
-def snap_forward(leg: int, down: bool, middle_back: bool = True) -> bool:
-    """Whether an aim on a tread edge moves ahead: always, except the middle feet going down, which
-    move back (the COG must be well ahead of the line 3-6 when the rear pair lifts)."""
-    return not (down and middle_back and leg in MIDDLE_LEGS)
 
 
 def swing_legs_for(step_index: int, down: bool) -> frozenset[int]:
