@@ -169,3 +169,19 @@ def test_stairs_mujoco_two_steps_up_without_falling(climb) -> None:
     assert summary["max_nose_up_deg"] > 10.0  # the body pitches along the stairs
     assert series["body_z_m"].max() > 0.24 + 0.85
     assert summary["on_stairs_seen"]
+
+
+def test_stairs_interrupted_swing_lands_on_a_tread_not_the_floor() -> None:
+    """A halt (deadman) mid-swing on the stairs puts the swinging feet down on the treads' safe parts."""
+    spec = StaircaseSpec()
+    profile = spec.profile()
+    for planner, state in _plan(spec, 1.2):  # noqa: B007 (the planner at the break is used below)
+        if state.time_s > 40.0 and LegPhase.SWING in state.phases and state.step_fraction > 0.4:
+            break
+    swinging = [leg for leg in range(6) if state.phases[leg] is LegPhase.SWING]
+    assert planner.touch_down(state.time_s, "test halt")
+    landed = planner.update(state.time_s + 0.3)
+    for leg in swinging:
+        foot = landed.feet_w_m[leg]
+        assert foot[2] == pytest.approx(profile.height_m(foot[0]) + 0.03)
+        assert np.abs(np.array(profile.riser_s_m) - foot[0]).min() >= 0.07 - 1e-9

@@ -397,6 +397,10 @@ class GaitPlanner:
             landings: dict[int, Trajectory] = dict(held)
             for leg, (foot, foot_vel) in current.items():
                 target = np.array([foot[0] + scale * step_out[0], foot[1] + scale * step_out[1], self._ground_z])
+                if self._stairs_active(step.gait):  # on a tread's safe part, not straight down onto a nosing
+                    cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
+                    lift_off = self._feet_w[leg][:2]
+                    target = foothold_on_stairs(self._stairs or FLAT, target[:2], r, cfg.edge_margin_m, lift_off)
                 landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
             candidate = _Step(
                 step.index,
