@@ -125,8 +125,9 @@ def cylinder_mesh(radius: float, half_length: float, segments: int = CYLINDER_SE
     j = (i + 1) % segments
     cb, ct = 2 * segments, 2 * segments + 1
     sides = np.concatenate([np.stack([i, j, j + segments], 1), np.stack([i, j + segments, i + segments], 1)])
-    caps = np.concatenate([np.stack([np.full(segments, cb), j, i], 1), np.stack([np.full(segments, ct), i + segments,
-                                                                                  j + segments], 1)])
+    caps = np.concatenate(
+        [np.stack([np.full(segments, cb), j, i], 1), np.stack([np.full(segments, ct), i + segments, j + segments], 1)]
+    )
     return vertices, np.concatenate([sides, caps])
 
 

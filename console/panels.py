@@ -292,8 +292,9 @@ class OperatorPanel:
 
     def _build_terrain(self, gui: viser.GuiApi) -> None:
         self.upload = gui.add_upload_button(
-            "Upload point cloud", icon=viser.Icon.UPLOAD,
-            hint="PCD, PLY, LAS/LAZ, XYZ/CSV, NPY, E57 (parsed by the backend)"
+            "Upload point cloud",
+            icon=viser.Icon.UPLOAD,
+            hint="PCD, PLY, LAS/LAZ, XYZ/CSV, NPY, E57 (parsed by the backend)",
         )
         self.terrain_note = gui.add_markdown("")
         self.terrain_status = gui.add_markdown("terrain: flat ground")
@@ -324,6 +325,7 @@ class OperatorPanel:
                 self.notify("LIDAR", NO_LIDAR, color="yellow")
             else:
                 self.operator.send("lidar", action="sweep")
+
         self.metrics = gui.add_markdown("")
 
     # ------------------------------------------------------------ push

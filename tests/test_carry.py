@@ -184,6 +184,7 @@ def test_carry_refusal_names_the_reason(geom):
     feet[[0, 1, 2, 5], 2] += 0.15  # feet on two levels, as mid-stairs
     stairs = _refusal(geom, feet_w_m=feet)
     assert "not level" in stairs
+    assert "leave the stairs first" in _refusal(geom, on_stairs=True, body_speed_mps=0.1)
     assert "margin 0.10 is below 0.30" in _refusal(geom, margin=0.1)
     assert "unknown" in _refusal(geom, margin=None)
     assert "put the load down first" in _refusal(geom, current_gait=Gait.CARRY_ONE)

@@ -293,11 +293,13 @@ def carry_refusal(
     margin: float | None,
     config: CarryConfig,
     stroke_margin_m: float = 0.008,
+    on_stairs: bool = False,
 ) -> str | None:
     """Why the robot cannot take up a load for ``gait`` now, or None. Pure (no state): a planner, the
     controller or another gait (stairs) can ask it.
 
-    Refused: another carrying gait is active (put the load down first), the robot is moving or a foot
+    Refused: another carrying gait is active (put the load down first), the robot stands on stairs
+    (``on_stairs``: feet on different treads or the body pitched), the robot is moving or a foot
     swings, the body is tilted or the feet are not on level ground, the measured margin is low, or
     lifting the held legs would leave the COG (with the load) outside the polygon of the remaining feet
     by less than the margin, even after a reachable body shift.
@@ -306,6 +308,8 @@ def carry_refusal(
         return None
     if current_gait in CARRY_GAITS:
         return f"already carrying ({current_gait.value}): put the load down first"
+    if on_stairs:  # first: stopping would not help
+        return "robot is on stairs (feet on different treads or the body pitched): leave the stairs first"
     if swinging or body_speed_mps > config.rest_speed_mps:
         return f"robot is moving ({body_speed_mps:.2f} m/s{', a foot swings' if swinging else ''}): stop first"
     tilt = math.degrees(max(abs(float(body_rpy_rad[0])), abs(float(body_rpy_rad[1]))))

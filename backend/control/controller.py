@@ -27,6 +27,7 @@ from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, Pla
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
+from backend.control.stairs import StairProfile, StairsConfig
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
@@ -37,6 +38,7 @@ MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
 MAX_YAW_RATE_RAD_S = 2.0
 GAIT_SELECTION_PERIOD_S = 0.25  # the auto gait looks at the terrain ahead this often
 OBSERVER_WARMUP_S = 0.5  # after a reset the Kalman-filtered forces (and so the margin) start from zero
+STAIRS_RELOCALISE_S = 0.5  # the known stairs are re-placed in the drifting planner frame this often
 
 
 @dataclass(frozen=True)
@@ -150,6 +152,8 @@ class Controller:
         self._held: JointTargets | None = None  # e-stop: the set-points frozen at the stop
         self._estimate: StabilityEstimate | None = None  # the last tick's, for the carrying gaits' take-up check
         self._body_rpy_rad = np.zeros(3)
+        self._stairs_world: StairProfile | None = None  # the known stairs in the world frame
+        self._next_relocalise_s = -math.inf
 
     def reset(self, sensors: SensorFrame) -> None:
         """Start from the measured state: body pose from the sensors, feet from the FK of the actuators."""
@@ -226,6 +230,7 @@ class Controller:
         if self._held is None:
             events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
+            self._relocalise_stairs(t, sensors)
             self._plan = self.planner.update(t, estimate.contact)
             self._commanded = self._comply(t, self._plan, sensors, estimate)
             self._targets = self.joint_motion.update(self._commanded)
@@ -264,6 +269,31 @@ class Controller:
             auto_gait=self._auto_gait,
         )
         return ActuatorCommand(servo_out.force_n, push=push), telemetry
+
+    def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
+        """The stairs ahead (world frame), for the stairs gait: from the map
+        (``backend.control.stairs.profile_from_map``) or given dimensions. The planner's frame drifts
+        from the world as the feet creep (~8 cm over a 4-step climb and the landing, measured), so the
+        stairs are re-placed in it every STAIRS_RELOCALISE_S from the measured body pose (what LIDAR
+        localisation against the map would give a real robot)."""
+        self._stairs_world = profile
+        self._next_relocalise_s = -math.inf
+        self.planner.set_stairs(profile, config)
+
+    def _relocalise_stairs(self, t: float, sensors: SensorFrame) -> None:
+        """Express the known stairs in the planner's frame: shifted by the planned-minus-measured body xy."""
+        if self._stairs_world is None or t < self._next_relocalise_s or self._plan is None:
+            return
+        self._next_relocalise_s = t + STAIRS_RELOCALISE_S
+        drift = self._plan.body_pos_w_m[:2] - np.asarray(sensors.body_pos_w_m, dtype=float)[:2]
+        origin = np.asarray(self._stairs_world.origin_xy_m) + drift
+        self.planner.set_stairs(replace(self._stairs_world, origin_xy_m=(float(origin[0]), float(origin[1]))))
+
+    @property
+    def on_stairs(self) -> bool:
+        """The robot stands on stairs (feet on treads of different heights, or the body pitched): a
+        carrying gait must be refused now (see ``GaitPlanner.on_stairs``)."""
+        return self.planner.on_stairs
 
     def set_terrain(self, metrics: TerrainMetrics | None) -> None:
         """The terrain the robot knows (its map's metrics, world frame), for the rolling gait choice."""
@@ -357,6 +387,7 @@ class Controller:
             margin=self._estimate.margin if trusted and self._estimate is not None else None,
             config=self.planner.carry.config,
             stroke_margin_m=self.planner.config.stroke_margin_m,
+            on_stairs=self.on_stairs,
         )
 
     @staticmethod

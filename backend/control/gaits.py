@@ -10,6 +10,21 @@ they carry the object and never walk); the other legs walk one at a time:
 carrying with one leg is a "4+1" wave over five legs, carrying with two legs
 (1 and 2, the front pair) a crawl on legs 3..6 in which the COG is moved into
 the support triangle before each lift (``backend.control.carry``).
+
+The climbing-stairs gait (paper 4.1.1) mixes them: per cycle two 4+2 steps,
+then two 5+1 steps. The paper gives the reason, not the legs: "the projection
+of the center of gravity is behind the line connecting foot 3 and 6 due to the
+inclination of stairs". So the rear legs 4 and 5 must not swing together (the
+four supports 1, 2, 3, 6 would leave the COG behind their rear edge, the line
+3-6), while the front pair may: its four supports 3, 4, 5, 6 have the line 3-6
+as their front edge, with the COG behind it. The cycle here: the middle pair
+(3, 6), then the front pair (1, 2) as 4+2 steps (the middle feet have just
+been placed ahead, so the COG is well behind the line 3-6 when 1 and 2 lift),
+then the rear legs one by one (4, then 5) as 5+1 steps, each with five
+supports whose rear edge runs from a middle foot to the other rear foot.
+Every leg swings once per cycle of four steps (duty factor 3/4). Going down
+the stairs the COG is ahead instead: the planner mirrors the table front to
+rear (``backend.control.stairs.swing_legs_for``).
 """
 
 from __future__ import annotations
@@ -27,6 +42,7 @@ class Gait(enum.Enum):
     ONE_BY_ONE = "one-by-one"
     CARRY_ONE = "carry-one"
     CARRY_TWO = "carry-two"
+    STAIRS = "stairs"
 
     @classmethod
     def parse(cls, text: str) -> Gait:
@@ -80,6 +96,11 @@ class PhaseTable:
         return (self.n_steps - 1) / self.n_steps
 
     @property
+    def supports(self) -> tuple[int, ...]:
+        """Legs on the ground in each step: 4 for a 4+2 step, 5 for a 5+1 step."""
+        return tuple(N_LEGS - len(step) for step in self.steps)
+
+    @property
     def stance_steps(self) -> int:
         """Steps a leg stays on the ground between two swings."""
         return self.n_steps - 1
@@ -116,6 +137,9 @@ PHASE_TABLES: dict[Gait, PhaseTable] = {
     Gait.ONE_BY_ONE: _table("5+1", *((leg,) for leg in WAVE_ORDER_1BASED)),
     Gait.CARRY_ONE: carry_one_table(0),
     Gait.CARRY_TWO: _table("2 held + crawl", *((leg,) for leg in CRAWL_ORDER_1BASED), held_1based=(1, 2)),
+    Gait.ONE_BY_ONE: _table("5+1", (4,), (3,), (2,), (5,), (6,), (1,)),
+    # two 4+2 steps (middle pair, front pair), then two 5+1 steps (rear legs one by one): see above
+    Gait.STAIRS: _table("4+2,4+2,5+1,5+1", (3, 6), (1, 2), (4,), (5,)),
 }
 CARRY_GAITS = frozenset({Gait.CARRY_ONE, Gait.CARRY_TWO})
 
@@ -141,4 +165,6 @@ DEFAULT_PARAMS: dict[Gait, GaitParams] = {
     # carrying: the body stands still while a foot swings, so a swing covers the whole stride
     Gait.CARRY_ONE: GaitParams(step_period_s=1.2, step_height_m=0.05, stride_limit_m=0.25),
     Gait.CARRY_TWO: GaitParams(step_period_s=1.2, step_height_m=0.05, stride_limit_m=0.20),
+    # a 0.3 m stride over a 0.12 m rise: the swing lifts 0.17 m and travels 0.3 m (~2 s at 0.3 m/s screws)
+    Gait.STAIRS: GaitParams(step_period_s=2.2, step_height_m=0.05),
 }

@@ -36,10 +36,23 @@ import numpy as np
 from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
+from backend.control.stairs import (
+    FLAT,
+    StairProfile,
+    StairsConfig,
+    aim_foot_xy,
+    body_pose_on_stairs,
+    descending,
+    foothold_on_stairs,
+    nominal_cog_in_body,
+    on_stairs,
+    swing_apex_m,
+    swing_legs_for,
+)
 from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
-from robot_model.rotations import Array
+from robot_model.rotations import Array, rot_y
 
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
@@ -52,6 +65,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 MIN_LIFT_M = 0.03
 MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
 CARRY_RETRY_S = 1.0  # a carrying step that is not feasible is tried again after this (a COG shift costs ~0.2 s)
+MAX_LOOKAHEAD_M = 0.3  # stairs: the body's height and pitch anticipate the treads half a run ahead, at most this
 
 
 @dataclass(frozen=True)
@@ -140,6 +154,7 @@ class _Step:
     seeking: bool = False  # a seek step: late feet reach down for the ground
     planned: dict[int, Trajectory] = field(default_factory=dict)  # the swings as planned, before touch-downs
     held: frozenset[int] = frozenset()  # carrying: legs holding the load (their feet follow the body)
+    pitch: Quintic | None = None  # body rpy pitch (stairs); None: level
 
     def __post_init__(self) -> None:
         if not self.planned:
@@ -178,6 +193,92 @@ class GaitPlanner:
         self._hold_swings = False
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
         self._contact: tuple[bool, ...] | None = None
+        self._stairs: StairProfile | None = None
+        self._stairs_config = StairsConfig()
+        self._cog_body = nominal_cog_in_body(geom)
+        self._stairs_down = False  # the stairs gait's current cycle goes down (DESCENT_STEPS)
+
+    # --- stairs (Gait.STAIRS, see backend.control.stairs) ---------------------------------
+    def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
+        """The stairs ahead (planner frame), or None: the stairs gait then plans for flat ground."""
+        self._stairs = profile
+        self._stairs_config = config or self._stairs_config
+
+    @property
+    def on_stairs(self) -> bool:
+        """Feet on treads of different heights or the body pitched: gaits that need level ground
+        (carrying) must not start now."""
+        return on_stairs(self.footholds_w_m, self.body_pitch_rad)
+
+    @property
+    def body_pitch_rad(self) -> float:
+        """The planned body pitch at the end of the current step [rad] (0 when level)."""
+        return 0.0 if self._step is None else self._pitch_end(self._step)[0]
+
+    @staticmethod
+    def _stairs_active(gait: Gait) -> bool:
+        return gait is Gait.STAIRS
+
+    @staticmethod
+    def _pitch_end(step: _Step) -> tuple[float, float, float]:
+        if step.pitch is None:
+            return 0.0, 0.0, 0.0
+        p, v, a = step.pitch(step.duration_s)
+        return float(p[0]), float(v[0]), float(a[0])
+
+    def _pitch_to(self, prev: _Step, pitch_rad: float | None, duration_s: float) -> Quintic | None:
+        """Pitch from the end of ``prev`` to rest at ``pitch_rad`` (None: coast to rest where it goes);
+        None when the body is and stays level."""
+        p, v, a = self._pitch_end(prev)
+        end = p + 0.5 * v * duration_s if pitch_rad is None else pitch_rad
+        if prev.pitch is None and end == 0.0:
+            return None
+        return Quintic.through([p], [v], [a], [end], [0.0], [0.0], duration_s)
+
+    def _make_stairs_step(
+        self,
+        prev: _Step,
+        index: int,
+        params: GaitParams,
+        swing_legs: frozenset[int],
+        command: BodyVelocity,
+        duration_s: float,
+    ) -> _Step:
+        """A stairs step: x, y, yaw as a walking step; hip-plane z and pitch from the tread profile, swing
+        feet onto the treads' safe parts, apexes clearing the highest tread on the way."""
+        profile = self._stairs or FLAT
+        cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
+        pos0, vel0, acc0 = self._body_end_state(prev)
+        rear_reach = float(np.abs(self._nominal_xy[:, 0]).max()) + cfg.edge_margin_m
+        cycle_step = (
+            PHASE_TABLES[Gait.STAIRS].steps.index(swing_legs) if swing_legs in PHASE_TABLES[Gait.STAIRS].steps else 0
+        )
+        if cycle_step == 0:  # up or down changes only between cycles: every leg swings once in each
+            self._stairs_down = descending(profile, pos0[:2], float(pos0[3]), rear_reach)
+        down = self._stairs_down
+        swing_legs = swing_legs_for(cycle_step, down)
+        step = self._make_step(prev, index, Gait.STAIRS, params, swing_legs, command, duration_s, stairs=False)
+        pos1, vel1, _ = step.body(duration_s)
+        stance_s = PHASE_TABLES[Gait.STAIRS].stance_steps * params.step_period_s
+        mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
+        lookahead = math.copysign(0.5 * profile.min_run_m, command.vx_mps) if command.vx_mps else 0.0
+        lookahead = min(max(lookahead, -MAX_LOOKAHEAD_M), MAX_LOOKAHEAD_M)
+        mid_z, mid_pitch = body_pose_on_stairs(
+            profile, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
+        )
+        swings: dict[int, Trajectory] = {}
+        for leg in swing_legs:
+            shift = -cfg.descent_shift_m if down else cfg.support_shift_m
+            aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
+            start = self._feet_w[leg].copy()
+            target = foothold_on_stairs(profile, aim, r, cfg.edge_margin_m, start[:2])
+            apex = swing_apex_m(profile, start, target, r, params.step_height_m)
+            swings[leg] = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
+        pos1[2], pitch1 = body_pose_on_stairs(
+            profile, self.geom, pos1[:2], float(pos1[3]), params.body_height_m, cfg.pitch_gain, lookahead
+        )
+        body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), duration_s)
+        return replace(step, body=body, swings=swings, planned={}, pitch=self._pitch_to(prev, pitch1, duration_s))
 
     def sense_touch_down(self, landing_depth_m: float | None) -> None:
         """Switch touch-down sensing on (swings reach ``landing_depth_m`` below the expected ground,
@@ -303,6 +404,10 @@ class GaitPlanner:
             landings: dict[int, Trajectory] = dict(held)
             for leg, (foot, foot_vel) in current.items():
                 target = np.array([foot[0] + scale * step_out[0], foot[1] + scale * step_out[1], self._ground_z])
+                if self._stairs_active(step.gait):  # on a tread's safe part, not straight down onto a nosing
+                    cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
+                    lift_off = self._feet_w[leg][:2]
+                    target = foothold_on_stairs(self._stairs or FLAT, target[:2], r, cfg.edge_margin_m, lift_off)
                 landings[leg] = LandingTrajectory(foot, foot_vel, target, TOUCH_DOWN_S)
             candidate = _Step(
                 step.index,
@@ -315,6 +420,7 @@ class GaitPlanner:
                 landings,
                 BodyVelocity(),
                 stepped_out=scale > 0.0,
+                pitch=self._pitch_to(step, None, TOUCH_DOWN_S) if step.pitch is not None else None,
             )
             if scale == 0.0 or self._check(candidate)[0] is None:
                 break
@@ -507,7 +613,8 @@ class GaitPlanner:
         if height_m is not None:
             end[2] = height_m
         body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
-        return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity())
+        pitch = self._pitch_to(prev, None, duration_s)
+        return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity(), pitch=pitch)
 
     def _make_step(
         self,
@@ -518,7 +625,11 @@ class GaitPlanner:
         swing_legs: frozenset[int],
         command: BodyVelocity,
         duration_s: float,
+        *,
+        stairs: bool = True,
     ) -> _Step:
+        if stairs and self._stairs_active(gait):
+            return self._make_stairs_step(prev, index, params, swing_legs, command, duration_s)
         pos0, vel0, acc0 = self._body_end_state(prev)
         T = duration_s
         yaw_end = pos0[3] + 0.5 * (vel0[3] + command.yaw_rate_rad_s) * T
@@ -540,7 +651,8 @@ class GaitPlanner:
             if self._landing_depth_m is not None:
                 apex = max(start[2] + MIN_LIFT_M, self._ground_z + params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, T, apex_z_m=apex)
-        return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command)
+        pitch = self._pitch_to(prev, 0.0, T)  # off the stairs: back to level
+        return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command, pitch=pitch)
 
     def _check(self, step: _Step) -> tuple[str | None, float]:
         """(violated limit or None, worst actuator speed / screw speed) over samples of the step."""
@@ -554,6 +666,7 @@ class GaitPlanner:
             samples=cfg.samples_per_step,
             stroke_margin_m=cfg.stroke_margin_m,
             cone_margin_deg=cfg.cone_margin_deg,
+            pitch=step.pitch,
         )
 
     def _feasible_step(
@@ -585,7 +698,7 @@ class GaitPlanner:
         if best is None:
             best = self._make_step(prev, index, gait, params, swing_legs, command.scaled(0.0), step.duration_s)
             bad, _ = self._check(best)
-            if bad is not None:  # a low step from the standing height is the last try before holding
+            if bad is not None and not self._stairs_active(gait):  # a low step from the standing height
                 low = replace(
                     params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
                 )
@@ -593,7 +706,7 @@ class GaitPlanner:
                 bad, _ = self._check(best)
             if bad is not None:  # cannot even stand still and step: bring the body to its standing height
                 self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}; body back to standing height")
-                height = self._body_z(self.geom.body.standing_height_m)
+                height = None if self._stairs_active(gait) else self._body_z(self.geom.body.standing_height_m)
                 return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
         self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
         return best
@@ -610,6 +723,11 @@ class GaitPlanner:
             LegPhase.HELD if leg in step.held else LegPhase.SWING if swinging[leg] else LegPhase.STANCE
             for leg in range(N_LEGS)
         )
+        rot, angvel = yaw_rotation(float(pos[3])), np.array([0.0, 0.0, vel[3]])
+        if step.pitch is not None:
+            pitch, pitch_rate, _ = step.pitch(tau)
+            angvel = angvel + rot @ np.array([0.0, float(pitch_rate[0]), 0.0])  # about the yawed body y
+            rot = rot @ rot_y(float(pitch[0]))
         landing = tuple(
             swinging[leg] and (not isinstance(step.swings[leg], SwingTrajectory) or tau > 0.5 * step.duration_s)
             for leg in range(N_LEGS)
@@ -618,9 +736,9 @@ class GaitPlanner:
             time_s=time_s,
             body_pos_w_m=pos[:3],
             body_yaw_rad=float(pos[3]),
-            body_rot_w=yaw_rotation(float(pos[3])),
+            body_rot_w=rot,
             body_vel_w_mps=vel[:3],
-            body_angvel_w_rad_s=np.array([0.0, 0.0, vel[3]]),
+            body_angvel_w_rad_s=angvel,
             feet_w_m=feet,
             feet_vel_w_mps=feet_vel,
             phases=phases,

@@ -26,7 +26,8 @@ Paper eqs (23)-(26).
   clipped to [0, 1]. Fewer than three feet in contact give eta = 0. Some
   patterns do not surround the nominal COG (the carrying gaits' supports: legs
   3..6 with 1 and 2 held have the middle feet's line as front edge, a triangle
-  such as 4, 5, 6 lies behind and beside it); there the COG must be moved, and
+  such as 4, 5, 6 lies behind and beside it; the stairs gait's 1, 2, 3, 6 with
+  the rear pair up); there the COG must be moved, and
   H is the polygon's inradius (the largest edge distance any point inside can
   have) whenever the nominal COG is not at least REFERENCE_FLOOR of that
   inside.
