@@ -27,7 +27,7 @@ from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, Pla
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
 from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
-from backend.control.stairs import StairProfile, StairsConfig
+from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stairs_params
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
@@ -170,7 +170,8 @@ class Controller:
         self.selector.reset(Gait.TRIPOD, sensors.time_s)
         self.planner.request(self._velocity, self._gait, self._params)
         self.planner.reset(sensors.time_s, sensors.body_pos_w_m, yaw, feet)
-        self.planner.sense_touch_down(self.compliance.config.landing_depth_m if self.compliance.enabled else None)
+        self._sensing = False
+        self._sense_touch_down()
         self._plan = self._commanded = self.planner.update(sensors.time_s)
         self._targets, self._held = None, None
         self._estimate, self._body_rpy_rad = None, quat_to_rpy(sensors.body_quat_wxyz)
@@ -231,6 +232,7 @@ class Controller:
             events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
             self._relocalise_stairs(t, sensors)
+            self._sense_touch_down()
             self._plan = self.planner.update(t, estimate.contact)
             self._commanded = self._comply(t, self._plan, sensors, estimate)
             self._targets = self.joint_motion.update(self._commanded)
@@ -299,8 +301,19 @@ class Controller:
         """The terrain the robot knows (its map's metrics, world frame), for the rolling gait choice."""
         self._terrain = metrics
 
+    def _sense_touch_down(self) -> None:
+        """Touch-down sensing with compliance, except on the stairs gait: it places its feet on the treads
+        it knows and trusts the plan (no seeking below a tread, no levelling against its pitch)."""
+        sensing = self.compliance.enabled and self._gait is not Gait.STAIRS
+        if sensing != self._sensing:
+            self._sensing = sensing
+            self.planner.sense_touch_down(self.compliance.config.landing_depth_m if sensing else None)
+            self.compliance.reset()
+            self.posture.reset()
+
     def _select_gait(self, t: float, estimate: StabilityEstimate, sensors: SensorFrame) -> list[PlannerEvent]:
-        """Rolling gait selection (``auto``): the gait from the terrain ahead and the predicted margin."""
+        """Rolling gait selection (``auto``): the stairs gait near known stairs, elsewhere the gait from the
+        terrain ahead and the predicted margin."""
         if not self._auto_gait or t < self._next_selection_s or self.carrying:
             return []
         self._next_selection_s = t + GAIT_SELECTION_PERIOD_S
@@ -308,6 +321,21 @@ class Controller:
         if self._terrain is not None:
             yaw = float(quat_to_rpy(sensors.body_quat_wxyz)[2])
             ahead = terrain_ahead(self._terrain, (float(sensors.body_pos_w_m[0]), float(sensors.body_pos_w_m[1]), yaw))
+        stairs = self._stairs_world
+        reach = float(np.abs(self.geom.nominal_feet_in_body[:, 0]).max())
+        if stairs is not None and stairs_near(stairs, sensors.body_pos_w_m, reach):
+            if self._gait is Gait.STAIRS:
+                return []
+            previous, rise = self._gait, float(np.abs(stairs.rise_m).max())
+            self._gait, self._params = Gait.STAIRS, stairs_params(rise, stairs.min_run_m)
+            reason = f"{len(stairs.rise_m)} risers ahead (rise {rise:.2f} m, run {stairs.min_run_m:.2f} m)"
+            return [PlannerEvent(t, "gait", f"auto: {previous.value} -> stairs: {reason}")]
+        if self._gait is Gait.STAIRS:  # past the stairs: the terrain ahead decides again, from the tripod up
+            self.selector.reset(Gait.TRIPOD)
+            gait, change = self.selector.update(t, ahead, estimate.margin_predicted)
+            self._gait, self._params = gait, DEFAULT_PARAMS[gait]
+            reason = "stairs behind" if change is None else f"stairs behind; {change.rsplit(': ', 1)[-1]}"
+            return [PlannerEvent(t, "gait", f"auto: stairs -> {gait.value}: {reason}")]
         gait, reason = self.selector.update(t, ahead, estimate.margin_predicted)
         if reason is None:
             return []
@@ -318,9 +346,10 @@ class Controller:
         """Rolling planning: let the adapter amend the operator's request before the planner runs.
 
         Not while carrying: the carrying gaits plan the COG into the support polygon (their margin is
-        planned), and no other gait may put the held legs down."""
+        planned), and no other gait may put the held legs down. Not on the stairs gait either: it plans
+        its footholds on the treads, and an interrupted swing or another gait would put feet on nosings."""
         assert self._plan is not None
-        if self.carrying:
+        if self.carrying or self._gait is Gait.STAIRS:
             self.planner.hold_swings(False)
             self.planner.request(self._velocity, self._gait, self._params)
             return []
@@ -342,7 +371,7 @@ class Controller:
     def _comply(self, t: float, plan: PlannedState, sensors: SensorFrame, estimate: StabilityEstimate) -> PlannedState:
         """Posture (body level, at its height above the footholds), then eqs (18)-(20) on the feet;
         feet that touched down are handed to the planner (they support from the next tick)."""
-        if not self.compliance.enabled:
+        if not self._sensing:
             return plan
         leveled = self.posture.update(plan, quat_to_rpy(sensors.imu_quat_wxyz))
         out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.control.gaits import PHASE_TABLES, Gait
+from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.params import tunable, validate
 from backend.perception.elevation import ElevationMap
 from backend.perception.stairs import StairConfig, detect_stairs
@@ -53,6 +53,11 @@ MAX_STAIRS_BODY_HEIGHT_M = 0.92
 MAP_MIN_STEPS = 2  # fewer risers in a map are a step, not stairs: give the dimensions instead
 ON_STAIRS_HEIGHT_M = 0.03  # footholds this far apart in height: the robot stands on stairs
 ON_STAIRS_PITCH_RAD = math.radians(2.0)  # or its body is pitched this much (planned)
+STAIRS_STEP_PERIOD_S = 3.0  # a 0.15 m lift in 30 % of the swing at the 0.3 m/s screw speed needs ~0.9 s
+STAIRS_CLEARANCE_M = 0.03  # swing apex above the highest tread it passes
+# Auto gait: the stairs gait from when a riser comes within this distance of the feet (front or rear)
+# until the last one is this far behind them.
+STAIRS_APPROACH_M = 0.4
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -284,3 +289,26 @@ def profile_from_map(elevation: ElevationMap, start_xy_m: tuple[float, float], h
         risers += sorted(-float(s) for s in down.riser_positions_m)
         rises += [-float(down.rise_m)] * down.count
     return StairProfile((float(start_xy_m[0]), float(start_xy_m[1])), float(heading_rad), tuple(risers), tuple(rises))
+
+
+def stairs_params(rise_m: float, run_m: float, step_period_s: float = STAIRS_STEP_PERIOD_S) -> GaitParams:
+    """The stairs gait's parameters for stairs of this rise and run: the body height for the rise, the
+    clearance above the treads, and a stride limit of 3/4 of a run (three stance steps of four), so the
+    body advances one run per cycle, whatever faster speed is asked for."""
+    stance_share = PHASE_TABLES[Gait.STAIRS].duty_factor
+    stride = min(stance_share * run_m, DEFAULT_PARAMS[Gait.STAIRS].stride_limit_m)
+    return GaitParams(
+        step_period_s=step_period_s,
+        step_height_m=STAIRS_CLEARANCE_M,
+        body_height_m=body_height_for_rise_m(rise_m),
+        stride_limit_m=stride,
+    )
+
+
+def stairs_near(profile: StairProfile, body_xy_m: Array, reach_m: float) -> bool:
+    """Whether a riser lies within ``reach_m`` + STAIRS_APPROACH_M of the body along the stairs (the feet
+    reach ``reach_m`` ahead and behind it): the auto gait walks the stairs gait there."""
+    if not profile.riser_s_m:
+        return False
+    s = float(profile.along_m(np.asarray(body_xy_m, dtype=float)[:2]))
+    return bool(np.any(np.abs(np.asarray(profile.riser_s_m) - s) < reach_m + STAIRS_APPROACH_M))

@@ -33,7 +33,14 @@ from backend.control.adaptation import AdaptationConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.stability import convex_hull, edge_distances
-from backend.control.stairs import StairProfile, StairsConfig, body_height_for_rise_m, profile_from_map
+from backend.control.stairs import (
+    STAIRS_CLEARANCE_M,
+    STAIRS_STEP_PERIOD_S,
+    StairProfile,
+    StairsConfig,
+    body_height_for_rise_m,
+    profile_from_map,
+)
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
 from backend.staircase import FOOT_SPAN_M, StaircaseSpec
@@ -43,8 +50,6 @@ from robot_model.rotations import quat_to_rpy
 REST_TOLERANCE_M = 0.015  # a foot-sphere bottom this close to a tread top rests on it
 END_MARGIN_M = 0.3  # the run ends with the rear feet this far past the last riser
 TIME_ALLOWANCE = 1.6  # the run may take this much longer than the commanded speed needs (plus 20 s)
-STAIRS_STEP_PERIOD_S = 3.0  # a 0.15 m lift in 30 % of the swing at the 0.3 m/s screw speed needs ~0.9 s
-STAIRS_CLEARANCE_M = 0.03  # swing apex above the highest tread it passes
 RECORD_PERIOD_S = 0.05
 LOADED_FOOT_N = 20.0  # ground truth support: a foot pushing down at least this hard
 # No margin reflexes: an interrupted swing lands on the planner's flat ground, not on a tread. The

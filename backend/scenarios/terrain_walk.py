@@ -1,7 +1,8 @@
 """Walking across a point-cloud terrain, with the operator's gait or the rolling (``auto``) choice.
 
 The terrain file becomes the simulated ground (heightfield) and the robot's
-prior map (its metrics feed the auto gait). The robot starts at the terrain's
+prior map (its metrics feed the auto gait; stairs it shows are handed to the
+stairs gait, which the auto gait walks near them). The robot starts at the terrain's
 start pose (``static/terrains/index.json`` for a bundled sample, else the -x
 edge), walks forward with compliance on (touch-downs sensed, feet soft) and
 stops when it reaches the far edge, falls, or runs out of time.
@@ -16,10 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
-from backend.control.gaits import Gait
+from backend.control.gaits import PHASE_TABLES, Gait
 from backend.control.posture import PostureConfig
+from backend.control.stairs import STAIRS_STEP_PERIOD_S, StairProfile, profile_from_map, stairs_params
 from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
 from backend.perception import terrain_metrics
 from backend.scenarios.common import has_fallen
@@ -54,6 +58,14 @@ def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
     return grid.default_start_xy_yaw
 
 
+def stairs_in_map(grid: GroundGrid, start_xy_yaw: tuple[float, float, float]) -> StairProfile | None:
+    """The stairs the map shows ahead of the start pose (for the stairs gait), or None."""
+    try:
+        return profile_from_map(grid.elevation, start_xy_yaw[:2], start_xy_yaw[2])
+    except ValueError:  # no stairs in the map
+        return None
+
+
 def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
     """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
     grid = ground_from_file(spec.terrain.read_bytes(), spec.terrain.name)
@@ -63,10 +75,16 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
     frame = sim.read()
     controller.reset(frame)
     controller.set_terrain(terrain_metrics(grid.elevation))
+    stairs = stairs_in_map(grid, start)
+    controller.set_stairs(stairs)
     x_end = grid.elevation.extent_xy_m[1] - START_FROM_EDGE_M
     distance_m = max(0.0, x_end - start[0])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
-    max_ticks = round((TIME_ALLOWANCE * distance_m / spec.speed_mps + EXTRA_TIME_S) / sim.config.control_dt_s)
+    speed = spec.speed_mps
+    if stairs is not None and spec.gait in (None, Gait.STAIRS):  # one run per stairs-gait cycle
+        stride_m = stairs_params(float(np.abs(stairs.rise_m).max()), stairs.min_run_m).stride_limit_m
+        speed = min(speed, stride_m / (PHASE_TABLES[Gait.STAIRS].stance_steps * STAIRS_STEP_PERIOD_S))
+    max_ticks = round((TIME_ALLOWANCE * distance_m / speed + EXTRA_TIME_S) / sim.config.control_dt_s)
     fell, min_margin, changes, adaptations = False, 1.0, [], []
     t_start = frame.time_s
     wall0 = time.perf_counter()
@@ -99,5 +117,6 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
         "gait_changes": changes,
         "adaptations": adaptations,
         "min_margin": min_margin,
+        "stairs_risers_in_map": 0 if stairs is None else len(stairs.riser_s_m),
         "sim_rtf": frame.time_s / max(time.perf_counter() - wall0, 1e-9),
     }
