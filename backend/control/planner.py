@@ -49,6 +49,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # With touch-down sensing the ground is unknown: a swing clears ``step height`` above the expected ground
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
+SETTLE_SPEED_MPS = 0.05  # standing, the body moves to a new height this fast at most (peak)
 MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
 
 
@@ -172,6 +173,7 @@ class GaitPlanner:
         self._hold_swings = False
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
         self._contact: tuple[bool, ...] | None = None
+        self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
 
     def sense_touch_down(self, landing_depth_m: float | None) -> None:
         """Switch touch-down sensing on (swings reach ``landing_depth_m`` below the expected ground,
@@ -256,6 +258,7 @@ class GaitPlanner:
         self._feet_w = np.array(feet_w_m, dtype=float)
         self._last_swing[:] = -1
         self._table_index = 0
+        self._closed.clear()
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -399,9 +402,11 @@ class GaitPlanner:
         scores = [min(index - self._last_swing[leg] for leg in legs) for legs in steps]
         return int(np.argmax(scores))
 
-    def _feet_near_nominal(self, body_xy: Array, yaw: float) -> bool:
+    def _legs_off_nominal(self, body_xy: Array, yaw: float) -> frozenset[int]:
+        """Feet further than ``stand_tolerance_m`` (x-y) from their nominal place under the body."""
         nominal = body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
-        return bool(np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1).max() < self.config.stand_tolerance_m)
+        off = np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1) >= self.config.stand_tolerance_m
+        return frozenset(np.flatnonzero(off).tolist())
 
     def _plan_step(self, prev: _Step) -> _Step:
         req = self._request
@@ -414,12 +419,22 @@ class GaitPlanner:
         pos, vel, _ = self._body_end_state(prev)
         if self._hold_swings:
             return self._hold_step(prev, index, gait, params)
-        at_rest = float(np.abs(vel).max()) < 1e-6 and abs(pos[2] - self._body_z(params.body_height_m)) < 1e-4
-        if command.is_zero and at_rest and self._feet_near_nominal(pos[:2], pos[3]):
-            return self._hold_step(prev, index, gait, params)
+        if not command.is_zero:
+            self._closed.clear()
+        elif float(np.abs(vel).max()) < 1e-6:
+            # Stopped: close the stance (feet to nominal) with one step per leg at most, then stand. With
+            # touch-down sensing a foot stops where it meets the ground, so a closing step need not bring it
+            # within the tolerance; stepping again would only repeat that. The body height settles (the
+            # footholds moved) without a step.
+            if not self._legs_off_nominal(pos[:2], pos[3]) - self._closed:
+                settle = self._settle_step(prev, index, gait, params)
+                if settle is not None:
+                    return settle
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
         step = self._feasible_step(prev, index, gait, params, swing_legs, command)
         self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
+        if command.is_zero and float(np.abs(vel).max()) < 1e-6:
+            self._closed |= swing_legs
         return step
 
     def _hold_step(
@@ -440,6 +455,17 @@ class GaitPlanner:
             end[2] = height_m
         body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
         return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity())
+
+    def _settle_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams) -> _Step | None:
+        """Standing: no foot moves, the body moves to its planned height (the footholds or the height
+        asked for changed) no faster than SETTLE_SPEED_MPS. None when the workspace does not allow it."""
+        pos, _, _ = self._body_end_state(prev)
+        height = self._body_z(params.body_height_m)
+        duration = max(HOLD_STEP_S, 1.875 * abs(height - pos[2]) / SETTLE_SPEED_MPS)  # quintic peak 1.875 d / T
+        step = self._hold_step(prev, index, gait, params, duration, height_m=height)
+        if duration > HOLD_STEP_S and self._check(step)[0] is not None:
+            return None
+        return step
 
     def _make_step(
         self,
