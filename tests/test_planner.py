@@ -6,6 +6,7 @@ import pytest
 from backend.control.gaits import PHASE_TABLES, Gait, LegPhase
 from backend.control.joint_motion import JointMotionCalculator
 from backend.control.planner import BodyVelocity, GaitPlanner, advance_pose
+from backend.control.stability import convex_hull, edge_distances
 from robot_model.kinematics import body_ik
 from robot_model.leg import limit_margins
 
@@ -135,3 +136,23 @@ def test_joint_motion_matches_ik(geom, planner):
     expected = body_ik(geom, state.body_pos_w_m, state.body_rot_w, state.feet_w_m).q_m
     np.testing.assert_allclose(targets.q_ref_m, expected, atol=1e-15)
     assert not targets.clipped
+
+
+@pytest.mark.parametrize("new_gait", [Gait.QUADRUPED, Gait.ONE_BY_ONE])
+@pytest.mark.parametrize("switch_s", [3.5, 4.3, 6.0])
+def test_planner_gait_change_first_swings_keep_body_inside_support(planner, new_gait, switch_s):
+    """Switching gait mid-walk, the new gait's first swings leave the body's projection inside the
+    polygon of the feet that stay down (which stand where the old gait left them, off nominal): the
+    transition's step order is chosen for it (the table's order from the stalest legs put the body
+    within 2 cm of an edge)."""
+    planner.request(BodyVelocity(0.12), Gait.TRIPOD)
+    _run(planner, 0.0, switch_s)
+    planner.request(BodyVelocity(0.12), new_gait)
+    worst = np.inf
+    for state in _run(planner, switch_s, switch_s + 8.0, every=10):
+        if state.gait is not new_gait or LegPhase.SWING not in state.phases:
+            continue
+        support = [leg for leg, p in enumerate(state.phases) if p is LegPhase.STANCE]
+        hull = convex_hull(state.feet_w_m[support, :2])
+        worst = min(worst, float(edge_distances(state.body_pos_w_m[:2], hull).min()))
+    assert worst >= 0.05

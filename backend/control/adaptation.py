@@ -86,7 +86,9 @@ class Adapter:
             self._until_s = time_s + cfg.hold_s
             if self._override is None:
                 gait = MORE_STABLE[operator_gait]
-                base = operator_params if gait == operator_gait else DEFAULT_PARAMS[gait]
+                base = operator_params
+                if gait != operator_gait:  # the new gait's own period; the heights stay the operator's (terrain)
+                    base = replace(operator_params, step_period_s=DEFAULT_PARAMS[gait].step_period_s)
                 params = replace(
                     base,
                     body_height_m=max(base.body_height_m - cfg.body_lowering_m, 0.70),

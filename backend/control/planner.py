@@ -28,6 +28,7 @@ body pose at reset; the ground is flat at z = 0 until terrain lands.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -35,6 +36,7 @@ import numpy as np
 
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
+from backend.control.stability import convex_hull, edge_distances
 from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
@@ -49,6 +51,9 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # With touch-down sensing the ground is unknown: a swing clears ``step height`` above the expected ground
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
+# A new gait's first swing leaves the body's projection at least this far inside the support polygon
+# (a third of the tripod's nominal margin H = 0.27 m), when some step of the new gait allows it.
+TRANSITION_MARGIN_M = 0.09
 SETTLE_SPEED_MPS = 0.05  # standing, the body moves to a new height this fast at most (peak)
 MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
 
@@ -174,6 +179,7 @@ class GaitPlanner:
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
         self._contact: tuple[bool, ...] | None = None
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
+        self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
 
     def sense_touch_down(self, landing_depth_m: float | None) -> None:
         """Switch touch-down sensing on (swings reach ``landing_depth_m`` below the expected ground,
@@ -259,6 +265,7 @@ class GaitPlanner:
         self._last_swing[:] = -1
         self._table_index = 0
         self._closed.clear()
+        self._transition.clear()
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -396,6 +403,43 @@ class GaitPlanner:
         )
         return command.scaled(k)
 
+    def _transition_order(
+        self, gait: Gait, params: GaitParams, body_xy: Array, command: BodyVelocity, yaw: float
+    ) -> list[int]:
+        """The order of the new gait's first steps after a gait change (each once), chosen for the widest
+        worst-case margin: the body's ground projection to the edges of the support polygon, at the
+        start and end of every step (the edge distance is concave along a straight path, so the ends
+        bound it), the feet standing where the old gait left them until they step, then landing where
+        :meth:`_make_step` puts them. Orders tried: every permutation for up to three steps, else the
+        table's rotations. Ties go to the table's order from the step whose legs swung longest ago."""
+        table = PHASE_TABLES[gait]
+        n, T = table.n_steps, params.step_period_s
+        v = yaw_rotation(yaw)[:2, :2] @ np.array([command.vx_mps, command.vy_mps])
+        stance_s = table.stance_steps * T
+        rot = yaw_rotation(yaw)[:2, :2]
+        if n <= 3:
+            orders = [list(p) for p in itertools.permutations(range(n))]
+        else:
+            orders = [[(k + j) % n for j in range(n)] for k in range(n)]
+        stale = self._choose_table_index(gait, 0)
+        best, best_key = orders[0], (-math.inf, -math.inf)
+        for order in orders:
+            feet = self._feet_w[:, :2].copy()
+            xy, worst = np.asarray(body_xy, dtype=float), math.inf
+            for k in order:
+                legs = table.steps[k]
+                support = [leg for leg in range(N_LEGS) if leg not in legs]
+                hull = convex_hull(feet[support])
+                end = xy + v * T
+                worst = min(worst, *(float(edge_distances(p, hull).min()) for p in (xy, end)))
+                for leg in legs:
+                    feet[leg] = end + v * 0.5 * stance_s + rot @ self._nominal_xy[leg]
+                xy = end
+            key = (min(worst, TRANSITION_MARGIN_M), 1.0 if order[0] == stale else 0.0)
+            if key > best_key:
+                best, best_key = order, key
+        return best
+
     def _choose_table_index(self, gait: Gait, index: int) -> int:
         """Start a new gait with the step whose legs swung longest ago."""
         steps = PHASE_TABLES[gait].steps
@@ -411,12 +455,12 @@ class GaitPlanner:
     def _plan_step(self, prev: _Step) -> _Step:
         req = self._request
         t0, index = prev.t_end_s, prev.index + 1
-        if req.gait != prev.gait:
-            self._table_index = self._choose_table_index(req.gait, index)
-            self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
         gait, params = req.gait, req.params
         command = self._limit_command(req.command, gait, params, t0)
         pos, vel, _ = self._body_end_state(prev)
+        if req.gait != prev.gait:
+            self._transition = self._transition_order(gait, params, pos[:2], command, float(pos[3]))
+            self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
         if self._hold_swings:
             return self._hold_step(prev, index, gait, params)
         if not command.is_zero:
@@ -430,6 +474,8 @@ class GaitPlanner:
                 settle = self._settle_step(prev, index, gait, params)
                 if settle is not None:
                     return settle
+        if self._transition:
+            self._table_index = self._transition.pop(0)
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
         step = self._feasible_step(prev, index, gait, params, swing_legs, command)
         self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
