@@ -38,7 +38,7 @@ def test_adaptation_low_margin_touches_down_and_switches_to_a_more_stable_gait()
     alarm = adapter.update(1.002, _estimate(0.1), Gait.TRIPOD, params, any_swing=True)
     assert alarm.touch_down and alarm.step_out and alarm.hold_swings
     assert alarm.gait is Gait.QUADRUPED
-    assert alarm.params.body_height_m == pytest.approx(DEFAULT_PARAMS[Gait.QUADRUPED].body_height_m - 0.05)
+    assert alarm.params.body_height_m == pytest.approx(params.body_height_m - 0.05)
     assert "predicted margin 0.10 < 0.25" in alarm.message
     held = adapter.update(2.5, _estimate(0.9), Gait.TRIPOD, params, any_swing=False)
     assert held.gait is Gait.QUADRUPED and not held.hold_swings and held.message is None
@@ -63,12 +63,24 @@ def test_adaptation_config_bounds():
 
 
 def test_adaptation_gait_switch_keeps_the_operators_step_and_body_height():
-    """On rubble the operator raises the step over the bricks: the more stable gait keeps that step height
-    (and body height, less the lowering); only the period is the new gait's own."""
+    """On rubble the operator raises the step over the bricks and slows it: the more stable gait keeps that
+    step height, period and body height (less the lowering)."""
     adapter = Adapter(WEIGHT_N, AdaptationConfig(body_lowering_m=0.0))
     params = replace(DEFAULT_PARAMS[Gait.TRIPOD], step_period_s=2.5, step_height_m=0.09, body_height_m=0.83)
     alarm = adapter.update(1.0, _estimate(0.1), Gait.TRIPOD, params, any_swing=True)
     assert alarm.gait is Gait.QUADRUPED
     assert alarm.params.step_height_m == pytest.approx(0.09)
     assert alarm.params.body_height_m == pytest.approx(0.83)
-    assert alarm.params.step_period_s == pytest.approx(DEFAULT_PARAMS[Gait.QUADRUPED].step_period_s)
+    assert alarm.params.step_period_s == pytest.approx(2.5)
+
+
+def test_adaptation_holds_swings_only_for_a_while_when_the_margin_stays_low():
+    """A margin that stays low while standing is the stance's own: holding swings would stall the robot."""
+    adapter = Adapter(WEIGHT_N, AdaptationConfig(max_hold_swings_s=2.0))
+    params = DEFAULT_PARAMS[Gait.TRIPOD]
+    assert adapter.update(1.0, _estimate(0.1), Gait.TRIPOD, params, any_swing=True).hold_swings
+    assert adapter.update(2.9, _estimate(0.1), Gait.TRIPOD, params, any_swing=False).hold_swings
+    late = adapter.update(3.1, _estimate(0.1), Gait.TRIPOD, params, any_swing=False)
+    assert not late.hold_swings and late.gait is Gait.QUADRUPED  # steps resume, in the more stable gait
+    adapter.update(3.2, _estimate(0.9), Gait.TRIPOD, params, any_swing=False)
+    assert adapter.update(3.3, _estimate(0.1), Gait.TRIPOD, params, any_swing=True).hold_swings  # a new spell
