@@ -100,3 +100,29 @@ def test_ground_start_pose_turns_the_footholds_with_the_heading(geom):
     feet = sim.foot_positions_w()
     expected = p0[:2] + geom.nominal_feet_in_body[:, :2] @ R0[:2, :2].T
     assert np.abs(feet[:, :2] - expected).max() < 1e-6
+
+
+@pytest.mark.parametrize("name", ["ramp.laz", "rubble.pcd"])
+def test_ground_robot_starts_at_rest_on_a_scanned_terrain(geom, name):
+    """On a scanned (noisy) heightfield each foot sphere is placed resting on the highest ground under it,
+    not on the ground under its centre: the robot does not bounce off its start, and all six feet carry."""
+    from pathlib import Path
+
+    from backend.ground import ground_from_file
+    from backend.scenarios.terrain_walk import start_pose
+
+    path = Path(__file__).parents[1] / "static" / "terrains" / name
+    grid = ground_from_file(path.read_bytes(), path.name)
+    sim = SimRobot(geom, ground=grid, start_xy_yaw=start_pose(grid, path))
+    frame = sim.read()
+    z0 = frame.body_pos_w_m[2]
+    controller = Controller(geom)
+    controller.reset(frame)
+    rise = 0.0
+    for _ in range(150):  # 0.3 s standing
+        actuators, _ = controller.step(frame, Command())
+        frame = sim.step(actuators)
+        rise = max(rise, frame.body_pos_w_m[2] - z0)
+    assert rise < 0.002
+    assert frame.foot_force_w_n[:, 2].min() > 10.0  # every foot on the ground (the share among six stiff legs
+    # hangs on millimetres: the heightfield collides on triangles, the placement samples it bilinearly)
