@@ -43,6 +43,19 @@ def test_rough_terrain_compliance_earns_its_place(runs) -> None:
     assert off["max_body_tilt_deg"] > on["max_body_tilt_deg"]
 
 
+def test_rough_terrain_rubble_tripod_walks_3m() -> None:
+    """Random rubble 0-60 mm (seed 3: it stalled at 2.77 m when touched-down feet took the legs' sag into
+    their footholds): 3 m without a fall, well within the time limit. The full 10-seed sweep is in
+    docs/performance.md."""
+    from robot_model import REFERENCE
+
+    summary, _ = run_rough(REFERENCE, RoughSpec(brick_height_m=0.06, rubble=True, seed=3))
+    assert not summary["fell"]
+    assert summary["distance_m"] >= 3.0
+    assert summary["duration_s"] < 40.0
+    assert summary["max_body_tilt_deg"] < 3.0
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
