@@ -72,15 +72,3 @@ def test_adaptation_gait_switch_keeps_the_operators_step_and_body_height():
     assert alarm.params.step_height_m == pytest.approx(0.09)
     assert alarm.params.body_height_m == pytest.approx(0.83)
     assert alarm.params.step_period_s == pytest.approx(2.5)
-
-
-def test_adaptation_holds_swings_only_for_a_while_when_the_margin_stays_low():
-    """A margin that stays low while standing is the stance's own: holding swings would stall the robot."""
-    adapter = Adapter(WEIGHT_N, AdaptationConfig(max_hold_swings_s=2.0))
-    params = DEFAULT_PARAMS[Gait.TRIPOD]
-    assert adapter.update(1.0, _estimate(0.1), Gait.TRIPOD, params, any_swing=True).hold_swings
-    assert adapter.update(2.9, _estimate(0.1), Gait.TRIPOD, params, any_swing=False).hold_swings
-    late = adapter.update(3.1, _estimate(0.1), Gait.TRIPOD, params, any_swing=False)
-    assert not late.hold_swings and late.gait is Gait.QUADRUPED  # steps resume, in the more stable gait
-    adapter.update(3.2, _estimate(0.9), Gait.TRIPOD, params, any_swing=False)
-    assert adapter.update(3.3, _estimate(0.1), Gait.TRIPOD, params, any_swing=True).hold_swings  # a new spell

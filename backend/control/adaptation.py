@@ -34,9 +34,6 @@ class AdaptationConfig:
     # deceleration can briefly lift a support foot under a moderate push; the wider stance is worth it.
     step_out_m: float = tunable(0.15, 0.0, 0.3, 0.01, "m")
     step_out_margin: float = tunable(0.25, 0.0, 0.5, 0.01)
-    # Holding swings rides out a transient (a push, a foot seating on rubble). A margin that stays low
-    # while the robot stands is its stance's, and only a step can widen it: after this long, steps resume.
-    max_hold_swings_s: float = tunable(2.0, 0.2, 10.0, 0.1, "s")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -63,12 +60,10 @@ class Adapter:
         self._until_s = -1.0
         self._override: tuple[Gait, GaitParams] | None = None
         self._trust_from_s = SETTLE_S
-        self._low_since_s: float | None = None  # start of the current low-margin spell
 
     def reset(self, time_s: float = 0.0) -> None:
         self._until_s, self._override = -1.0, None
         self._trust_from_s = time_s + SETTLE_S
-        self._low_since_s = None
 
     @property
     def active(self) -> bool:
@@ -87,11 +82,6 @@ class Adapter:
         trusted = time_s >= self._trust_from_s and estimate.total_force_n >= MIN_LOAD_FRACTION * self.weight_n
         low = cfg.enabled and trusted and estimate.margin_predicted < cfg.margin_threshold
         severe = low and any_swing and estimate.margin_predicted < cfg.step_out_margin
-        if not low:
-            self._low_since_s = None
-        elif self._low_since_s is None:
-            self._low_since_s = time_s
-        hold = low and time_s - (self._low_since_s or time_s) < cfg.max_hold_swings_s
         if low:
             self._until_s = time_s + cfg.hold_s
             if self._override is None:
@@ -109,9 +99,9 @@ class Adapter:
                     f"(measured {estimate.margin:.2f}): {operator_gait.value} -> {gait.value}, "
                     f"body -{cfg.body_lowering_m * 100:.0f} cm, stride x{cfg.stride_scale:.2f} for {cfg.hold_s:.0f} s"
                 )
-                return Adaptation(any_swing, severe, hold, gait, params, message)
+                return Adaptation(any_swing, severe, True, gait, params, message)
             gait, params = self._override
-            return Adaptation(any_swing, severe, hold, gait, params, None)
+            return Adaptation(any_swing, severe, True, gait, params, None)
         if self._override is not None and time_s >= self._until_s:
             self._override = None
             message = (
