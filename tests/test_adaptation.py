@@ -63,12 +63,12 @@ def test_adaptation_config_bounds():
 
 
 def test_adaptation_gait_switch_keeps_the_operators_step_and_body_height():
-    """On rubble the operator raises the step over the bricks and slows it: the more stable gait keeps that
-    step height, period and body height (less the lowering)."""
+    """On rubble the operator raises the step over the bricks: the more stable gait keeps that step height
+    and body height (less the lowering); the period is the new gait's own."""
     adapter = Adapter(WEIGHT_N, AdaptationConfig(body_lowering_m=0.0))
     params = replace(DEFAULT_PARAMS[Gait.TRIPOD], step_period_s=2.5, step_height_m=0.09, body_height_m=0.83)
     alarm = adapter.update(1.0, _estimate(0.1), Gait.TRIPOD, params, any_swing=True)
     assert alarm.gait is Gait.QUADRUPED
     assert alarm.params.step_height_m == pytest.approx(0.09)
     assert alarm.params.body_height_m == pytest.approx(0.83)
-    assert alarm.params.step_period_s == pytest.approx(2.5)
+    assert alarm.params.step_period_s == pytest.approx(DEFAULT_PARAMS[Gait.QUADRUPED].step_period_s)

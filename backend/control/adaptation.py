@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from backend.control.gaits import Gait, GaitParams
+from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams
 from backend.control.stability import StabilityEstimate
 from backend.params import tunable, validate
 
@@ -86,8 +86,9 @@ class Adapter:
             self._until_s = time_s + cfg.hold_s
             if self._override is None:
                 gait = MORE_STABLE[operator_gait]
-                # The operator's parameters (step height, period: chosen for the terrain), in the new gait.
                 base = operator_params
+                if gait != operator_gait:  # the new gait's own period; the heights stay the operator's (terrain)
+                    base = replace(operator_params, step_period_s=DEFAULT_PARAMS[gait].step_period_s)
                 params = replace(
                     base,
                     body_height_m=max(base.body_height_m - cfg.body_lowering_m, 0.70),
