@@ -301,9 +301,8 @@ class Controller:
         feet that touched down are handed to the planner (they support from the next tick)."""
         if not self.compliance.enabled:
             return plan
-        rpy = quat_to_rpy(sensors.imu_quat_wxyz)
-        leveled = self.posture.update(plan, rpy)
-        out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m, rpy)
+        leveled = self.posture.update(plan, quat_to_rpy(sensors.imu_quat_wxyz))
+        out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m)
         for leg, foot in out.touch_downs.items():
             self.planner.land(t, leg, foot)
         self._offset = out.offset_w_m
