@@ -44,9 +44,9 @@ def test_rough_terrain_compliance_earns_its_place(runs) -> None:
 
 
 def test_rough_terrain_rubble_tripod_walks_3m() -> None:
-    """Random rubble 0-60 mm (seed 3: it stalled at 2.77 m when touched-down feet took the legs' sag into
-    their footholds): 3 m without a fall, well within the time limit. The full 10-seed sweep is in
-    docs/performance.md."""
+    """Random rubble 0-60 mm, seed 3 (it stalled at 2.77 m when the adapter's quadruped stepped 6 cm over
+    6 cm stones): 3 m without a fall, within 40 s. The 10-seed sweep is in docs/performance.md."""
+
     from robot_model import REFERENCE
 
     summary, _ = run_rough(REFERENCE, RoughSpec(brick_height_m=0.06, rubble=True, seed=3))
