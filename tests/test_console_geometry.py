@@ -168,9 +168,8 @@ def _state(t, swing=(), yaw=0.0, margin=0.9):
     return {
         "t_s": t,
         "body": {"quat_wxyz": list(g.quat_about_z(yaw))},
-        "legs": [
-            {"leg": i + 1, "phase": "swing" if i + 1 in swing else "stance", "force_n": [0, 0, 200.0]} for i in range(6)
-        ],
+        "legs": [{"leg": i + 1, "phase": "swing" if i + 1 in swing else "stance", "force_n": [0, 0, 200.0]}
+                 for i in range(6)],
         "stability": {"margin": margin, "margin_predicted": margin - 0.05},
     }
 
