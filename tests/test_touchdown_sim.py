@@ -7,7 +7,7 @@ import numpy as np
 
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
-from backend.control.gaits import Gait, GaitParams
+from backend.control.gaits import Gait, GaitParams, LegPhase
 from backend.control.posture import PostureConfig
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
@@ -36,3 +36,24 @@ def test_touchdown_late_feet_find_the_lower_floor(geom) -> None:
     assert found and all(abs(d - BIAS_M) < 0.008 for d in found)
     assert frame.body_pos_w_m[0] > 0.2  # and walking goes on
     assert np.all(frame.foot_force_w_n[:, 2] > -50.0)
+
+
+def test_touchdown_robot_stands_still_after_walking_with_compliance(geom) -> None:
+    """Walk with compliance on, stop: the feet close the stance once (touched-down feet stop where they
+    meet the ground, so a second try would land as far off), the body settles to its height above the
+    footholds without a step, and the robot stands (no swing) within a few seconds."""
+    sim = SimRobot(geom)
+    controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+    frame = sim.read()
+    controller.reset(frame)
+    stop_s, settle_s, end_s = 4.0, 4.0, 10.0
+    last_swing_s = -1.0
+    for k in range(round(end_s / controller.control_dt_s)):
+        t = k * controller.control_dt_s
+        command = Command(0.1 if t < stop_s else 0.0, gait=Gait.TRIPOD)
+        actuators, tel = controller.step(frame, command)
+        frame = sim.step(actuators)
+        if LegPhase.SWING in tel.leg_phase:
+            last_swing_s = t
+    assert 0.0 < last_swing_s < stop_s + settle_s
+    assert np.linalg.norm(frame.body_vel_w_mps) < 0.01

@@ -28,6 +28,7 @@ body pose at reset; the ground is flat at z = 0 until terrain lands.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -36,6 +37,7 @@ import numpy as np
 from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
+from backend.control.stability import convex_hull, edge_distances
 from backend.control.stairs import (
     FLAT,
     StairProfile,
@@ -63,6 +65,10 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # With touch-down sensing the ground is unknown: a swing clears ``step height`` above the expected ground
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
+# A new gait's first swing leaves the body's projection at least this far inside the support polygon
+# (a third of the tripod's nominal margin H = 0.27 m), when some step of the new gait allows it.
+TRANSITION_MARGIN_M = 0.09
+SETTLE_SPEED_MPS = 0.05  # standing, the body moves to a new height this fast at most (peak)
 MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
 CARRY_RETRY_S = 1.0  # a carrying step that is not feasible is tried again after this (a COG shift costs ~0.2 s)
 MAX_LOOKAHEAD_M = 0.3  # stairs: the body's height and pitch anticipate the treads half a run ahead, at most this
@@ -193,6 +199,8 @@ class GaitPlanner:
         self._hold_swings = False
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
         self._contact: tuple[bool, ...] | None = None
+        self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
+        self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
@@ -364,6 +372,8 @@ class GaitPlanner:
         self._last_swing[:] = -1
         self._table_index = 0
         self.carry.reset()
+        self._closed.clear()
+        self._transition.clear()
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -506,35 +516,86 @@ class GaitPlanner:
         )
         return command.scaled(k)
 
+    def _transition_order(
+        self, gait: Gait, params: GaitParams, body_xy: Array, command: BodyVelocity, yaw: float
+    ) -> list[int]:
+        """The order of the new gait's first steps after a gait change (each once), chosen for the widest
+        worst-case margin: the body's ground projection to the edges of the support polygon, at the
+        start and end of every step (the edge distance is concave along a straight path, so the ends
+        bound it), the feet standing where the old gait left them until they step, then landing where
+        :meth:`_make_step` puts them. Orders tried: every permutation for up to three steps, else the
+        table's rotations. Ties go to the table's order from the step whose legs swung longest ago."""
+        table = PHASE_TABLES[gait]
+        n, T = table.n_steps, params.step_period_s
+        v = yaw_rotation(yaw)[:2, :2] @ np.array([command.vx_mps, command.vy_mps])
+        stance_s = table.stance_steps * T
+        rot = yaw_rotation(yaw)[:2, :2]
+        if n <= 3:
+            orders = [list(p) for p in itertools.permutations(range(n))]
+        else:
+            orders = [[(k + j) % n for j in range(n)] for k in range(n)]
+        stale = self._choose_table_index(gait, 0)
+        best, best_key = orders[0], (-math.inf, -math.inf)
+        for order in orders:
+            feet = self._feet_w[:, :2].copy()
+            xy, worst = np.asarray(body_xy, dtype=float), math.inf
+            for k in order:
+                legs = table.steps[k]
+                support = [leg for leg in range(N_LEGS) if leg not in legs]
+                hull = convex_hull(feet[support])
+                end = xy + v * T
+                worst = min(worst, *(float(edge_distances(p, hull).min()) for p in (xy, end)))
+                for leg in legs:
+                    feet[leg] = end + v * 0.5 * stance_s + rot @ self._nominal_xy[leg]
+                xy = end
+            key = (min(worst, TRANSITION_MARGIN_M), 1.0 if order[0] == stale else 0.0)
+            if key > best_key:
+                best, best_key = order, key
+        return best
+
     def _choose_table_index(self, gait: Gait, index: int) -> int:
         """Start a new gait with the step whose legs swung longest ago."""
         steps = PHASE_TABLES[gait].steps
         scores = [min(index - self._last_swing[leg] for leg in legs) for legs in steps]
         return int(np.argmax(scores))
 
-    def _feet_near_nominal(self, body_xy: Array, yaw: float) -> bool:
+    def _legs_off_nominal(self, body_xy: Array, yaw: float) -> frozenset[int]:
+        """Feet further than ``stand_tolerance_m`` (x-y) from their nominal place under the body."""
         nominal = body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
-        return bool(np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1).max() < self.config.stand_tolerance_m)
+        off = np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1) >= self.config.stand_tolerance_m
+        return frozenset(np.flatnonzero(off).tolist())
 
     def _plan_step(self, prev: _Step) -> _Step:
         req = self._request
         t0, index = prev.t_end_s, prev.index + 1
         if self.carry.wants(req.gait):
             return self._carry_step(prev, index)
-        if req.gait != prev.gait:
-            self._table_index = self._choose_table_index(req.gait, index)
-            self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
         gait, params = req.gait, req.params
         command = self._limit_command(req.command, gait, params, t0)
         pos, vel, _ = self._body_end_state(prev)
+        if req.gait != prev.gait:
+            self._transition = self._transition_order(gait, params, pos[:2], command, float(pos[3]))
+            self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
         if self._hold_swings:
             return self._hold_step(prev, index, gait, params)
-        at_rest = float(np.abs(vel).max()) < 1e-6 and abs(pos[2] - self._body_z(params.body_height_m)) < 1e-4
-        if command.is_zero and at_rest and self._feet_near_nominal(pos[:2], pos[3]):
-            return self._hold_step(prev, index, gait, params)
+        if not command.is_zero:
+            self._closed.clear()
+        elif float(np.abs(vel).max()) < 1e-6:
+            # Stopped: close the stance (feet to nominal) with one step per leg at most, then stand. With
+            # touch-down sensing a foot stops where it meets the ground, so a closing step need not bring it
+            # within the tolerance; stepping again would only repeat that. The body height settles (the
+            # footholds moved) without a step.
+            if not self._legs_off_nominal(pos[:2], pos[3]) - self._closed:
+                settle = self._settle_step(prev, index, gait, params)
+                if settle is not None:
+                    return settle
+        if self._transition:
+            self._table_index = self._transition.pop(0)
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
         step = self._feasible_step(prev, index, gait, params, swing_legs, command)
         self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
+        if command.is_zero and float(np.abs(vel).max()) < 1e-6:
+            self._closed |= swing_legs
         return step
 
     def _carry_step(self, prev: _Step, index: int) -> _Step:
@@ -615,6 +676,17 @@ class GaitPlanner:
         body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
         pitch = self._pitch_to(prev, None, duration_s)
         return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity(), pitch=pitch)
+
+    def _settle_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams) -> _Step | None:
+        """Standing: no foot moves, the body moves to its planned height (the footholds or the height
+        asked for changed) no faster than SETTLE_SPEED_MPS. None when the workspace does not allow it."""
+        pos, _, _ = self._body_end_state(prev)
+        height = self._body_z(params.body_height_m)
+        duration = max(HOLD_STEP_S, 1.875 * abs(height - pos[2]) / SETTLE_SPEED_MPS)  # quintic peak 1.875 d / T
+        step = self._hold_step(prev, index, gait, params, duration, height_m=height)
+        if duration > HOLD_STEP_S and self._check(step)[0] is not None:
+            return None
+        return step
 
     def _make_step(
         self,
