@@ -284,6 +284,7 @@ class Backend:
             self.frame = self.sim.reset(*self.sim.standing_pose(*job.start_xy_yaw), time_s=self.frame.time_s)
             self.controller.reset(self.frame)
             self.controller.set_terrain(result.metrics)
+            self.controller.set_stairs(result.stairs)
             self._command = Command()
             self._velocity_heard_s = self._velocity_stamp_s = None
             self.terrain_name = job.name

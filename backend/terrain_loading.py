@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from backend import protocol
+from backend.control.stairs import StairProfile, stairs_in_map
 from backend.ground import GroundGrid
 from backend.perception import detect_stairs, terrain_metrics
 from backend.perception.metrics import TerrainMetrics, summarise
@@ -58,6 +59,7 @@ class TerrainResult:
     load_s: float = 0.0
     map_bytes: bytes = b""  # the ``map`` reply for the new terrain, encoded off the loop
     metrics: TerrainMetrics | None = None  # per-cell slope, step, roughness, traversability
+    stairs: StairProfile | None = None  # stairs the map shows ahead of the start pose (for the stairs gait)
 
 
 class TerrainWorker:
@@ -113,7 +115,8 @@ class TerrainWorker:
                 job = dataclasses.replace(job, start_xy_yaw=start)
                 metrics = terrain_metrics(grid.elevation)
                 map_bytes = protocol.encode(map_message(grid, job.name, metrics=metrics))
-                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0, map_bytes, metrics))
+                stairs = stairs_in_map(grid.elevation, start)
+                self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0, map_bytes, metrics, stairs))
             except Exception as err:  # any failure is this job's refusal; the worker lives on
                 reason = str(err) or type(err).__name__
                 reason = reason if job.name in reason else f"{job.name}: {reason}"

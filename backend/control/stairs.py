@@ -312,3 +312,11 @@ def stairs_near(profile: StairProfile, body_xy_m: Array, reach_m: float) -> bool
         return False
     s = float(profile.along_m(np.asarray(body_xy_m, dtype=float)[:2]))
     return bool(np.any(np.abs(np.asarray(profile.riser_s_m) - s) < reach_m + STAIRS_APPROACH_M))
+
+
+def stairs_in_map(elevation: ElevationMap, start_xy_yaw: tuple[float, float, float]) -> StairProfile | None:
+    """The stairs the map shows ahead of a start pose (:func:`profile_from_map`), or None when it shows none."""
+    try:
+        return profile_from_map(elevation, start_xy_yaw[:2], start_xy_yaw[2])
+    except ValueError:
+        return None

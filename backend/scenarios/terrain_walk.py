@@ -23,7 +23,7 @@ from backend.control.compliance import ComplianceConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait
 from backend.control.posture import PostureConfig
-from backend.control.stairs import STAIRS_STEP_PERIOD_S, StairProfile, profile_from_map, stairs_params
+from backend.control.stairs import STAIRS_STEP_PERIOD_S, stairs_in_map, stairs_params
 from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
 from backend.perception import terrain_metrics
 from backend.scenarios.common import has_fallen
@@ -58,14 +58,6 @@ def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
     return grid.default_start_xy_yaw
 
 
-def stairs_in_map(grid: GroundGrid, start_xy_yaw: tuple[float, float, float]) -> StairProfile | None:
-    """The stairs the map shows ahead of the start pose (for the stairs gait), or None."""
-    try:
-        return profile_from_map(grid.elevation, start_xy_yaw[:2], start_xy_yaw[2])
-    except ValueError:  # no stairs in the map
-        return None
-
-
 def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
     """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
     grid = ground_from_file(spec.terrain.read_bytes(), spec.terrain.name)
@@ -75,7 +67,7 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
     frame = sim.read()
     controller.reset(frame)
     controller.set_terrain(terrain_metrics(grid.elevation))
-    stairs = stairs_in_map(grid, start)
+    stairs = stairs_in_map(grid.elevation, start)
     controller.set_stairs(stairs)
     x_end = grid.elevation.extent_xy_m[1] - START_FROM_EDGE_M
     distance_m = max(0.0, x_end - start[0])
