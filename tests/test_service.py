@@ -50,7 +50,7 @@ def test_service_state_arrives_at_the_configured_rate(robot):
 def test_service_queries_answer_config_description_and_map(robot):
     config = robot.query("config")
     assert config["state_rate_hz"] == RATE_HZ and config["deadman_s"] == 0.5
-    assert set(config["gaits"]) == {"tripod", "quadruped", "one-by-one", "stairs", "auto"}
+    assert set(config["gaits"]) == {"tripod", "quadruped", "one-by-one", "carry-one", "carry-two", "stairs", "auto"}
     bounds = config["gait_param_bounds"]["step_period_s"]
     assert bounds["min"] < bounds["default"] < bounds["max"] and bounds["unit"] == "s"
     description = robot.query("description")
