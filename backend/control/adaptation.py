@@ -22,7 +22,7 @@ MORE_STABLE = {
     Gait.TRIPOD: Gait.QUADRUPED,
     Gait.QUADRUPED: Gait.ONE_BY_ONE,
     Gait.ONE_BY_ONE: Gait.ONE_BY_ONE,
-    Gait.STAIRS: Gait.STAIRS,  # on stairs the stairs gait stays (the adapter still lowers, shortens, holds)
+    Gait.STAIRS: Gait.STAIRS,  # unused: the controller does not consult the adapter on the stairs gait
 }
 
 
