@@ -11,6 +11,12 @@ from pathlib import Path
 from backend.cli_args import duration, positive, speed
 
 
+def _add_page_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where the console's web page is served."""
+    parser.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+
+
 def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     from backend.link import DEFAULT_ENDPOINT, add_link_arguments
 
@@ -36,15 +42,13 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
 
     console = commands.add_parser("console", help="the operator console (viser, in a browser) for a running backend")
     console.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
-    console.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
-    console.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+    _add_page_arguments(console)
     add_link_arguments(console, listener=False)
     console.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
 
     demo = commands.add_parser("demo", help="backend and console together on loopback; prints the URL to open")
     demo.add_argument("--robot-id", default="hexapod", help="robot id (default hexapod)")
-    demo.add_argument("--host", default="127.0.0.1", help="address the web page is served on (default 127.0.0.1)")
-    demo.add_argument("--port", type=int, default=8080, help="web page port (default 8080)")
+    _add_page_arguments(demo)
     demo.add_argument("--zenoh-port", type=int, default=7447, help="backend's loopback Zenoh port (default 7447)")
 
     router = commands.add_parser("router", help="a Zenoh router (a Python session in router mode)")

@@ -6,7 +6,6 @@ or enqueue jobs for the console; the console loop sends, queries and redraws.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -17,6 +16,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from backend.terrain_index import SAMPLES_INDEX, read_index, start_pose
 from console.geometry import yaw_of
 from console.history import StabilityHistory
 from console.operator import KEYS, Motion, Operator, Velocity
@@ -33,21 +33,16 @@ DRIVE_BUTTONS = (
 NO_TERRAIN_UPLOAD = "terrain upload is not available in this backend"
 NO_LIDAR = "LIDAR scans are not available in this backend yet"
 NO_SAMPLES = "no bundled sample terrains found (static/terrains/index.json)"
-SAMPLES_INDEX = Path(__file__).parents[1] / "static" / "terrains" / "index.json"
 
 
 def bundled_terrains(index: Path = SAMPLES_INDEX) -> dict[str, tuple[Path, dict[str, float]]]:
     """Name -> (file, start pose) of the sample terrains listed in static/terrains/index.json."""
-    try:
-        entries = json.loads(index.read_text())["terrains"]
-    except (OSError, ValueError, KeyError):
-        return {}
     samples = {}
-    for entry in entries:
-        x, y, yaw = entry.get("start_pose_xy_yaw", (None, None, None))
+    for entry in read_index(index):
+        pose = start_pose(entry)
         path = index.parent / entry["file"]
         if path.is_file():
-            start = {} if x is None else {"x_m": x, "y_m": y, "yaw_rad": yaw}
+            start = {} if pose is None else dict(zip(("x_m", "y_m", "yaw_rad"), pose, strict=True))
             samples[f"{entry['name']} ({entry['file']})"] = (path, start)
     return samples
 

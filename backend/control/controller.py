@@ -153,6 +153,7 @@ class Controller:
         self._estimate: StabilityEstimate | None = None  # the last tick's, for the carrying gaits' take-up check
         self._body_rpy_rad = np.zeros(3)
         self._stairs_world: StairProfile | None = None  # the known stairs in the world frame
+        self._foot_reach_m = float(np.abs(geom.nominal_feet_in_body[:, 0]).max())  # feet ahead of / behind the body
         self._next_relocalise_s = -math.inf
 
     def reset(self, sensors: SensorFrame) -> None:
@@ -322,8 +323,7 @@ class Controller:
             yaw = float(quat_to_rpy(sensors.body_quat_wxyz)[2])
             ahead = terrain_ahead(self._terrain, (float(sensors.body_pos_w_m[0]), float(sensors.body_pos_w_m[1]), yaw))
         stairs = self._stairs_world
-        reach = float(np.abs(self.geom.nominal_feet_in_body[:, 0]).max())
-        if stairs is not None and stairs_near(stairs, sensors.body_pos_w_m, reach):
+        if stairs is not None and stairs_near(stairs, sensors.body_pos_w_m, self._foot_reach_m):
             if self._gait is Gait.STAIRS:
                 return []
             previous, rise = self._gait, float(np.abs(stairs.rise_m).max())

@@ -10,7 +10,6 @@ stops when it reaches the far edge, falls, or runs out of time.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -28,6 +27,8 @@ from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
 from backend.perception import terrain_metrics
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
+from backend.terrain_index import read_index
+from backend.terrain_index import start_pose as documented_start
 from robot_model.geometry import RobotGeometry
 
 TIME_ALLOWANCE = 3.0  # times the nominal crossing time, plus a margin, before giving up
@@ -47,14 +48,9 @@ class TerrainWalkSpec:
 
 def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
     """The bundled sample's documented start pose, else the terrain's -x edge."""
-    index = terrain.parent / "index.json"
-    try:
-        for entry in json.loads(index.read_text())["terrains"]:
-            if entry.get("file") == terrain.name:
-                x, y, yaw = entry["start_pose_xy_yaw"]
-                return float(x), float(y), float(yaw)
-    except (OSError, ValueError, KeyError):
-        pass
+    for entry in read_index(terrain.parent / "index.json"):
+        if entry.get("file") == terrain.name:
+            return documented_start(entry) or grid.default_start_xy_yaw
     return grid.default_start_xy_yaw
 
 
