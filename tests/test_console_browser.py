@@ -112,8 +112,22 @@ def _reset(r: Rig) -> None:
     time.sleep(0.5)
 
 
+def _point_at(page, button_name: str) -> None:
+    """Put the mouse over a button without Playwright's actionability wait.
+
+    ``hover`` waits for the button to be stable over two animation frames, which a
+    second page under software WebGL on 2 cores may not paint within 30 s; the
+    button's box is enough to aim the mouse.
+    """
+    button = page.get_by_role("button", name=button_name)
+    button.wait_for(state="visible", timeout=UI_TIMEOUT_MS)
+    box = button.bounding_box(timeout=UI_TIMEOUT_MS)
+    assert box is not None, f"{button_name} has no box"
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+
+
 def _hold(page, button_name: str, seconds: float) -> None:
-    page.get_by_role("button", name=button_name).hover(timeout=UI_TIMEOUT_MS)
+    _point_at(page, button_name)
     page.mouse.down()
     try:
         time.sleep(seconds)
@@ -151,7 +165,7 @@ def test_console_holding_forward_walks_the_body_forward(rig):
     _tab(page, "Drive")
     x0 = rig.observer.state["body"]["pos_m"][0]
     requested = []
-    page.get_by_role("button", name="Forward (W)").hover(timeout=UI_TIMEOUT_MS)
+    _point_at(page, "Forward (W)")
     page.mouse.down()
     try:
         t_end = time.monotonic() + 8.0
@@ -297,7 +311,7 @@ def test_console_survives_a_page_refresh_and_a_backend_restart(rig):
     page.get_by_text("backend: online").first.wait_for(timeout=60_000)
     assert rig.observer.wait_for(lambda c: c.state["t_s"] < 30.0, 10.0)  # the new backend's clock
     _tab(page, "Drive")
-    page.get_by_role("button", name="Forward (W)").hover(timeout=UI_TIMEOUT_MS)
+    _point_at(page, "Forward (W)")
     page.mouse.down()
     try:
         assert rig.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] > 0.1, 10.0)
