@@ -373,6 +373,9 @@ class Backend:
                 self._set(dataclasses.replace(self._command, auto_gait=True))
                 return f"auto gait requested by {command.operator}: chosen from the terrain ahead and the margin"
             gait = command.gait
+            refusal = self.controller.carry_refusal(gait)  # asked now, so that a later stop does not take it up
+            if refusal is not None:
+                raise ProtocolError(f"{gait.value} refused: {refusal}")
             self._set(dataclasses.replace(self._command, gait=gait, params=DEFAULT_PARAMS[gait], auto_gait=False))
             return f"gait {gait.value} requested by {command.operator}"
         if isinstance(command, protocol.ParamsCmd):

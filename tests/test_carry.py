@@ -218,12 +218,13 @@ def test_carry_two_shifts_the_cog_before_each_lift():
     """Shortened to 0.4 m for the test's wall time; ``hexapod scenario carry-two`` walks 1 m (README).
 
     At every lift of legs 3..6 the margin is above zero and the true COM (robot and box) lies inside the
-    remaining triangle. The COG follows its plan to ~2 cm, not the 1 cm asked for (see the README)."""
+    remaining triangle. The COG, closed loop on the encoders (backend.control.cog_tracking), follows its plan
+    relative to the true support feet within 1 cm."""
     s = _carry_run(Gait.CARRY_TWO, 0.4)
     assert not s["fell"] and s["reached_distance"]
     assert not s["payload_dropped"]
     assert s["min_margin_at_lift"] > 0.1 and s["min_cog_edge_at_lift_m"] > 0.03
-    assert s["cog_shift_tracking_error_m"] < 0.03 and s["cog_tracking_error_m"] < 0.03
+    assert s["cog_tracking_error_m"] < 0.01 and s["cog_shift_tracking_error_m"] < 0.02
     assert s["lifts"] >= 8 and s["put_down"]
 
 

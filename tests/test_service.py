@@ -91,6 +91,23 @@ def test_service_gait_and_params_commands_change_the_gait(robot):
     assert robot.wait_for(lambda c: c.state["gait"] == "tripod", 5.0)
 
 
+def test_service_carrying_gait_asked_for_while_walking_is_refused_with_the_reason(robot):
+    """End to end over Zenoh: the controller's take-up check (backend.control.carry.carry_refusal) answers
+    a ``cmd/gait`` for a carrying gait with a ``refused`` event naming why, and the gait stays."""
+    _reset(robot)
+    for _ in range(15):
+        robot.drive(0.15)
+        time.sleep(0.1)
+    since = robot.events_received
+    robot.send("gait", gait="carry-two")
+    assert robot.wait_for(lambda c: _new_events(c, since, "refused"), 5.0)
+    message = _new_events(robot, since, "refused")[0]["message"]
+    assert "carry-two" in message and "moving" in message and "stop first" in message, message
+    robot.drive(0.15)
+    time.sleep(0.5)
+    assert robot.state["gait"] == "tripod" and robot.state["operator_gait"] == "tripod"
+
+
 def test_service_push_shows_in_the_margin(robot):
     _reset(robot)
     margins = []

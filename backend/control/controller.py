@@ -19,6 +19,7 @@ import numpy as np
 
 from backend.control.adaptation import AdaptationConfig, Adapter
 from backend.control.carry import CarryConfig, carry_refusal
+from backend.control.cog_tracking import CogTracker, CogTrackingConfig
 from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.gait_selector import GaitSelector, SelectorConfig
 from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, GaitParams, LegPhase
@@ -120,6 +121,7 @@ class Controller:
         posture_config: PostureConfig | None = None,
         selector_config: SelectorConfig | None = None,
         carry_config: CarryConfig | None = None,
+        cog_tracking_config: CogTrackingConfig | None = None,
     ) -> None:
         """``compliance_config`` (None: off) switches on the foot impedances, touch-down sensing and
         the posture block (``posture_config``, its defaults when None); ``enabled=False`` keeps them off."""
@@ -134,6 +136,7 @@ class Controller:
             geom, compliance_config or ComplianceConfig(enabled=False), dt_s=control_dt_s
         )
         self.posture = PostureController(posture_config, dt_s=control_dt_s)
+        self.cog_tracker = CogTracker(geom, cog_tracking_config, dt_s=control_dt_s)
         self._commanded: PlannedState | None = None  # the plan after posture and compliance
         self._offset: Array | None = None
         self._tick = 0
@@ -178,6 +181,7 @@ class Controller:
         self._estimate, self._body_rpy_rad = None, quat_to_rpy(sensors.body_quat_wxyz)
         self.compliance.reset()
         self.posture.reset()
+        self.cog_tracker.reset()
         self._offset = None
         self.observer.reset()
         self.adapter.reset(sensors.time_s)
@@ -235,7 +239,7 @@ class Controller:
             self._relocalise_stairs(t, sensors)
             self._sense_touch_down()
             self._plan = self.planner.update(t, estimate.contact)
-            self._commanded = self._comply(t, self._plan, sensors, estimate)
+            self._commanded = self._track_cog(t, self._comply(t, self._plan, sensors, estimate), sensors)
             self._targets = self.joint_motion.update(self._commanded)
         plan, targets = self._plan, self._held or self._targets
         assert targets is not None
@@ -379,6 +383,18 @@ class Controller:
             self.planner.land(t, leg, foot)
         self._offset = out.offset_w_m
         return out.plan
+
+    def _track_cog(self, t: float, plan: PlannedState, sensors: SensorFrame) -> PlannedState:
+        """Carrying with two legs: the body moved so that the COG the encoders see follows the planned one
+        (backend.control.cog_tracking); otherwise the plan (once the offset has decayed). Carrying with one
+        leg needs no tracking: its five-leg polygons are wide, and tracking its short shifts lowered the
+        margin at the lifts from 0.13 to 0.05 (measured over 2 m)."""
+        carry = self.planner.carry
+        payload = carry.payload if carry.carrying is Gait.CARRY_TWO else None
+        if payload is None and not self.cog_tracker.active:
+            return plan
+        rpy = quat_to_rpy(sensors.imu_quat_wxyz)
+        return self.cog_tracker.update(plan, sensors.actuator_pos_m, rpy[:2], payload, carry.planned_cog(t))
 
     def _ground_forces(self, sensors: SensorFrame) -> Array:
         """Vertical ground forces per foot (6,) [N]: a held foot's F/T sensor measures its load, not the
