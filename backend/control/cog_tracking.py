@@ -150,5 +150,9 @@ class CogTracker:
         body_vel = plan.body_vel_w_mps.copy()
         body_vel[:2] += rate
         return replace(
-            plan, body_pos_w_m=plan.body_pos_w_m + shift, body_vel_w_mps=body_vel, feet_w_m=feet, feet_vel_w_mps=feet_vel
+            plan,
+            body_pos_w_m=plan.body_pos_w_m + shift,
+            body_vel_w_mps=body_vel,
+            feet_w_m=feet,
+            feet_vel_w_mps=feet_vel,
         )
