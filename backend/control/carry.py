@@ -97,6 +97,10 @@ class CarryConfig:
     shift_period_one_s: float = tunable(0.6, 0.3, 4.0, 0.1, "s")
     shift_period_two_s: float = tunable(1.2, 0.4, 4.0, 0.1, "s")
     lift_period_s: float = tunable(1.5, 0.5, 4.0, 0.1, "s")
+    # Before a walking leg swings it is unloaded: its foot rises this much, slowly, so that its load passes to
+    # the others without a jolt (measured: a quick lift-off sent the ZMP ~5 cm toward the triangle's edge).
+    unload_lift_m: float = tunable(0.01, 0.0, 0.03, 0.002, "m")
+    unload_period_s: float = tunable(0.4, 0.1, 2.0, 0.05, "s")
     cog_gain_per_s: float = tunable(10.0, 0.0, 40.0, 1.0, "1/s")  # closed loop on the model COG
     # Carrying with two legs: the walking feet stand this much further forward relative to the body
     # (the payload pulls the COG forward; legs 3..6 alone have the middle feet's line as front edge):
@@ -349,7 +353,7 @@ def carry_refusal(
 class CarrySegment:
     """One planned step of a carrying gait, for the gait planner to wrap and check."""
 
-    kind: str  # "shift", "swing", "lift", "lower", "rest"
+    kind: str  # "shift", "unload", "swing", "lift", "lower", "rest", "stance", "centre"
     duration_s: float
     body: object  # Quintic or CogShiftTrajectory: (tau) -> (x, y, z, yaw) pos, rate, acc
     feet: dict[int, object]  # leg -> foot trajectory (swing feet and held feet)
@@ -368,6 +372,7 @@ class _Carrying:
     table: PhaseTable
     table_index: int = 0
     shifted: bool = False  # the COG has been moved for the next swing
+    unloaded: bool = False  # ... and the next swing leg unloaded
 
 
 class CarryPlanner:
@@ -584,7 +589,7 @@ class CarryPlanner:
     ) -> CarrySegment:
         cfg = self.config
         n_walk = len(state.table.walking_legs)
-        pair_s = cfg.shift_period_s(state.gait) + params.step_period_s
+        pair_s = cfg.shift_period_s(state.gait) + cfg.unload_period_s * (cfg.unload_lift_m > 0.0) + params.step_period_s
         v = np.asarray(velocity_xy, dtype=float)
         stride = float(np.hypot(*v)) * n_walk * pair_s
         message = None
@@ -644,6 +649,21 @@ class CarryPlanner:
                 swing_leg=leg,
                 message=message,
             )
+        if not state.unloaded and cfg.unload_lift_m > 0.0:
+            duration = cfg.unload_period_s * stretch
+            body = still_body(body_pos, duration)
+            moves = self._held_feet(state, body, duration)
+            moves[leg] = LandingTrajectory(feet[leg], np.zeros(3), feet[leg] + [0.0, 0.0, cfg.unload_lift_m], duration)
+            return CarrySegment(
+                "unload",
+                duration,
+                body,
+                moves,
+                frozenset({leg}),
+                frozenset(state.held_in_body_m),
+                state.gait,
+                swing_leg=leg,
+            )
         duration = params.step_period_s * stretch
         body = still_body(body_pos, duration)
         moves = self._held_feet(state, body, duration)
@@ -684,8 +704,12 @@ class CarryPlanner:
             state = self._carrying
             assert state is not None
             state.shifted = True
+        elif segment.kind == "unload":
+            state = self._carrying
+            assert state is not None
+            state.unloaded = True
         elif segment.kind == "swing":
             state = self._carrying
             assert state is not None
-            state.shifted = False
+            state.shifted = state.unloaded = False
             state.table_index = (state.table_index + 1) % state.table.n_steps
