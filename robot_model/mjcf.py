@@ -9,8 +9,10 @@ any RobotGeometry). Per leg i (1..6) the tree is
 
 and each UPS rod's end is tied to the thigh by one ``connect`` equality (the
 spherical joint S{k}). A held object (:class:`HeldObject`, the carrying gaits'
-payload) is a free box welded to its first holding foot and, when two feet hold
-it, tied to the second by a ``connect``: it is really carried and loads the legs.
+payload) is a free box welded to its first holding leg at the foot and, when
+two feet hold it, tied to the second by a ``connect``: it is really carried and
+loads the legs. The grip sits on the thigh, above the foot's F/T sensor, so
+that the sensor measures the ground alone, held foot or not.
 The 18 slides carry force actuators limited to the peak thrust; the joint servo
 closes the position loop in the controller.
 This is the only module of robot_model that imports MuJoCo.
@@ -184,6 +186,7 @@ def _add_leg(spec: mujoco.MjSpec, torso: mujoco.MjsBody, geom: RobotGeometry, i:
     for k, s_point in zip((2, 3), leg.ups_s_in_thigh, strict=True):
         thigh.add_site(name=f"leg{n}_s{k}_thigh", pos=s_point, size=[0.012, 0, 0])
 
+    thigh.add_site(name=f"leg{n}_grip", pos=foot_pos, size=[0.01, 0, 0])  # a held object's grip, above the F/T
     foot = thigh.add_body(name=f"leg{n}_foot", pos=foot_pos)
     foot_inertia = 0.4 * masses.foot_kg * leg.foot_radius_m**2
     _set_inertial(foot, masses.foot_kg, [0, 0, 0], [foot_inertia] * 3)
@@ -393,7 +396,8 @@ def add_held_object(spec: mujoco.MjSpec, model: mujoco.MjModel, stand_qpos: Arra
     box = body.add_geom(name="payload_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half))
     box.contype, box.conaffinity = _PAYLOAD_BITS, _WORLD_BITS
     box.rgba = [0.85, 0.45, 0.15, 1]
-    for k, ((grip, foot), site) in enumerate(zip(payload_grip_site_names(obj), feet, strict=True)):
+    for k, ((grip, _), site, leg) in enumerate(zip(payload_grip_site_names(obj), feet, obj.legs, strict=True)):
+        grip_on_leg = f"leg{leg + 1}_grip"  # on the thigh: the foot's F/T sensor measures the ground only
         R_site = data.site_xmat[site].reshape(3, 3)
         body.add_site(
             name=grip,
@@ -406,7 +410,7 @@ def add_held_object(spec: mujoco.MjSpec, model: mujoco.MjModel, stand_qpos: Arra
             type=mujoco.mjtEq.mjEQ_WELD if k == 0 else mujoco.mjtEq.mjEQ_CONNECT,
             objtype=mujoco.mjtObj.mjOBJ_SITE,
             name1=grip,
-            name2=foot,
+            name2=grip_on_leg,
             solref=list(PAYLOAD_GRIP_SOLREF),
         )
 

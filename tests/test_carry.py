@@ -21,6 +21,7 @@ from backend.control.cog_motion import body_velocity_for_cog
 from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait, PhaseTable, carry_one_table
 from backend.control.stability import convex_hull, edge_distances, inradius_m, reference_margin_m
+from backend.control.trajectory import Quintic
 from backend.protocol import GaitCmd, parse_command
 from backend.scenarios.carry import CarrySpec, run_carry
 from backend.sim import SimRobot
@@ -211,6 +212,7 @@ def test_carry_one_walks_with_the_payload_held():
     assert not s["fell"] and s["reached_distance"] and s["distance_m"] >= 0.5
     assert not s["payload_dropped"] and s["max_grip_error_m"] < 0.01
     assert s["min_margin_at_lift"] > 0.1 and s["min_cog_edge_at_lift_m"] > 0.03
+    assert s["min_margin"] > 0.05  # from the take-up to the put-down, every tick
     assert s["put_down"] and s["lifts"] >= 10
 
 
@@ -218,14 +220,30 @@ def test_carry_two_shifts_the_cog_before_each_lift():
     """Shortened to 0.4 m for the test's wall time; ``hexapod scenario carry-two`` walks 1 m (README).
 
     At every lift of legs 3..6 the margin is above zero and the true COM (robot and box) lies inside the
-    remaining triangle. The COG, closed loop on the encoders (backend.control.cog_tracking), follows its plan
+    remaining triangle; the observer's margin stays above zero from the take-up to the put-down (walking
+    legs unload slowly before they swing, long shifts accelerate gently, held feet that still stand count). The COG, closed loop on the encoders (backend.control.cog_tracking), follows its plan
     relative to the true support feet within 1 cm."""
     s = _carry_run(Gait.CARRY_TWO, 0.4)
     assert not s["fell"] and s["reached_distance"]
     assert not s["payload_dropped"]
     assert s["min_margin_at_lift"] > 0.1 and s["min_cog_edge_at_lift_m"] > 0.03
+    assert s["min_margin"] > 0.0 and s["min_margin_during_swings"] > 0.05
     assert s["cog_tracking_error_m"] < 0.01 and s["cog_shift_tracking_error_m"] < 0.02
     assert s["lifts"] >= 8 and s["put_down"]
+
+
+@pytest.mark.parametrize("distance", [0.0, 0.05, 0.27])
+def test_carry_long_shift_stretches_to_the_acceleration_limit(distance):
+    """A COG shift's quintic peaks at 5.77 d / T^2: a long shift takes the time that keeps it at the limit,
+    a short one the gait's period."""
+    cfg = CarryConfig()
+    period = cfg.shift_period_s(Gait.CARRY_TWO, distance)
+    assert period >= cfg.shift_period_two_s
+    quintic = Quintic.rest_to_rest(np.zeros(1), np.array([distance]), period)
+    peak = max(abs(float(quintic(t)[2][0])) for t in np.linspace(0.0, period, 2001))
+    assert peak <= cfg.shift_max_accel_mps2 * (1 + 1e-6)
+    if period > cfg.shift_period_two_s:
+        assert peak == pytest.approx(cfg.shift_max_accel_mps2, rel=1e-4)
 
 
 def test_carry_controller_refuses_while_walking_and_before_the_margin_is_known(geom):

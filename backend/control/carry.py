@@ -5,7 +5,10 @@ carrying with two legs holds a box (15 kg) between the front feet (legs 1, 2).
 The other legs walk one at a time as a static crawl: the body moves only while
 every walking foot is down, and each move is a **COG shift** that brings the
 centre of gravity of robot *and* payload into the support polygon the next
-lift leaves, at least ``cog_margin_m`` inside it. The held feet are fixed in the
+lift leaves, at least ``cog_margin_m`` inside it (a long shift slowed to
+``shift_max_accel_mps2``). Then the leg that swings next is unloaded: its foot
+rises ``unload_lift_m`` over ``unload_period_s`` while it still touches, so
+that its load passes to the others without a jolt; then it swings. The held feet are fixed in the
 body frame (their actuators hold still, q_i' = 0) and the payload moves with them.
 
 COG shift (eqs 10-17). The COG follows a quintic (eq 17) from where it is to
@@ -76,6 +79,7 @@ __all__ = [  # the models live in carry_model; callers may import them from here
     "shrunk_polygon",
 ]
 
+QUINTIC_PEAK_ACCEL = 10.0 / math.sqrt(3.0)  # a rest-to-rest quintic over d in T peaks at 5.77 d / T^2
 STANCE_TOLERANCE_M = 0.01  # a walking foot this close to its carrying-stance foothold stands there
 COG_SHIFT_DT_S = 0.04  # integration step of a COG shift (the control tick interpolates between samples)
 
@@ -102,6 +106,10 @@ class CarryConfig:
     unload_lift_m: float = tunable(0.01, 0.0, 0.03, 0.002, "m")
     unload_period_s: float = tunable(0.4, 0.1, 2.0, 0.05, "s")
     cog_gain_per_s: float = tunable(10.0, 0.0, 40.0, 1.0, "1/s")  # closed loop on the model COG
+    # A long COG shift takes longer: its quintic's peak acceleration (5.77 d / T^2) stays below this, so the
+    # ZMP leads the COM by at most a h / g (~2.5 cm). Measured: re-centring 27 cm in 1.2 s after a stop put
+    # the ZMP on the front edge (the rear legs unloaded).
+    shift_max_accel_mps2: float = tunable(0.3, 0.05, 2.0, 0.05, "m/s^2")
     # Carrying with two legs: the walking feet stand this much further forward relative to the body
     # (the payload pulls the COG forward; legs 3..6 alone have the middle feet's line as front edge):
     # The COG must go round the crossing of the support quadrilateral's diagonals, ~0.3 m behind the hips'
@@ -118,8 +126,11 @@ class CarryConfig:
         validate(self)
         carry_one_table(self.held_leg)  # ValueError for a bad index
 
-    def shift_period_s(self, gait: Gait) -> float:
-        return self.shift_period_one_s if gait is Gait.CARRY_ONE else self.shift_period_two_s
+    def shift_period_s(self, gait: Gait, distance_m: float = 0.0) -> float:
+        """A COG shift's duration: the gait's period, longer for a shift of ``distance_m`` that would accelerate
+        more than ``shift_max_accel_mps2``."""
+        period = self.shift_period_one_s if gait is Gait.CARRY_ONE else self.shift_period_two_s
+        return max(period, math.sqrt(QUINTIC_PEAK_ACCEL * distance_m / self.shift_max_accel_mps2))
 
 
 def phase_table(gait: Gait, config: CarryConfig) -> PhaseTable:
@@ -452,11 +463,11 @@ class CarryPlanner:
             )
         state = self._carrying
         if self._lowered is not None:  # put down: centre the body over the six feet
-            duration = cfg.shift_period_s(self._lowered) * stretch
             end = body_pos.copy()
             end[:2] = feet[:, :2].mean(axis=0) - yaw_rotation(float(body_pos[3]))[
                 :2, :2
             ] @ self.geom.nominal_feet_in_body[:, :2].mean(axis=0)
+            duration = cfg.shift_period_s(self._lowered, float(np.hypot(*(end - body_pos)[:2]))) * stretch
             body = Quintic.rest_to_rest(body_pos, end, duration)
             return CarrySegment("centre", duration, body, {}, frozenset(), frozenset(), self._lowered)
         if state is None and self._pending is None:  # take up: step into the stance, shift the COG, then lift
@@ -474,7 +485,14 @@ class CarryPlanner:
             c_now = cog_with_payload(self.geom, body_pos[:3], R0, feet, payload)
             aim = target + (c_now[:2] - c_lifted[:2])
             shift = CogShiftTrajectory(
-                self.geom, body_pos, feet, {}, payload, aim, cfg.shift_period_s(gait) * stretch, cfg.cog_gain_per_s
+                self.geom,
+                body_pos,
+                feet,
+                {},
+                payload,
+                aim,
+                cfg.shift_period_s(gait, float(np.hypot(*(aim - c_now[:2])))) * stretch,
+                cfg.cog_gain_per_s,
             )
             legs = ", ".join(str(leg + 1) for leg in payload.legs)
             return CarrySegment(
@@ -635,7 +653,7 @@ class CarryPlanner:
                 state.held_in_body_m,
                 state.payload,
                 target,
-                cfg.shift_period_s(state.gait) * stretch,
+                cfg.shift_period_s(state.gait, float(np.hypot(*(target - c_now[:2])))) * stretch,
                 cfg.cog_gain_per_s,
             )
             return CarrySegment(

@@ -232,7 +232,9 @@ class Controller:
         self._tick += 1
         t = self.time_s
         assert self._commanded is not None
-        estimate = self.observer.update(self._ground_forces(sensors), self._measured_feet(sensors, self._commanded))
+        # the feet's F/T sensors measure the ground only (a held object's grip sits above them): a held foot
+        # that still stands, as it does early in a take-up lift, supports
+        estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._commanded))
         if self._held is None:
             events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
@@ -395,18 +397,6 @@ class Controller:
             return plan
         rpy = quat_to_rpy(sensors.imu_quat_wxyz)
         return self.cog_tracker.update(plan, sensors.actuator_pos_m, rpy[:2], payload, carry.planned_cog(t))
-
-    def _ground_forces(self, sensors: SensorFrame) -> Array:
-        """Vertical ground forces per foot (6,) [N]: a held foot's F/T sensor measures its load, not the
-        ground, so it counts as off the ground."""
-        force = sensors.foot_force_w_n[:, 2]
-        assert self._commanded is not None
-        held = [leg for leg, phase in enumerate(self._commanded.phases) if phase is LegPhase.HELD]
-        if not held:
-            return force
-        force = force.copy()
-        force[held] = 0.0
-        return force
 
     @property
     def carrying(self) -> bool:
