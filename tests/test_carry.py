@@ -221,8 +221,9 @@ def test_carry_two_shifts_the_cog_before_each_lift():
 
     At every lift of legs 3..6 the margin is above zero and the true COM (robot and box) lies inside the
     remaining triangle; the observer's margin stays above zero from the take-up to the put-down (walking
-    legs unload slowly before they swing, long shifts accelerate gently, held feet that still stand count). The COG, closed loop on the encoders (backend.control.cog_tracking), follows its plan
-    relative to the true support feet within 1 cm."""
+    legs unload slowly before they swing, long shifts accelerate gently, held feet that still stand count).
+    The COG, closed loop on the encoders (backend.control.cog_tracking), follows its plan relative to the
+    true support feet within 1 cm."""
     s = _carry_run(Gait.CARRY_TWO, 0.4)
     assert not s["fell"] and s["reached_distance"]
     assert not s["payload_dropped"]
