@@ -21,8 +21,6 @@ from robot_model.leg import LegPose, leg_fk, leg_ik, theta_jacobians
 from robot_model.rotations import Array, skew
 
 _EX = np.array([1.0, 0.0, 0.0])
-_EY = np.array([0.0, 1.0, 0.0])
-_EZ = np.array([0.0, 0.0, 1.0])
 
 
 def leg_part_masses_kg(geom: RobotGeometry) -> Array:
@@ -43,8 +41,10 @@ def _thigh_point(pose: LegPose, p_local: Array, *, slides: bool) -> tuple[Array,
         local[..., 0] += pose.l1_m
     R_t = pose.R_thigh
     point = (R_t @ local[..., None])[..., 0]
-    d_alpha = np.cross(_EY, point)
-    d_beta = (R_t @ np.cross(_EZ, local)[..., None])[..., 0]
+    # e_y x P and e_z x local written out (np.cross costs ~10x more on these small arrays)
+    d_alpha = np.stack([point[..., 2], np.zeros_like(point[..., 0]), -point[..., 0]], axis=-1)
+    ez_local = np.stack([-local[..., 1], local[..., 0], np.zeros_like(local[..., 0])], axis=-1)
+    d_beta = (R_t @ ez_local[..., None])[..., 0]
     d_l1 = R_t[..., :, 0] if slides else np.zeros_like(point)
     return point, np.stack([d_alpha, d_beta, d_l1], axis=-1)
 

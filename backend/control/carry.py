@@ -61,7 +61,7 @@ from backend.control.gaits import CARRY_GAITS, PHASE_TABLES, Gait, GaitParams, P
 from backend.control.trajectory import LandingTrajectory, Quintic, SwingTrajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
-from robot_model.kinematics import body_ik
+from robot_model.kinematics import body_ik, cross
 from robot_model.leg import limit_margins
 from robot_model.rotations import Array
 
@@ -164,7 +164,7 @@ class BodyFixedFoot:
         pos, vel, _ = self.body(t_s)  # type: ignore[operator]
         r = yaw_rotation(float(pos[3])) @ self.foot_in_body_m
         w = np.array([0.0, 0.0, vel[3]])
-        return pos[:3] + r, vel[:3] + np.cross(w, r)
+        return pos[:3] + r, vel[:3] + cross(w, r)
 
     @property
     def end_w_m(self) -> Array:

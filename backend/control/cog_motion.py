@@ -82,7 +82,7 @@ def body_velocity_for_cog(
     foot_terms = feet_vel - cross(np.broadcast_to(w0, relative.shape), relative)
     c = cog_world(geom, p0, R0, pose)
     # robot COG: c' = (I - K) v0 + b_robot
-    b_robot = np.cross(w0, c - p0) + np.einsum("nij,nj->i", d_jinv[free], foot_terms[free])
+    b_robot = cross(w0, c - p0) + np.einsum("nij,nj->i", d_jinv[free], foot_terms[free])
     a = np.eye(3) - k
     b = b_robot
     if payload_kg > 0.0:
@@ -91,8 +91,8 @@ def body_velocity_for_cog(
         legs = list(grip_legs)
         rigid = [leg for leg in legs if leg in rigid_legs]
         g_matrix = len(rigid) / len(legs) * np.eye(3)
-        b_grip = np.cross(w0, offset) + sum(
-            (np.cross(w0, relative[leg]) if leg in rigid_legs else feet_vel[leg] for leg in legs), np.zeros(3)
+        b_grip = cross(w0, offset) + sum(
+            (cross(w0, relative[leg]) if leg in rigid_legs else feet_vel[leg] for leg in legs), np.zeros(3)
         ) / len(legs)
         a = (m_r * a + m_p * g_matrix) / (m_r + m_p)
         b = (m_r * b_robot + m_p * b_grip) / (m_r + m_p)
