@@ -275,10 +275,20 @@ class GaitPlanner:
             profile, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
         )
         swings: dict[int, Trajectory] = {}
+        # the way the operator walks along the stairs: +1, -1, or 0 (standing, turning); the step's own
+        # command is zero when its stride was shortened to nothing at the reach
+        heading = math.cos(float(pos0[3]) - profile.heading_rad)
+        asked = self._request.command.vx_mps
+        walking = float(np.sign(asked * heading)) if abs(heading) > 0.5 else 0.0
         for leg in swing_legs:
             shift = -cfg.descent_shift_m if down else cfg.support_shift_m
             aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
             start = self._feet_w[leg].copy()
+            if walking and (profile.along_m(aim) - profile.along_m(start[:2])) * walking < 0.0:
+                # the body lags (a stride shortened at the reach): a foot that would step back, perhaps down a
+                # tread, stays instead (measured on stairs.ply: the middle pair stepped down while the front
+                # pair swung, and the robot toppled forward onto them)
+                aim = start[:2]
             target = foothold_on_stairs(profile, aim, r, cfg.edge_margin_m, start[:2])
             apex = swing_apex_m(profile, start, target, r, params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)

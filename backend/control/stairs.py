@@ -36,7 +36,7 @@ import numpy as np
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.params import tunable, validate
 from backend.perception.elevation import ElevationMap
-from backend.perception.stairs import StairConfig, detect_stairs
+from backend.perception.stairs import StairConfig, detect_stairs, height_profile
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik
 from robot_model.mass import cog_world
@@ -51,6 +51,8 @@ BODY_HEIGHT_PER_RISE = 2.0
 MIN_STAIRS_BODY_HEIGHT_M = 0.85
 MAX_STAIRS_BODY_HEIGHT_M = 0.92
 MAP_MIN_STEPS = 2  # fewer risers in a map are a step, not stairs: give the dimensions instead
+TREAD_EDGE_M = 0.06  # a tread's height is measured this far from its risers (scanned risers are slopes)
+TREAD_LOOK_M = 0.4  # ... and before the first riser / after the last over this length
 ON_STAIRS_HEIGHT_M = 0.03  # footholds this far apart in height: the robot stands on stairs
 ON_STAIRS_PITCH_RAD = math.radians(2.0)  # or its body is pitched this much (planned)
 STAIRS_STEP_PERIOD_S = 3.0  # a 0.15 m lift in 30 % of the swing at the 0.3 m/s screw speed needs ~0.9 s
@@ -274,7 +276,8 @@ def on_stairs(feet_w_m: Array, pitch_rad: float) -> bool:
 def profile_from_map(elevation: ElevationMap, start_xy_m: tuple[float, float], heading_rad: float) -> StairProfile:
     """The stairs ahead as the map shows them: the staircase going up along ``heading_rad`` through
     ``start_xy_m`` (perception's count, rise, riser positions), and one going down further on (the
-    staircase seen going up the other way) when there is one. Ground height at the start as the base.
+    staircase seen going up the other way) when there is one. The base and the rises are the treads'
+    heights in the map (:func:`_tread_heights`).
 
     Raises ValueError when the map shows no stairs up ahead (perception needs MAP_MIN_STEPS risers).
     """
@@ -288,7 +291,40 @@ def profile_from_map(elevation: ElevationMap, start_xy_m: tuple[float, float], h
     if down is not None and down.rise_m > 0.0 and -max(down.riser_positions_m) > risers[-1]:
         risers += sorted(-float(s) for s in down.riser_positions_m)
         rises += [-float(down.rise_m)] * down.count
-    return StairProfile((float(start_xy_m[0]), float(start_xy_m[1])), float(heading_rad), tuple(risers), tuple(rises))
+    base, rises = _tread_heights(elevation, start_xy_m, heading_rad, config.band_width_m, risers, rises)
+    origin = (float(start_xy_m[0]), float(start_xy_m[1]))
+    return StairProfile(origin, float(heading_rad), tuple(risers), tuple(rises), base_z_m=base)
+
+
+def _tread_heights(
+    elevation: ElevationMap,
+    start_xy_m: tuple[float, float],
+    heading_rad: float,
+    band_width_m: float,
+    risers: list[float],
+    rises: list[float],
+) -> tuple[float, list[float]]:
+    """(base height, signed rises) from the map's median height on each tread, away from its risers.
+
+    A scanned map's treads are not at 0, rise, 2 rise ...: measured on stairs.ply the ground stood ~1 cm
+    above the profile's 0 and the first tread 1 cm above the median rise, so the trusted stairs plan put
+    every foot 1-1.7 cm into the treads. A tread that cannot be measured, or a rise more than half off
+    the staircase's median, keeps the median (base 0 when the ground before the stairs is unknown).
+    """
+    s, h = height_profile(elevation, start_xy_m, heading_rad, band_width_m)
+    ends = [risers[0] - TREAD_LOOK_M, *risers, risers[-1] + TREAD_LOOK_M]
+    heights: list[float | None] = []
+    for a, b in zip(ends[:-1], ends[1:], strict=True):
+        sel = (s >= a + TREAD_EDGE_M) & (s <= b - TREAD_EDGE_M) & np.isfinite(h)
+        heights.append(float(np.median(h[sel])) if sel.any() else None)
+    if heights[0] is None:
+        return 0.0, rises
+    measured = list(rises)
+    for k, rise in enumerate(rises):
+        lower, upper = heights[k], heights[k + 1]
+        if lower is not None and upper is not None and abs(upper - lower - rise) <= 0.5 * abs(rise):
+            measured[k] = upper - lower
+    return heights[0], measured
 
 
 def stairs_params(rise_m: float, run_m: float, step_period_s: float = STAIRS_STEP_PERIOD_S) -> GaitParams:
