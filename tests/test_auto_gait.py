@@ -62,3 +62,14 @@ def test_auto_gait_takes_the_stairs_gait_near_known_stairs_and_says_why(geom):
     assert stairs_events and "4 risers ahead (rise 0.12 m, run 0.30 m)" in stairs_events[0]
     far_gaits, far_events, _ = _walk(geom, SimRobot(geom), 1.5, stairs=_stairs_at(5.0))
     assert Gait.STAIRS not in far_gaits and not far_events
+
+
+def test_auto_gait_crosses_the_scanned_stairs_without_a_fall(geom):
+    """`hexapod scenario terrain --terrain stairs.ply --gait auto`: the bundled scan of 4 x 0.12 m stairs,
+    climbed to the far edge. Before the treads' heights came from the map and before a stairs foot was
+    kept from stepping back, the robot stalled at the first riser (1.13 m) or toppled on the second."""
+    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
+
+    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "stairs.ply"))
+    assert not summary["fell"] and summary["reached_far_edge"], summary
+    assert [c["to"] for c in summary["gait_changes"]][-1] == "stairs"

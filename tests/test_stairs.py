@@ -21,6 +21,7 @@ from backend.control.stairs import (
     profile_from_map,
     swing_legs_for,
 )
+from backend.perception.elevation import ElevationMap
 from backend.staircase import MAX_RISE_M, MIN_RUN_M, StaircaseSpec
 from robot_model.geometry import REFERENCE
 from robot_model.kinematics import body_ik
@@ -76,6 +77,32 @@ def test_stairs_profile_from_map_matches_ground_truth() -> None:
     assert seen.rise_m == pytest.approx(spec.rises_m)  # four up, four down
     assert np.abs(np.array(seen.riser_s_m) - spec.riser_x_m).max() <= 0.02  # one map cell
     assert seen.height_m(np.array([0.0, 1.0, 2.5, 3.4, 5.0])) == pytest.approx([0.0, 0.12, 0.48, 0.36, 0.0])
+
+
+def test_stairs_profile_from_a_scan_like_map_takes_the_treads_heights() -> None:
+    """A scanned map's treads are not at 0, rise, 2 rise: here the ground stands 1 cm up, each tread a few mm
+    off, risers are 6 cm slopes and the heights carry 3 mm of noise. The profile's heights are the treads'
+    (within 2 mm), so a trusted stairs plan does not put its feet into them."""
+    spec = StaircaseSpec()
+    exact = spec.elevation_map()
+    rng = np.random.default_rng(3)
+    heights = exact.heights + 0.01  # the scan's ground offset
+    xs, _ = exact.cell_centres()
+    tread_error = np.array([0.0, 0.004, -0.003, 0.005, 0.002, -0.004, 0.003, -0.002, 0.0])
+    risers = np.asarray(spec.riser_x_m)
+    tread = np.searchsorted(risers, xs)  # 0 before the first riser
+    heights = heights + tread_error[tread][None, :]
+    for x in risers:  # risers smeared into 6 cm slopes, as binning and filling do
+        near = np.abs(xs - x) < 0.03
+        heights[:, near] = np.nan
+    filled = np.array([np.interp(xs, xs[np.isfinite(row)], row[np.isfinite(row)]) for row in heights])
+    filled += rng.normal(0.0, 0.003, filled.shape)
+    scan = ElevationMap(exact.origin_xy_m, exact.resolution_m, filled, np.ones_like(filled, dtype=bool))
+    seen = profile_from_map(scan, (0.0, 0.0), 0.0)
+    centres = np.concatenate([[risers[0] - 0.3], (risers[:-1] + risers[1:]) / 2, [risers[-1] + 0.3]])
+    truth = spec.profile().height_m(centres) + 0.01 + tread_error[: len(centres)]
+    assert seen.height_m(centres) == pytest.approx(truth, abs=0.002)
+    assert seen.base_z_m == pytest.approx(0.01, abs=0.002)
 
 
 def test_stairs_footholds_stay_off_the_edges_and_climb_one_riser_per_swing() -> None:

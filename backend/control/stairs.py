@@ -28,6 +28,7 @@ gait's ``step_height_m``, so the lift follows the rise.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -314,7 +315,7 @@ def _tread_heights(
     s, h = height_profile(elevation, start_xy_m, heading_rad, band_width_m)
     ends = [risers[0] - TREAD_LOOK_M, *risers, risers[-1] + TREAD_LOOK_M]
     heights: list[float | None] = []
-    for a, b in zip(ends[:-1], ends[1:], strict=True):
+    for a, b in itertools.pairwise(ends):
         sel = (s >= a + TREAD_EDGE_M) & (s <= b - TREAD_EDGE_M) & np.isfinite(h)
         heights.append(float(np.median(h[sel])) if sel.any() else None)
     if heights[0] is None:
