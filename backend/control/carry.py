@@ -8,8 +8,9 @@ centre of gravity of robot *and* payload into the support polygon the next
 lift leaves, at least ``cog_margin_m`` inside it (a long shift slowed to
 ``shift_max_accel_mps2``). Then the leg that swings next is unloaded: its foot
 rises ``unload_lift_m`` over ``unload_period_s`` while it still touches, so
-that its load passes to the others without a jolt; then it swings. The held feet are fixed in the
-body frame (their actuators hold still, q_i' = 0) and the payload moves with them.
+that its load passes to the others without a jolt; then it swings. The held
+feet are fixed in the body frame (their actuators hold still, q_i' = 0) and the
+payload moves with them.
 
 COG shift (eqs 10-17). The COG follows a quintic (eq 17) from where it is to
 its target, c_d(t). The body velocity that produces it comes from the COG
