@@ -670,35 +670,26 @@ class CarryPlanner:
             )
         if not state.unloaded and cfg.unload_lift_m > 0.0:
             duration = cfg.unload_period_s * stretch
-            body = still_body(body_pos, duration)
-            moves = self._held_feet(state, body, duration)
-            moves[leg] = LandingTrajectory(feet[leg], np.zeros(3), feet[leg] + [0.0, 0.0, cfg.unload_lift_m], duration)
-            return CarrySegment(
-                "unload",
-                duration,
-                body,
-                moves,
-                frozenset({leg}),
-                frozenset(state.held_in_body_m),
-                state.gait,
-                swing_leg=leg,
-            )
+            lifted = feet[leg] + [0.0, 0.0, cfg.unload_lift_m]
+            unload = LandingTrajectory(feet[leg], np.zeros(3), lifted, duration)
+            return self._leg_move("unload", state, body_pos, leg, unload)
         duration = params.step_period_s * stretch
+        target = feet[leg] + stride_scale * (landing(ref_next) - feet[leg])
+        swing = SwingTrajectory(feet[leg].copy(), target, params.step_height_m, duration)
+        return self._leg_move("swing", state, body_pos, leg, swing, message)
+
+    def _leg_move(
+        self, kind: str, state: _Carrying, body_pos: Array, leg: int, foot: object, message: str | None = None
+    ) -> CarrySegment:
+        """A crawl segment in which only ``leg`` moves (``foot``, a trajectory with ``duration_s``): the body
+        stands still and the held feet stay with it."""
+        duration = float(foot.duration_s)  # type: ignore[attr-defined]
         body = still_body(body_pos, duration)
         moves = self._held_feet(state, body, duration)
-        target = feet[leg] + stride_scale * (landing(ref_next) - feet[leg])
-        moves[leg] = SwingTrajectory(feet[leg].copy(), target, params.step_height_m, duration)
-        return CarrySegment(
-            "swing",
-            duration,
-            body,
-            moves,
-            frozenset({leg}),
-            frozenset(state.held_in_body_m),
-            state.gait,
-            swing_leg=leg,
-            message=message,
-        )
+        moves[leg] = foot
+        held = frozenset(state.held_in_body_m)
+        swinging = frozenset({leg})
+        return CarrySegment(kind, duration, body, moves, swinging, held, state.gait, swing_leg=leg, message=message)
 
     def commit(self, segment: CarrySegment, time_s: float, body_end: Array, feet_w_m: Array) -> None:
         """Take a proposed segment: advance the take-up, the crawl or the put-down."""

@@ -33,6 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from backend.control.carry_model import Payload, cog_with_payload
+from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import LegPhase
 from backend.control.planner import PlannedState
 from backend.params import tunable, validate
@@ -60,11 +61,6 @@ def _support_legs(phases: tuple[LegPhase, ...]) -> list[int]:
     return [leg for leg, phase in enumerate(phases) if phase is LegPhase.STANCE]
 
 
-def _yaw(yaw_rad: float) -> Array:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s], [s, c]])
-
-
 def measured_cog_offset(
     geom: RobotGeometry, actuator_pos_m: Array, roll_pitch_rad: Array, supports: list[int], payload: Payload | None
 ) -> Array:
@@ -81,7 +77,7 @@ def planned_cog_offset(plan: PlannedState, cog_xy: Array) -> Array:
     planned body's heading frame."""
     supports = _support_legs(plan.phases)
     world = np.asarray(cog_xy, dtype=float) - plan.feet_w_m[supports, :2].mean(axis=0)
-    return _yaw(plan.body_yaw_rad).T @ world
+    return yaw_rotation(float(plan.body_yaw_rad))[:2, :2].T @ world
 
 
 class CogTracker:
@@ -130,7 +126,7 @@ class CogTracker:
                 measured = measured_cog_offset(self.geom, actuator_pos_m, roll_pitch_rad, supports, payload)
                 self.error_m = planned_cog_offset(plan, cog_xy) - measured
                 self._next_measure_s = self._shift_time_s + cfg.measure_period_s
-            rate = cfg.gain_per_s * (_yaw(plan.body_yaw_rad) @ self.error_m)
+            rate = cfg.gain_per_s * (yaw_rotation(float(plan.body_yaw_rad))[:2, :2] @ self.error_m)
             offset = self.offset_w_m + self.dt_s * rate
             norm = float(np.hypot(*offset))
             if norm > cfg.max_offset_m:

@@ -232,6 +232,7 @@ class Controller:
         self._tick += 1
         t = self.time_s
         assert self._commanded is not None
+        self._body_rpy_rad = quat_to_rpy(sensors.imu_quat_wxyz)  # the IMU's, once per tick
         # the feet's F/T sensors measure the ground only (a held object's grip sits above them): a held foot
         # that still stands, as it does early in a take-up lift, supports
         estimate = self.observer.update(sensors.foot_force_w_n[:, 2], self._measured_feet(sensors, self._commanded))
@@ -249,7 +250,7 @@ class Controller:
             sensors.actuator_pos_m, sensors.actuator_vel_mps, targets.q_ref_m, targets.qd_ref_mps
         )
         events += self.planner.drain_events()
-        self._estimate, self._body_rpy_rad = estimate, quat_to_rpy(sensors.imu_quat_wxyz)
+        self._estimate = estimate
         if targets.clipped:
             events.append(PlannerEvent(t, "clipped", "a set-point was clipped to the stroke"))
         telemetry = Telemetry(
@@ -379,7 +380,7 @@ class Controller:
         feet that touched down are handed to the planner (they support from the next tick)."""
         if not self._sensing:
             return plan
-        leveled = self.posture.update(plan, quat_to_rpy(sensors.imu_quat_wxyz))
+        leveled = self.posture.update(plan, self._body_rpy_rad)
         out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m)
         for leg, foot in out.touch_downs.items():
             self.planner.land(t, leg, foot)
@@ -395,8 +396,8 @@ class Controller:
         payload = carry.payload if carry.carrying is Gait.CARRY_TWO else None
         if payload is None and not self.cog_tracker.active:
             return plan
-        rpy = quat_to_rpy(sensors.imu_quat_wxyz)
-        return self.cog_tracker.update(plan, sensors.actuator_pos_m, rpy[:2], payload, carry.planned_cog(t))
+        rpy = self._body_rpy_rad[:2]
+        return self.cog_tracker.update(plan, sensors.actuator_pos_m, rpy, payload, carry.planned_cog(t))
 
     @property
     def carrying(self) -> bool:
