@@ -46,6 +46,19 @@ def test_adaptation_low_margin_touches_down_and_switches_to_a_more_stable_gait()
     assert back.gait is Gait.TRIPOD and "back to tripod" in back.message
 
 
+def test_adaptation_holds_swings_only_for_a_moment_of_a_lasting_low_margin():
+    """A margin that stays low is the stance's own: after ``swing_hold_s`` new swings may start again (to mend
+    it), while the more stable gait stays; a new fall after a recovery holds them again."""
+    adapter = Adapter(WEIGHT_N, AdaptationConfig(swing_hold_s=1.0))
+    params = DEFAULT_PARAMS[Gait.TRIPOD]
+    holds = [adapter.update(1.0 + k * 0.1, _estimate(0.18), Gait.TRIPOD, params, True) for k in range(15)]
+    assert [a.hold_swings for a in holds] == [True] * 10 + [False] * 5
+    assert all(a.touch_down for a in holds)  # swings under way are still put down
+    assert all(a.gait is Gait.QUADRUPED for a in holds)
+    adapter.update(2.6, _estimate(0.8), Gait.TRIPOD, params, False)
+    assert adapter.update(2.7, _estimate(0.1), Gait.TRIPOD, params, False).hold_swings
+
+
 def test_adaptation_off_unloaded_or_settling_does_nothing():
     params = DEFAULT_PARAMS[Gait.TRIPOD]
     off = Adapter(WEIGHT_N, AdaptationConfig(enabled=False))

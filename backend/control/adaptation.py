@@ -1,14 +1,15 @@
 """Margin-triggered adaptation: the rolling-planning reaction to a predicted loss of stability.
 
 When the observer's predicted margin falls below a threshold, the planner is
-told to (1) put any swinging feet down at once, (2) switch to the next more
-stable gait (tripod -> quadruped -> one-by-one), lower the body and shorten
-the stride, and (3) hold that for a while after the margin recovers, then
-return to the operator's gait. Every decision is an event with its reason.
+told to (1) put any swinging feet down at once and start no new swing for a
+moment, (2) switch to the next more stable gait (tripod -> quadruped ->
+one-by-one), lower the body and shorten the stride, and (3) hold that for a
+while after the margin recovers, then return to the operator's gait. Every decision is an event with its reason.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from backend.control.gaits import DEFAULT_PARAMS, Gait, GaitParams
@@ -39,6 +40,12 @@ class AdaptationConfig:
     # deceleration can briefly lift a support foot under a moderate push; the wider stance is worth it.
     step_out_m: float = tunable(0.15, 0.0, 0.3, 0.01, "m")
     step_out_margin: float = tunable(0.25, 0.0, 0.5, 0.01)
+    # No new swing starts for this long after the margin falls low (a push passes); a margin that stays low
+    # is the stance's own (a foot left behind on rubble), and only stepping mends it: measured, holding
+    # swings for as long as the margin stayed low froze a robot standing at 0.18 for the rest of the run.
+    # (Swings under way are still put down while it is low: without that, rubble seeds 4, 5 and 7 made
+    # 1.8, 1.9 and 0.9 m instead of 2.6, 2.2 and 1.3.)
+    swing_hold_s: float = tunable(1.0, 0.0, 5.0, 0.1, "s")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -50,7 +57,7 @@ class Adaptation:
 
     touch_down: bool  # put swinging feet down now
     step_out: bool  # ... and aim them into the push
-    hold_swings: bool  # start no new swing while the predicted margin is low
+    hold_swings: bool  # start no new swing: the predicted margin fell low less than ``swing_hold_s`` ago
     gait: Gait  # the gait to walk now (the operator's, or a more stable override)
     params: GaitParams
     message: str | None  # the reason, when the decision changed
@@ -65,10 +72,12 @@ class Adapter:
         self._until_s = -1.0
         self._override: tuple[Gait, GaitParams] | None = None
         self._trust_from_s = SETTLE_S
+        self._low_since_s = math.inf  # when the margin fell low (inf: it is not low)
 
     def reset(self, time_s: float = 0.0) -> None:
         self._until_s, self._override = -1.0, None
         self._trust_from_s = time_s + SETTLE_S
+        self._low_since_s = math.inf
 
     @property
     def active(self) -> bool:
@@ -86,7 +95,13 @@ class Adapter:
         cfg = self.config
         trusted = time_s >= self._trust_from_s and estimate.total_force_n >= MIN_LOAD_FRACTION * self.weight_n
         low = cfg.enabled and trusted and estimate.margin_predicted < cfg.margin_threshold
-        severe = low and any_swing and estimate.margin_predicted < cfg.step_out_margin
+        if not low:
+            self._low_since_s = math.inf
+        elif self._low_since_s == math.inf:
+            self._low_since_s = time_s
+        hold = low and time_s - self._low_since_s < cfg.swing_hold_s
+        touch_down = low and any_swing
+        severe = touch_down and estimate.margin_predicted < cfg.step_out_margin
         if low:
             self._until_s = time_s + cfg.hold_s
             if self._override is None:
@@ -105,9 +120,9 @@ class Adapter:
                     f"(measured {estimate.margin:.2f}): {operator_gait.value} -> {gait.value}, "
                     f"body -{cfg.body_lowering_m * 100:.0f} cm, stride x{cfg.stride_scale:.2f} for {cfg.hold_s:.0f} s"
                 )
-                return Adaptation(any_swing, severe, True, gait, params, message)
+                return Adaptation(touch_down, severe, hold, gait, params, message)
             gait, params = self._override
-            return Adaptation(any_swing, severe, True, gait, params, None)
+            return Adaptation(touch_down, severe, hold, gait, params, None)
         if self._override is not None and time_s >= self._until_s:
             self._override = None
             message = (
