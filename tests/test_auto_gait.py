@@ -73,3 +73,14 @@ def test_auto_gait_crosses_the_scanned_stairs_without_a_fall(geom):
     summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "stairs.ply"))
     assert not summary["fell"] and summary["reached_far_edge"], summary
     assert [c["to"] for c in summary["gait_changes"]][-1] == "stairs"
+
+
+def test_auto_gait_crosses_the_scanned_gap_without_a_fall(geom):
+    """`hexapod scenario terrain --terrain gap.pcd --gait auto`: the bundled scan of a 0.25 m wide, 0.5 m deep
+    trench, crossed to the far edge. Blind the robot stalled at its near rim (1.65 m); planned on the map
+    but into the trench, both front feet went in and it fell forward (2.0 m); the footholds now step off
+    the holes the map shows."""
+    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
+
+    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "gap.pcd"))
+    assert not summary["fell"] and summary["reached_far_edge"], summary

@@ -5,7 +5,7 @@ import pytest
 
 from backend.control.gaits import PHASE_TABLES, Gait, LegPhase
 from backend.control.joint_motion import JointMotionCalculator
-from backend.control.planner import BodyVelocity, GaitPlanner, advance_pose
+from backend.control.planner import SUPPORT_MARGIN_M, BodyVelocity, GaitPlanner, advance_pose
 from backend.control.stability import convex_hull, edge_distances
 from robot_model.kinematics import body_ik
 from robot_model.leg import limit_margins
@@ -156,3 +156,27 @@ def test_planner_gait_change_first_swings_keep_body_inside_support(planner, new_
         hull = convex_hull(state.feet_w_m[support, :2])
         worst = min(worst, float(edge_distances(state.body_pos_w_m[:2], hull).min()))
     assert worst >= 0.05
+
+
+def test_planner_does_not_walk_the_body_over_feet_left_behind(geom):
+    """The front pair left 35 cm behind its nominal place (it could not step, say): walking on at 0.15 m/s, the
+    planner shortens the strides so that the body stays 5 cm inside the feet that stand through each step
+    (SUPPORT_MARGIN_M) at its middle and end, and says so; without the check the first step ends with the
+    body 3 cm outside them."""
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    feet[:2, 0] -= 0.35
+    p = GaitPlanner(geom)
+    p.request(BodyVelocity(0.15), Gait.TRIPOD)
+    p.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    checked = 0
+    for k in range(round(3.4 / DT)):
+        p.update(k * DT)
+        step = p._step
+        if step is not None and step.index > checked and step.swings:
+            checked = step.index
+            stance = [leg for leg in range(6) if leg not in step.swings]
+            hull = convex_hull(p._feet_w[stance, :2])
+            d = [float(edge_distances(step.body(f * step.duration_s)[0][:2], hull).min()) for f in (0.0, 0.5, 1.0)]
+            assert min(d[1:]) >= min(SUPPORT_MARGIN_M, d[0]) - 1e-9
+    assert checked >= 2
+    assert any("support's edge" in e.message for e in p.drain_events())

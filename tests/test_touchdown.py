@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from backend.control.gaits import Gait, GaitParams, LegPhase
+from backend.control.mapped_ground import MappedGround
 from backend.control.planner import MAX_SEEK_DEPTH_M, BodyVelocity, GaitPlanner
+from backend.perception.elevation import ElevationMap
 
 DT = 0.002
 DEPTH_M = 0.015
@@ -113,3 +115,34 @@ def test_touchdown_body_follows_the_local_ground(planner, geom) -> None:
     _, next_swing = planner.swing_plan(next(leg for leg in range(6) if leg not in swing_legs))
     end = planner.update(t_next + next_swing.duration_s - DT, (True,) * 6)
     assert end.body_pos_w_m[2] == pytest.approx(expected, abs=1e-3)
+
+
+def test_touchdown_on_a_mapped_slope_plans_on_it_and_pitches_beyond_the_deadband(geom) -> None:
+    """Feet standing on a mapped 12 deg up-slope (+x): a swing aims at the slope (less the landing depth), the
+    body is planned body-height above the footholds' plane under its centre, and pitched nose up by the slope
+    beyond the 6 deg deadband; blind on the same footholds it stays level."""
+    grade = np.tan(np.radians(12.0))
+    p = GaitPlanner(geom)
+    xy = geom.nominal_feet_in_body[:, :2]
+    r = geom.leg.foot_radius_m
+    feet = np.column_stack([xy, r + grade * xy[:, 0]])
+    p.request(BodyVelocity(0.05), Gait.TRIPOD, PARAMS)
+    p.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    p.sense_touch_down(DEPTH_M)
+    x = -2.0 + (np.arange(200) + 0.5) * 0.02
+    ramp = ElevationMap((-2.0, -1.0), 0.02, np.tile(grade * x, (100, 1)), np.ones((100, 200), bool))
+    p.set_ground_map(MappedGround.of(ramp, r))
+    state = _advance(p, 0.0, 0.3, lambda t: (True,) * 6)
+    for leg in [leg for leg in range(6) if state.phases[leg] is LegPhase.SWING]:
+        _, swing = p.swing_plan(leg)
+        end = swing.end_w_m
+        assert end[2] == pytest.approx(r + grade * end[0] - DEPTH_M, abs=5e-3)  # 2 cm cells, 4 mm per cell
+    body_end, _, _ = p._step.body(p._step.duration_s)
+    assert body_end[2] == pytest.approx(PARAMS.body_height_m + grade * body_end[0], abs=1e-9)
+    assert np.degrees(p.body_pitch_rad) == pytest.approx(-(12.0 - 6.0), abs=1e-6)
+    blind = GaitPlanner(geom)
+    blind.request(BodyVelocity(0.05), Gait.TRIPOD, PARAMS)
+    blind.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    blind.sense_touch_down(DEPTH_M)
+    _advance(blind, 0.0, 0.3, lambda t: (True,) * 6)
+    assert blind.body_pitch_rad == 0.0

@@ -24,6 +24,7 @@ from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.gait_selector import GaitSelector, SelectorConfig
 from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, GaitParams, LegPhase
 from backend.control.joint_motion import JointMotionCalculator, JointTargets
+from backend.control.mapped_ground import MappedGround
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
@@ -39,7 +40,7 @@ MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
 MAX_YAW_RATE_RAD_S = 2.0
 GAIT_SELECTION_PERIOD_S = 0.25  # the auto gait looks at the terrain ahead this often
 OBSERVER_WARMUP_S = 0.5  # after a reset the Kalman-filtered forces (and so the margin) start from zero
-STAIRS_RELOCALISE_S = 0.5  # the known stairs are re-placed in the drifting planner frame this often
+RELOCALISE_S = 0.5  # the known stairs and map are re-placed in the drifting planner frame this often
 
 
 @dataclass(frozen=True)
@@ -239,7 +240,7 @@ class Controller:
         if self._held is None:
             events += self._select_gait(t, estimate, sensors)
             events += self._adapt(t, estimate, sensors)
-            self._relocalise_stairs(t, sensors)
+            self._relocalise(t, sensors)
             self._sense_touch_down()
             self._plan = self.planner.update(t, estimate.contact)
             self._commanded = self._track_cog(t, self._comply(t, self._plan, sensors, estimate), sensors)
@@ -284,20 +285,24 @@ class Controller:
         """The stairs ahead (world frame), for the stairs gait: from the map
         (``backend.control.stairs.profile_from_map``) or given dimensions. The planner's frame drifts
         from the world as the feet creep (~8 cm over a 4-step climb and the landing, measured), so the
-        stairs are re-placed in it every STAIRS_RELOCALISE_S from the measured body pose (what LIDAR
+        stairs are re-placed in it every RELOCALISE_S from the measured body pose (what LIDAR
         localisation against the map would give a real robot)."""
         self._stairs_world = profile
         self._next_relocalise_s = -math.inf
         self.planner.set_stairs(profile, config)
 
-    def _relocalise_stairs(self, t: float, sensors: SensorFrame) -> None:
-        """Express the known stairs in the planner's frame: shifted by the planned-minus-measured body xy."""
-        if self._stairs_world is None or t < self._next_relocalise_s or self._plan is None:
+    def _relocalise(self, t: float, sensors: SensorFrame) -> None:
+        """Express the known stairs and the terrain map in the planner's frame: shifted by the
+        planned-minus-measured body xy."""
+        known = self._stairs_world is not None or self._terrain is not None
+        if not known or t < self._next_relocalise_s or self._plan is None:
             return
-        self._next_relocalise_s = t + STAIRS_RELOCALISE_S
+        self._next_relocalise_s = t + RELOCALISE_S
         drift = self._plan.body_pos_w_m[:2] - np.asarray(sensors.body_pos_w_m, dtype=float)[:2]
-        origin = np.asarray(self._stairs_world.origin_xy_m) + drift
-        self.planner.set_stairs(replace(self._stairs_world, origin_xy_m=(float(origin[0]), float(origin[1]))))
+        self.planner.shift_ground_map(drift)
+        if self._stairs_world is not None:
+            origin = np.asarray(self._stairs_world.origin_xy_m) + drift
+            self.planner.set_stairs(replace(self._stairs_world, origin_xy_m=(float(origin[0]), float(origin[1]))))
 
     @property
     def on_stairs(self) -> bool:
@@ -306,8 +311,13 @@ class Controller:
         return self.planner.on_stairs
 
     def set_terrain(self, metrics: TerrainMetrics | None) -> None:
-        """The terrain the robot knows (its map's metrics, world frame), for the rolling gait choice."""
+        """The terrain the robot knows (its map's metrics, world frame): for the rolling gait choice, and
+        for the swings, which land on the map's heights and clear what it shows on their way (with
+        touch-down sensing; backend.control.mapped_ground)."""
         self._terrain = metrics
+        ground = None if metrics is None else MappedGround.of(metrics.elevation, self.geom.leg.foot_radius_m)
+        self.planner.set_ground_map(ground)
+        self._next_relocalise_s = -math.inf
 
     def _sense_touch_down(self) -> None:
         """Touch-down sensing with compliance, except on the stairs gait: it places its feet on the treads

@@ -37,6 +37,8 @@ import numpy as np
 from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
+from backend.control.local_ground import fit_ground_plane
+from backend.control.mapped_ground import MappedGround
 from backend.control.stability import convex_hull, edge_distances
 from backend.control.stairs import (
     FLAT,
@@ -56,6 +58,10 @@ from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.rotations import Array, rot_y
 
+# A step that cannot reach its footholds even at zero stride tries to move its swing feet part of the way:
+# on the ramp a front foot left 20 cm behind could not swing to its foothold, every one of its steps was
+# skipped, and it fell 54 cm behind while the others walked on.
+PARTIAL_REACHES = (0.6, 0.3)
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
 EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold counts as early
@@ -65,11 +71,15 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # With touch-down sensing the ground is unknown: a swing clears ``step height`` above the expected ground
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
+SUPPORT_MARGIN_M = 0.05  # a walking step keeps the body's projection this far inside its standing feet
+HOLE_MARGIN_M = 0.03  # with a map: a foothold keeps this clear of a hole's edge (beyond the foot's radius)
+MAX_FOOTHOLD_SHIFT_M = 0.3  # ... and is moved along the heading at most this far to find solid ground
+FOOTHOLD_SEARCH_STEP_M = 0.02  # the map's cell
+SWING_CLEARANCE_M = 0.03  # with a map: a swing's apex clears the highest ground on its way by this
 # A new gait's first swing leaves the body's projection at least this far inside the support polygon
 # (a third of the tripod's nominal margin H = 0.27 m), when some step of the new gait allows it.
 TRANSITION_MARGIN_M = 0.09
 SETTLE_SPEED_MPS = 0.05  # standing, the body moves to a new height this fast at most (peak)
-MAX_GROUND_OFFSET_M = 0.1  # the body follows the local ground up or down this far at most
 CARRY_RETRY_S = 1.0  # a carrying step that is not feasible is tried again after this (a COG shift costs ~0.2 s)
 MAX_LOOKAHEAD_M = 0.3  # stairs: the body's height and pitch anticipate the treads half a run ahead, at most this
 
@@ -97,6 +107,11 @@ class PlannerConfig:
     stroke_margin_m: float = tunable(0.008, 0.0, 0.05, 0.001, "m")
     cone_margin_deg: float = tunable(3.0, 0.0, 10.0, 0.5, "deg")
     max_step_stretch: float = tunable(1.3, 1.0, 2.0, 0.05)
+    # With touch-down sensing and a map the body pitches with a slope under the footholds (their plane, along
+    # the heading) by what exceeds the deadband: rubble's random tilts stay level, and on the 12 deg ramp a
+    # level body squeezed the front legs' strokes and stretched the rear ones until no stride fitted.
+    slope_pitch_deadband_deg: float = tunable(6.0, 0.0, 20.0, 0.5, "deg")
+    slope_pitch_gain: float = tunable(1.0, 0.0, 1.0, 0.05)
     samples_per_step: int = 13
     stand_tolerance_m: float = 0.01  # feet this close to nominal: no need to step when stopped
 
@@ -198,6 +213,8 @@ class GaitPlanner:
         self._step: _Step | None = None
         self._hold_swings = False
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
+        self._map: MappedGround | None = None  # the terrain map footholds are planned on (sensing only)
+        self._map_calibrated = False
         self._contact: tuple[bool, ...] | None = None
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
@@ -312,8 +329,8 @@ class GaitPlanner:
         if step is None or leg not in step.swings or isinstance(step.swings[leg], HoldTrajectory):
             return False
         foot = np.array(foot_w_m, dtype=float)
+        height = float(foot[2] - self._expected_ground_z(foot[:2]))
         step.swings[leg] = HoldTrajectory(foot)
-        height = float(foot[2] - self._ground_z)
         if height > EARLY_TOLERANCE_M:
             self._events.append(PlannerEvent(time_s, "early", f"leg {leg + 1} touched down {height:.3f} m early"))
         elif step.seeking:
@@ -328,13 +345,90 @@ class GaitPlanner:
             return None
         return self._step.t_start_s, self._step.planned[leg]
 
-    def _body_z(self, body_height_m: float) -> float:
-        """The body's planned z: ``body_height_m`` above the expected ground, and with touch-down sensing
-        above the local ground, the mean height of the footholds (feet at their measured positions)."""
+    # --- the expected ground (flat, the map, or the plane through the footholds) -----------
+    def set_ground_map(self, ground: MappedGround | None) -> None:
+        """The terrain map the swings plan on (with touch-down sensing), or None: walk blind."""
+        self._map = ground
+        self._map_calibrated = ground is not None and ground.calibrate(self.footholds_w_m)
+
+    def shift_ground_map(self, shift_xy_m: Array) -> None:
+        """The planner frame's x-y drift from the map's (planner minus world)."""
+        if self._map is not None:
+            self._map.shift_xy_m = np.asarray(shift_xy_m, dtype=float)[:2].copy()
+
+    def _expected_ground_z(self, xy_m: Array) -> float:
+        """Where a foot at ``xy_m`` is expected to meet the ground (foot-sphere centre z): the flat ground the
+        plan trusts, also walking blind (touch-down sensing finds the ground; rubble lies on a floor); with a
+        map the map's height, or where it lacks the spot the plane through the footholds (feet at their
+        measured positions; backend.control.local_ground), which carries a slope on ahead. A hole deeper than
+        a foot can seek (the gap's trench) is no foothold: it plans on the plane, and the foot that finds no
+        ground there seeks and supports where it is, as it would blind (planned into the 0.5 m trench, the
+        feet's strides shrank until the robot fell into it at 2.1 m, measured)."""
+        if self._landing_depth_m is None or not self._mapped:
+            return self._ground_z
+        assert self._map is not None
+        z = float(self._map.foot_z(np.asarray(xy_m, dtype=float)[:2])[0])
+        plane = fit_ground_plane(self.footholds_w_m).height_at(xy_m)
+        return z if math.isfinite(z) and z > plane - MAX_SEEK_DEPTH_M else plane
+
+    @property
+    def _mapped(self) -> bool:
+        return self._map is not None and self._map_calibrated
+
+    def _over_hole(self, xy_m: Array) -> bool:
+        """With a map: part of a foothold at ``xy_m`` (within HOLE_MARGIN_M of the foot) drops deeper than a
+        foot can seek below the footholds' plane."""
+        if self._landing_depth_m is None or not self._mapped:
+            return False
+        assert self._map is not None
+        lowest = self._map.lowest_z(xy_m, self.geom.leg.foot_radius_m + HOLE_MARGIN_M)
+        return (
+            math.isfinite(lowest) and lowest < fit_ground_plane(self.footholds_w_m).height_at(xy_m) - MAX_SEEK_DEPTH_M
+        )
+
+    def _off_holes(self, xy_m: Array, heading: Array) -> Array:
+        """A foothold moved along the heading (nearest first, either way, up to MAX_FOOTHOLD_SHIFT_M) off a hole
+        the map shows; unmoved when it is on solid ground or no nearby spot is."""
+        if not self._over_hole(xy_m):
+            return xy_m
+        for k in range(1, round(MAX_FOOTHOLD_SHIFT_M / FOOTHOLD_SEARCH_STEP_M) + 1):
+            for sign in (-1.0, 1.0):
+                candidate = xy_m + sign * k * FOOTHOLD_SEARCH_STEP_M * heading
+                if not self._over_hole(candidate):
+                    return candidate
+        return xy_m
+
+    def _swing_apex_z(self, start_w_m: Array, target_xy_m: Array, ground_z_m: float, step_height_m: float) -> float:
+        """A sensing swing's apex: ``step_height_m`` over the expected ground at its end, MIN_LIFT_M over its
+        start, and SWING_CLEARANCE_M over whatever the map shows on its way."""
+        apex = max(float(start_w_m[2]) + MIN_LIFT_M, ground_z_m + step_height_m)
+        if self._mapped:
+            assert self._map is not None
+            top = self._map.path_top_z(start_w_m[:2], target_xy_m)
+            if math.isfinite(top):
+                apex = max(apex, top + SWING_CLEARANCE_M)
+        return apex
+
+    def _slope_pitch(self, yaw_rad: float) -> float:
+        """The body's rpy pitch on the local ground [rad] (nose up on an up-slope): the plane's slope along
+        the heading beyond the deadband, times the gain; 0 without touch-down sensing and a map (flat ground,
+        or blind on rubble, whose footholds' random tilts are no slope)."""
+        if self._landing_depth_m is None or not self._mapped:
+            return 0.0
+        gradient = fit_ground_plane(self.footholds_w_m).gradient
+        slope = math.atan(gradient[0] * math.cos(yaw_rad) + gradient[1] * math.sin(yaw_rad))
+        excess = max(abs(slope) - math.radians(self.config.slope_pitch_deadband_deg), 0.0)
+        return -math.copysign(self.config.slope_pitch_gain * excess, slope)
+
+    def _body_z(self, body_height_m: float, body_xy_m: Array) -> float:
+        """The body's planned z: ``body_height_m`` above the ground under ``body_xy_m``: the flat ground the
+        plan trusts; with touch-down sensing and a map the plane through the footholds (what the legs stand
+        on, not a brick the map shows under the belly); blind, the footholds' mean height."""
         if self._landing_depth_m is None:
             return body_height_m
-        offset = float(np.mean(self.footholds_w_m[:, 2])) - self._ground_z
-        return body_height_m + min(max(offset, -MAX_GROUND_OFFSET_M), MAX_GROUND_OFFSET_M)
+        if self._mapped:
+            return body_height_m + fit_ground_plane(self.footholds_w_m).height_at(body_xy_m) - self._ground_z
+        return body_height_m + float(np.mean(self.footholds_w_m[:, 2])) - self._ground_z  # blind: the mean foothold
 
     @property
     def footholds_w_m(self) -> Array:
@@ -423,7 +517,8 @@ class GaitPlanner:
         for scale in (1.0, 0.5, 0.0):  # the largest step-out whose landing is reachable
             landings: dict[int, Trajectory] = dict(held)
             for leg, (foot, foot_vel) in current.items():
-                target = np.array([foot[0] + scale * step_out[0], foot[1] + scale * step_out[1], self._ground_z])
+                target_xy = foot[:2] + scale * step_out
+                target = np.array([*target_xy, self._expected_ground_z(target_xy)])
                 if self._stairs_active(step.gait):  # on a tread's safe part, not straight down onto a nosing
                     cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
                     lift_off = self._feet_w[leg][:2]
@@ -465,6 +560,8 @@ class GaitPlanner:
         self._contact = contact
         while time_s >= self._step.t_end_s - 1e-9:
             late = self._finish_step(self._step)
+            if self._map is not None:  # the map's height against the footholds, as they now stand
+                self._map_calibrated = self._map.calibrate(self.footholds_w_m)
             self._step = self._seek_step(self._step, late) if late else self._plan_step(self._step)
         return self._evaluate(self._step, time_s)
 
@@ -691,7 +788,7 @@ class GaitPlanner:
         """Standing: no foot moves, the body moves to its planned height (the footholds or the height
         asked for changed) no faster than SETTLE_SPEED_MPS. None when the workspace does not allow it."""
         pos, _, _ = self._body_end_state(prev)
-        height = self._body_z(params.body_height_m)
+        height = self._body_z(params.body_height_m, pos[:2])
         duration = max(HOLD_STEP_S, 1.875 * abs(height - pos[2]) / SETTLE_SPEED_MPS)  # quintic peak 1.875 d / T
         step = self._hold_step(prev, index, gait, params, duration, height_m=height)
         if duration > HOLD_STEP_S and self._check(step)[0] is not None:
@@ -709,7 +806,10 @@ class GaitPlanner:
         duration_s: float,
         *,
         stairs: bool = True,
+        reach: float = 1.0,
     ) -> _Step:
+        """A walking step; ``reach`` < 1 moves each swing foot only that fraction of the way to its foothold
+        (a partial step that brings a foot left far behind closer when the whole way cannot be reached)."""
         if stairs and self._stairs_active(gait):
             return self._make_stairs_step(prev, index, params, swing_legs, command, duration_s)
         pos0, vel0, acc0 = self._body_end_state(prev)
@@ -719,21 +819,24 @@ class GaitPlanner:
         v_end_xy = np.array([c * command.vx_mps - s * command.vy_mps, s * command.vx_mps + c * command.vy_mps])
         vel1 = np.array([v_end_xy[0], v_end_xy[1], 0.0, command.yaw_rate_rad_s])
         pos1 = pos0 + 0.5 * (vel0 + vel1) * T
-        pos1[2] = self._body_z(params.body_height_m)
+        pos1[2] = self._body_z(params.body_height_m, pos1[:2])
         body = Quintic.through(pos0, vel0, acc0, pos1, vel1, np.zeros(4), T)
         stance_s = PHASE_TABLES[gait].stance_steps * params.step_period_s
         mid_xy, mid_yaw = advance_pose(pos1[:2], pos1[3], command, 0.5 * stance_s)
         rot_mid = yaw_rotation(float(mid_yaw))[:2, :2]
         swings = {}
+        heading = np.array([math.cos(float(mid_yaw)), math.sin(float(mid_yaw))])
         for leg in swing_legs:
-            reach_z = self._ground_z - (self._landing_depth_m or 0.0)  # below the expected ground: feel for it
-            target = np.array([*(mid_xy + rot_mid @ self._nominal_xy[leg]), reach_z])
             start = self._feet_w[leg].copy()
+            target_xy = start[:2] + reach * (mid_xy + rot_mid @ self._nominal_xy[leg] - start[:2])
+            target_xy = self._off_holes(target_xy, heading)
+            ground = self._expected_ground_z(target_xy)
+            target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])  # below it: feel for it
             apex = None
             if self._landing_depth_m is not None:
-                apex = max(start[2] + MIN_LIFT_M, self._ground_z + params.step_height_m)
+                apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
             swings[leg] = SwingTrajectory(start, target, params.step_height_m, T, apex_z_m=apex)
-        pitch = self._pitch_to(prev, 0.0, T)  # off the stairs: back to level
+        pitch = self._pitch_to(prev, self._slope_pitch(float(pos1[3])), T)  # off the stairs: level, or a slope's
         return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command, pitch=pitch)
 
     def _check(self, step: _Step) -> tuple[str | None, float]:
@@ -751,18 +854,38 @@ class GaitPlanner:
             pitch=step.pitch,
         )
 
+    def _support_violation(self, step: _Step) -> str | None:
+        """Why a walking step would carry the body too near the edge of the feet that stand through it, or
+        None: its ground projection must keep SUPPORT_MARGIN_M from every edge at the step's middle and end,
+        or where it starts nearer, get no nearer. (Workspace and screw speed alone let a body whose front
+        feet could not step walk on over them: on the ramp it toppled forward, measured.)"""
+        stance = [leg for leg in range(N_LEGS) if leg not in step.swings]
+        if len(stance) < 3 or self._stairs_active(step.gait):
+            return None
+        hull = convex_hull(self._feet_w[stance, :2])
+        if len(hull) < 3:
+            return None
+        start, mid, end = (
+            float(edge_distances(step.body(f * step.duration_s)[0][:2], hull).min()) for f in (0.0, 0.5, 1.0)
+        )
+        if min(mid, end) >= min(SUPPORT_MARGIN_M, start) - 1e-9:
+            return None
+        return f"body {min(mid, end):.2f} m from the support's edge"
+
     def _feasible_step(
         self, prev: _Step, index: int, gait: Gait, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
     ) -> _Step:
         T = params.step_period_s
         step = self._make_step(prev, index, gait, params, swing_legs, command, T)
         violation, speed_ratio = self._check(step)
+        violation = violation or self._support_violation(step)
         if violation is None and speed_ratio <= 1.0:
             self._last_message.pop("stretch", None)
         if violation is None and speed_ratio > 1.0:
             stretch = min(speed_ratio, self.config.max_step_stretch)
             step = self._make_step(prev, index, gait, params, swing_legs, command, T * stretch)
             violation, speed_ratio = self._check(step)
+            violation = violation or self._support_violation(step)
             self._emit(prev.t_end_s, "stretch", f"steps stretched x{stretch:.2f}: screws too slow")
         if violation is None and speed_ratio <= 1.0 + 1e-9:
             self._last_message.pop("stride", None)
@@ -773,25 +896,60 @@ class GaitPlanner:
             k = 0.5 * (lo + hi)
             trial = self._make_step(prev, index, gait, params, swing_legs, command.scaled(k), step.duration_s)
             bad, ratio = self._check(trial)
+            bad = bad or self._support_violation(trial)
             if bad is None and ratio <= 1.0 + 1e-9:
                 lo, best = k, trial
             else:
                 hi = k
         if best is None:
-            best = self._make_step(prev, index, gait, params, swing_legs, command.scaled(0.0), step.duration_s)
-            bad, _ = self._check(best)
-            if bad is not None and not self._stairs_active(gait):  # a low step from the standing height
-                low = replace(
-                    params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
-                )
-                best = self._make_step(prev, index, gait, low, swing_legs, BodyVelocity(), step.duration_s)
-                bad, _ = self._check(best)
-            if bad is not None:  # cannot even stand still and step: bring the body to its standing height
-                self._emit(prev.t_end_s, "stride", f"step {index} skipped: {bad}; body back to standing height")
-                height = None if self._stairs_active(gait) else self._body_z(self.geom.body.standing_height_m)
-                return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
+            return self._fallback_step(prev, index, gait, params, swing_legs, step.duration_s, violation)
         self._emit(prev.t_end_s, "stride", f"stride shortened to {lo:.0%}: {violation or 'screw speed'}")
         return best
+
+    def _fallback_step(
+        self,
+        prev: _Step,
+        index: int,
+        gait: Gait,
+        params: GaitParams,
+        swing_legs: frozenset[int],
+        duration_s: float,
+        violation: str | None,
+    ) -> _Step:
+        """No stride fits. In turn: keep only the body's momentum; swing the feet part of the way
+        (PARTIAL_REACHES); a low step from the standing height; else skip the step and bring the body to its
+        standing height. (Bringing the body back over the middle of its feet before a low step was tried:
+        rubble.pcd 1.36 -> 0.51 m, gap.pcd 1.65 -> 1.30 m in auto.)"""
+
+        def unsafe(step: _Step) -> str | None:
+            return self._check(step)[0] or self._support_violation(step)
+
+        t0, stairs = prev.t_end_s, self._stairs_active(gait)
+        best = self._make_step(prev, index, gait, params, swing_legs, BodyVelocity(), duration_s)
+        bad = unsafe(best)
+        if bad is None:
+            self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
+            return best
+        if not stairs:
+            for reach in PARTIAL_REACHES:
+                partial = self._make_step(
+                    prev, index, gait, params, swing_legs, BodyVelocity(), duration_s, reach=reach
+                )
+                if unsafe(partial) is None:
+                    self._emit(t0, "stride", f"partial step ({reach:.0%} of the way): {bad}")
+                    return partial
+            low = replace(
+                params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
+            )
+            best = self._make_step(prev, index, gait, low, swing_legs, BodyVelocity(), duration_s)
+            bad = unsafe(best)
+            if bad is None:
+                self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
+                return best
+        self._emit(t0, "stride", f"step {index} skipped: {bad}; body back to standing height")
+        pos = self._body_end_state(prev)[0]
+        height = None if stairs else self._body_z(self.geom.body.standing_height_m, pos[:2])
+        return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
 
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self, step: _Step, time_s: float) -> PlannedState:

@@ -1,11 +1,12 @@
-"""Body posture over uneven footholds: keep the body level (roll and pitch).
+"""Body posture over uneven footholds: keep the body level (roll and pitch), or at the plan's pitch.
 
 Height above the local ground is the planner's part (with touch-down sensing it
-plans the body ``body height`` above the mean of the six footholds, touched-down
-feet at their measured positions, so its workspace check covers it). Level is
-this block's: an integral trim on the IMU's roll and pitch, c' = -k (roll,
-pitch) (k = ``tilt_gain_per_s``), clipped to ``max_tilt_deg``; the commanded
-body rotation becomes Rz(yaw) Ry(pitch_c) Rx(roll_c). With the footholds where
+plans the body ``body height`` above the plane through the six footholds,
+touched-down feet at their measured positions, so its workspace check covers it). Level is
+this block's: an integral trim on the IMU's roll and pitch less the plan's
+(level, or pitched with a slope), c' = -k (measured - planned) (k =
+``tilt_gain_per_s``), clipped to ``max_tilt_deg``; the commanded
+body rotation becomes R_plan Ry(pitch_c) Rx(roll_c). With the footholds where
 the feet really are, the plan's level body is already nearly level; the trim
 takes out what the legs' finite stiffness, sag and the compliance offsets leave.
 """
@@ -19,7 +20,7 @@ import numpy as np
 
 from backend.control.planner import PlannedState
 from backend.params import tunable, validate
-from robot_model.rotations import Array, rot_x, rot_y
+from robot_model.rotations import Array, mat_to_rpy, rot_x, rot_y
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -33,7 +34,7 @@ class PostureConfig:
 
 
 def leveled_rotation(body_rot_w: Array, roll_rad: float, pitch_rad: float) -> Array:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) from the plan's yaw-only rotation (3, 3)."""
+    """R = R_plan Ry(pitch) Rx(roll) from the plan's rotation (3, 3), Rz(yaw) or Rz(yaw) Ry(pitch_plan)."""
     return body_rot_w @ rot_y(pitch_rad) @ rot_x(roll_rad)
 
 
@@ -54,7 +55,8 @@ class PostureController:
         if not cfg.enabled:
             return plan
         max_tilt = math.radians(cfg.max_tilt_deg)
-        trim = self.tilt_rad - cfg.tilt_gain_per_s * self.dt_s * np.asarray(measured_rpy_rad[:2], dtype=float)
+        error = np.asarray(measured_rpy_rad[:2], dtype=float) - mat_to_rpy(plan.body_rot_w)[:2]
+        trim = self.tilt_rad - cfg.tilt_gain_per_s * self.dt_s * error
         self.tilt_rad = np.clip(trim, -max_tilt, max_tilt)
         rot = leveled_rotation(plan.body_rot_w, float(self.tilt_rad[0]), float(self.tilt_rad[1]))
         return replace(plan, body_rot_w=rot)

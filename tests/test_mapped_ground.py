@@ -1,0 +1,101 @@
+"""Footholds from the map: foot-sphere heights over a known box, the map-to-planner calibration, frame shift,
+unknown cells, swing-path obstacles; and the planner's footholds and apexes planned on it."""
+
+import numpy as np
+import pytest
+
+from backend.control.mapped_ground import MAX_CALIBRATION_M, MappedGround
+from backend.control.planner import HOLE_MARGIN_M, SWING_CLEARANCE_M, GaitPlanner
+from backend.perception.elevation import ElevationMap
+from robot_model.geometry import REFERENCE
+
+R = REFERENCE.leg.foot_radius_m
+RES = 0.02
+SCAN_OFFSET_M = 0.01  # the scan's ground stands this far above the planner's z = 0 ground
+BOX_TOP_M = 0.07
+BOX_X_M = (0.40, 0.75)  # a box across the whole map in y
+
+
+def _map(hole: bool = False) -> ElevationMap:
+    x = -2.0 + (np.arange(200) + 0.5) * RES
+    heights = np.tile(np.where((x >= BOX_X_M[0]) & (x < BOX_X_M[1]), BOX_TOP_M, 0.0), (100, 1)) + SCAN_OFFSET_M
+    if hole:
+        heights[:, (x > 1.0) & (x < 1.2)] = np.nan
+    return ElevationMap((-2.0, -1.0), RES, heights, np.isfinite(heights))
+
+
+def _feet_on_floor(geom) -> np.ndarray:
+    return geom.nominal_feet_in_body * [1, 1, 0] + [-0.35, 0.0, R]
+
+
+def test_mapped_ground_calibrates_to_the_footholds_and_finds_the_box(geom) -> None:
+    ground = MappedGround.of(_map(), R)
+    assert ground.calibrate(_feet_on_floor(geom))
+    assert ground.offset_m == pytest.approx(-SCAN_OFFSET_M)
+    z = ground.foot_z(np.array([[0.0, 0.0], [0.5, 0.0], [0.385, 0.0], [0.35, 0.0]]))
+    # floor; box top; 1.5 cm before the box the ring (0.7 r = 2.8 cm) already rests on it; 5 cm before: floor
+    assert z == pytest.approx([R, BOX_TOP_M + R, BOX_TOP_M + R, R], abs=1e-12)
+    assert ground.path_top_z(np.array([0.0, 0.0]), np.array([1.0, 0.0])) == pytest.approx(BOX_TOP_M + R)
+    assert ground.path_top_z(np.array([0.0, 0.0]), np.array([0.3, 0.0])) == pytest.approx(R)
+
+
+def test_mapped_ground_shift_and_unknown_cells(geom) -> None:
+    ground = MappedGround.of(_map(hole=True), R)
+    ground.shift_xy_m = np.array([0.25, 0.0])  # the planner's frame drifted 25 cm ahead of the world's
+    assert ground.calibrate(_feet_on_floor(geom) + np.array([0.25, 0.0, 0.0]))
+    assert ground.foot_z(np.array([0.75, 0.0]))[0] == pytest.approx(BOX_TOP_M + R)  # world x = 0.5: the box
+    assert np.isnan(ground.foot_z(np.array([1.35, 0.0]))[0])  # over the hole
+    assert np.isnan(ground.foot_z(np.array([9.0, 0.0]))[0])  # off the map
+
+
+def test_mapped_ground_refuses_a_calibration_it_cannot_trust(geom) -> None:
+    ground = MappedGround.of(_map(), R)
+    assert not ground.calibrate(_feet_on_floor(geom) + np.array([0.0, 0.0, MAX_CALIBRATION_M + 0.05]))  # map 6 cm off
+    assert ground.offset_m == 0.0
+    assert not ground.calibrate(_feet_on_floor(geom) + np.array([10.0, 0.0, 0.0]))  # no foothold on the map
+
+
+def test_mapped_ground_footholds_and_apexes_follow_the_map(geom) -> None:
+    """With a map and touch-down sensing, a foothold on the box is planned on the box top, one on the floor on
+    the floor (the map calibrated to the footholds: its 1 cm offset taken out), and a swing's apex clears
+    the box on its way by SWING_CLEARANCE_M; blind, the planner expects the flat floor everywhere."""
+    depth = 0.015
+    mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
+    for p in (mapped, blind):
+        p.reset(0.0, np.array([-0.35, 0.0, geom.body.standing_height_m]), 0.0, _feet_on_floor(geom))
+        p.sense_touch_down(depth)
+    mapped.set_ground_map(MappedGround.of(_map(), R))
+    on_box, floor = np.array([0.55, 0.3]), np.array([0.2, 0.3])
+    assert mapped._expected_ground_z(on_box) == pytest.approx(BOX_TOP_M + R, abs=1e-12)
+    assert mapped._expected_ground_z(floor) == pytest.approx(R, abs=1e-12)
+    assert blind._expected_ground_z(on_box) == pytest.approx(R)
+    start = _feet_on_floor(geom)[0]
+    beyond = np.array([0.9, start[1]])  # a swing across the box onto the floor behind it
+    apex = mapped._swing_apex_z(start, beyond, R, 0.05)
+    assert apex == pytest.approx(BOX_TOP_M + R + SWING_CLEARANCE_M, abs=1e-12)
+    assert blind._swing_apex_z(start, beyond, R, 0.05) == pytest.approx(R + 0.05)
+
+
+def test_mapped_ground_footholds_step_off_a_trench_the_map_shows(geom) -> None:
+    """A 0.5 m deep trench across the way (x in [0.9, 1.15)): a foothold planned in it moves along the heading to
+    the nearer rim, at least the foot radius plus HOLE_MARGIN_M clear of the edge; footholds on solid ground
+    and blind planners keep theirs."""
+    x = -2.0 + (np.arange(200) + 0.5) * RES
+    heights = np.tile(np.where((x >= 0.9) & (x < 1.15), -0.5, 0.0), (100, 1))
+    trench = ElevationMap((-2.0, -1.0), RES, heights, np.ones(heights.shape, bool))
+    mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
+    for p in (mapped, blind):
+        p.reset(0.0, np.array([-0.35, 0.0, geom.body.standing_height_m]), 0.0, _feet_on_floor(geom))
+        p.sense_touch_down(0.015)
+    mapped.set_ground_map(MappedGround.of(trench, R))
+    heading = np.array([1.0, 0.0])
+    for inside, rim in ((0.95, 0.9), (1.1, 1.15)):
+        moved = mapped._off_holes(np.array([inside, 0.2]), heading)
+        assert moved[1] == pytest.approx(0.2)
+        clear = R + HOLE_MARGIN_M
+        assert abs(moved[0] - rim) >= clear - RES  # the map's cells: within one of the exact clearance
+        assert abs(moved[0] - rim) <= clear + 2 * RES  # the nearer rim, not the far one
+        assert not mapped._over_hole(moved)
+    solid = np.array([0.5, 0.2])
+    assert mapped._off_holes(solid, heading) is solid
+    assert blind._off_holes(np.array([1.0, 0.2]), heading)[0] == 1.0
