@@ -48,11 +48,14 @@ def test_mapped_ground_shift_and_unknown_cells(geom) -> None:
     assert np.isnan(ground.foot_z(np.array([9.0, 0.0]))[0])  # off the map
 
 
-def test_mapped_ground_refuses_a_calibration_it_cannot_trust(geom) -> None:
+def test_mapped_ground_refuses_a_jump_in_calibration_and_follows_a_drift(geom) -> None:
     ground = MappedGround.of(_map(), R)
     assert not ground.calibrate(_feet_on_floor(geom) + np.array([0.0, 0.0, MAX_CALIBRATION_M + 0.05]))  # map 6 cm off
     assert ground.offset_m == 0.0
     assert not ground.calibrate(_feet_on_floor(geom) + np.array([10.0, 0.0, 0.0]))  # no foothold on the map
+    for drift in (0.04, 0.08, 0.12):  # the planner's frame creeping up 4 cm a step: followed
+        assert ground.calibrate(_feet_on_floor(geom) + np.array([0.0, 0.0, drift]))
+        assert ground.offset_m == pytest.approx(drift - SCAN_OFFSET_M)
 
 
 def test_mapped_ground_footholds_and_apexes_follow_the_map(geom) -> None:

@@ -12,7 +12,8 @@ h the map's height; the disc maximum is taken over the centre and a ring of
 samples. dz reconciles the map with the planner's frame: the scan's ground is
 not exactly at z = 0 (about 1 cm on the bundled scans) and the planner's
 frame drifts in height as the feet settle, so dz is the median, over the
-footholds the map covers, of foothold z minus z_foot without dz. The planner
+footholds the map covers, of foothold z minus z_foot without dz (followed as
+it drifts, never taken in a jump of more than 5 cm). The planner
 frame also drifts in x-y from the world; ``shift_xy_m`` (planner minus world,
 kept by the controller like the stairs' origin) maps between them.
 """
@@ -30,7 +31,7 @@ from robot_model.rotations import Array
 RING_SAMPLES = 8  # on a ring at RING_FRACTION of the foot radius, with the centre: the disc's highest point
 RING_FRACTION = 0.7  # a sphere resting on an edge touches it inside its radius
 PATH_SPACING_M = 0.02  # a swing path is checked for obstacles this often (the map's cell)
-MAX_CALIBRATION_M = 0.05  # a map further than this off the footholds is not used (a wrong map or frame)
+MAX_CALIBRATION_M = 0.05  # the map's offset from the footholds never jumps further than this at once
 
 
 @dataclass
@@ -61,14 +62,15 @@ class MappedGround:
 
     def calibrate(self, footholds_w_m: Array) -> bool:
         """Set dz from the footholds (n, 3) (planner frame); False (and dz kept) when no foothold is mapped or
-        the map disagrees with them by more than MAX_CALIBRATION_M."""
+        dz would jump by more than MAX_CALIBRATION_M (a wrong map or frame; the frame's slow drift, up to
+        13 cm in a minute on rubble, is followed)."""
         feet = np.asarray(footholds_w_m, dtype=float)
         expected = self._uncalibrated(feet[:, :2])
         known = np.isfinite(expected)
         if not known.any():
             return False
         offset = float(np.median(feet[known, 2] - expected[known]))
-        if abs(offset) > MAX_CALIBRATION_M:
+        if abs(offset - self.offset_m) > MAX_CALIBRATION_M:
             return False
         self.offset_m = offset
         return True
