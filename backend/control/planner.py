@@ -361,9 +361,9 @@ class GaitPlanner:
         plan trusts, also walking blind (touch-down sensing finds the ground; rubble lies on a floor); with a
         map the map's height, or where it lacks the spot the plane through the footholds (feet at their
         measured positions; backend.control.local_ground), which carries a slope on ahead. A hole deeper than
-        a foot can seek (the gap's trench) is no foothold: it plans on the plane, and the foot that finds no
-        ground there seeks and supports where it is, as it would blind (planned into the 0.5 m trench, the
-        feet's strides shrank until the robot fell into it at 2.1 m, measured)."""
+        a foot can seek (the gap's trench) is no foothold: the swings step off it (``_off_holes``), and where
+        no solid spot is near, this plans on the plane (planned at the trench's bottom, the robot fell into
+        it at 2.1 m on gap.pcd, measured)."""
         if self._landing_depth_m is None or not self._mapped:
             return self._ground_z
         assert self._map is not None
