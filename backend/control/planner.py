@@ -857,8 +857,9 @@ class GaitPlanner:
     def _support_violation(self, step: _Step) -> str | None:
         """Why a walking step would carry the body too near the edge of the feet that stand through it, or
         None: its ground projection must keep SUPPORT_MARGIN_M from every edge at the step's middle and end,
-        or where it starts nearer, get no nearer. (Workspace and screw speed alone let a body whose front
-        feet could not step walk on over them: on the ramp it toppled forward, measured.)"""
+        or where it starts nearer, get no nearer. (Workspace and screw speed alone let the body walk on over
+        feet that could not step: with the front pair 35 cm behind, the first step ended 3 cm outside its
+        support, tested.)"""
         stance = [leg for leg in range(N_LEGS) if leg not in step.swings]
         if len(stance) < 3 or self._stairs_active(step.gait):
             return None
