@@ -21,7 +21,7 @@ kept by the controller like the stairs' origin) maps between them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,20 +42,21 @@ class MappedGround:
     foot_radius_m: float
     shift_xy_m: Array  # (2,) planner minus world
     offset_m: float = 0.0  # dz: set by :meth:`calibrate`
+    _ring: Array = field(init=False, repr=False)  # (RING_SAMPLES + 1, 2) disc samples about a foot's centre
+
+    def __post_init__(self) -> None:
+        angles = np.linspace(0.0, 2.0 * math.pi, RING_SAMPLES, endpoint=False)
+        ring = RING_FRACTION * self.foot_radius_m * np.column_stack([np.cos(angles), np.sin(angles)])
+        self._ring = np.vstack([np.zeros((1, 2)), ring])
 
     @classmethod
     def of(cls, elevation: ElevationMap, foot_radius_m: float) -> MappedGround:
         return cls(elevation, foot_radius_m, np.zeros(2))
 
-    def _ring(self) -> Array:
-        angles = np.linspace(0.0, 2.0 * math.pi, RING_SAMPLES, endpoint=False)
-        ring = RING_FRACTION * self.foot_radius_m * np.column_stack([np.cos(angles), np.sin(angles)])
-        return np.vstack([np.zeros((1, 2)), ring])
-
     def _uncalibrated(self, xy_m: Array) -> Array:
         """z_foot without dz at planner-frame points (n, 2); NaN where any disc sample is unknown."""
         world = np.asarray(xy_m, dtype=float).reshape(-1, 2) - self.shift_xy_m
-        samples = world[:, None, :] + self._ring()[None, :, :]
+        samples = world[:, None, :] + self._ring[None, :, :]
         heights = self.elevation.height_at(samples, interpolate=False)
         top = np.max(heights, axis=1)  # NaN if any sample is unknown: an unknown part of the disc may be higher
         return top + self.foot_radius_m
@@ -83,7 +84,7 @@ class MappedGround:
         """The lowest foot-sphere resting height within ``radius_m`` of a planner-frame point (2,) [m]: how far
         part of a foothold drops away (an edge of a hole); NaN where unmapped."""
         world = np.asarray(xy_m, dtype=float)[:2] - self.shift_xy_m
-        ring = self._ring() * (radius_m / (RING_FRACTION * self.foot_radius_m))
+        ring = self._ring * (radius_m / (RING_FRACTION * self.foot_radius_m))
         heights = self.elevation.height_at(world + ring, interpolate=False)
         return float(np.min(heights)) + self.foot_radius_m + self.offset_m
 

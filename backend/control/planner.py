@@ -37,7 +37,7 @@ import numpy as np
 from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import check_motion, sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
-from backend.control.local_ground import fit_ground_plane
+from backend.control.local_ground import GroundPlane, fit_ground_plane
 from backend.control.mapped_ground import MappedGround
 from backend.control.stability import convex_hull, edge_distances
 from backend.control.stairs import (
@@ -215,6 +215,8 @@ class GaitPlanner:
         self._landing_depth_m: float | None = None  # None: no touch-down sensing (the plan is trusted)
         self._map: MappedGround | None = None  # the terrain map footholds are planned on (sensing only)
         self._map_calibrated = False
+        self._plane: GroundPlane | None = None  # the footholds' plane, cached by _ground_plane
+        self._plane_key = b""
         self._contact: tuple[bool, ...] | None = None
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
@@ -368,8 +370,18 @@ class GaitPlanner:
             return self._ground_z
         assert self._map is not None
         z = float(self._map.foot_z(np.asarray(xy_m, dtype=float)[:2])[0])
-        plane = fit_ground_plane(self.footholds_w_m).height_at(xy_m)
+        plane = self._ground_plane().height_at(xy_m)
         return z if math.isfinite(z) and z > plane - MAX_SEEK_DEPTH_M else plane
+
+    def _ground_plane(self) -> GroundPlane:
+        """The plane through the footholds as they stand, fitted once per change of them (a step's planning
+        asks for it for every candidate and swing leg)."""
+        feet = self.footholds_w_m
+        key = feet.tobytes()
+        if key != self._plane_key:
+            self._plane, self._plane_key = fit_ground_plane(feet), key
+        assert self._plane is not None
+        return self._plane
 
     @property
     def _mapped(self) -> bool:
@@ -382,9 +394,7 @@ class GaitPlanner:
             return False
         assert self._map is not None
         lowest = self._map.lowest_z(xy_m, self.geom.leg.foot_radius_m + HOLE_MARGIN_M)
-        return (
-            math.isfinite(lowest) and lowest < fit_ground_plane(self.footholds_w_m).height_at(xy_m) - MAX_SEEK_DEPTH_M
-        )
+        return math.isfinite(lowest) and lowest < self._ground_plane().height_at(xy_m) - MAX_SEEK_DEPTH_M
 
     def _off_holes(self, xy_m: Array, heading: Array) -> Array:
         """A foothold moved along the heading (nearest first, either way, up to MAX_FOOTHOLD_SHIFT_M) off a hole
@@ -415,7 +425,7 @@ class GaitPlanner:
         or blind on rubble, whose footholds' random tilts are no slope)."""
         if self._landing_depth_m is None or not self._mapped:
             return 0.0
-        gradient = fit_ground_plane(self.footholds_w_m).gradient
+        gradient = self._ground_plane().gradient
         slope = math.atan(gradient[0] * math.cos(yaw_rad) + gradient[1] * math.sin(yaw_rad))
         excess = max(abs(slope) - math.radians(self.config.slope_pitch_deadband_deg), 0.0)
         return -math.copysign(self.config.slope_pitch_gain * excess, slope)
@@ -427,7 +437,7 @@ class GaitPlanner:
         if self._landing_depth_m is None:
             return body_height_m
         if self._mapped:
-            return body_height_m + fit_ground_plane(self.footholds_w_m).height_at(body_xy_m) - self._ground_z
+            return body_height_m + self._ground_plane().height_at(body_xy_m) - self._ground_z
         return body_height_m + float(np.mean(self.footholds_w_m[:, 2])) - self._ground_z  # blind: the mean foothold
 
     @property
@@ -854,6 +864,11 @@ class GaitPlanner:
             pitch=step.pitch,
         )
 
+    def _check_walk(self, step: _Step) -> tuple[str | None, float]:
+        """:meth:`_check` of a walking step, with its support (:meth:`_support_violation`) as a limit too."""
+        violation, speed_ratio = self._check(step)
+        return violation or self._support_violation(step), speed_ratio
+
     def _support_violation(self, step: _Step) -> str | None:
         """Why a walking step would carry the body too near the edge of the feet that stand through it, or
         None: its ground projection must keep SUPPORT_MARGIN_M from every edge at the step's middle and end,
@@ -878,15 +893,13 @@ class GaitPlanner:
     ) -> _Step:
         T = params.step_period_s
         step = self._make_step(prev, index, gait, params, swing_legs, command, T)
-        violation, speed_ratio = self._check(step)
-        violation = violation or self._support_violation(step)
+        violation, speed_ratio = self._check_walk(step)
         if violation is None and speed_ratio <= 1.0:
             self._last_message.pop("stretch", None)
         if violation is None and speed_ratio > 1.0:
             stretch = min(speed_ratio, self.config.max_step_stretch)
             step = self._make_step(prev, index, gait, params, swing_legs, command, T * stretch)
-            violation, speed_ratio = self._check(step)
-            violation = violation or self._support_violation(step)
+            violation, speed_ratio = self._check_walk(step)
             self._emit(prev.t_end_s, "stretch", f"steps stretched x{stretch:.2f}: screws too slow")
         if violation is None and speed_ratio <= 1.0 + 1e-9:
             self._last_message.pop("stride", None)
@@ -896,8 +909,7 @@ class GaitPlanner:
         for _ in range(7):
             k = 0.5 * (lo + hi)
             trial = self._make_step(prev, index, gait, params, swing_legs, command.scaled(k), step.duration_s)
-            bad, ratio = self._check(trial)
-            bad = bad or self._support_violation(trial)
+            bad, ratio = self._check_walk(trial)
             if bad is None and ratio <= 1.0 + 1e-9:
                 lo, best = k, trial
             else:
@@ -922,12 +934,9 @@ class GaitPlanner:
         standing height. (Bringing the body back over the middle of its feet before a low step was tried:
         rubble.pcd 1.36 -> 0.51 m, gap.pcd 1.65 -> 1.30 m in auto.)"""
 
-        def unsafe(step: _Step) -> str | None:
-            return self._check(step)[0] or self._support_violation(step)
-
         t0, stairs = prev.t_end_s, self._stairs_active(gait)
         best = self._make_step(prev, index, gait, params, swing_legs, BodyVelocity(), duration_s)
-        bad = unsafe(best)
+        bad = self._check_walk(best)[0]
         if bad is None:
             self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
             return best
@@ -936,14 +945,14 @@ class GaitPlanner:
                 partial = self._make_step(
                     prev, index, gait, params, swing_legs, BodyVelocity(), duration_s, reach=reach
                 )
-                if unsafe(partial) is None:
+                if self._check_walk(partial)[0] is None:
                     self._emit(t0, "stride", f"partial step ({reach:.0%} of the way): {bad}")
                     return partial
             low = replace(
                 params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
             )
             best = self._make_step(prev, index, gait, low, swing_legs, BodyVelocity(), duration_s)
-            bad = unsafe(best)
+            bad = self._check_walk(best)[0]
             if bad is None:
                 self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
                 return best
