@@ -102,6 +102,9 @@ def _parser() -> argparse.ArgumentParser:
     rough.add_argument("--seed", type=_seed, default=0, help="terrain seed (default 0)")
     rough.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help=GAIT_CHOICES)
     rough.add_argument("--no-compliance", action="store_true", help="switch compliance and posture off")
+    rough.add_argument(
+        "--adapt", action="store_true", help="margin-triggered adaptation on (without the push reflexes)"
+    )
     rough.add_argument("--out", type=Path, default=Path("out/rough-terrain"), help="output folder")
 
     for name, load, distance in (
@@ -272,7 +275,7 @@ def _cmd_terrain(args: argparse.Namespace) -> int:
 
 def _cmd_rough_terrain(args: argparse.Namespace) -> int:
     from backend.scenarios.common import write_summary
-    from backend.scenarios.rough import RoughSpec, plot_brick_step, run_rough
+    from backend.scenarios.rough import NO_ADAPTATION, ROUGH_ADAPTATION, RoughSpec, plot_brick_step, run_rough
     from robot_model import REFERENCE
 
     spec = RoughSpec(
@@ -281,6 +284,7 @@ def _cmd_rough_terrain(args: argparse.Namespace) -> int:
         seed=args.seed,
         gait=args.gait,
         compliance=not args.no_compliance,
+        adaptation=ROUGH_ADAPTATION if args.adapt else NO_ADAPTATION,
     )
     summary, brick_step = run_rough(REFERENCE, spec)
     path = write_summary(args.out, summary)

@@ -179,3 +179,17 @@ def test_compliance_no_touch_down_without_contact(geom) -> None:
     ctl = ComplianceController(geom, ComplianceConfig(), dt_s=DT_S)
     out = ctl.update(_plan(geom, landing=True), np.zeros((6, 3)), (False,) * 6, nominal_stance_q(geom))
     assert out.touch_downs == {}
+
+
+def test_compliance_odometry_ignores_one_support_that_slid(geom) -> None:
+    """A support foot that slid 13 mm down off a brick's edge after it landed does not drag the body
+    estimate (the median of the supports, not the mean): a new foot is still placed where it is."""
+    ctl = ComplianceController(geom, ComplianceConfig(), dt_s=DT_S)
+    plan = _plan(geom, landing=True)
+    real_feet = plan.feet_w_m.copy()
+    real_feet[2, 2] -= 0.013  # leg 3 stands lower than its foothold says
+    q = body_ik(geom, plan.body_pos_w_m, np.eye(3), real_feet).q_m
+    forces = np.zeros((6, 3))
+    forces[0, 2] = 150.0
+    out = ctl.update(plan, forces, (True,) * 6, q, np.zeros(3))
+    np.testing.assert_allclose(out.touch_downs[0], plan.feet_w_m[0], atol=1e-6)

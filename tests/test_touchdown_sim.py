@@ -47,7 +47,7 @@ def test_touchdown_robot_stands_still_after_walking_with_compliance(geom) -> Non
     frame = sim.read()
     controller.reset(frame)
     stop_s, settle_s, end_s = 4.0, 4.0, 10.0
-    last_swing_s = -1.0
+    last_swing_s, start_z = -1.0, frame.body_pos_w_m[2]
     for k in range(round(end_s / controller.control_dt_s)):
         t = k * controller.control_dt_s
         command = Command(0.1 if t < stop_s else 0.0, gait=Gait.TRIPOD)
@@ -56,4 +56,10 @@ def test_touchdown_robot_stands_still_after_walking_with_compliance(geom) -> Non
         if LegPhase.SWING in tel.leg_phase:
             last_swing_s = t
     assert 0.0 < last_swing_s < stop_s + settle_s
+    # touched-down feet are placed by leg odometry, not at the commanded body pose: the loaded legs' sag
+    # is not added to every foothold, so flat ground reads flat and the planner's ground stays put
+    footholds = controller.planner.footholds_w_m
+    assert np.ptp(footholds[:, 2]) < 0.003
+    assert abs(float(np.mean(footholds[:, 2])) - geom.leg.foot_radius_m) < 0.003
+    assert abs(frame.body_pos_w_m[2] - start_z) < 0.005
     assert np.linalg.norm(frame.body_vel_w_mps) < 0.01

@@ -25,12 +25,32 @@ Kalman-filtered force as the tracked value). Load and level are the posture
 block's job (:mod:`backend.control.posture`).
 
 Touch-downs: a swing foot on its way down whose contact the observer reports
-has touched down: the block measures where it is (forward kinematics of the
-actuator encoders, placed at the commanded body pose) and hands that to the
+has touched down: the block measures where it is and hands that to the
 planner, which holds the foot there as a support; the impedance offset is
 re-based so the command does not jump, and its rate is zeroed so the foot does
 not rebound off the ground (the difference then relaxes with the impedance's
 own dynamics).
+
+Where a touched-down foot is (leg odometry): the forward kinematics of every
+leg's encoders gives the feet in the body frame, rotated into the world by the
+measured roll and pitch (the planner's yaw). The body's position is the one
+that puts the supporting feet (in contact, not swinging) on their footholds:
+p = median_j (foothold_j - R f_j) per axis (the median, because a foot that
+slid off a brick's edge after it landed would drag a mean with it: measured,
+one such foot put the next three footholds 5 mm high); the new foot is
+p + R f_leg. Placing it at the *commanded* body pose instead would add the
+loaded legs' sag (the real body rides ~2-6 mm below the plan) to every
+foothold, and the body height planned above the footholds would ratchet up by
+that much at every step: the robot would never find itself at rest, and the
+blind swings, aimed at the flat ground z = 0, reach ever deeper below it.
+
+On a terrain map the controller asks for the commanded pose instead (no
+attitude given): the swings aim at the map's heights, matched to the
+footholds (``MappedGround.calibrate``), so a drift of the footholds moves the
+expected ground with them; and measured, the walks across the bundled scans
+did worse with the odometry (stairs.ply stalled at 1.63 m of 2.62 m, ramp.laz
+1.37 m instead of 1.66 m, rubble.pcd 0.94 m instead of 1.36 m;
+docs/performance.md).
 """
 
 from __future__ import annotations
@@ -41,8 +61,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
+from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import LegPhase
 from backend.control.planner import PlannedState
+from backend.control.posture import leveled_rotation
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import nominal_feet_in_leg_frames
@@ -202,20 +224,28 @@ class ComplianceController:
         self.impedance.reset()
 
     def update(
-        self, plan: PlannedState, foot_force_w_n: Array, contact: tuple[bool, ...], actuator_pos_m: Array
+        self,
+        plan: PlannedState,
+        foot_force_w_n: Array,
+        contact: tuple[bool, ...],
+        actuator_pos_m: Array,
+        body_rpy_rad: Array | None = None,
     ) -> ComplianceOutput:
-        """One tick: the plan (after posture), measured ground forces (6, 3), the observer's contacts
-        and the encoder extensions (6, 3) -> compliant plan and touch-downs."""
+        """One tick: the plan (after posture), measured ground forces (6, 3), the observer's contacts,
+        the encoder extensions (6, 3) and the measured body roll, pitch (yaw) [rad] (None: touched-down
+        feet at the commanded body pose, no odometry) -> compliant plan and touch-downs."""
         desired = desired_forces_n(plan.phases, foot_force_w_n)
         offset, rate = self.impedance.update(np.asarray(foot_force_w_n, dtype=float) - desired)
         feet = plan.feet_w_m + offset
         compliant = replace(plan, feet_w_m=feet, feet_vel_w_mps=plan.feet_vel_w_mps + rate)
-        touch_downs: dict[int, Array] = {}
-        for leg in range(N_LEGS):
-            if plan.landing and plan.landing[leg] and contact[leg]:
-                actual = self.actual_foot_w(plan, actuator_pos_m, leg)
-                touch_downs[leg] = actual
-                self.impedance.rebase(leg, actual - plan.feet_w_m[leg])
+        landed = [leg for leg in range(N_LEGS) if plan.landing and plan.landing[leg] and contact[leg]]
+        if landed and body_rpy_rad is not None:
+            feet_w = self.measured_feet_w(plan, actuator_pos_m, contact, body_rpy_rad)
+            touch_downs = {leg: feet_w[leg] for leg in landed}
+        else:
+            touch_downs = {leg: self.actual_foot_w(plan, actuator_pos_m, leg) for leg in landed}
+        for leg, foot in touch_downs.items():
+            self.impedance.rebase(leg, foot - plan.feet_w_m[leg])
         return ComplianceOutput(compliant, offset.copy(), touch_downs)
 
     def actual_foot_w(self, plan: PlannedState, actuator_pos_m: Array, leg: int) -> Array:
@@ -223,3 +253,21 @@ class ComplianceController:
         foot_leg = leg_fk(np.asarray(actuator_pos_m, dtype=float)[leg], self.geom.leg, self._fk_guess[leg])
         R0 = plan.body_rot_w
         return plan.body_pos_w_m + R0 @ (self.geom.hip_in_body[leg] + self.geom.R_body_leg[leg] @ foot_leg)
+
+    def measured_feet_w(
+        self, plan: PlannedState, actuator_pos_m: Array, contact: tuple[bool, ...], body_rpy_rad: Array
+    ) -> Array:
+        """Leg odometry (module docstring): every foot (6, 3) in the planner frame, from the encoders' FK,
+        the measured roll and pitch, and the body placed so the supporting feet sit on their footholds.
+        Without a supporting foot in contact the body is taken at its commanded position."""
+        feet_leg = leg_fk(np.asarray(actuator_pos_m, dtype=float), self.geom.leg, self._fk_guess)
+        feet_body = self.geom.hip_in_body + np.einsum("lij,lj->li", self.geom.R_body_leg, feet_leg)
+        roll, pitch = float(body_rpy_rad[0]), float(body_rpy_rad[1])
+        R0 = leveled_rotation(yaw_rotation(plan.body_yaw_rad), roll, pitch)
+        relative_w = feet_body @ R0.T
+        support = [leg for leg in range(N_LEGS) if plan.phases[leg] is LegPhase.STANCE and contact[leg]]
+        if support:
+            body = np.median(plan.feet_w_m[support] - relative_w[support], axis=0)
+        else:
+            body = plan.body_pos_w_m
+        return body + relative_w

@@ -384,6 +384,11 @@ class GaitPlanner:
         return self._plane
 
     @property
+    def blind(self) -> bool:
+        """No terrain map is set: the swings expect the flat ground at z = 0 of the planner's frame."""
+        return self._map is None
+
+    @property
     def _mapped(self) -> bool:
         return self._map is not None and self._map_calibrated
 

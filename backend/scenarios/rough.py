@@ -35,10 +35,15 @@ AFTER_SWING_S = 0.5  # a settled foot stays within tolerance this long after its
 SPEED_FRACTION = 0.9  # walk at 90 % of the speed the stride limit allows
 BRICK_COUNT = 24  # bricks of one height: ~11 % of the 3.7 m x 1.9 m strip
 RUBBLE_COUNT = 70  # random rubble: ~30 % covered
-# Margin-triggered adaptation stays on as the safety net, without the push reflexes: no step "into the
-# push" (on rubble a low margin comes from where the feet landed, not from a push) and no lowered body
-# (with feet on bricks a lower body runs the short legs into their stroke ends).
+# The paper's experiment walks the gait it is given: no margin-triggered adaptation by default. On rubble
+# the adapter's trigger is a foot seating on a stone's edge and sliding off under load (a one-tick dip of
+# the predicted margin); its reflexes (swings put down on unknown ground, 6 s of quadruped) cost more than
+# they save: rubble seed 0 took 50.9 s with them and 27.3 s without, and with them on 20 mm bricks a foot
+# left behind ran into its stroke end (docs/performance.md). ``--adapt`` switches them on, without the
+# push reflexes: no step "into the push" (a low margin here comes from where the feet landed, not from a
+# push) and no lowered body (with feet on bricks a lower body runs the short legs into their stroke ends).
 ROUGH_ADAPTATION = AdaptationConfig(step_out_m=0.0, body_lowering_m=0.0)
+NO_ADAPTATION = AdaptationConfig(enabled=False)
 STEP_CLEARANCE_M = 0.03  # swing apex above the tallest brick
 HIGH_STEP_M = 0.08  # steps higher than this raise the body by the excess
 TIME_ALLOWANCE = 3.0  # the run may take three times what the commanded speed needs (plus 20 s)
@@ -54,7 +59,7 @@ class RoughSpec:
     distance_m: float = 3.0
     step_period_s: float = 2.5
     brick_count: int | None = None  # None: BRICK_COUNT or RUBBLE_COUNT
-    adaptation: AdaptationConfig = field(default_factory=lambda: ROUGH_ADAPTATION)
+    adaptation: AdaptationConfig = field(default_factory=lambda: NO_ADAPTATION)
 
     def __post_init__(self) -> None:
         h = self.brick_height_m
