@@ -36,12 +36,13 @@ SPEED_FRACTION = 0.9  # walk at 90 % of the speed the stride limit allows
 BRICK_COUNT = 24  # bricks of one height: ~11 % of the 3.7 m x 1.9 m strip
 RUBBLE_COUNT = 70  # random rubble: ~30 % covered
 # The paper's experiment walks the gait it is given: no margin-triggered adaptation by default. On rubble
-# the adapter's trigger is a foot seating on a stone's edge and sliding off under load (a one-tick dip of
-# the predicted margin); its reflexes (swings put down on unknown ground, 6 s of quadruped) cost more than
-# they save: rubble seed 0 took 50.9 s with them and 27.3 s without, and with them on 20 mm bricks a foot
-# left behind ran into its stroke end (docs/performance.md). ``--adapt`` switches them on, without the
-# push reflexes: no step "into the push" (a low margin here comes from where the feet landed, not from a
-# push) and no lowered body (with feet on bricks a lower body runs the short legs into their stroke ends).
+# the adapter's trigger is a foot seating on a stone's edge and sliding off under load (a dip of the
+# predicted margin for a few milliseconds); its reflexes (swings put down on unknown ground, 6 s of
+# quadruped) cost more than they save: rubble seed 0 took 50.9 s with them and 26.8 s without, and with
+# them on 20 mm bricks a foot left behind ran into its stroke end (docs/performance.md). ``--adapt``
+# switches them on, without the push reflexes: no step "into the push" (a low margin here comes from where
+# the feet landed, not from a push) and no lowered body (with feet on bricks a lower body runs the short
+# legs into their stroke ends).
 ROUGH_ADAPTATION = AdaptationConfig(step_out_m=0.0, body_lowering_m=0.0)
 NO_ADAPTATION = AdaptationConfig(enabled=False)
 STEP_CLEARANCE_M = 0.03  # swing apex above the tallest brick
