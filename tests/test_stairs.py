@@ -213,3 +213,28 @@ def test_stairs_interrupted_swing_lands_on_a_tread_not_the_floor() -> None:
         foot = landed.feet_w_m[leg]
         assert foot[2] == pytest.approx(profile.height_m(foot[0]) + 0.03)
         assert np.abs(np.array(profile.riser_s_m) - foot[0]).min() >= 0.07 - 1e-9
+
+
+def test_stairs_a_foot_left_behind_steps_alone_to_its_place() -> None:
+    """Rear foot 4 starts 0.25 m behind its place: no step of the stairs cycle fits (its stroke end), so
+    instead of skipping steps with the foot still behind, the body holds and foot 4 steps alone under it;
+    then the cycle goes on, every planned instant inside the workspace. (Without it the first two steps
+    were skipped, "leg 4 actuator 1 stroke".)"""
+    spec = StaircaseSpec()
+    planner = GaitPlanner(REFERENCE)
+    feet = REFERENCE.nominal_feet_in_body + np.array([0.0, 0.0, 0.82])
+    feet[3, 0] -= 0.25
+    planner.reset(0.0, np.array([0.0, 0.0, 0.82]), 0.0, feet)
+    planner.set_stairs(spec.profile())
+    params = replace(DEFAULT_PARAMS[Gait.STAIRS], step_period_s=3.0, step_height_m=0.03, body_height_m=0.89)
+    planner.request(BodyVelocity(spec.run_m / (4 * 3.0)), Gait.STAIRS, params)
+    messages, t = [], 0.0
+    while t < 10.0:
+        state = planner.update(t)
+        pose = body_ik(REFERENCE, state.body_pos_w_m, state.body_rot_w, state.feet_w_m)
+        assert limit_margins(pose).min() > 0.0
+        messages += [e.message for e in planner.drain_events() if e.kind == "stride"]
+        t += 0.05
+    assert messages[0] == "step 1: leg 4 steps alone to its place"
+    assert not any("skipped" in m for m in messages)
+    assert planner.footholds_w_m[3, 0] > feet[3, 0] + 0.2

@@ -62,6 +62,7 @@ from robot_model.rotations import Array, rot_y
 # on the ramp a front foot left 20 cm behind could not swing to its foothold, every one of its steps was
 # skipped, and it fell 54 cm behind while the others walked on.
 PARTIAL_REACHES = (0.6, 0.3)
+MEND_MIN_M = 0.1  # stairs: a foot this far from its place under the body may step there alone
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
 EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold counts as early
@@ -961,10 +962,53 @@ class GaitPlanner:
             if bad is None:
                 self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
                 return best
+        else:
+            mend = self._stairs_mend_step(prev, index, params, duration_s)
+            if mend is not None:
+                return mend
         self._emit(t0, "stride", f"step {index} skipped: {bad}; body back to standing height")
         pos = self._body_end_state(prev)[0]
         height = None if stairs else self._body_z(self.geom.body.standing_height_m, pos[:2])
         return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
+
+    def _stairs_mend_step(self, prev: _Step, index: int, params: GaitParams, duration_s: float) -> _Step | None:
+        """Stairs, no step of the cycle fits (a foot left behind at a stroke end or cone limit makes every
+        step infeasible): the body holds, and the foot furthest from where it belongs under the body steps
+        there alone, onto the tread's safe part, never backwards along the walk; None when no single foot's
+        step fits. (Without it stairs.ply stalled to the time limit under three unrelated changes to the
+        approach, "step N skipped: leg 1 U2 cone" every 3 s; docs/performance.md.)"""
+        profile = self._stairs or FLAT
+        cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
+        hold = self._hold_step(prev, index, Gait.STAIRS, params, duration_s)
+        pos = hold.body(duration_s)[0]
+        p, v, _ = self._pitch_end(prev)
+        pitch = p + 0.5 * v * duration_s  # where the hold's pitch comes to rest
+        down = self._stairs_down
+        shift = -cfg.descent_shift_m if down else cfg.support_shift_m
+        asked = self._request.command.vx_mps * math.cos(float(pos[3]) - profile.heading_rad)
+        walking = float(np.sign(asked))
+        aims = {
+            leg: aim_foot_xy(self.geom, leg, pos[:3], float(pos[3]), pitch, self._cog_body, shift)
+            for leg in range(N_LEGS)
+        }
+        behind = {leg: float(np.linalg.norm(aims[leg] - self._feet_w[leg, :2])) for leg in range(N_LEGS)}
+        for leg in sorted(behind, key=lambda k: -behind[k]):
+            if behind[leg] < MEND_MIN_M:
+                break
+            start = self._feet_w[leg].copy()
+            target = foothold_on_stairs(profile, aims[leg], r, cfg.edge_margin_m, start[:2])
+            back = walking and (profile.along_m(target[:2]) - profile.along_m(start[:2])) * walking < 0.0
+            if back and profile.tread_index(float(profile.along_m(target[:2]))) != profile.tread_index(
+                float(profile.along_m(start[:2]))
+            ):
+                continue  # never back down a tread (a foot stepping back down one toppled the robot, measured)
+            apex = swing_apex_m(profile, start, target, r, params.step_height_m)
+            swing = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
+            candidate = replace(hold, swing_legs=frozenset({leg}), swings={leg: swing}, planned={})
+            if self._check(candidate)[0] is None:
+                self._emit(prev.t_end_s, "stride", f"step {index}: leg {leg + 1} steps alone to its place")
+                return candidate
+        return None
 
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self, step: _Step, time_s: float) -> PlannedState:
