@@ -48,8 +48,8 @@ On a terrain map the controller asks for the commanded pose instead (no
 attitude given): the swings aim at the map's heights, matched to the
 footholds (``MappedGround.calibrate``), so a drift of the footholds moves the
 expected ground with them; and measured, the walks across the bundled scans
-did worse with the odometry (stairs.ply stalled at 1.63 m of 2.62 m, ramp.laz
-1.37 m instead of 1.66 m, rubble.pcd 0.94 m instead of 1.36 m;
+did no better with the odometry (ramp.laz 1.37 m instead of 1.66 m,
+rubble.pcd 0.94 m instead of 1.36 m, bricks.laz 1.28 m either way;
 docs/performance.md).
 """
 
