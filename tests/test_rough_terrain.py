@@ -70,6 +70,7 @@ def test_rough_terrain_rubble_tripod_walks_3m() -> None:
         (("--seed", "-1"), "seed must be in"),
         (("--seed", "x"), "seed must be a whole number"),
         (("--gait", "hop"), "unknown gait"),
+        (("--adapt", "--brick-height", "nan"), "finite"),  # --adapt is known: the height is what is refused
     ],
 )
 def test_rough_terrain_cli_rejects_bad_arguments(args, message, tmp_path) -> None:
