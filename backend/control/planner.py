@@ -263,6 +263,12 @@ class GaitPlanner:
             return None
         return Quintic.through([p], [v], [a], [end], [0.0], [0.0], duration_s)
 
+    def _stairs_walking(self, profile: StairProfile, yaw_rad: float) -> float:
+        """The way the operator walks along the stairs: +1, -1, or 0 (standing, turning). From the request:
+        a step's own command is zero when its stride was shortened to nothing at the reach."""
+        heading = math.cos(yaw_rad - profile.heading_rad)
+        return float(np.sign(self._request.command.vx_mps * heading)) if abs(heading) > 0.5 else 0.0
+
     def _make_stairs_step(
         self,
         prev: _Step,
@@ -295,11 +301,7 @@ class GaitPlanner:
             profile, self.geom, mid_xy, mid_yaw, params.body_height_m, cfg.pitch_gain, lookahead
         )
         swings: dict[int, Trajectory] = {}
-        # the way the operator walks along the stairs: +1, -1, or 0 (standing, turning); the step's own
-        # command is zero when its stride was shortened to nothing at the reach
-        heading = math.cos(float(pos0[3]) - profile.heading_rad)
-        asked = self._request.command.vx_mps
-        walking = float(np.sign(asked * heading)) if abs(heading) > 0.5 else 0.0
+        walking = self._stairs_walking(profile, float(pos0[3]))
         for leg in swing_legs:
             shift = -cfg.descent_shift_m if down else cfg.support_shift_m
             aim = aim_foot_xy(self.geom, leg, np.array([*mid_xy, mid_z]), mid_yaw, mid_pitch, self._cog_body, shift)
@@ -974,19 +976,16 @@ class GaitPlanner:
     def _stairs_mend_step(self, prev: _Step, index: int, params: GaitParams, duration_s: float) -> _Step | None:
         """Stairs, no step of the cycle fits (a foot left behind at a stroke end or cone limit makes every
         step infeasible): the body holds, and the foot furthest from where it belongs under the body steps
-        there alone, onto the tread's safe part, never backwards along the walk; None when no single foot's
+        there alone, onto the tread's safe part, never back onto another tread; None when no single foot's
         step fits. (Without it stairs.ply stalled to the time limit under three unrelated changes to the
         approach, "step N skipped: leg 1 U2 cone" every 3 s; docs/performance.md.)"""
         profile = self._stairs or FLAT
         cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
         hold = self._hold_step(prev, index, Gait.STAIRS, params, duration_s)
         pos = hold.body(duration_s)[0]
-        p, v, _ = self._pitch_end(prev)
-        pitch = p + 0.5 * v * duration_s  # where the hold's pitch comes to rest
-        down = self._stairs_down
-        shift = -cfg.descent_shift_m if down else cfg.support_shift_m
-        asked = self._request.command.vx_mps * math.cos(float(pos[3]) - profile.heading_rad)
-        walking = float(np.sign(asked))
+        pitch = 0.0 if hold.pitch is None else float(hold.pitch(duration_s)[0][0])  # where the hold comes to rest
+        shift = -cfg.descent_shift_m if self._stairs_down else cfg.support_shift_m
+        walking = self._stairs_walking(profile, float(pos[3]))
         aims = {
             leg: aim_foot_xy(self.geom, leg, pos[:3], float(pos[3]), pitch, self._cog_body, shift)
             for leg in range(N_LEGS)
