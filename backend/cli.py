@@ -288,7 +288,8 @@ def _cmd_rough_terrain(args: argparse.Namespace) -> int:
     )
     summary, brick_step = run_rough(REFERENCE, spec)
     path = write_summary(args.out, summary)
-    keys = ("fell", "distance_m", "max_body_tilt_deg", "early_touchdowns", "late_touchdowns", "peak_foot_force_n")
+    keys = ("fell", "distance_m", "max_body_tilt_deg", "early_touchdowns", "late_touchdowns")
+    keys += ("peak_foot_force_n", "peak_foot_force_10ms_n")
     print(json.dumps({k: summary[k] for k in (*keys, "brick_step", "sim_rtf")}, indent=2))
     written = [str(path)]
     if brick_step is not None:

@@ -14,6 +14,7 @@ from backend.control.compliance import (
     FootImpedance,
     desired_forces_n,
     discretise_impedance,
+    load_shares_n,
     step_response_m,
 )
 from backend.control.gaits import Gait, LegPhase
@@ -193,3 +194,118 @@ def test_compliance_odometry_ignores_one_support_that_slid(geom) -> None:
     forces[0, 2] = 150.0
     out = ctl.update(plan, forces, (True,) * 6, q, np.zeros(3))
     np.testing.assert_allclose(out.touch_downs[0], plan.feet_w_m[0], atol=1e-6)
+
+
+def _balance(feet_xy: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Total vertical force and its two moments about the origin."""
+    return np.array([f.sum(), f @ feet_xy[:, 0], f @ feet_xy[:, 1]])
+
+
+def test_load_shares_keep_the_total_and_the_centre_of_pressure_and_are_the_least_squares_forces(geom) -> None:
+    """Six feet, uneven measured loads: the shares have the same total and moments (the body feels no
+    change), and they are the minimum-norm such forces: orthogonal to every load pattern that changes
+    neither (the null space of the balance equations)."""
+    rng = np.random.default_rng(4)
+    xy = geom.nominal_feet_in_body[:, :2] + rng.normal(0.0, 0.05, (6, 2))
+    measured = np.array([610.0, 40.0, 300.0, 0.0, 180.0, 145.0])
+    shares = load_shares_n(xy, measured)
+    np.testing.assert_allclose(_balance(xy, shares), _balance(xy, measured), rtol=1e-12)
+    balance = np.vstack([np.ones(6), xy.T])
+    null = np.linalg.svd(balance)[2][3:]  # (3, 6): load patterns with zero total and zero moments
+    np.testing.assert_allclose(null @ shares, 0.0, atol=1e-9)
+    assert np.ptp(shares) < np.ptp(measured)
+
+
+def test_load_shares_of_a_symmetric_stance_loaded_at_its_centre_are_equal(geom) -> None:
+    xy = geom.nominal_feet_in_body[:, :2]
+    measured = np.array([400.0, 100.0, 250.0, 400.0, 100.0, 250.0])  # opposite feet alike: CoP at the centre
+    shares = load_shares_n(xy, measured)
+    np.testing.assert_allclose(shares, measured.sum() / 6.0, rtol=1e-12)
+
+
+def test_load_shares_of_three_feet_or_feet_on_a_line_are_the_measured_loads() -> None:
+    """Three feet carry a statically determinate load, and so do feet on one line (no null space)."""
+    tri = np.array([[0.5, 0.5], [0.0, -0.7], [-0.5, 0.5]])
+    np.testing.assert_array_equal(load_shares_n(tri, np.array([100.0, 600.0, 300.0])), [100.0, 600.0, 300.0])
+    line = np.array([[x, 0.0] for x in (-0.5, -0.2, 0.1, 0.5)])
+    np.testing.assert_array_equal(load_shares_n(line, np.array([10.0, 20.0, 30.0, 40.0])), [10.0, 20.0, 30.0, 40.0])
+
+
+def test_load_sharing_on_springs_decays_as_a_first_order_system(geom) -> None:
+    """Six supports on equal springs (k) under a fixed body: the load error e = F - shares obeys
+    e(n+1) = (1 - k c dt) e(n) exactly (c = load_share_rate), the total and the centre of pressure
+    stay what they were, and the loads end at their shares. The spring is each foot's leg and ground.
+    (No settling time here: it only delays the start.)"""
+    k, cfg = 2.0e5, ComplianceConfig(load_settle_s=0.0)
+    ctl = ComplianceController(geom, cfg, dt_s=DT_S)
+    plan = replace(_plan(geom, landing=False), phases=(LegPhase.STANCE,) * 6, landing=())
+    xy = plan.feet_w_m[:, :2]
+    free = np.array([500.0, 150.0, 260.0, 330.0, 90.0, 270.0])  # loads with no offsets
+    shares = load_shares_n(xy, free)
+    errors = []
+    for _ in range(400):
+        force = free - k * ctl.load_offset_z_m  # a retracted foot (offset up) carries less
+        errors.append(force - shares)
+        forces = np.zeros((6, 3))
+        forces[:, 2] = force
+        ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    errors = np.array(errors)
+    factor = 1.0 - k * cfg.load_share_rate_m_per_n_s * DT_S
+    np.testing.assert_allclose(errors[1:], factor * errors[:-1], atol=1e-9)
+    final = free - k * ctl.load_offset_z_m
+    np.testing.assert_allclose(_balance(xy, final), _balance(xy, free), rtol=1e-9)
+    assert np.abs(final - shares).max() < 0.01 * np.abs(free - shares).max()
+
+
+def test_load_sharing_pushes_a_hanging_support_down_to_the_ground_and_lets_a_lifted_foot_go(geom) -> None:
+    """Foot 4 stands 5 mm above its ground under a fixed body and carries nothing: out of contact it
+    reaches down (at the mean load's rate) until it bears its share; once it swings, its offset decays
+    with ``load_release_s``. (Left to the shares, it stayed hanging: the others' loads moved their
+    centre of pressure away from it until its share was zero.)"""
+    k, cfg = 2.0e5, ComplianceConfig()
+    ctl = ComplianceController(geom, cfg, dt_s=DT_S)
+    plan = replace(_plan(geom, landing=False), phases=(LegPhase.STANCE,) * 6, landing=())
+    base = np.array([300.0, 300.0, 250.0, 0.0, 350.0, 250.0])  # loads with no offsets
+    for _ in range(1000):
+        force = np.maximum(base - k * ctl.load_offset_z_m, 0.0)
+        force[3] = max(0.0, -k * (ctl.load_offset_z_m[3] + 0.005))
+        forces = np.zeros((6, 3))
+        forces[:, 2] = force
+        ctl.update(plan, forces, tuple(force > 40.0), nominal_stance_q(geom))  # the observer's threshold
+    assert ctl.load_offset_z_m[3] < -0.005
+    np.testing.assert_allclose(force, load_shares_n(plan.feet_w_m[:, :2], force), atol=1.0)
+    assert force[3] > 100.0
+    swinging = replace(plan, phases=(LegPhase.STANCE,) * 3 + (LegPhase.SWING,) + (LegPhase.STANCE,) * 2)
+    before = ctl.load_offset_z_m[3]
+    ctl.update(swinging, np.zeros((6, 3)), (True,) * 6, nominal_stance_q(geom))
+    assert ctl.load_offset_z_m[3] == pytest.approx(before * (1.0 - DT_S / cfg.load_release_s))
+
+
+def test_load_sharing_off_leaves_the_supports_alone(geom) -> None:
+    ctl = ComplianceController(geom, ComplianceConfig(load_share_rate_m_per_n_s=0.0), dt_s=DT_S)
+    plan = replace(_plan(geom, landing=False), phases=(LegPhase.STANCE,) * 6, landing=())
+    forces = np.zeros((6, 3))
+    forces[:, 2] = [900.0, 0.0, 0.0, 0.0, 0.0, 300.0]
+    for _ in range(50):
+        ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    np.testing.assert_array_equal(ctl.load_offset_z_m, 0.0)
+
+
+def test_load_sharing_waits_until_the_supports_have_stood_for_the_settling_time(geom) -> None:
+    """A tripod's swap or a foot seating on a brick lasts tens of milliseconds: the supports share load
+    only once they have stood together for ``load_settle_s``, and a foot whose contact flickers starts
+    its count again."""
+    cfg = ComplianceConfig()
+    ctl = ComplianceController(geom, cfg, dt_s=DT_S)
+    plan = replace(_plan(geom, landing=False), phases=(LegPhase.STANCE,) * 6, landing=())
+    forces = np.zeros((6, 3))
+    forces[:, 2] = [900.0, 100.0, 100.0, 100.0, 100.0, 300.0]
+    settle_ticks = round(cfg.load_settle_s / DT_S)
+    for _ in range(settle_ticks - 1):
+        ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    np.testing.assert_array_equal(ctl.load_offset_z_m, 0.0)
+    ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    assert ctl.load_offset_z_m[0] > 0.0  # the overloaded foot starts to give
+    held = ctl.load_offset_z_m.copy()
+    ctl.update(plan, forces, (False,) + (True,) * 5, nominal_stance_q(geom))  # foot 1's contact flickers
+    assert ctl.load_offset_z_m[0] == held[0]

@@ -180,3 +180,71 @@ def test_planner_does_not_walk_the_body_over_feet_left_behind(geom):
             assert min(d[1:]) >= min(SUPPORT_MARGIN_M, d[0]) - 1e-9
     assert checked >= 2
     assert any("support's edge" in e.message for e in p.drain_events())
+
+
+def test_planner_a_foot_left_behind_steps_alone_when_its_tripod_cannot_step(geom):
+    """Foot 1 stands on a 14 cm block (too short a leg to lift any higher) and foot 5, of the same tripod,
+    0.3 m behind its place: the tripod {1, 3, 5} cannot step (foot 1's stroke), so rather than skip the
+    step and leave foot 5 behind, the body holds and foot 5 steps alone to its place, every planned
+    instant inside the workspace. (Without it the step was skipped, "leg 1 actuator 2 stroke", and foot 5
+    stayed 0.3 m behind.)"""
+    feet = geom.nominal_feet_in_body + [0.0, 0.0, geom.body.standing_height_m]
+    feet[0, 2] += 0.14
+    feet[4, 0] -= 0.3
+    p = GaitPlanner(geom)
+    p.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    p.request(BodyVelocity(), Gait.TRIPOD)
+    messages = []
+    for k in range(round(8.0 / DT)):
+        state = p.update(k * DT)
+        pose = body_ik(geom, state.body_pos_w_m, state.body_rot_w, state.feet_w_m)
+        assert limit_margins(pose).min() > 0.0
+        messages += [e.message for e in p.drain_events() if e.kind == "stride"]
+    assert messages[0] == "step 1: leg 5 steps alone to its place"
+    assert not any("skipped" in m for m in messages)
+    assert abs(p.footholds_w_m[4, 0] - geom.nominal_feet_in_body[4, 0]) < 0.01
+
+
+def test_planner_move_supports_moves_standing_and_held_feet_only(geom):
+    """The compliance block's load offsets handed over: standing feet and a foot held where it touched
+    down move by their offset in z; a foot still swinging keeps its trajectory."""
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    p = GaitPlanner(geom)
+    p.sense_touch_down(0.015)
+    p.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    p.request(BodyVelocity(0.1), Gait.TRIPOD)
+    t = 0.0
+    while not p._step or not p._step.swings:
+        t += DT
+        p.update(t)
+    swinging = sorted(p._step.swings)
+    held = swinging[0]
+    assert p.land(t, held, p.update(t).feet_w_m[held])
+    before = p.update(t)
+    dz = np.linspace(-0.02, 0.03, 6)
+    p.move_supports(dz)
+    after = p.update(t)
+    moved = np.array([leg not in swinging or leg == held for leg in range(6)])
+    np.testing.assert_allclose(after.feet_w_m[:, 2] - before.feet_w_m[:, 2], np.where(moved, dz, 0.0), atol=1e-12)
+    np.testing.assert_allclose(after.feet_w_m[:, :2], before.feet_w_m[:, :2], atol=1e-12)
+
+
+def test_planner_room_step_moves_the_body_toward_a_leg_at_its_stroke_end(geom):
+    """Foot 4 stands 18 cm down a hole, its actuator 1 within 2 safety margins of full stroke: of the 26
+    moves of 3 cm around the body, the one that gives the legs most room goes down and toward foot 4
+    (rear right), and it leaves leg 4 more stroke than it had; a stance with room gets no move."""
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = geom.nominal_feet_in_body + p0
+    p = GaitPlanner(geom)
+    p.reset(0.0, p0, 0.0, feet)
+    assert p._room_step(p._step, 1, Gait.TRIPOD, p._request.params) is None
+    feet[3, 2] -= 0.18
+    p.reset(0.0, p0, 0.0, feet)
+    before = limit_margins(body_ik(geom, p0, np.eye(3), feet))
+    step = p._room_step(p._step, 1, Gait.TRIPOD, p._request.params)
+    end = step.body(step.duration_s)[0]
+    np.testing.assert_allclose(end[:3] - p0, [-0.03, -0.03, -0.03], atol=1e-12)
+    after = limit_margins(body_ik(geom, end[:3], np.eye(3), feet))
+    assert after[3, 0] > before[3, 0] + 0.02
+    assert after.min() > before.min()
+    assert [e.message for e in p.drain_events()] == ["step 1: body x -3 cm, y -3 cm, z -3 cm for leg 4 actuator 1 stroke"]

@@ -92,6 +92,15 @@ class ComplianceConfig:
     # Swings end this far below the expected ground, so a foot meets flat ground before its swing
     # ends (Kd * depth = 120 N > the observer's 40 N contact threshold) and the impedance softens it.
     landing_depth_m: float = tunable(0.015, 0.0, 0.05, 0.001, "m")
+    # Stance load sharing (module docstring): a support foot moves up at this rate per newton it carries
+    # above its share (down per newton below); 0 switches it off. With ~2e5 N/m of leg and ground under a
+    # foot, 5e-5 m/(N s) closes the loop at ~10 rad/s.
+    load_share_rate_m_per_n_s: float = tunable(5e-5, 0.0, 5e-4, 1e-5, "m/(N s)")
+    max_load_offset_m: float = tunable(0.03, 0.0, 0.08, 0.005, "m")
+    load_release_s: float = tunable(0.2, 0.02, 2.0, 0.02, "s")  # time constant of a lifted foot's release
+    # A support shares load (or reaches down) only once it has stood (or hung) this long: the tripod's
+    # swap and a foot seating on a brick are transients the slow loop must not chase.
+    load_settle_s: float = tunable(0.1, 0.0, 1.0, 0.01, "s")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -154,6 +163,23 @@ def step_response_m(
     return static * (1.0 + (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s1 - s2))
 
 
+def load_shares_n(feet_xy_m: Array, force_z_n: Array) -> Array:
+    """Each support foot's share of the vertical load (n,): the least-squares (minimum-norm) forces with
+    the same total and the same centre of pressure as ``force_z_n`` over feet at ``feet_xy_m`` (n, 2).
+    The difference from the measured forces lies in the null space of the balance equations: moving the
+    feet to remove it squeezes load from one foot to another without pushing the body. Three feet or
+    fewer (or feet on a line) carry a determinate load: returned unchanged."""
+    f = np.asarray(force_z_n, dtype=float)
+    xy = np.asarray(feet_xy_m, dtype=float)
+    if f.size <= 3:
+        return f.copy()
+    centred = xy - xy.mean(axis=0)
+    balance = np.vstack([np.ones(f.size), centred.T])  # (3, n): total force and its two moments
+    if np.linalg.matrix_rank(balance) < 3:
+        return f.copy()
+    return np.linalg.pinv(balance) @ (balance @ f)
+
+
 def desired_forces_n(phases: tuple[LegPhase, ...], measured_n: Array) -> Array:
     """Desired ground force per foot (6, 3): zero in swing, the measured force in stance (tracked)."""
     stance = np.array([p is LegPhase.STANCE for p in phases])
@@ -214,6 +240,10 @@ class ComplianceController:
         self.geom = geom
         self.config = config or ComplianceConfig()
         self.impedance = FootImpedance(self.config, dt_s)
+        self.dt_s = dt_s
+        self.load_offset_z_m = np.zeros(N_LEGS)  # stance load sharing, world z per foot
+        self._held_s = np.zeros(N_LEGS)  # how long each support has been in (or out of) contact
+        self._held_contact = np.zeros(N_LEGS, dtype=bool)
         self._fk_guess = nominal_feet_in_leg_frames(geom)
 
     @property
@@ -222,6 +252,45 @@ class ComplianceController:
 
     def reset(self) -> None:
         self.impedance.reset()
+        self.load_offset_z_m = np.zeros(N_LEGS)
+        self._held_s = np.zeros(N_LEGS)
+        self._held_contact = np.zeros(N_LEGS, dtype=bool)
+
+    def share_load(self, plan: PlannedState, force_z_n: Array, contact: tuple[bool, ...]) -> tuple[Array, Array]:
+        """One tick of stance load sharing: (offsets, rates) in world z (6,). Supports (stance, not on their
+        way down) in contact move toward their share of the load (:func:`load_shares_n`); a support out of
+        contact (hanging above the ground) reaches down at the rate a foot with the mean load would (left
+        to the shares it could sit at zero: the others' loads shift their centre of pressure away from it,
+        measured on springs); other feet let go of their offsets."""
+        cfg = self.config
+        rate = np.zeros(N_LEGS)
+        support = [
+            leg
+            for leg in range(N_LEGS)
+            if plan.phases[leg] is LegPhase.STANCE and not (plan.landing and plan.landing[leg])
+        ]
+        touching = np.array(contact, dtype=bool)
+        is_support = np.zeros(N_LEGS, dtype=bool)
+        is_support[support] = True
+        same = is_support & (touching == self._held_contact)
+        self._held_s = np.where(same, self._held_s + self.dt_s, self.dt_s)  # this tick counts
+        self._held_contact = touching
+        settled = self._held_s >= cfg.load_settle_s - 1e-9
+        standing = [leg for leg in support if touching[leg] and settled[leg]]
+        if cfg.load_share_rate_m_per_n_s > 0.0 and len(standing) >= 3:
+            f = np.maximum(np.asarray(force_z_n, dtype=float)[standing], 0.0)
+            shares = np.maximum(load_shares_n(plan.feet_w_m[standing, :2], f), 0.0)
+            rate[standing] = cfg.load_share_rate_m_per_n_s * (f - shares)  # overloaded: up (retract)
+            hanging = [leg for leg in support if not touching[leg] and settled[leg]]
+            rate[hanging] = -cfg.load_share_rate_m_per_n_s * float(f.mean())
+        free = np.ones(N_LEGS, dtype=bool)
+        free[support] = False
+        rate[free] = -self.load_offset_z_m[free] / cfg.load_release_s
+        limit = cfg.max_load_offset_m
+        new = np.clip(self.load_offset_z_m + rate * self.dt_s, -limit, limit)
+        rate = (new - self.load_offset_z_m) / self.dt_s
+        self.load_offset_z_m = new
+        return new, rate
 
     def update(
         self,
@@ -236,17 +305,23 @@ class ComplianceController:
         feet at the commanded body pose, no odometry) -> compliant plan and touch-downs."""
         desired = desired_forces_n(plan.phases, foot_force_w_n)
         offset, rate = self.impedance.update(np.asarray(foot_force_w_n, dtype=float) - desired)
+        offset, rate = offset.copy(), rate.copy()
+        load, load_rate = self.share_load(plan, np.asarray(foot_force_w_n, dtype=float)[:, 2], contact)
+        offset[:, 2] += load
+        rate[:, 2] += load_rate
         feet = plan.feet_w_m + offset
         compliant = replace(plan, feet_w_m=feet, feet_vel_w_mps=plan.feet_vel_w_mps + rate)
         landed = [leg for leg in range(N_LEGS) if plan.landing and plan.landing[leg] and contact[leg]]
         if landed and body_rpy_rad is not None:
-            feet_w = self.measured_feet_w(plan, actuator_pos_m, contact, body_rpy_rad)
+            supports = plan.feet_w_m.copy()
+            supports[:, 2] += load  # the supports stand where they are commanded to
+            feet_w = self.measured_feet_w(replace(plan, feet_w_m=supports), actuator_pos_m, contact, body_rpy_rad)
             touch_downs = {leg: feet_w[leg] for leg in landed}
         else:
             touch_downs = {leg: self.actual_foot_w(plan, actuator_pos_m, leg) for leg in landed}
         for leg, foot in touch_downs.items():
             self.impedance.rebase(leg, foot - plan.feet_w_m[leg])
-        return ComplianceOutput(compliant, offset.copy(), touch_downs)
+        return ComplianceOutput(compliant, offset, touch_downs)
 
     def actual_foot_w(self, plan: PlannedState, actuator_pos_m: Array, leg: int) -> Array:
         """Eq (1) with the leg FK of the measured extensions, at the commanded body pose (planner frame)."""

@@ -326,6 +326,7 @@ class Controller:
         if sensing != self._sensing:
             self._sensing = sensing
             self.planner.sense_touch_down(self.compliance.config.landing_depth_m if sensing else None)
+            self.planner.move_supports(self.compliance.load_offset_z_m)  # the feet stay where they stand
             self.compliance.reset()
             self.posture.reset()
 

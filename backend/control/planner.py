@@ -56,13 +56,17 @@ from backend.control.stairs import (
 from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kinematics import feet_in_leg_frames
+from robot_model.leg import LIMIT_NAMES, leg_ik, limit_margins
 from robot_model.rotations import Array, rot_y
 
 # A step that cannot reach its footholds even at zero stride tries to move its swing feet part of the way:
 # on the ramp a front foot left 20 cm behind could not swing to its foothold, every one of its steps was
 # skipped, and it fell 54 cm behind while the others walked on.
 PARTIAL_REACHES = (0.6, 0.3)
-MEND_MIN_M = 0.1  # stairs: a foot this far from its place under the body may step there alone
+MEND_MIN_M = 0.1  # a foot this far from its place under the body may step there alone
+ROOM_MOVE_M = 0.03  # no foot can step: the body moves this far (per axis) to give a leg at a limit room
+ROOM_NEEDED = 2.0  # ... when the stance's worst limit is within this many times its safety margin
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
 EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold counts as early
@@ -221,6 +225,7 @@ class GaitPlanner:
         self._contact: tuple[bool, ...] | None = None
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
+        self._tidying = False  # onto the stairs gait: feet far from its places step there alone first
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
@@ -326,6 +331,18 @@ class GaitPlanner:
         if landing_depth_m is not None and not (math.isfinite(landing_depth_m) and 0.0 <= landing_depth_m <= 0.05):
             raise ValueError(f"landing depth must be in [0, 0.05] m, got {landing_depth_m!r}")
         self._landing_depth_m = landing_depth_m
+
+    def move_supports(self, dz_w_m: Array) -> None:
+        """Move the supports' footholds (feet standing or held where they touched down) by ``dz_w_m`` (6,)
+        in z: the compliance block's stance load offsets, handed over when it stops, so that the feet's
+        commands do not jump (a foot that reached 2 cm down to its share of the load stays there)."""
+        dz = np.asarray(dz_w_m, dtype=float)
+        swings = {} if self._step is None else self._step.swings
+        for leg in range(N_LEGS):
+            if leg not in swings:
+                self._feet_w[leg, 2] += dz[leg]
+            elif isinstance(swings[leg], HoldTrajectory):
+                swings[leg] = HoldTrajectory(swings[leg].end_w_m + np.array([0.0, 0.0, dz[leg]]))
 
     def land(self, time_s: float, leg: int, foot_w_m: Array) -> bool:
         """A swing foot has touched down at ``foot_w_m`` (its actual position, planner frame): from now it
@@ -496,6 +513,7 @@ class GaitPlanner:
         self.carry.reset()
         self._closed.clear()
         self._transition.clear()
+        self._tidying = False
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -701,8 +719,16 @@ class GaitPlanner:
         if req.gait != prev.gait:
             self._transition = self._transition_order(gait, params, pos[:2], command, float(pos[3]))
             self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
+            self._tidying = self._stairs_active(gait)
         if self._hold_swings:
             return self._hold_step(prev, index, gait, params)
+        if self._tidying:
+            # The stairs gait's cycle assumes its stance: one foot left 0.37 m behind by the approach stalled
+            # it for 33 s ("leg 1 U2 cone") and it fell further on (stairs.ply, docs/performance.md).
+            tidy = self._mend_step(prev, index, gait, params, params.step_period_s)
+            if tidy is not None:
+                return tidy
+            self._tidying = False
         if not command.is_zero:
             self._closed.clear()
         elif float(np.abs(vel).max()) < 1e-6:
@@ -964,50 +990,114 @@ class GaitPlanner:
             if bad is None:
                 self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
                 return best
-        else:
-            mend = self._stairs_mend_step(prev, index, params, duration_s)
-            if mend is not None:
-                return mend
+        mend = self._mend_step(prev, index, gait, params, duration_s)
+        if mend is not None:
+            return mend
+        room = self._room_step(prev, index, gait, params)
+        if room is not None:
+            self._tidying = True  # next, the feet far from their places step there before the cycle goes on
+            return room
         self._emit(t0, "stride", f"step {index} skipped: {bad}; body back to standing height")
         pos = self._body_end_state(prev)[0]
         height = None if stairs else self._body_z(self.geom.body.standing_height_m, pos[:2])
         return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
 
-    def _stairs_mend_step(self, prev: _Step, index: int, params: GaitParams, duration_s: float) -> _Step | None:
-        """Stairs, no step of the cycle fits (a foot left behind at a stroke end or cone limit makes every
-        step infeasible): the body holds, and the foot furthest from where it belongs under the body steps
-        there alone, onto the tread's safe part, never back onto another tread; None when no single foot's
-        step fits. (Without it stairs.ply stalled to the time limit under three unrelated changes to the
-        approach, "step N skipped: leg 1 U2 cone" every 3 s; docs/performance.md.)"""
-        profile = self._stairs or FLAT
-        cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
-        hold = self._hold_step(prev, index, Gait.STAIRS, params, duration_s)
+    def _mend_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams, duration_s: float) -> _Step | None:
+        """No step of the cycle fits (a foot left far behind at a stroke end or cone limit makes every step
+        infeasible): the body holds, and the foot furthest (at least MEND_MIN_M) from its place under the
+        body steps there alone; None when no single foot's step fits. On the stairs its place is the
+        stairs gait's aim, on the tread's safe part, and never back onto another tread. (Without it
+        stairs.ply stalled to the time limit under three unrelated changes to the approach, "step N
+        skipped: leg 1 U2 cone" every 3 s, and ramp.laz with its front feet 0.2-0.4 m behind,
+        "leg 4 actuator 1 stroke"; docs/performance.md.)"""
+        stairs = self._stairs_active(gait)
+        hold = self._hold_step(prev, index, gait, params, duration_s)
         pos = hold.body(duration_s)[0]
-        pitch = 0.0 if hold.pitch is None else float(hold.pitch(duration_s)[0][0])  # where the hold comes to rest
-        shift = -cfg.descent_shift_m if self._stairs_down else cfg.support_shift_m
-        walking = self._stairs_walking(profile, float(pos[3]))
-        aims = {
-            leg: aim_foot_xy(self.geom, leg, pos[:3], float(pos[3]), pitch, self._cog_body, shift)
-            for leg in range(N_LEGS)
-        }
-        behind = {leg: float(np.linalg.norm(aims[leg] - self._feet_w[leg, :2])) for leg in range(N_LEGS)}
-        for leg in sorted(behind, key=lambda k: -behind[k]):
+        yaw = float(pos[3])
+        if stairs:
+            pitch = 0.0 if hold.pitch is None else float(hold.pitch(duration_s)[0][0])  # where the hold rests
+            cfg = self._stairs_config
+            shift = -cfg.descent_shift_m if self._stairs_down else cfg.support_shift_m
+            aims = [aim_foot_xy(self.geom, leg, pos[:3], yaw, pitch, self._cog_body, shift) for leg in range(N_LEGS)]
+        else:
+            aims = list(pos[:2] + self._nominal_xy @ yaw_rotation(yaw)[:2, :2].T)
+        behind = [float(np.linalg.norm(aims[leg] - self._feet_w[leg, :2])) for leg in range(N_LEGS)]
+        for leg in sorted(range(N_LEGS), key=lambda k: -behind[k]):
             if behind[leg] < MEND_MIN_M:
                 break
-            start = self._feet_w[leg].copy()
-            target = foothold_on_stairs(profile, aims[leg], r, cfg.edge_margin_m, start[:2])
-            back = walking and (profile.along_m(target[:2]) - profile.along_m(start[:2])) * walking < 0.0
-            if back and profile.tread_index(float(profile.along_m(target[:2]))) != profile.tread_index(
-                float(profile.along_m(start[:2]))
-            ):
-                continue  # never back down a tread (a foot stepping back down one toppled the robot, measured)
-            apex = swing_apex_m(profile, start, target, r, params.step_height_m)
-            swing = SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
-            candidate = replace(hold, swing_legs=frozenset({leg}), swings={leg: swing}, planned={})
-            if self._check(candidate)[0] is None:
-                self._emit(prev.t_end_s, "stride", f"step {index}: leg {leg + 1} steps alone to its place")
-                return candidate
+            for reach in (1.0, *PARTIAL_REACHES):  # part of the way: a foot far behind may not lift there
+                aim = self._feet_w[leg, :2] + reach * (aims[leg] - self._feet_w[leg, :2])
+                swing = (self._stairs_mend_swing if stairs else self._mend_swing)(leg, aim, yaw, params, duration_s)
+                if swing is None:
+                    break
+                candidate = replace(hold, swing_legs=frozenset({leg}), swings={leg: swing}, planned={})
+                if (self._check(candidate) if stairs else self._check_walk(candidate))[0] is None:
+                    way = "" if reach == 1.0 else f" ({reach:.0%} of the way)"
+                    self._emit(prev.t_end_s, "stride", f"step {index}: leg {leg + 1} steps alone to its place{way}")
+                    return candidate
         return None
+
+    def _room_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams) -> _Step | None:
+        """No foot can step, the stance itself at a limit (a front leg at its U3 cone on the stairs): the
+        body moves by up to ROOM_MOVE_M along x, y and z to the pose, of the 26 around where it comes to
+        rest, whose legs have the most room (the worst limit margin, each in units of its safety margin);
+        None when the stance has room (ROOM_NEEDED), none has more or the move is not feasible."""
+        hold = self._hold_step(prev, index, gait, params, params.step_period_s)
+        rest = hold.body(hold.duration_s)[0]
+        pitch = 0.0 if hold.pitch is None else float(hold.pitch(hold.duration_s)[0][0])
+        moves = np.array([m for m in itertools.product((-1.0, 0.0, 1.0), repeat=3)]) * ROOM_MOVE_M  # (27, 3)
+        rot = yaw_rotation(float(rest[3])) @ rot_y(pitch)
+        rots, stance = np.broadcast_to(rot, (27, 3, 3)), np.broadcast_to(self._feet_w, (27, N_LEGS, 3))
+        feet = feet_in_leg_frames(self.geom, rest[:3] + moves, rots, stance)
+        cfg = self.config
+        needed = np.array([cfg.stroke_margin_m] * 3 + [math.radians(cfg.cone_margin_deg)] * 5)
+        margins = limit_margins(leg_ik(feet, self.geom.leg)) / needed  # (27, 6, 8): 1 = at the safety margin
+        room = margins.min(axis=(1, 2))
+        here = int(np.flatnonzero(~moves.any(axis=1))[0])
+        best = int(np.argmax(room))
+        if room[here] >= ROOM_NEEDED or room[best] <= room[here] + 1e-6:
+            return None
+        pos, vel, acc = self._body_end_state(prev)
+        end = rest.copy()
+        end[:3] += moves[best]
+        zero = np.zeros(4)
+        body = Quintic.through(pos, vel, acc, end, zero, zero, hold.duration_s)
+        step = replace(hold, body=body)
+        if (self._check(step) if self._stairs_active(gait) else self._check_walk(step))[0] is not None:
+            return None
+        worst = np.unravel_index(int(np.argmin(margins[here])), margins[here].shape)
+        move = ", ".join(f"{a} {d * 100:+.0f} cm" for a, d in zip("xyz", moves[best], strict=True) if d)
+        self._emit(prev.t_end_s, "stride", f"step {index}: body {move} for leg {worst[0] + 1} {LIMIT_NAMES[worst[1]]}")
+        return step
+
+    def _mend_swing(self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float) -> Trajectory:
+        """A mending swing off the stairs: to the foot's nominal place, planned as a walking step's is."""
+        start = self._feet_w[leg].copy()
+        target_xy = self._off_holes(aim_xy, np.array([math.cos(yaw), math.sin(yaw)]))
+        ground = self._expected_ground_z(target_xy)
+        target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])
+        apex = None
+        if self._landing_depth_m is not None:
+            apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
+        return SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
+
+    def _stairs_mend_swing(
+        self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float
+    ) -> Trajectory | None:
+        """A mending swing on the stairs: onto the tread's safe part; None when it would go back down a tread
+        (a foot stepping back down one toppled the robot, measured)."""
+        profile = self._stairs or FLAT
+        cfg, r = self._stairs_config, self.geom.leg.foot_radius_m
+        start = self._feet_w[leg].copy()
+        target = foothold_on_stairs(profile, aim_xy, r, cfg.edge_margin_m, start[:2])
+        walking = self._stairs_walking(profile, yaw)
+        back = walking and (profile.along_m(target[:2]) - profile.along_m(start[:2])) * walking < 0.0
+        if back and profile.tread_index(float(profile.along_m(target[:2]))) != profile.tread_index(
+            float(profile.along_m(start[:2]))
+        ):
+            return None
+        apex = swing_apex_m(profile, start, target, r, params.step_height_m)
+        return SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
 
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self, step: _Step, time_s: float) -> PlannedState:

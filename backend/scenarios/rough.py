@@ -48,6 +48,7 @@ NO_ADAPTATION = AdaptationConfig(enabled=False)
 STEP_CLEARANCE_M = 0.03  # swing apex above the tallest brick
 HIGH_STEP_M = 0.08  # steps higher than this raise the body by the excess
 TIME_ALLOWANCE = 3.0  # the run may take three times what the commanded speed needs (plus 20 s)
+SUSTAINED_S = 0.01  # peak_foot_force_10ms_n: the largest force held (on average) this long
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -144,6 +145,8 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
     command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
     start_xy = frame.body_pos_w_m[:2].copy()
     fell, max_tilt, peak_force, counts = False, 0.0, 0.0, {"early": 0, "late": 0}
+    window = max(1, round(SUSTAINED_S / sim.config.control_dt_s))
+    recent, peak_sustained = np.zeros((window, N_LEGS)), 0.0
     open_swings: dict[int, SwingRecord] = {}
     brick_step: SwingRecord | None = None
     phases = (LegPhase.STANCE,) * N_LEGS
@@ -155,7 +158,11 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
         frame = sim.step(actuators)
         fell = fell or has_fallen(frame, geom)
         max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, quat_to_mat(frame.body_quat_wxyz)[2, 2]))))
-        peak_force = max(peak_force, float(np.linalg.norm(frame.foot_force_w_n, axis=1).max()))
+        force = np.linalg.norm(frame.foot_force_w_n, axis=1)
+        peak_force = max(peak_force, float(force.max()))
+        recent = np.roll(recent, 1, axis=0)
+        recent[0] = force
+        peak_sustained = max(peak_sustained, float(recent.mean(axis=0).max()))
         for e in tel.events:
             counts[e.kind] = counts.get(e.kind, 0) + 1
             events.append({"t_s": e.time_s, "kind": e.kind, "message": e.message})
@@ -205,6 +212,7 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
         "early_touchdowns": counts["early"],
         "late_touchdowns": counts["late"],
         "peak_foot_force_n": peak_force,
+        "peak_foot_force_10ms_n": peak_sustained,
         "brick_step": None if brick_step is None else _brick_step_summary(brick_step),
         "events": events,
         "sim_rtf": frame.time_s / wall_s,
