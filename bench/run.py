@@ -18,6 +18,7 @@ import time
 import timeit
 import tracemalloc
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -248,8 +249,10 @@ def perception_markdown(p: dict) -> str:
     return "\n".join(lines)
 
 
-def compliance_tick_us(geom) -> float:
-    """Posture + six foot impedances + touch-down check for one tick, on a plan taken from a walk."""
+def compliance_tick_us(geom, six_supports: bool = False) -> float:
+    """Posture + six foot impedances + load sharing + touch-down check for one tick, on a plan taken from a
+    tripod walk (three supports: nothing to share), or with all six feet supporting (the least-squares
+    shares of six loads every tick)."""
     sim = SimRobot(geom)
     controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
     frame = sim.read()
@@ -261,6 +264,8 @@ def compliance_tick_us(geom) -> float:
     plan = controller.plan
     compliance = ComplianceController(geom, ComplianceConfig())
     posture = PostureController(PostureConfig())
+    if six_supports:
+        plan = replace(plan, phases=(LegPhase.STANCE,) * 6, landing=())
     contact = tuple(p is LegPhase.STANCE for p in plan.phases)
     rpy = np.array([0.001, -0.002, 0.0])
 
@@ -314,6 +319,7 @@ def markdown(results: dict) -> str:
         "cog_jacobian_us": "COG Jacobian (3 x 24)",
         "stability_observer_tick_us": "stability observer, one tick",
         "compliance_tick_us": "compliance (posture + 6 impedances + touch-downs), one tick",
+        "compliance_six_supports_tick_us": "compliance, six supports sharing their load, one tick",
     }
     for key, entry in results["kinematics"].items():
         lines.append(f"| {names[key]} | {entry['us']:.0f} us | {entry['ratio_to_ufunc']:.0f}x ufunc |")
@@ -389,6 +395,7 @@ def main() -> int:
         "cog_jacobian_us": per_call_us(lambda: cog_jacobian(geom, p0, R0, pose), 500),
         "stability_observer_tick_us": per_call_us(observer_tick, 2000),
         "compliance_tick_us": compliance_tick_us(geom),
+        "compliance_six_supports_tick_us": compliance_tick_us(geom, six_supports=True),
     }
 
     sphere_model, sphere_data = baseline_sphere()

@@ -168,16 +168,23 @@ def load_shares_n(feet_xy_m: Array, force_z_n: Array) -> Array:
     the same total and the same centre of pressure as ``force_z_n`` over feet at ``feet_xy_m`` (n, 2).
     The difference from the measured forces lies in the null space of the balance equations: moving the
     feet to remove it squeezes load from one foot to another without pushing the body. Three feet or
-    fewer (or feet on a line) carry a determinate load: returned unchanged."""
+    fewer (or feet on a line) carry a determinate load: returned unchanged.
+
+    With A the balance rows (1, x_i, y_i) about the feet's centroid, the shares are A^T (A A^T)^-1 A f;
+    A A^T = diag(n, S) with S the feet's 2 x 2 second moment, so they come in closed form:
+    F_i = mean(f) + (x_i, y_i) S^-1 sum_j (x_j, y_j) f_j."""
     f = np.asarray(force_z_n, dtype=float)
-    xy = np.asarray(feet_xy_m, dtype=float)
     if f.size <= 3:
         return f.copy()
-    centred = xy - xy.mean(axis=0)
-    balance = np.vstack([np.ones(f.size), centred.T])  # (3, n): total force and its two moments
-    if np.linalg.matrix_rank(balance) < 3:
+    xy = np.asarray(feet_xy_m, dtype=float)
+    xy = xy - xy.mean(axis=0)
+    sxx, syy, sxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
+    det = sxx * syy - sxy * sxy
+    if det <= 1e-9 * (sxx + syy) ** 2:
         return f.copy()
-    return np.linalg.pinv(balance) @ (balance @ f)
+    mx, my = float(xy[:, 0] @ f), float(xy[:, 1] @ f)
+    lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
+    return f.mean() + xy[:, 0] * lx + xy[:, 1] * ly
 
 
 def desired_forces_n(phases: tuple[LegPhase, ...], measured_n: Array) -> Array:
