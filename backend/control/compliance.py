@@ -16,12 +16,22 @@ integral of exp(A t) b over one tick, A = [[0, 1], [-Kd/Md, -Bd/Md]],
 b = (0, 1/Md). Its step response equals the analytic second-order response at
 every tick (tested), and it is stable for every stable (Md, Bd, Kd).
 
-Desired force per phase: swing zero (any force is unexpected); stance a
-tracked value, the measured force itself, so dF = 0 and a support foot's
-offset relaxes to zero with the impedance's own dynamics. A support foot
-must not chase its load: with the ground rigid and the servo stiff, a force
-loop closed through the impedance rings at ~20 Hz (measured with the
-Kalman-filtered force as the tracked value). Load and level are the posture
+Desired force per phase: swing zero (any force is unexpected); stance, for
+the impedance, a tracked value, the measured force itself, so dF = 0 and a
+support foot's offset relaxes to zero with the impedance's own dynamics. A
+support foot must not chase its load through the impedance: with the ground
+rigid and the servo stiff, that force loop rings at ~20 Hz (measured with the
+Kalman-filtered force as the tracked value).
+
+Each support's share of the weight is tracked by a slow loop of its own
+(stance load sharing, :meth:`ComplianceController.share_load`): a support
+that has stood for ``load_settle_s`` moves up at ``load_share_rate_m_per_n_s``
+per newton above its share (down per newton below), the share being the
+least-squares load with the measured total and centre of pressure
+(:func:`load_shares_n`), so the correction squeezes load between feet without
+pushing the body; a support hanging out of contact reaches down. With six
+stiff legs a sub-millimetre error otherwise decides which feet carry the
+robot (on ramp.laz three supports hung in the air). Level is the posture
 block's job (:mod:`backend.control.posture`).
 
 Touch-downs: a swing foot on its way down whose contact the observer reports
@@ -96,7 +106,7 @@ class ComplianceConfig:
     # above its share (down per newton below); 0 switches it off. With ~2e5 N/m of leg and ground under a
     # foot, 5e-5 m/(N s) closes the loop at ~10 rad/s.
     load_share_rate_m_per_n_s: float = tunable(5e-5, 0.0, 5e-4, 1e-5, "m/(N s)")
-    max_load_offset_m: float = tunable(0.03, 0.0, 0.08, 0.005, "m")
+    max_load_offset_m: float = tunable(0.01, 0.0, 0.08, 0.005, "m")
     load_release_s: float = tunable(0.2, 0.02, 2.0, 0.02, "s")  # time constant of a lifted foot's release
     # A support shares load (or reaches down) only once it has stood (or hung) this long: the tripod's
     # swap and a foot seating on a brick are transients the slow loop must not chase.
@@ -270,29 +280,20 @@ class ComplianceController:
         to the shares it could sit at zero: the others' loads shift their centre of pressure away from it,
         measured on springs); other feet let go of their offsets."""
         cfg = self.config
-        rate = np.zeros(N_LEGS)
-        support = [
-            leg
-            for leg in range(N_LEGS)
-            if plan.phases[leg] is LegPhase.STANCE and not (plan.landing and plan.landing[leg])
-        ]
-        touching = np.array(contact, dtype=bool)
-        is_support = np.zeros(N_LEGS, dtype=bool)
-        is_support[support] = True
-        same = is_support & (touching == self._held_contact)
-        self._held_s = np.where(same, self._held_s + self.dt_s, self.dt_s)  # this tick counts
+        support = np.fromiter((p is LegPhase.STANCE for p in plan.phases), dtype=bool, count=N_LEGS)
+        if plan.landing:
+            support &= ~np.asarray(plan.landing, dtype=bool)
+        touching = np.asarray(contact, dtype=bool)
+        self._held_s = np.where(support & (touching == self._held_contact), self._held_s + self.dt_s, self.dt_s)
         self._held_contact = touching
-        settled = self._held_s >= cfg.load_settle_s - 1e-9
-        standing = [leg for leg in support if touching[leg] and settled[leg]]
-        if cfg.load_share_rate_m_per_n_s > 0.0 and len(standing) >= 3:
+        settled = support & (self._held_s >= cfg.load_settle_s - 1e-9)  # this tick counts
+        standing = settled & touching
+        rate = np.where(support, 0.0, -self.load_offset_z_m / cfg.load_release_s)
+        if cfg.load_share_rate_m_per_n_s > 0.0 and np.count_nonzero(standing) >= 3:
             f = np.maximum(np.asarray(force_z_n, dtype=float)[standing], 0.0)
             shares = np.maximum(load_shares_n(plan.feet_w_m[standing, :2], f), 0.0)
             rate[standing] = cfg.load_share_rate_m_per_n_s * (f - shares)  # overloaded: up (retract)
-            hanging = [leg for leg in support if not touching[leg] and settled[leg]]
-            rate[hanging] = -cfg.load_share_rate_m_per_n_s * float(f.mean())
-        free = np.ones(N_LEGS, dtype=bool)
-        free[support] = False
-        rate[free] = -self.load_offset_z_m[free] / cfg.load_release_s
+            rate[settled & ~touching] = -cfg.load_share_rate_m_per_n_s * float(f.mean())  # hanging: down
         limit = cfg.max_load_offset_m
         new = np.clip(self.load_offset_z_m + rate * self.dt_s, -limit, limit)
         rate = (new - self.load_offset_z_m) / self.dt_s
