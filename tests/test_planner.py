@@ -188,7 +188,7 @@ def test_planner_a_foot_left_behind_steps_alone_when_its_tripod_cannot_step(geom
     step and leave foot 5 behind, the body holds and foot 5 steps alone to its place, every planned
     instant inside the workspace. (Without it the step was skipped, "leg 1 actuator 2 stroke", and foot 5
     stayed 0.3 m behind.)"""
-    feet = geom.nominal_feet_in_body + [0.0, 0.0, geom.body.standing_height_m]
+    feet = geom.nominal_feet_in_body + np.array([0.0, 0.0, geom.body.standing_height_m])
     feet[0, 2] += 0.14
     feet[4, 0] -= 0.3
     p = GaitPlanner(geom)
@@ -247,4 +247,6 @@ def test_planner_room_step_moves_the_body_toward_a_leg_at_its_stroke_end(geom):
     after = limit_margins(body_ik(geom, end[:3], np.eye(3), feet))
     assert after[3, 0] > before[3, 0] + 0.02
     assert after.min() > before.min()
-    assert [e.message for e in p.drain_events()] == ["step 1: body x -3 cm, y -3 cm, z -3 cm for leg 4 actuator 1 stroke"]
+    assert [e.message for e in p.drain_events()] == [
+        "step 1: body x -3 cm, y -3 cm, z -3 cm for leg 4 actuator 1 stroke"
+    ]

@@ -335,7 +335,7 @@ class GaitPlanner:
     def move_supports(self, dz_w_m: Array) -> None:
         """Move the supports' footholds (feet standing or held where they touched down) by ``dz_w_m`` (6,)
         in z: the compliance block's stance load offsets, handed over when it stops, so that the feet's
-        commands do not jump (a foot that reached 2 cm down to its share of the load stays there)."""
+        commands do not jump (a foot that reached down to its share of the load stays there)."""
         dz = np.asarray(dz_w_m, dtype=float)
         swings = {} if self._step is None else self._step.swings
         for leg in range(N_LEGS):
@@ -723,8 +723,8 @@ class GaitPlanner:
         if self._hold_swings:
             return self._hold_step(prev, index, gait, params)
         if self._tidying:
-            # The stairs gait's cycle assumes its stance: one foot left 0.37 m behind by the approach stalled
-            # it for 33 s ("leg 1 U2 cone") and it fell further on (stairs.ply, docs/performance.md).
+            # The stairs gait's cycle assumes its stance: a foot left 0.37 m behind by the approach stalled it
+            # for 33 s ("leg 1 U2 cone", stairs.ply, docs/performance.md).
             tidy = self._mend_step(prev, index, gait, params, params.step_period_s)
             if tidy is not None:
                 return tidy
@@ -871,15 +871,9 @@ class GaitPlanner:
         swings = {}
         heading = np.array([math.cos(float(mid_yaw)), math.sin(float(mid_yaw))])
         for leg in swing_legs:
-            start = self._feet_w[leg].copy()
+            start = self._feet_w[leg]
             target_xy = start[:2] + reach * (mid_xy + rot_mid @ self._nominal_xy[leg] - start[:2])
-            target_xy = self._off_holes(target_xy, heading)
-            ground = self._expected_ground_z(target_xy)
-            target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])  # below it: feel for it
-            apex = None
-            if self._landing_depth_m is not None:
-                apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
-            swings[leg] = SwingTrajectory(start, target, params.step_height_m, T, apex_z_m=apex)
+            swings[leg] = self._swing_to(leg, target_xy, heading, params, T)
         pitch = self._pitch_to(prev, self._slope_pitch(float(pos1[3])), T)  # off the stairs: level, or a slope's
         return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command, pitch=pitch)
 
@@ -1070,16 +1064,23 @@ class GaitPlanner:
         self._emit(prev.t_end_s, "stride", f"step {index}: body {move} for leg {worst[0] + 1} {LIMIT_NAMES[worst[1]]}")
         return step
 
-    def _mend_swing(self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float) -> Trajectory:
-        """A mending swing off the stairs: to the foot's nominal place, planned as a walking step's is."""
+    def _swing_to(
+        self, leg: int, target_xy: Array, heading: Array, params: GaitParams, duration_s: float
+    ) -> Trajectory:
+        """A walking swing from where the foot stands to ``target_xy`` (moved off the map's holes along the
+        heading) on the expected ground; with touch-down sensing it ends below it, to feel for it."""
         start = self._feet_w[leg].copy()
-        target_xy = self._off_holes(aim_xy, np.array([math.cos(yaw), math.sin(yaw)]))
+        target_xy = self._off_holes(target_xy, heading)
         ground = self._expected_ground_z(target_xy)
         target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])
         apex = None
         if self._landing_depth_m is not None:
             apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
         return SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
+
+    def _mend_swing(self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float) -> Trajectory:
+        """A mending swing off the stairs: to the foot's nominal place, planned as a walking step's is."""
+        return self._swing_to(leg, aim_xy, np.array([math.cos(yaw), math.sin(yaw)]), params, duration_s)
 
     def _stairs_mend_swing(
         self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float
