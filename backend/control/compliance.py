@@ -246,7 +246,7 @@ class FootImpedance:
 @dataclass(frozen=True)
 class ComplianceOutput:
     plan: PlannedState  # the plan with the compliant feet (eq 20)
-    offset_w_m: Array  # dX (6, 3)
+    offset_w_m: Array  # dX (6, 3), plus the stance load offsets in z
     touch_downs: dict[int, Array]  # leg -> actual foot position (planner frame) of feet that touched down
 
 

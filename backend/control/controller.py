@@ -81,7 +81,7 @@ class Telemetry:
     operator_gait: Gait
     events: tuple[PlannerEvent, ...]  # raised during this tick
     estopped: bool = False  # motion frozen by an emergency stop until reset
-    compliance_offset_w_m: Array | None = None  # eq (18) dX per foot (6, 3); None without compliance
+    compliance_offset_w_m: Array | None = None  # eq (18) dX per foot (6, 3) plus load sharing in z; None: off
     auto_gait: bool = False  # the gait is chosen by the rolling gait selection
 
 
