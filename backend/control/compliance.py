@@ -77,7 +77,7 @@ from backend.control.planner import PlannedState
 from backend.control.posture import leveled_rotation
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
-from robot_model.kinematics import nominal_feet_in_leg_frames
+from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
 from robot_model.leg import leg_fk
 from robot_model.rotations import Array
 
@@ -343,11 +343,9 @@ class ComplianceController:
         """Leg odometry (module docstring): every foot (6, 3) in the planner frame, from the encoders' FK,
         the measured roll and pitch, and the body placed so the supporting feet sit on their footholds.
         Without a supporting foot in contact the body is taken at its commanded position."""
-        feet_leg = leg_fk(np.asarray(actuator_pos_m, dtype=float), self.geom.leg, self._fk_guess)
-        feet_body = self.geom.hip_in_body + np.einsum("lij,lj->li", self.geom.R_body_leg, feet_leg)
         roll, pitch = float(body_rpy_rad[0]), float(body_rpy_rad[1])
         R0 = leveled_rotation(yaw_rotation(plan.body_yaw_rad), roll, pitch)
-        relative_w = feet_body @ R0.T
+        relative_w = body_fk(self.geom, np.zeros(3), R0, np.asarray(actuator_pos_m, dtype=float), self._fk_guess)
         support = [leg for leg in range(N_LEGS) if plan.phases[leg] is LegPhase.STANCE and contact[leg]]
         if support:
             body = np.median(plan.feet_w_m[support] - relative_w[support], axis=0)

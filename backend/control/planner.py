@@ -816,14 +816,17 @@ class GaitPlanner:
         params: GaitParams,
         duration_s: float = HOLD_STEP_S,
         height_m: float | None = None,
+        shift_m: Array | None = None,
     ) -> _Step:
         """No foot moves; the body comes to rest from its current state (a quintic stop covers v T / 2),
-        at ``height_m`` when given."""
+        at ``height_m`` when given, moved by ``shift_m`` (x, y, z) when given."""
         pos, vel, acc = self._body_end_state(prev)
         zero = np.zeros(4)
         end = pos + 0.5 * vel * duration_s
         if height_m is not None:
             end[2] = height_m
+        if shift_m is not None:
+            end[:3] += shift_m
         body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
         pitch = self._pitch_to(prev, None, duration_s)
         return _Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity(), pitch=pitch)
@@ -1009,7 +1012,7 @@ class GaitPlanner:
         pos = hold.body(duration_s)[0]
         yaw = float(pos[3])
         if stairs:
-            pitch = 0.0 if hold.pitch is None else float(hold.pitch(duration_s)[0][0])  # where the hold rests
+            pitch = self._pitch_end(hold)[0]  # where the hold comes to rest
             cfg = self._stairs_config
             shift = -cfg.descent_shift_m if self._stairs_down else cfg.support_shift_m
             aims = [aim_foot_xy(self.geom, leg, pos[:3], yaw, pitch, self._cog_body, shift) for leg in range(N_LEGS)]
@@ -1025,7 +1028,7 @@ class GaitPlanner:
                 if swing is None:
                     break
                 candidate = replace(hold, swing_legs=frozenset({leg}), swings={leg: swing}, planned={})
-                if (self._check(candidate) if stairs else self._check_walk(candidate))[0] is None:
+                if self._check_walk(candidate)[0] is None:  # (no support check on the stairs gait)
                     way = "" if reach == 1.0 else f" ({reach:.0%} of the way)"
                     self._emit(prev.t_end_s, "stride", f"step {index}: leg {leg + 1} steps alone to its place{way}")
                     return candidate
@@ -1038,7 +1041,7 @@ class GaitPlanner:
         None when the stance has room (ROOM_NEEDED), none has more or the move is not feasible."""
         hold = self._hold_step(prev, index, gait, params, params.step_period_s)
         rest = hold.body(hold.duration_s)[0]
-        pitch = 0.0 if hold.pitch is None else float(hold.pitch(hold.duration_s)[0][0])
+        pitch = self._pitch_end(hold)[0]
         moves = np.array([m for m in itertools.product((-1.0, 0.0, 1.0), repeat=3)]) * ROOM_MOVE_M  # (27, 3)
         rot = yaw_rotation(float(rest[3])) @ rot_y(pitch)
         rots, stance = np.broadcast_to(rot, (27, 3, 3)), np.broadcast_to(self._feet_w, (27, N_LEGS, 3))
@@ -1051,13 +1054,8 @@ class GaitPlanner:
         best = int(np.argmax(room))
         if room[here] >= ROOM_NEEDED or room[best] <= room[here] + 1e-6:
             return None
-        pos, vel, acc = self._body_end_state(prev)
-        end = rest.copy()
-        end[:3] += moves[best]
-        zero = np.zeros(4)
-        body = Quintic.through(pos, vel, acc, end, zero, zero, hold.duration_s)
-        step = replace(hold, body=body)
-        if (self._check(step) if self._stairs_active(gait) else self._check_walk(step))[0] is not None:
+        step = self._hold_step(prev, index, gait, params, params.step_period_s, shift_m=moves[best])
+        if self._check_walk(step)[0] is not None:
             return None
         worst = np.unravel_index(int(np.argmin(margins[here])), margins[here].shape)
         move = ", ".join(f"{a} {d * 100:+.0f} cm" for a, d in zip("xyz", moves[best], strict=True) if d)
