@@ -59,6 +59,21 @@ def test_adaptation_holds_swings_only_for_a_moment_of_a_lasting_low_margin():
     assert adapter.update(2.7, _estimate(0.1), Gait.TRIPOD, params, False).hold_swings
 
 
+def test_adaptation_a_low_margin_the_plan_chose_is_no_surprise():
+    """The plan stands the COG at 0.22 of H: 0.18 is what it expects, not a fall; 0.1 below it is one."""
+    adapter = Adapter(WEIGHT_N, AdaptationConfig(planned_slack=0.1))
+    params = DEFAULT_PARAMS[Gait.ONE_BY_ONE]
+    quiet = adapter.update(1.0, _estimate(0.18), Gait.ONE_BY_ONE, params, True, planned_margin=0.22)
+    assert not quiet.touch_down and not quiet.hold_swings and not adapter.active
+    alarm = adapter.update(1.002, _estimate(0.1), Gait.ONE_BY_ONE, params, True, planned_margin=0.22)
+    assert alarm.touch_down and alarm.hold_swings and adapter.active
+    assert "predicted margin 0.10 < 0.12 (measured 0.90, planned 0.22)" in alarm.message
+    # a plan with room keeps the threshold: the slack never raises it
+    adapter = Adapter(WEIGHT_N)
+    assert adapter.update(1.0, _estimate(0.24), Gait.TRIPOD, params, True, planned_margin=0.9).touch_down
+    assert not Adapter(WEIGHT_N).update(1.0, _estimate(0.26), Gait.TRIPOD, params, True, planned_margin=0.9).touch_down
+
+
 def test_adaptation_off_unloaded_or_settling_does_nothing():
     params = DEFAULT_PARAMS[Gait.TRIPOD]
     off = Adapter(WEIGHT_N, AdaptationConfig(enabled=False))

@@ -1,6 +1,6 @@
 import pytest
 
-from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, PhaseTable
+from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, PhaseTable, max_speed_mps
 from backend.params import bounds_of
 
 
@@ -35,3 +35,11 @@ def test_gaits_params_bounds_and_validation():
         assert isinstance(params, GaitParams)
     with pytest.raises(ValueError, match="step_height_m"):
         GaitParams(step_height_m=0.5)
+
+
+def test_gaits_max_speed_is_the_stride_limit_over_the_stance_time():
+    """Tripod: one stance step of 1.7 s for 0.32 m; one-by-one: five of 1.4 s."""
+    assert max_speed_mps(Gait.TRIPOD, DEFAULT_PARAMS[Gait.TRIPOD]) == pytest.approx(0.32 / 1.7)
+    assert max_speed_mps(Gait.ONE_BY_ONE, DEFAULT_PARAMS[Gait.ONE_BY_ONE]) == pytest.approx(0.32 / 7.0)
+    slow = GaitParams(step_period_s=2.0, stride_limit_m=0.2)
+    assert max_speed_mps(Gait.QUADRUPED, slow) == pytest.approx(0.2 / 4.0)

@@ -171,3 +171,30 @@ def test_stability_kalman_prediction_beats_previous_sample_on_walking_log(geom):
     kalman_rms = np.sqrt(np.mean((predicted[:-1] - forces[1:]) ** 2))
     hold_rms = np.sqrt(np.mean((forces[:-1] - forces[1:]) ** 2))
     assert kalman_rms < hold_rms, (kalman_rms, hold_rms)
+
+
+def test_stability_planned_margin_follows_the_observed_one_and_a_push_falls_below_it(geom):
+    """The margin of the planned COG over the observer's polygon (what the adapter compares with) is the
+    observed margin while the robot walks: half the time within 0.03 of it (the tripod's swinging legs
+    shake the rest by up to 0.2 of H, measured); a sideways push takes the observed one well below it."""
+    from backend.control.adaptation import AdaptationConfig
+
+    slack = AdaptationConfig().planned_slack
+    rig = Rig(geom, adaptation_config=AdaptationConfig(enabled=False))
+
+    def gaps(command, seconds, then=None):
+        out = []
+        for _ in range(round(seconds / rig.controller.control_dt_s)):
+            frame = rig.frame
+            actuators, tel = rig.controller.step(frame, command)
+            command = then or command
+            out.append(tel.stability.margin_predicted - rig.controller.planned_margin(frame, tel.stability))
+            rig.frame = rig.sim.step(actuators)
+        return np.array(out)
+
+    walking = gaps(Command(0.15, gait=Gait.TRIPOD), 6.0)[500:]
+    assert np.median(np.abs(walking)) < 0.03, np.median(np.abs(walking))
+    gaps(Command(), 2.0)
+    push = PushRequest((0.0, 300.0, 0.0), 0.3, (0.0, 0.0, 0.09))
+    pushed = gaps(Command(push=push), 0.6, then=Command())
+    assert pushed.min() < -2 * slack, pushed.min()

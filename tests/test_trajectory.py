@@ -78,6 +78,34 @@ def test_swing_lifts_travels_lowers_and_lands_still():
     assert early[2] > start[2]
 
 
+def test_swing_over_its_line_follows_a_slope_up():
+    """A swing up a 12 deg slope with its lift over the line start -> end: it lands still on its end, is
+    over_line_m above the line while it travels, and never higher than that over the ground under it; the
+    box profile rises to the far end's height over its start."""
+    slope = np.tan(np.radians(12.0))
+    start, end = np.array([0.2, 0.5, 0.1]), np.array([0.7, 0.5, 0.1 + 0.5 * slope])
+    swing = SwingTrajectory(start, end, 0.06, 1.4, over_line_m=0.06)
+    for t, where in ((0.0, start), (1.4, end)):
+        p, v = swing(t)
+        np.testing.assert_allclose(p, where, atol=1e-12)
+        np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    times = np.linspace(0.0, 1.4, 1401)
+    feet = np.array([swing(t)[0] for t in times])
+    over = feet[:, 2] - (0.1 + (feet[:, 0] - 0.2) * slope)  # above the slope under the foot
+    plateau = (times > SWING_LIFT_FRACTION * 1.4) & (times < (1 - SWING_LIFT_FRACTION) * 1.4)
+    np.testing.assert_allclose(over[plateau], 0.06, atol=1e-12)
+    assert over.min() >= -1e-12 and over.max() <= 0.06 + 1e-12
+    boxed = SwingTrajectory(start, end, 0.06, 1.4)
+    assert boxed(0.35)[0][2] - swing(0.35)[0][2] > 0.08  # 3 cm from its start the box is 10 cm higher
+    h = 1e-6
+    for t in np.linspace(0.01, 1.39, 37):
+        numeric = (swing(t + h)[0] - swing(t - h)[0]) / (2 * h)
+        np.testing.assert_allclose(swing(t)[1], numeric, atol=1e-6)
+    for bad in ({"over_line_m": -0.01}, {"over_line_m": 0.05, "apex_z_m": 0.3}):
+        with pytest.raises(ValueError, match="lift over its line"):
+            SwingTrajectory(start, end, 0.06, 1.4, **bad)
+
+
 def test_swing_velocity_is_derivative_of_position():
     swing = SwingTrajectory(np.array([0.0, 0.0, 0.03]), np.array([0.3, 0.1, 0.03]), 0.08, 1.5)
     h = 1e-6

@@ -1,6 +1,8 @@
 """Margin-triggered adaptation: the rolling-planning reaction to a predicted loss of stability.
 
-When the observer's predicted margin falls below a threshold, the planner is
+When the observer's predicted margin falls below a threshold (and below the
+margin the plan itself expects, less a slack: a low margin the planner chose
+is no surprise), the planner is
 told to (1) put any swinging feet down at once and start no new swing for a
 moment, (2) switch to the next more stable gait (tripod -> quadruped ->
 one-by-one), lower the body and shorten the stride, and (3) hold that for a
@@ -46,6 +48,12 @@ class AdaptationConfig:
     # (Swings under way are still put down while it is low: without that, rubble seeds 4, 5 and 7 made
     # 1.8, 1.9 and 0.9 m instead of 2.6, 2.2 and 1.3.)
     swing_hold_s: float = tunable(1.0, 0.0, 5.0, 0.1, "s")
+    # A margin the plan itself chose is no surprise: the planner may stand a body 5 cm inside its feet,
+    # which on a ramp's six-leg stance is 0.2 of H. The margin counts as low only below the one of the
+    # planned COG over the same feet less this much; measured on ramp.laz, the observer's predicted margin
+    # stays within 0.03 of it while it walks, and every swing of the one-by-one gait was put down the tick
+    # it lifted ("stepping 0.15 m into the push") for 60 s when the threshold alone decided.
+    planned_slack: float = tunable(0.1, 0.0, 1.0, 0.01)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -90,11 +98,14 @@ class Adapter:
         operator_gait: Gait,
         operator_params: GaitParams,
         any_swing: bool,
+        planned_margin: float = 1.0,
     ) -> Adaptation:
-        """The decision for this tick (see the module docstring)."""
+        """The decision for this tick (see the module docstring). ``planned_margin``: the margin of the
+        planned COG over the observer's support polygon (1 when not known)."""
         cfg = self.config
         trusted = time_s >= self._trust_from_s and estimate.total_force_n >= MIN_LOAD_FRACTION * self.weight_n
-        low = cfg.enabled and trusted and estimate.margin_predicted < cfg.margin_threshold
+        threshold = min(cfg.margin_threshold, planned_margin - cfg.planned_slack)
+        low = cfg.enabled and trusted and estimate.margin_predicted < threshold
         if not low:
             self._low_since_s = math.inf
         elif self._low_since_s == math.inf:
@@ -115,9 +126,10 @@ class Adapter:
                     stride_limit_m=max(base.stride_limit_m * cfg.stride_scale, 0.05),
                 )
                 self._override = (gait, params)
+                planned = f", planned {planned_margin:.2f}" if threshold < cfg.margin_threshold else ""
                 message = (
-                    f"predicted margin {estimate.margin_predicted:.2f} < {cfg.margin_threshold:.2f} "
-                    f"(measured {estimate.margin:.2f}): {operator_gait.value} -> {gait.value}, "
+                    f"predicted margin {estimate.margin_predicted:.2f} < {threshold:.2f} "
+                    f"(measured {estimate.margin:.2f}{planned}): {operator_gait.value} -> {gait.value}, "
                     f"body -{cfg.body_lowering_m * 100:.0f} cm, stride x{cfg.stride_scale:.2f} for {cfg.hold_s:.0f} s"
                 )
                 return Adaptation(touch_down, severe, hold, gait, params, message)

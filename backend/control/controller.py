@@ -28,12 +28,13 @@ from backend.control.mapped_ground import MappedGround
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
-from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
+from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver, margin
 from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stairs_params
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
-from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
+from robot_model.kinematics import body_fk, body_ik, nominal_feet_in_leg_frames
+from robot_model.mass import cog_world
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
 MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
@@ -371,7 +372,11 @@ class Controller:
             self.planner.hold_swings(False)
             self.planner.request(self._velocity, self._gait, self._params)
             return []
-        adaptation = self.adapter.update(t, estimate, self._gait, self._params, LegPhase.SWING in self._plan.phases)
+        planned = 1.0
+        if estimate.margin_predicted < self.adapter.config.margin_threshold:
+            planned = self.planned_margin(sensors, estimate)
+        any_swing = LegPhase.SWING in self._plan.phases
+        adaptation = self.adapter.update(t, estimate, self._gait, self._params, any_swing, planned)
         events = [] if adaptation.message is None else [PlannerEvent(t, "adapt", adaptation.message)]
         if adaptation.touch_down:
             cfg = self.adapter.config
@@ -385,6 +390,18 @@ class Controller:
         self.planner.hold_swings(adaptation.hold_swings)
         self.planner.request(self._velocity, adaptation.gait, adaptation.params)
         return events
+
+    def planned_margin(self, sensors: SensorFrame, estimate: StabilityEstimate) -> float:
+        """Eq (25) for the planned COG over the observer's support polygon: the margin the plan expects
+        of the feet in contact. The COG is placed, like the feet (:meth:`_measured_feet`), relative to
+        the measured body."""
+        plan = self._commanded
+        assert plan is not None
+        pose = body_ik(self.geom, plan.body_pos_w_m, plan.body_rot_w, plan.feet_w_m)
+        cog = cog_world(self.geom, plan.body_pos_w_m, plan.body_rot_w, pose)
+        relative = (cog - plan.body_pos_w_m) @ plan.body_rot_w
+        cog_xy = (sensors.body_pos_w_m + relative @ quat_to_mat(sensors.body_quat_wxyz).T)[:2]
+        return margin(cog_xy, estimate.support_polygon_w_m, estimate.reference_margin_m)
 
     def _comply(self, t: float, plan: PlannedState, sensors: SensorFrame, estimate: StabilityEstimate) -> PlannedState:
         """Posture (body level, at its height above the footholds), then eqs (18)-(20) on the feet;

@@ -157,6 +157,11 @@ class GaitParams:
         validate(self)
 
 
+def max_speed_mps(gait: Gait, params: GaitParams) -> float:
+    """The fastest straight walk of ``gait``: the stride limit over a leg's stance time."""
+    return params.stride_limit_m / (PHASE_TABLES[gait].stance_steps * params.step_period_s)
+
+
 # One step is one swing: a 0.3 m stride needs ~1.7 s at 0.3 m/s screw speed (DESIGN.md 3).
 DEFAULT_PARAMS: dict[Gait, GaitParams] = {
     Gait.TRIPOD: GaitParams(step_period_s=1.7),

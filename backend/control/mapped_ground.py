@@ -88,9 +88,14 @@ class MappedGround:
         heights = self.elevation.height_at(world + ring, interpolate=False)
         return float(np.min(heights)) + self.foot_radius_m + self.offset_m
 
-    def path_top_z(self, start_xy_m: Array, end_xy_m: Array) -> float:
-        """The highest foot-sphere centre z along the straight path start -> end [m]; NaN if unmapped there."""
+    def path_z(self, start_xy_m: Array, end_xy_m: Array) -> tuple[Array, Array]:
+        """The foot-sphere centre z along the straight path start -> end, every PATH_SPACING_M: (fractions of
+        the way (n,), z (n,) [m], NaN where unmapped)."""
         start, end = np.asarray(start_xy_m, dtype=float)[:2], np.asarray(end_xy_m, dtype=float)[:2]
         n = max(2, math.ceil(float(np.linalg.norm(end - start)) / PATH_SPACING_M) + 1)
-        points = start + np.linspace(0.0, 1.0, n)[:, None] * (end - start)
-        return float(np.max(self.foot_z(points)))
+        fractions = np.linspace(0.0, 1.0, n)
+        return fractions, self.foot_z(start + fractions[:, None] * (end - start))
+
+    def path_top_z(self, start_xy_m: Array, end_xy_m: Array) -> float:
+        """The highest foot-sphere centre z along the straight path start -> end [m]; NaN if unmapped there."""
+        return float(np.max(self.path_z(start_xy_m, end_xy_m)[1]))

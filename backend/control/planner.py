@@ -433,6 +433,19 @@ class GaitPlanner:
                     return candidate
         return xy_m
 
+    def _swing_over_line_m(self, start_w_m: Array, end_w_m: Array, step_height_m: float) -> float | None:
+        """With a map, a walking swing's lift over the straight line from its start to its end: the step
+        height, or SWING_CLEARANCE_M over whatever the map shows above that line on the way; None where the
+        way is unmapped (:meth:`_swing_apex_z` decides there)."""
+        if not self._mapped:
+            return None
+        assert self._map is not None
+        fractions, ground = self._map.path_z(start_w_m[:2], end_w_m[:2])
+        if not np.isfinite(ground).all():
+            return None
+        line = start_w_m[2] + fractions * (end_w_m[2] - start_w_m[2])
+        return max(step_height_m, MIN_LIFT_M, float(np.max(ground - line)) + SWING_CLEARANCE_M)
+
     def _swing_apex_z(self, start_w_m: Array, target_xy_m: Array, ground_z_m: float, step_height_m: float) -> float:
         """A sensing swing's apex: ``step_height_m`` over the expected ground at its end, MIN_LIFT_M over its
         start, and SWING_CLEARANCE_M over whatever the map shows on its way."""
@@ -1071,9 +1084,12 @@ class GaitPlanner:
         target_xy = self._off_holes(target_xy, heading)
         ground = self._expected_ground_z(target_xy)
         target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])
-        apex = None
-        if self._landing_depth_m is not None:
-            apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
+        if self._landing_depth_m is None:
+            return SwingTrajectory(start, target, params.step_height_m, duration_s)
+        over_line = self._swing_over_line_m(start, target, params.step_height_m)
+        if over_line is not None:
+            return SwingTrajectory(start, target, params.step_height_m, duration_s, over_line_m=over_line)
+        apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
         return SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
 
     def _mend_swing(self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float) -> Trajectory:

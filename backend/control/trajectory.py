@@ -85,6 +85,11 @@ class SwingTrajectory:
     foot leaves and lands vertically, with zero velocity and acceleration at
     both ends. A quick lift unloads the foot early: the measured duty factor
     stays close to the gait's.
+
+    With ``over_line_m`` the lift is measured from the straight line start -> end instead: z is
+    z0 + (z1 - z0) b + over_line_m * lift, b the travel's blend and lift the same rise and fall, so
+    the foot follows a slope up (or down) rather than rising to the far end's height over its start,
+    which squeezed a front leg on a 12 deg ramp past the short end of its stroke.
     """
 
     start_w_m: Array
@@ -92,12 +97,15 @@ class SwingTrajectory:
     step_height_m: float
     duration_s: float
     apex_z_m: float | None = None  # None: max(z0, z1) + step height
+    over_line_m: float | None = None  # the lift over the straight line start -> end (apex_z_m must be None)
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0.0:
             raise ValueError(f"swing duration must be positive, got {self.duration_s}")
         if self.apex_z_m is not None and not self.apex_z_m >= max(float(self.start_w_m[2]), float(self.end_w_m[2])):
             raise ValueError(f"swing apex {self.apex_z_m} m is below its start or end")
+        if self.over_line_m is not None and (self.apex_z_m is not None or not self.over_line_m >= 0.0):
+            raise ValueError(f"a swing's lift over its line must be >= 0 m and alone, got {self.over_line_m}")
         # plain floats: this is evaluated every tick, and numpy scalars are slow
         x0, y0, z0 = (float(v) for v in self.start_w_m)
         x1, y1, z1 = (float(v) for v in self.end_w_m)
@@ -116,6 +124,13 @@ class SwingTrajectory:
         dx, dy = self._delta_xy
         rate = db / travel_s
         lift = SWING_LIFT_FRACTION * T
+        if self.over_line_m is not None:
+            bz, dbz, _ = quintic_blend(min(t_s, T - t_s) / lift)
+            dbz = dbz if t_s < 0.5 * T else -dbz
+            rise = self._z_end - z_start
+            z = z_start + rise * b + self.over_line_m * bz
+            vz = rise * rate + self.over_line_m * dbz / lift
+            return np.array([x0 + dx * b, y0 + dy * b, z]), np.array([dx * rate, dy * rate, vz])
         apex = self._apex
         if t_s < 0.5 * T:
             bz, dbz, _ = quintic_blend(t_s / lift)

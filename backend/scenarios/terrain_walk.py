@@ -20,7 +20,7 @@ import numpy as np
 
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
-from backend.control.gaits import PHASE_TABLES, Gait
+from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, max_speed_mps
 from backend.control.posture import PostureConfig
 from backend.control.stairs import STAIRS_STEP_PERIOD_S, stairs_in_map, stairs_params
 from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
@@ -68,7 +68,10 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
     x_end = grid.elevation.extent_xy_m[1] - START_FROM_EDGE_M
     distance_m = max(0.0, x_end - start[0])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
-    speed = spec.speed_mps
+    # The time allowed is for the slowest gait the walk may take: auto's most stable, one-by-one (0.046 m/s
+    # at its stride limit), or the gait asked for; the stairs gait at its own pace.
+    slowest = Gait.ONE_BY_ONE if spec.gait is None else spec.gait
+    speed = min(spec.speed_mps, max_speed_mps(slowest, DEFAULT_PARAMS[slowest]))
     if stairs is not None and spec.gait in (None, Gait.STAIRS):  # one run per stairs-gait cycle
         stride_m = stairs_params(float(np.abs(stairs.rise_m).max()), stairs.min_run_m).stride_limit_m
         speed = min(speed, stride_m / (PHASE_TABLES[Gait.STAIRS].stance_steps * STAIRS_STEP_PERIOD_S))
