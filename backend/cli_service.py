@@ -32,6 +32,11 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     backend.add_argument(
         "--terrain", type=Path, default=None, metavar="FILE", help="start on this point-cloud terrain (any format)"
     )
+    backend.add_argument(
+        "--no-compliance",
+        action="store_true",
+        help="walk stiff: no foot impedances, touch-down sensing or posture (the swings then ignore a map)",
+    )
     add_link_arguments(backend, listener=True)
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
 
@@ -67,6 +72,7 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         speed=args.speed,
         deadman_s=args.deadman,
         lease_timeout_s=args.lease_timeout,
+        compliance=not args.no_compliance,
     )
     link = link_options(args, default_listen=args.default_listen)
     with _stop_on_signals() as stop:

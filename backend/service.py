@@ -29,8 +29,10 @@ from typing import Any
 import zenoh
 
 from backend import protocol
+from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
+from backend.control.posture import PostureConfig
 from backend.ground import GroundGrid
 from backend.lease import ControlLease, LeaseHeldError
 from backend.lidar_sweep import LidarSweeper
@@ -57,6 +59,9 @@ class ServiceConfig:
     lease_timeout_s: float = 3.0
     inbox_size: int = 1024
     commands_per_tick: int = 64
+    # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
+    # for the ground (the terrain scenario's controller); off, the robot walks stiff on the flat ground it expects
+    compliance: bool = True
 
     def __post_init__(self) -> None:
         protocol.check_robot_id(self.robot_id)
@@ -92,7 +97,12 @@ class Backend:
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self._lidar = LidarSweeper()
         self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
-        self.controller = Controller(geom, control_dt_s=self.sim.config.control_dt_s)
+        self.controller = Controller(
+            geom,
+            control_dt_s=self.sim.config.control_dt_s,
+            compliance_config=ComplianceConfig(enabled=config.compliance),
+            posture_config=PostureConfig(),
+        )
         self.frame = self.sim.read()
         self.controller.reset(self.frame)
         self._command = Command()

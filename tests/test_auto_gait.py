@@ -90,7 +90,7 @@ def test_auto_gait_crosses_the_scanned_ramp_without_a_fall(geom):
     """`hexapod scenario terrain --terrain ramp.laz --gait auto`: the bundled scan of a 12 deg ramp onto a
     plateau, walked to the far edge. While the swings rose to their far end's height over their start, a
     front leg stepping up the slope went past the short end of its stroke, and the robot stood at the foot
-    of the ramp until the time limit (1.64 m); the swings now follow the line from start to end."""
+    of the ramp (1.99 of 2.62 m in 192 s); the swings now follow the line from start to end (41 s)."""
     from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
 
     summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "ramp.laz"))
