@@ -33,9 +33,9 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
         "--terrain", type=Path, default=None, metavar="FILE", help="start on this point-cloud terrain (any format)"
     )
     backend.add_argument(
-        "--no-compliance",
+        "--compliance",
         action="store_true",
-        help="walk stiff: no foot impedances, touch-down sensing or posture (the swings then ignore a map)",
+        help="foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map",
     )
     add_link_arguments(backend, listener=True)
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
@@ -72,7 +72,7 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         speed=args.speed,
         deadman_s=args.deadman,
         lease_timeout_s=args.lease_timeout,
-        compliance=not args.no_compliance,
+        compliance=args.compliance,
     )
     link = link_options(args, default_listen=args.default_listen)
     with _stop_on_signals() as stop:

@@ -60,8 +60,9 @@ class ServiceConfig:
     inbox_size: int = 1024
     commands_per_tick: int = 64
     # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
-    # for the ground (the terrain scenario's controller); off, the robot walks stiff on the flat ground it expects
-    compliance: bool = True
+    # for the ground (the terrain scenario's controller). Off by default: it costs ~0.3 ms of the 2 ms tick,
+    # and beside a browser and a second test worker on two cores the backend then fell behind real time.
+    compliance: bool = False
 
     def __post_init__(self) -> None:
         protocol.check_robot_id(self.robot_id)

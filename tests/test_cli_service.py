@@ -86,14 +86,14 @@ def test_cli_scenario_terrain_refuses_bad_arguments(args, status, message, tmp_p
     assert result.returncode == status and message in result.stderr, result.stderr
 
 
-def test_backend_walks_compliant_unless_told_not_to():
-    """The backend's controller has the foot impedances, touch-down sensing and posture on, so the swings
-    land on a loaded terrain's map; `hexapod backend --no-compliance` walks stiff."""
+def test_backend_walks_compliant_when_asked():
+    """`hexapod backend --compliance` switches the foot impedances, touch-down sensing and posture on, so the
+    swings land on a loaded terrain's map; by default it walks stiff."""
     from backend.cli import _parser as build_parser
     from backend.link import LinkOptions
     from backend.service import Backend, ServiceConfig
 
-    assert Backend(ServiceConfig(), LinkOptions()).controller.compliance.enabled
-    assert not Backend(ServiceConfig(compliance=False), LinkOptions()).controller.compliance.enabled
-    assert build_parser().parse_args(["backend", "--no-compliance"]).no_compliance
-    assert not build_parser().parse_args(["backend"]).no_compliance
+    assert Backend(ServiceConfig(compliance=True), LinkOptions()).controller.compliance.enabled
+    assert not Backend(ServiceConfig(), LinkOptions()).controller.compliance.enabled
+    assert build_parser().parse_args(["backend", "--compliance"]).compliance
+    assert not build_parser().parse_args(["backend"]).compliance

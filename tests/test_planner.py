@@ -1,5 +1,7 @@
 """Planner and joint motion calculator without physics: workspace, rolling re-planning, rates."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -250,3 +252,30 @@ def test_planner_room_step_moves_the_body_toward_a_leg_at_its_stroke_end(geom):
     assert [e.message for e in p.drain_events()] == [
         "step 1: body x -3 cm, y -3 cm, z -3 cm for leg 4 actuator 1 stroke"
     ]
+
+
+def test_planner_a_skip_after_a_room_step_keeps_the_room(geom, monkeypatch):
+    """After a room step (body 3 cm down toward a foot in a hole) and nothing fits, the skipped step holds
+    the body where the room step put it; other skips bring it back to its standing height. (Going back
+    undid the room step every other step on bricks.laz, for 50 s.)"""
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m])
+    feet = geom.nominal_feet_in_body + p0
+    feet[3, 2] -= 0.18
+    p = GaitPlanner(geom)
+    p.reset(0.0, p0, 0.0, feet)
+    params = p._request.params
+    tripod = PHASE_TABLES[Gait.TRIPOD].steps[0]
+    check = p._check_walk  # no foot's step fits; a body move may
+    stuck = ("leg 4 actuator 1 stroke", math.inf)
+    monkeypatch.setattr(p, "_check_walk", lambda step: stuck if step.swings else check(step))
+    room = p._fallback_step(p._step, 1, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
+    assert room.body(room.duration_s)[0][2] == pytest.approx(p0[2] - 0.03)
+    monkeypatch.setattr(p, "_room_step", lambda *args: None)  # and no more room to make
+    kept = p._fallback_step(room, 2, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
+    assert kept.body(kept.duration_s)[0][2] == pytest.approx(p0[2] - 0.03) and not kept.swings
+    p._made_room = False
+    back = p._fallback_step(room, 2, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
+    assert back.body(back.duration_s)[0][2] == pytest.approx(p._body_z(geom.body.standing_height_m, np.zeros(2)))
+    messages = [e.message for e in p.drain_events()]
+    assert "step 2 skipped: leg 4 actuator 1 stroke" in messages
+    assert "step 2 skipped: leg 4 actuator 1 stroke; body back to standing height" in messages

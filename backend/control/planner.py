@@ -226,6 +226,7 @@ class GaitPlanner:
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
         self._tidying = False  # onto the stairs gait: feet far from its places step there alone first
+        self._made_room = False  # a room step moved the body, and no foot has stepped since
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
@@ -526,7 +527,7 @@ class GaitPlanner:
         self.carry.reset()
         self._closed.clear()
         self._transition.clear()
-        self._tidying = False
+        self._tidying = self._made_room = False
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -612,6 +613,8 @@ class GaitPlanner:
             if self._map is not None:  # the map's height against the footholds, as they now stand
                 self._map_calibrated = self._map.calibrate(self.footholds_w_m)
             self._step = self._seek_step(self._step, late) if late else self._plan_step(self._step)
+            if self._step.swings:
+                self._made_room = False  # a foot moved: the room step has been used
         return self._evaluate(self._step, time_s)
 
     # --- planning ----------------------------------------------------------------------
@@ -1005,11 +1008,16 @@ class GaitPlanner:
             return mend
         room = self._room_step(prev, index, gait, params)
         if room is not None:
-            self._tidying = True  # next, the feet far from their places step there before the cycle goes on
+            self._tidying = self._made_room = True  # next, the feet far from their places step there first
             return room
+        if stairs or self._made_room:
+            # the room a room step made stays until a foot uses it: going back to the standing height undid a
+            # "body z +3 cm" every other step on bricks.laz for 50 s (docs/performance.md)
+            self._emit(t0, "stride", f"step {index} skipped: {bad}")
+            return self._hold_step(prev, index, gait, params, params.step_period_s)
         self._emit(t0, "stride", f"step {index} skipped: {bad}; body back to standing height")
         pos = self._body_end_state(prev)[0]
-        height = None if stairs else self._body_z(self.geom.body.standing_height_m, pos[:2])
+        height = self._body_z(self.geom.body.standing_height_m, pos[:2])
         return self._hold_step(prev, index, gait, params, params.step_period_s, height_m=height)
 
     def _mend_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams, duration_s: float) -> _Step | None:
