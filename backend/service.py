@@ -61,7 +61,8 @@ class ServiceConfig:
     commands_per_tick: int = 64
     # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
     # for the ground (the terrain scenario's controller). Off by default: it costs ~0.3 ms of the 2 ms tick,
-    # and beside a browser and a second test worker on two cores the backend then fell behind real time.
+    # and with it on, the browser tests (backend, console, chromium and a second test worker on two cores)
+    # ran for over 25 minutes instead of a few.
     compliance: bool = False
 
     def __post_init__(self) -> None:

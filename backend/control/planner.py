@@ -227,6 +227,7 @@ class GaitPlanner:
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
         self._tidying = False  # onto the stairs gait: feet far from its places step there alone first
         self._made_room = False  # a room step moved the body, and no foot has stepped since
+        self._apex_swings = False  # this step's swings lift to a fixed apex, not over their lines
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
@@ -438,7 +439,7 @@ class GaitPlanner:
         """With a map, a walking swing's lift over the straight line from its start to its end: the step
         height, or SWING_CLEARANCE_M over whatever the map shows above that line on the way; None where the
         way is unmapped (:meth:`_swing_apex_z` decides there)."""
-        if not self._mapped:
+        if not self._mapped or self._apex_swings:
             return None
         assert self._map is not None
         fractions, ground = self._map.path_z(start_w_m[:2], end_w_m[:2])
@@ -935,18 +936,44 @@ class GaitPlanner:
             return None
         return f"body {min(mid, end):.2f} m from the support's edge"
 
+    def _walk_step(
+        self,
+        prev: _Step,
+        index: int,
+        gait: Gait,
+        params: GaitParams,
+        swing_legs: frozenset[int],
+        command: BodyVelocity,
+        duration_s: float,
+        reach: float = 1.0,
+    ) -> tuple[_Step, str | None, float]:
+        """A walking step and its :meth:`_check_walk`. On a map the swings lift over their lines
+        (:meth:`_swing_over_line_m`); a step that does not fit so but does with each lift to a fixed apex is
+        planned that way: standing on a uniform 12 deg slope the line kept a front foot low mid-swing, leg 1
+        reached its actuator 2's stroke end and the first step was skipped, where the apex swings fitted."""
+        step = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach)
+        violation, speed_ratio = self._check_walk(step)
+        if violation is not None and self._mapped and self._landing_depth_m is not None:
+            self._apex_swings = True
+            try:
+                apex = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach)
+            finally:
+                self._apex_swings = False
+            apex_violation, apex_ratio = self._check_walk(apex)
+            if apex_violation is None:
+                return apex, apex_violation, apex_ratio
+        return step, violation, speed_ratio
+
     def _feasible_step(
         self, prev: _Step, index: int, gait: Gait, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
     ) -> _Step:
         T = params.step_period_s
-        step = self._make_step(prev, index, gait, params, swing_legs, command, T)
-        violation, speed_ratio = self._check_walk(step)
+        step, violation, speed_ratio = self._walk_step(prev, index, gait, params, swing_legs, command, T)
         if violation is None and speed_ratio <= 1.0:
             self._last_message.pop("stretch", None)
         if violation is None and speed_ratio > 1.0:
             stretch = min(speed_ratio, self.config.max_step_stretch)
-            step = self._make_step(prev, index, gait, params, swing_legs, command, T * stretch)
-            violation, speed_ratio = self._check_walk(step)
+            step, violation, speed_ratio = self._walk_step(prev, index, gait, params, swing_legs, command, T * stretch)
             self._emit(prev.t_end_s, "stretch", f"steps stretched x{stretch:.2f}: screws too slow")
         if violation is None and speed_ratio <= 1.0 + 1e-9:
             self._last_message.pop("stride", None)
@@ -955,8 +982,9 @@ class GaitPlanner:
         lo, hi, best = 0.0, 1.0, None
         for _ in range(7):
             k = 0.5 * (lo + hi)
-            trial = self._make_step(prev, index, gait, params, swing_legs, command.scaled(k), step.duration_s)
-            bad, ratio = self._check_walk(trial)
+            trial, bad, ratio = self._walk_step(
+                prev, index, gait, params, swing_legs, command.scaled(k), step.duration_s
+            )
             if bad is None and ratio <= 1.0 + 1e-9:
                 lo, best = k, trial
             else:
@@ -982,24 +1010,22 @@ class GaitPlanner:
         rubble.pcd 1.36 -> 0.51 m, gap.pcd 1.65 -> 1.30 m in auto.)"""
 
         t0, stairs = prev.t_end_s, self._stairs_active(gait)
-        best = self._make_step(prev, index, gait, params, swing_legs, BodyVelocity(), duration_s)
-        bad = self._check_walk(best)[0]
+        best, bad, _ = self._walk_step(prev, index, gait, params, swing_legs, BodyVelocity(), duration_s)
         if bad is None:
             self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
             return best
         if not stairs:
             for reach in PARTIAL_REACHES:
-                partial = self._make_step(
+                partial, short, _ = self._walk_step(
                     prev, index, gait, params, swing_legs, BodyVelocity(), duration_s, reach=reach
                 )
-                if self._check_walk(partial)[0] is None:
+                if short is None:
                     self._emit(t0, "stride", f"partial step ({reach:.0%} of the way): {bad}")
                     return partial
             low = replace(
                 params, step_height_m=0.5 * params.step_height_m, body_height_m=self.geom.body.standing_height_m
             )
-            best = self._make_step(prev, index, gait, low, swing_legs, BodyVelocity(), duration_s)
-            bad = self._check_walk(best)[0]
+            best, bad, _ = self._walk_step(prev, index, gait, low, swing_legs, BodyVelocity(), duration_s)
             if bad is None:
                 self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
                 return best
