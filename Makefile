@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install test demo bench lint terrains clean chromium
+.PHONY: install test demo bench crossings lint terrains clean chromium
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/run.py
 	$(PY) bench/service.py
+
+# every bundled terrain in auto from three starts (~10 min on two cores): bench/crossings.json
+crossings: $(STAMP)
+	$(PY) bench/crossings.py
 
 terrains: $(STAMP)
 	$(PY) -m backend.perception.samples --out static/terrains

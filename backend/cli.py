@@ -88,6 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     walk_terrain.add_argument("--terrain", type=Path, required=True, metavar="FILE", help="point-cloud file")
     walk_terrain.add_argument("--gait", type=_gait_or_auto, default="auto", help=f"{GAIT_CHOICES} | auto (default)")
     walk_terrain.add_argument("--vx", type=finite, default=0.08, help="forward speed command [m/s] (default 0.08)")
+    walk_terrain.add_argument(
+        "--start-dy", type=finite, default=0.0, metavar="M", help="start this far to the side (+y) [m] (default 0)"
+    )
     walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
 
     add_service_parsers(commands)
@@ -254,7 +257,8 @@ def _cmd_terrain_walk(args: argparse.Namespace) -> int:
     from robot_model import REFERENCE
 
     gait = None if args.gait == "auto" else args.gait
-    summary = run_terrain_walk(REFERENCE, TerrainWalkSpec(terrain=args.terrain, gait=gait, speed_mps=args.vx))
+    spec = TerrainWalkSpec(terrain=args.terrain, gait=gait, speed_mps=args.vx, start_dy_m=args.start_dy)
+    summary = run_terrain_walk(REFERENCE, spec)
     path = write_summary(args.out, summary)
     keys = ("terrain", "gait", "fell", "distance_m", "target_distance_m", "reached_far_edge", "min_margin")
     print(json.dumps({k: summary[k] for k in keys}, indent=2))

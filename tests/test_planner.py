@@ -160,6 +160,39 @@ def test_planner_gait_change_first_swings_keep_body_inside_support(planner, new_
     assert worst >= 0.05
 
 
+def test_planner_lifts_no_foot_with_the_body_outside_the_feet_left(geom):
+    """A foot may not lift while the body stands nearer than LIFT_SUPPORT_MIN_M to the edge of the feet left,
+    even where the step gets it no nearer: among the bricks a front foot lifted with the body 4 mm outside
+    the five feet left, and the robot tipped over it."""
+    from dataclasses import replace
+
+    from backend.control.planner import LIFT_SUPPORT_MIN_M
+    from backend.control.trajectory import HoldTrajectory
+
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    p = GaitPlanner(geom)
+    p.request(BodyVelocity(), Gait.ONE_BY_ONE)
+    p.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    hold = p._step
+
+    def inside_by(target_m):  # legs 2-6 moved forward until the body is target_m inside them
+        lo, hi = 0.0, 1.0
+        for _ in range(50):
+            dx = 0.5 * (lo + hi)
+            inside = float(edge_distances(np.zeros(2), convex_hull(feet[1:, :2] + [dx, 0.0])).min())
+            lo, hi = (dx, hi) if inside > target_m else (lo, dx)
+        p._feet_w[1:, 0] = feet[1:, 0] + hi
+        assert float(edge_distances(np.zeros(2), convex_hull(p._feet_w[1:, :2])).min()) == pytest.approx(target_m)
+
+    lift = replace(hold, swings={0: HoldTrajectory(feet[0] + [0.0, 0.0, 0.05])})
+    for refused in (-0.004, 0.5 * LIFT_SUPPORT_MIN_M):
+        inside_by(refused)
+        assert "as a foot lifts" in p._support_violation(lift)
+    inside_by(1.5 * LIFT_SUPPORT_MIN_M)
+    assert p._support_violation(lift) is None
+    assert p._support_violation(hold) is None
+
+
 def test_planner_does_not_walk_the_body_over_feet_left_behind(geom):
     """The front pair left 35 cm behind its nominal place (it could not step, say): walking on at 0.15 m/s, the
     planner shortens the strides so that the body stays 5 cm inside the feet that stand through each step

@@ -174,7 +174,7 @@ def test_stability_kalman_prediction_beats_previous_sample_on_walking_log(geom):
 
 
 def test_stability_planned_margin_follows_the_observed_one_and_a_push_falls_below_it(geom):
-    """The margin of the planned COG over the observer's polygon (what the adapter compares with) is the
+    """The margin of the planned COG over the planned support (what the adapter compares with) is the
     observed margin while the robot walks: half the time within 0.03 of it (the tripod's swinging legs
     shake the rest by up to 0.2 of H, measured); a sideways push takes the observed one well below it."""
     from backend.control.adaptation import AdaptationConfig
@@ -198,3 +198,26 @@ def test_stability_planned_margin_follows_the_observed_one_and_a_push_falls_belo
     push = PushRequest((0.0, 300.0, 0.0), 0.3, (0.0, 0.0, 0.09))
     pushed = gaps(Command(push=push), 0.6, then=Command())
     assert pushed.min() < -2 * slack, pushed.min()
+
+
+def test_stability_planned_margin_counts_a_stance_foot_the_observer_does_not_feel(geom):
+    """The planned margin is over the feet the plan stands on, not over those in contact: a stance foot that
+    hangs clear of the ground is a surprise to act on, not part of the plan. (Over the contact polygon, two
+    rear feet clear of the bricks took the planned margin to 0 with the observed one; the adapter let a front
+    foot lift over the three left, and bricks.laz started 2 cm to the side fell.)"""
+    from dataclasses import replace
+
+    from backend.control.stability import convex_hull, margin
+
+    rig = Rig(geom)
+    for _ in range(round(1.0 / rig.controller.control_dt_s)):
+        actuators, tel = rig.controller.step(rig.frame, Command())
+        rig.frame = rig.sim.step(actuators)
+    estimate = tel.stability
+    standing = rig.controller.planned_margin(rig.frame, estimate)
+    assert standing == pytest.approx(estimate.margin, abs=0.05)  # six feet down, as planned
+    feet = np.asarray(estimate.support_polygon_w_m)
+    assert len(feet) == 6
+    front = replace(estimate, support_polygon_w_m=convex_hull(feet[np.argsort(feet[:, 0])[-4:]]))
+    assert margin(rig.frame.body_pos_w_m[:2], front.support_polygon_w_m, estimate.reference_margin_m) < 0.5 * standing
+    assert rig.controller.planned_margin(rig.frame, front) == standing

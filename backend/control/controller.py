@@ -28,7 +28,7 @@ from backend.control.mapped_ground import MappedGround
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
-from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver, margin
+from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver, convex_hull, margin
 from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stairs_params
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
@@ -392,16 +392,23 @@ class Controller:
         return events
 
     def planned_margin(self, sensors: SensorFrame, estimate: StabilityEstimate) -> float:
-        """Eq (25) for the planned COG over the observer's support polygon: the margin the plan expects
-        of the feet in contact. The COG is placed, like the feet (:meth:`_measured_feet`), relative to
-        the measured body."""
+        """Eq (25) for the planned COG over the planned support: the margin the plan expects. The COG and
+        the stance feet are placed, like the observer's feet (:meth:`_measured_feet`), relative to the
+        measured body; 1 (unknown) with fewer than three stance feet. (Over the observer's polygon of the
+        feet in contact instead, two rear feet that hung clear of the bricks took the planned margin down
+        with the observed one, and a front foot lifted over the three left: bricks.laz started 2 cm to the
+        side fell at 2.2 m.)"""
         plan = self._commanded
         assert plan is not None
+        stance = [leg for leg, phase in enumerate(plan.phases) if phase is LegPhase.STANCE]
+        hull = convex_hull(self._measured_feet(sensors, plan)[stance, :2])
+        if len(hull) < 3:
+            return 1.0
         pose = body_ik(self.geom, plan.body_pos_w_m, plan.body_rot_w, plan.feet_w_m)
         cog = cog_world(self.geom, plan.body_pos_w_m, plan.body_rot_w, pose)
         relative = (cog - plan.body_pos_w_m) @ plan.body_rot_w
         cog_xy = (sensors.body_pos_w_m + relative @ quat_to_mat(sensors.body_quat_wxyz).T)[:2]
-        return margin(cog_xy, estimate.support_polygon_w_m, estimate.reference_margin_m)
+        return margin(cog_xy, hull, estimate.reference_margin_m)
 
     def _comply(self, t: float, plan: PlannedState, sensors: SensorFrame, estimate: StabilityEstimate) -> PlannedState:
         """Posture (body level, at its height above the footholds), then eqs (18)-(20) on the feet;

@@ -77,6 +77,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 # (what may lie ahead) and lifts at least this much from where it stands (stepping down off a brick).
 MIN_LIFT_M = 0.03
 SUPPORT_MARGIN_M = 0.05  # a walking step keeps the body's projection this far inside its standing feet
+LIFT_SUPPORT_MIN_M = 0.02  # and no foot lifts with it nearer than this to the edge of the feet left
 HOLE_MARGIN_M = 0.03  # with a map: a foothold keeps this clear of a hole's edge (beyond the foot's radius)
 MAX_FOOTHOLD_SHIFT_M = 0.3  # ... and is moved along the heading at most this far to find solid ground
 FOOTHOLD_SEARCH_STEP_M = 0.02  # the map's cell
@@ -920,9 +921,11 @@ class GaitPlanner:
     def _support_violation(self, step: _Step) -> str | None:
         """Why a walking step would carry the body too near the edge of the feet that stand through it, or
         None: its ground projection must keep SUPPORT_MARGIN_M from every edge at the step's middle and end,
-        or where it starts nearer, get no nearer. (Workspace and screw speed alone let the body walk on over
-        feet that could not step: with the front pair 35 cm behind, the first step ended 3 cm outside its
-        support, tested.)"""
+        or where it starts nearer, get no nearer; and no foot lifts with it nearer than LIFT_SUPPORT_MIN_M at
+        the start. (Workspace and screw speed alone let the body walk on over feet that could not step: with
+        the front pair 35 cm behind, the first step ended 3 cm outside its support, tested. Without the
+        floor, a front foot among the bricks lifted with the body 4 mm outside the five feet left, "no
+        nearer" at the middle and end, and the robot tipped over it.)"""
         stance = [leg for leg in range(N_LEGS) if leg not in step.swings]
         if len(stance) < 3 or self._stairs_active(step.gait):
             return None
@@ -932,6 +935,8 @@ class GaitPlanner:
         start, mid, end = (
             float(edge_distances(step.body(f * step.duration_s)[0][:2], hull).min()) for f in (0.0, 0.5, 1.0)
         )
+        if start < LIFT_SUPPORT_MIN_M and step.swings:
+            return f"body {start:.2f} m from the support's edge as a foot lifts"
         if min(mid, end) >= min(SUPPORT_MARGIN_M, start) - 1e-9:
             return None
         return f"body {min(mid, end):.2f} m from the support's edge"
@@ -946,23 +951,16 @@ class GaitPlanner:
         command: BodyVelocity,
         duration_s: float,
         reach: float = 1.0,
+        apex: bool = False,
     ) -> tuple[_Step, str | None, float]:
         """A walking step and its :meth:`_check_walk`. On a map the swings lift over their lines
-        (:meth:`_swing_over_line_m`); a step that does not fit so but does with each lift to a fixed apex is
-        planned that way: standing on a uniform 12 deg slope the line kept a front foot low mid-swing, leg 1
-        reached its actuator 2's stroke end and the first step was skipped, where the apex swings fitted."""
-        step = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach)
-        violation, speed_ratio = self._check_walk(step)
-        if violation is not None and self._mapped and self._landing_depth_m is not None:
-            self._apex_swings = True
-            try:
-                apex = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach)
-            finally:
-                self._apex_swings = False
-            apex_violation, apex_ratio = self._check_walk(apex)
-            if apex_violation is None:
-                return apex, apex_violation, apex_ratio
-        return step, violation, speed_ratio
+        (:meth:`_swing_over_line_m`), or with ``apex`` each to a fixed apex (:meth:`_swing_apex_z`)."""
+        self._apex_swings = apex
+        try:
+            step = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach)
+        finally:
+            self._apex_swings = False
+        return (step, *self._check_walk(step))
 
     def _feasible_step(
         self, prev: _Step, index: int, gait: Gait, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
@@ -1029,6 +1027,17 @@ class GaitPlanner:
             if bad is None:
                 self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
                 return best
+            if self._mapped and self._landing_depth_m is not None:
+                # Last, the swings to a fixed apex, higher mid-way than over the line: standing level on a
+                # uniform 12 deg slope, leg 1's actuator 2 reached its stroke end mid-swing with every step
+                # over the line, and the robot never took its first step. (Tried first, before the stride
+                # was cut, it put down other steps on bricks.laz: 2 of 5 starts crossed instead of 4.)
+                apex, high, _ = self._walk_step(
+                    prev, index, gait, low, swing_legs, BodyVelocity(), duration_s, apex=True
+                )
+                if high is None:
+                    self._emit(t0, "stride", f"stride shortened to 0%, swings to a fixed apex: {bad}")
+                    return apex
         mend = self._mend_step(prev, index, gait, params, duration_s)
         if mend is not None:
             return mend

@@ -33,6 +33,7 @@ from robot_model.geometry import RobotGeometry
 
 TIME_ALLOWANCE = 3.0  # times the nominal crossing time, plus a margin, before giving up
 EXTRA_TIME_S = 20.0
+MAX_START_DY_M = 0.5  # the bundled terrains are 2 m wide
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,10 +41,13 @@ class TerrainWalkSpec:
     terrain: Path
     gait: Gait | None = None  # None: auto
     speed_mps: float = 0.08
+    start_dy_m: float = 0.0  # the start moved sideways (+y) from the documented pose
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_mps) and 0.0 < self.speed_mps <= 0.2):
             raise ValueError(f"speed must be in (0, 0.2] m/s, got {self.speed_mps}")
+        if not (math.isfinite(self.start_dy_m) and abs(self.start_dy_m) <= MAX_START_DY_M):
+            raise ValueError(f"start offset must be within +-{MAX_START_DY_M} m, got {self.start_dy_m}")
 
 
 def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
@@ -57,7 +61,8 @@ def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
 def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
     """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
     grid = ground_from_file(spec.terrain.read_bytes(), spec.terrain.name)
-    start = start_pose(grid, spec.terrain)
+    x0, y0, yaw0 = start_pose(grid, spec.terrain)
+    start = (x0, y0 + spec.start_dy_m, yaw0)
     sim = SimRobot(geom, ground=grid, start_xy_yaw=start)
     controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
     frame = sim.read()
