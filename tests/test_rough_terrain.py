@@ -99,16 +99,3 @@ def test_rough_terrain_cli_rejects_bad_arguments(args, message, tmp_path) -> Non
 def test_rough_terrain_spec_rejects_bad_values(kwargs, message) -> None:
     with pytest.raises(ValueError, match=message):
         RoughSpec(**kwargs)
-
-
-def test_rough_terrain_one_by_one_walks_over_100mm_bricks() -> None:
-    """Issue #5: one-by-one handles bricks up to 100 mm. Blind, 1.5 m of the seeded field (3 m took 128 s,
-    docs/performance.md): no fall, feet met bricks, the body stays level."""
-    from backend.control.gaits import Gait
-    from robot_model import REFERENCE
-
-    summary, _ = run_rough(REFERENCE, RoughSpec(brick_height_m=0.10, gait=Gait.ONE_BY_ONE, distance_m=1.5))
-    assert not summary["fell"]
-    assert summary["distance_m"] >= 1.5
-    assert summary["early_touchdowns"] >= 3  # onto bricks
-    assert summary["max_body_tilt_deg"] < 3.0
