@@ -101,9 +101,12 @@ class StatePublisher:
                 events, self._pending_events = self._pending_events, []
                 lidar, self._lidar_points = self._lidar_points, []
                 lidar_progress, lidar_t_s = self._lidar_progress, self._lidar_t_s
-                latest = self._latest if time.monotonic() >= next_due else None
+                now = time.monotonic()
+                latest = self._latest if now >= next_due else None
                 if latest is not None:
                     self._latest = None
+                elif now >= next_due:  # due and nothing new (the loop paused): sleep a period, not spin
+                    next_due = now + self._period_s
             for event in events:
                 self._events.put(protocol.encode(event))
             if lidar:

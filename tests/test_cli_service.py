@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -95,7 +96,23 @@ def test_backend_walks_compliant_when_asked():
     from backend.link import LinkOptions
     from backend.service import Backend, ServiceConfig
 
-    assert Backend(ServiceConfig(compliance=True), LinkOptions()).controller.compliance.enabled
-    assert not Backend(ServiceConfig(), LinkOptions()).controller.compliance.enabled
+    for compliance in (True, False):
+        with Backend(ServiceConfig(compliance=compliance), LinkOptions()) as backend:  # closes its session
+            assert backend.controller.compliance.enabled is compliance
     assert build_parser().parse_args(["backend", "--compliance"]).compliance
     assert not build_parser().parse_args(["backend"]).compliance
+
+
+def test_backend_that_is_not_stepping_leaves_the_cpu_idle():
+    """A backend whose loop does not step (paused, or built and not yet run) publishes nothing and sleeps: its
+    publisher thread spun at full speed when a state was due and none had come, and two backends left open
+    by a test slowed the rest of that test worker several-fold (the rough-terrain walks took 10x)."""
+    from backend.link import LinkOptions
+    from backend.service import Backend, ServiceConfig
+
+    with Backend(ServiceConfig(), LinkOptions()):
+        time.sleep(0.2)
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        time.sleep(1.0)
+        cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+    assert cpu < 0.2, f"{cpu:.0%} of a core while idle"
