@@ -1028,10 +1028,10 @@ class GaitPlanner:
                 self._emit(t0, "stride", f"stride shortened to 0%: {violation or 'screw speed'}")
                 return best
             if self._mapped and self._landing_depth_m is not None:
-                # Last, the swings to a fixed apex, higher mid-way than over the line: standing level on a
-                # uniform 12 deg slope, leg 1's actuator 2 reached its stroke end mid-swing with every step
-                # over the line, and the robot never took its first step. (Tried first, before the stride
-                # was cut, it put down other steps on bricks.laz: 2 of 5 starts crossed instead of 4.)
+                # Last, the low step with its swings to a fixed apex: standing level on a uniform 12 deg
+                # slope, every step over the line took leg 1's actuator 2 to its stroke end mid-swing and the
+                # robot never took its first step; this one fits. (Tried first, before the stride was cut,
+                # the apex changed other steps on bricks.laz: 2 of 5 starts crossed instead of 4.)
                 apex, high, _ = self._walk_step(
                     prev, index, gait, low, swing_legs, BodyVelocity(), duration_s, apex=True
                 )
