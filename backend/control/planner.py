@@ -228,7 +228,6 @@ class GaitPlanner:
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
         self._tidying = False  # onto the stairs gait: feet far from its places step there alone first
         self._made_room = False  # a room step moved the body, and no foot has stepped since
-        self._apex_swings = False  # this step's swings lift to a fixed apex, not over their lines
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
@@ -440,7 +439,7 @@ class GaitPlanner:
         """With a map, a walking swing's lift over the straight line from its start to its end: the step
         height, or SWING_CLEARANCE_M over whatever the map shows above that line on the way; None where the
         way is unmapped (:meth:`_swing_apex_z` decides there)."""
-        if not self._mapped or self._apex_swings:
+        if not self._mapped:
             return None
         assert self._map is not None
         fractions, ground = self._map.path_z(start_w_m[:2], end_w_m[:2])
@@ -872,9 +871,11 @@ class GaitPlanner:
         *,
         stairs: bool = True,
         reach: float = 1.0,
+        apex: bool = False,
     ) -> _Step:
         """A walking step; ``reach`` < 1 moves each swing foot only that fraction of the way to its foothold
-        (a partial step that brings a foot left far behind closer when the whole way cannot be reached)."""
+        (a partial step that brings a foot left far behind closer when the whole way cannot be reached);
+        ``apex``: on a map the swings lift to a fixed apex, not over their lines (:meth:`_swing_to`)."""
         if stairs and self._stairs_active(gait):
             return self._make_stairs_step(prev, index, params, swing_legs, command, duration_s)
         pos0, vel0, acc0 = self._body_end_state(prev)
@@ -894,7 +895,7 @@ class GaitPlanner:
         for leg in swing_legs:
             start = self._feet_w[leg]
             target_xy = start[:2] + reach * (mid_xy + rot_mid @ self._nominal_xy[leg] - start[:2])
-            swings[leg] = self._swing_to(leg, target_xy, heading, params, T)
+            swings[leg] = self._swing_to(leg, target_xy, heading, params, T, apex=apex)
         pitch = self._pitch_to(prev, self._slope_pitch(float(pos1[3])), T)  # off the stairs: level, or a slope's
         return _Step(index, prev.t_end_s, T, gait, params, swing_legs, body, swings, command, pitch=pitch)
 
@@ -955,11 +956,7 @@ class GaitPlanner:
     ) -> tuple[_Step, str | None, float]:
         """A walking step and its :meth:`_check_walk`. On a map the swings lift over their lines
         (:meth:`_swing_over_line_m`), or with ``apex`` each to a fixed apex (:meth:`_swing_apex_z`)."""
-        self._apex_swings = apex
-        try:
-            step = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach)
-        finally:
-            self._apex_swings = False
+        step = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach, apex=apex)
         return (step, *self._check_walk(step))
 
     def _feasible_step(
@@ -1119,21 +1116,22 @@ class GaitPlanner:
         return step
 
     def _swing_to(
-        self, leg: int, target_xy: Array, heading: Array, params: GaitParams, duration_s: float
+        self, leg: int, target_xy: Array, heading: Array, params: GaitParams, duration_s: float, apex: bool = False
     ) -> Trajectory:
         """A walking swing from where the foot stands to ``target_xy`` (moved off the map's holes along the
-        heading) on the expected ground; with touch-down sensing it ends below it, to feel for it."""
+        heading) on the expected ground; with touch-down sensing it ends below it, to feel for it. With a map
+        it lifts over its line (:meth:`_swing_over_line_m`), or with ``apex`` to a fixed apex."""
         start = self._feet_w[leg].copy()
         target_xy = self._off_holes(target_xy, heading)
         ground = self._expected_ground_z(target_xy)
         target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])
         if self._landing_depth_m is None:
             return SwingTrajectory(start, target, params.step_height_m, duration_s)
-        over_line = self._swing_over_line_m(start, target, params.step_height_m)
+        over_line = None if apex else self._swing_over_line_m(start, target, params.step_height_m)
         if over_line is not None:
             return SwingTrajectory(start, target, params.step_height_m, duration_s, over_line_m=over_line)
-        apex = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
-        return SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex)
+        apex_z = self._swing_apex_z(start, target_xy, ground, params.step_height_m)
+        return SwingTrajectory(start, target, params.step_height_m, duration_s, apex_z_m=apex_z)
 
     def _mend_swing(self, leg: int, aim_xy: Array, yaw: float, params: GaitParams, duration_s: float) -> Trajectory:
         """A mending swing off the stairs: to the foot's nominal place, planned as a walking step's is."""
