@@ -102,3 +102,69 @@ def test_mapped_ground_footholds_step_off_a_trench_the_map_shows(geom) -> None:
     solid = np.array([0.5, 0.2])
     assert mapped._off_holes(solid, heading) is solid
     assert blind._off_holes(np.array([1.0, 0.2]), heading)[0] == 1.0
+
+
+def test_mapped_ground_a_support_that_bears_no_load_reaches_down_once(geom) -> None:
+    """On a map, a standing foot that bears no load at a step's end (the ground fell away under it, or the
+    body tilted off it) reaches down for the ground like a late swing, before another foot lifts; one that
+    found none within reach is not sent down again until it touches or swings. Blind, it is left alone."""
+    from backend.control.gaits import Gait
+    from backend.control.planner import HOLD_STEP_S, BodyVelocity
+
+    dt, hanging = 0.002, 3
+    mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
+    for p in (mapped, blind):
+        p.request(BodyVelocity(), Gait.ONE_BY_ONE)
+        p.reset(0.0, np.array([-0.35, 0.0, geom.body.standing_height_m]), 0.0, _feet_on_floor(geom))
+        p.sense_touch_down(0.015)
+    mapped.set_ground_map(MappedGround.of(_map(), R))
+    contact = tuple(leg != hanging for leg in range(6))
+
+    def run(p, t0, t1, contact):
+        for k in range(round(t0 / dt), round(t1 / dt)):
+            p.update(k * dt, contact)
+
+    run(mapped, 0.0, HOLD_STEP_S + dt, contact)
+    run(blind, 0.0, HOLD_STEP_S + dt, contact)
+    step = mapped._step
+    assert step.seeking and set(step.swings) == {hanging}
+    assert step.swings[hanging].end_w_m[2] < _feet_on_floor(geom)[hanging, 2] - 0.1  # down, as far as it may
+    assert any(f"leg {hanging + 1} bears no load" in e.message for e in mapped.drain_events())
+    assert not blind._step.seeking and not blind._step.swings
+
+    run(mapped, HOLD_STEP_S + dt, step.t_end_s + dt, contact)  # the seek ends without touching: support there
+    assert any("found no ground" in e.message for e in mapped.drain_events())
+    run(mapped, step.t_end_s + dt, step.t_end_s + 3 * HOLD_STEP_S, contact)
+    assert not mapped._step.seeking  # not sent down again
+
+    t = mapped._step.t_end_s + dt
+    run(mapped, t - dt, t + dt, (True,) * 6)  # it touched: a later loss is sought again
+    t = mapped._step.t_end_s + dt
+    run(mapped, t - dt, t + dt, contact)
+    assert mapped._step.seeking and set(mapped._step.swings) == {hanging}
+
+
+def test_mapped_ground_footholds_step_off_a_box_edge(geom) -> None:
+    """A foothold planned on the 7 cm box's edge moves to the nearest spot, at most MAX_EDGE_SHIFT_M away, where
+    the map under the foot and EDGE_MARGIN_M around it is even (a ball foot on an edge slides off as it loads);
+    footholds on the box top or the floor, and blind planners, keep theirs."""
+    from backend.control.planner import _EDGE_OFFSETS, EDGE_MARGIN_M, EDGE_STEP_M, MAX_EDGE_SHIFT_M
+
+    mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
+    for p in (mapped, blind):
+        p.reset(0.0, np.array([-0.35, 0.0, geom.body.standing_height_m]), 0.0, _feet_on_floor(geom))
+        p.sense_touch_down(0.015)
+    mapped.set_ground_map(MappedGround.of(_map(), R))
+    ground, radius = mapped._map, R + EDGE_MARGIN_M
+    for edge_x in BOX_X_M:
+        planned = np.array([edge_x + 0.005, 0.2])
+        assert ground.height_range(planned, radius)[0] == pytest.approx(BOX_TOP_M)
+        moved = mapped._off_edges(planned)
+        shift = float(np.hypot(*(moved - planned)))
+        assert 0.0 < shift <= MAX_EDGE_SHIFT_M + 1e-12
+        assert ground.height_range(moved, radius)[0] <= EDGE_STEP_M
+        nearer = planned + _EDGE_OFFSETS[np.hypot(*_EDGE_OFFSETS.T) < shift - 1e-9]
+        assert (ground.height_range(nearer, radius) > EDGE_STEP_M).all()  # none nearer is even
+    for even in (np.array([0.575, 0.2]), np.array([0.0, 0.2])):  # the box top's middle; the floor
+        assert mapped._off_edges(even) is even
+    assert blind._off_edges(np.array([BOX_X_M[0], 0.2]))[0] == BOX_X_M[0]

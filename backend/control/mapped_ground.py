@@ -88,6 +88,15 @@ class MappedGround:
         heights = self.elevation.height_at(world + ring, interpolate=False)
         return float(np.min(heights)) + self.foot_radius_m + self.offset_m
 
+    def height_range(self, xy_m: Array, radius_m: float) -> Array:
+        """The map's height range (max - min) over discs of ``radius_m`` about planner-frame points (n, 2) [m]:
+        how much of a step a foot placed there would straddle; NaN where part of a disc is unmapped."""
+        world = np.asarray(xy_m, dtype=float).reshape(-1, 2) - self.shift_xy_m
+        ring = self._ring[1:] * (radius_m / (RING_FRACTION * self.foot_radius_m))
+        disc = np.vstack([self._ring, ring])
+        heights = self.elevation.height_at(world[:, None, :] + disc[None, :, :], interpolate=False)
+        return np.max(heights, axis=1) - np.min(heights, axis=1)
+
     def path_z(self, start_xy_m: Array, end_xy_m: Array) -> tuple[Array, Array]:
         """The foot-sphere centre z along the straight path start -> end, every PATH_SPACING_M: (fractions of
         the way (n,), z (n,) [m], NaN where unmapped)."""

@@ -81,6 +81,23 @@ LIFT_SUPPORT_MIN_M = 0.02  # and no foot lifts with it nearer than this to the e
 HOLE_MARGIN_M = 0.03  # with a map: a foothold keeps this clear of a hole's edge (beyond the foot's radius)
 MAX_FOOTHOLD_SHIFT_M = 0.3  # ... and is moved along the heading at most this far to find solid ground
 FOOTHOLD_SEARCH_STEP_M = 0.02  # the map's cell
+EDGE_STEP_M = 0.045  # with a map: a foothold straddling more than this is on an edge (the scans' own spread
+# over 5 cm of flat floor is 2.5 cm at the median, 3.8 cm at the 90th percentile)
+EDGE_MARGIN_M = 0.02  # ... within this of the foot (its landing's scatter)
+MAX_EDGE_SHIFT_M = 0.08  # ... and is moved at most this far, nearest first, to even ground
+
+
+def _offsets_nearest_first(radius_m: float, step_m: float) -> Array:
+    """The grid points (n, 2) within ``radius_m`` of the origin, ``step_m`` apart, origin excluded, nearest first."""
+    k = round(radius_m / step_m)
+    i, j = np.mgrid[-k : k + 1, -k : k + 1].reshape(2, -1)
+    d2 = i * i + j * j
+    keep = (d2 > 0) & (d2 <= k * k)
+    order = np.argsort(d2[keep], kind="stable")
+    return step_m * np.column_stack([i[keep], j[keep]])[order].astype(float)
+
+
+_EDGE_OFFSETS = _offsets_nearest_first(MAX_EDGE_SHIFT_M, FOOTHOLD_SEARCH_STEP_M)
 SWING_CLEARANCE_M = 0.03  # with a map: a swing's apex clears the highest ground on its way by this
 # A new gait's first swing leaves the body's projection at least this far inside the support polygon
 # (a third of the tripod's nominal margin H = 0.27 m), when some step of the new gait allows it.
@@ -224,6 +241,8 @@ class GaitPlanner:
         self._plane: GroundPlane | None = None  # the footholds' plane, cached by _ground_plane
         self._plane_key = b""
         self._contact: tuple[bool, ...] | None = None
+        self._lost: frozenset[int] = frozenset()  # supports that bore no load at the step's end: sought down
+        self._ungrounded: set[int] = set()  # feet that sought and found no ground, until they touch or swing
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
         self._tidying = False  # onto the stairs gait: feet far from its places step there alone first
@@ -435,6 +454,21 @@ class GaitPlanner:
                     return candidate
         return xy_m
 
+    def _off_edges(self, xy_m: Array) -> Array:
+        """With a map: a foothold moved (nearest first, at most MAX_EDGE_SHIFT_M) off a brick's edge, where
+        the map under the foot and EDGE_MARGIN_M around it spans more than EDGE_STEP_M (a ball foot on an
+        edge slides off it as it loads); unmoved on even ground or when no even spot is near."""
+        if self._landing_depth_m is None or not self._mapped:
+            return xy_m
+        assert self._map is not None
+        radius = self.geom.leg.foot_radius_m + EDGE_MARGIN_M
+        if not self._map.height_range(xy_m, radius)[0] > EDGE_STEP_M:
+            return xy_m
+        candidates = xy_m + _EDGE_OFFSETS
+        spans = self._map.height_range(candidates, radius)
+        even = np.flatnonzero(spans <= EDGE_STEP_M)
+        return candidates[even[0]] if even.size else xy_m
+
     def _swing_over_line_m(self, start_w_m: Array, end_w_m: Array, step_height_m: float) -> float | None:
         """With a map, a walking swing's lift over the straight line from its start to its end: the step
         height, or SWING_CLEARANCE_M over whatever the map shows above that line on the way; None where the
@@ -527,6 +561,7 @@ class GaitPlanner:
         self._table_index = 0
         self.carry.reset()
         self._closed.clear()
+        self._ungrounded.clear()
         self._transition.clear()
         self._tidying = self._made_room = False
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
@@ -622,17 +657,28 @@ class GaitPlanner:
     def _finish_step(self, step: _Step) -> frozenset[int]:
         """Commit the step's footholds; returns the feet that should have touched down but did not."""
         late = set()
+        sensing = self._landing_depth_m is not None and self._contact is not None
+        if sensing:
+            assert self._contact is not None
+            self._ungrounded -= {leg for leg in range(N_LEGS) if self._contact[leg]}
         for leg, swing in step.swings.items():
             self._feet_w[leg] = swing.end_w_m
             if isinstance(swing, SwingTrajectory | HoldTrajectory):  # an interrupted swing still owes its step
                 self._last_swing[leg] = step.index
-            sensing = self._landing_depth_m is not None and self._contact is not None
+                self._ungrounded.discard(leg)
             if sensing and not isinstance(swing, HoldTrajectory) and leg not in step.held and not self._contact[leg]:
                 late.add(leg)
         if step.seeking and late:  # reached as deep as it may: support where it is
             legs = ", ".join(str(leg + 1) for leg in sorted(late))
             self._emit(step.t_end_s, "late", f"legs {legs} found no ground within reach: support where they are")
+            self._ungrounded |= late
             return frozenset()
+        self._lost = frozenset()
+        if sensing and self._mapped and len(step.swing_legs) <= 2 and not step.held:
+            assert self._contact is not None
+            standing = {leg for leg in range(N_LEGS) if leg not in step.swings}
+            self._lost = frozenset(leg for leg in standing if not self._contact[leg]) - self._ungrounded
+            late |= self._lost
         return frozenset(late)
 
     def _seek_step(self, prev: _Step, late: frozenset[int]) -> _Step:
@@ -649,7 +695,8 @@ class GaitPlanner:
             candidate = replace(hold, swing_legs=frozenset(late), swings=swings, seeking=True, planned={})
             if self._check(candidate)[0] is None:
                 for leg in sorted(late):
-                    message = f"leg {leg + 1} not down at the end of its swing: reaching down up to {depth:.2f} m"
+                    why = "bears no load" if leg in self._lost else "not down at the end of its swing"
+                    message = f"leg {leg + 1} {why}: reaching down up to {depth:.2f} m"
                     self._events.append(PlannerEvent(prev.t_end_s, "late", message))
                 return candidate
         self._emit(prev.t_end_s, "late", "late feet cannot reach lower: support where they are")
@@ -1122,7 +1169,7 @@ class GaitPlanner:
         heading) on the expected ground; with touch-down sensing it ends below it, to feel for it. With a map
         it lifts over its line (:meth:`_swing_over_line_m`), or with ``apex`` to a fixed apex."""
         start = self._feet_w[leg].copy()
-        target_xy = self._off_holes(target_xy, heading)
+        target_xy = self._off_edges(self._off_holes(target_xy, heading))
         ground = self._expected_ground_z(target_xy)
         target = np.array([*target_xy, ground - (self._landing_depth_m or 0.0)])
         if self._landing_depth_m is None:
