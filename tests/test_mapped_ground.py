@@ -1,11 +1,23 @@
 """Footholds from the map: foot-sphere heights over a known box, the map-to-planner calibration, frame shift,
-unknown cells, swing-path obstacles; and the planner's footholds and apexes planned on it."""
+unknown cells, swing-path obstacles; and the planner's footholds and apexes planned on it, off holes and edges,
+and its supports that bear no load sent down."""
 
 import numpy as np
 import pytest
 
+from backend.control.gaits import DEFAULT_PARAMS, Gait
 from backend.control.mapped_ground import MAX_CALIBRATION_M, MappedGround
-from backend.control.planner import HOLE_MARGIN_M, SWING_CLEARANCE_M, GaitPlanner
+from backend.control.planner import (
+    _EDGE_OFFSETS,
+    EDGE_MARGIN_M,
+    EDGE_STEP_M,
+    HOLD_STEP_S,
+    HOLE_MARGIN_M,
+    MAX_EDGE_SHIFT_M,
+    SWING_CLEARANCE_M,
+    BodyVelocity,
+    GaitPlanner,
+)
 from backend.perception.elevation import ElevationMap
 from robot_model.geometry import REFERENCE
 
@@ -108,9 +120,6 @@ def test_mapped_ground_a_support_that_bears_no_load_reaches_down_once(geom) -> N
     """On a map, a standing foot that bears no load at a step's end (the ground fell away under it, or the
     body tilted off it) reaches down for the ground like a late swing, before another foot lifts; one that
     found none within reach is not sent down again until it touches or swings. Blind, it is left alone."""
-    from backend.control.gaits import Gait
-    from backend.control.planner import HOLD_STEP_S, BodyVelocity
-
     dt, hanging = 0.002, 3
     mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
     for p in (mapped, blind):
@@ -148,8 +157,6 @@ def test_mapped_ground_footholds_step_off_a_box_edge(geom) -> None:
     """A foothold planned on the 7 cm box's edge moves to the nearest spot, at most MAX_EDGE_SHIFT_M away, where
     the map under the foot and EDGE_MARGIN_M around it is even (a ball foot on an edge slides off as it loads);
     footholds on the box top or the floor, and blind planners, keep theirs."""
-    from backend.control.planner import _EDGE_OFFSETS, EDGE_MARGIN_M, EDGE_STEP_M, MAX_EDGE_SHIFT_M
-
     mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
     for p in (mapped, blind):
         p.reset(0.0, np.array([-0.35, 0.0, geom.body.standing_height_m]), 0.0, _feet_on_floor(geom))
@@ -165,6 +172,9 @@ def test_mapped_ground_footholds_step_off_a_box_edge(geom) -> None:
         assert ground.height_range(moved, radius)[0] <= EDGE_STEP_M
         nearer = planned + _EDGE_OFFSETS[np.hypot(*_EDGE_OFFSETS.T) < shift - 1e-9]
         assert (ground.height_range(nearer, radius) > EDGE_STEP_M).all()  # none nearer is even
+    planned = np.array([BOX_X_M[0] + 0.005, 0.2])
+    swing = mapped._swing_to(0, planned, np.array([1.0, 0.0]), DEFAULT_PARAMS[Gait.ONE_BY_ONE], 1.0)
+    assert swing.end_w_m[:2] == pytest.approx(mapped._off_edges(planned))  # the swings land there
     for even in (np.array([0.575, 0.2]), np.array([0.0, 0.2])):  # the box top's middle; the floor
         assert mapped._off_edges(even) is even
     assert blind._off_edges(np.array([BOX_X_M[0], 0.2]))[0] == BOX_X_M[0]
