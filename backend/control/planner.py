@@ -655,7 +655,11 @@ class GaitPlanner:
 
     # --- planning ----------------------------------------------------------------------
     def _finish_step(self, step: _Step) -> frozenset[int]:
-        """Commit the step's footholds; returns the feet that should have touched down but did not."""
+        """Commit the step's footholds; returns the feet that should have touched down but did not and, on a
+        map in the gaits that stand on four feet or more, the supports that bear no load (``_lost``; on
+        bricks.laz two rear feet hung clear of the bricks as planned supports, and a front foot lifted over
+        the three that carried the robot). A foot whose seek found no ground is not sent down again until it
+        touches or swings."""
         late = set()
         sensing = self._landing_depth_m is not None and self._contact is not None
         if sensing:
@@ -674,7 +678,7 @@ class GaitPlanner:
             self._ungrounded |= late
             return frozenset()
         self._lost = frozenset()
-        if sensing and self._mapped and len(step.swing_legs) <= 2 and not step.held:
+        if sensing and self._mapped and len(step.swing_legs) <= 2 and not step.held:  # four or more stand
             assert self._contact is not None
             standing = {leg for leg in range(N_LEGS) if leg not in step.swings}
             self._lost = frozenset(leg for leg in standing if not self._contact[leg]) - self._ungrounded
@@ -1166,8 +1170,9 @@ class GaitPlanner:
         self, leg: int, target_xy: Array, heading: Array, params: GaitParams, duration_s: float, apex: bool = False
     ) -> Trajectory:
         """A walking swing from where the foot stands to ``target_xy`` (moved off the map's holes along the
-        heading) on the expected ground; with touch-down sensing it ends below it, to feel for it. With a map
-        it lifts over its line (:meth:`_swing_over_line_m`), or with ``apex`` to a fixed apex."""
+        heading, then off its edges) on the expected ground; with touch-down sensing it ends below it, to feel
+        for it. With a map it lifts over its line (:meth:`_swing_over_line_m`), or with ``apex`` to a fixed
+        apex."""
         start = self._feet_w[leg].copy()
         target_xy = self._off_edges(self._off_holes(target_xy, heading))
         ground = self._expected_ground_z(target_xy)
