@@ -215,11 +215,12 @@ def test_console_push_dips_the_margin(rig):
     try:
         page.get_by_role("button", name="Push", exact=True).click(timeout=UI_TIMEOUT_MS)
         assert rig.observer.wait_for(lambda c: any(e["kind"] == "push" for e in c.events_after(since)), 30.0)
-        time.sleep(2.0)
+        t_push = next(e["t_s"] for e in rig.observer.events_after(since) if e["kind"] == "push")
+        # 1.5 s of the robot's time, not of the wall's: on a loaded machine the states came 2 s late once
+        assert rig.observer.wait_for(lambda c: c.state["t_s"] > t_push + 1.5, 30.0)
     finally:
         done.set()
         sampler.join()
-    t_push = next(e["t_s"] for e in rig.observer.events_after(since) if e["kind"] == "push")
     before = [m for t, m in samples if t < t_push]
     after = [m for t, m in samples if t_push <= t <= t_push + 1.5]
     assert before and after and before[-1] > 0.9 and min(after) < 0.85, (before[-1:], min(after, default=None))
