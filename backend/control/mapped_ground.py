@@ -80,20 +80,22 @@ class MappedGround:
         """Expected foot-sphere centre z at planner-frame points (n, 2) [m]; NaN where unmapped."""
         return self._uncalibrated(xy_m) + self.offset_m
 
+    def _disc_of(self, radius_m: float) -> Array:
+        """The centre and a ring of samples at ``radius_m`` (RING_SAMPLES + 1, 2)."""
+        return self._ring * (radius_m / (RING_FRACTION * self.foot_radius_m))
+
     def lowest_z(self, xy_m: Array, radius_m: float) -> float:
         """The lowest foot-sphere resting height within ``radius_m`` of a planner-frame point (2,) [m]: how far
         part of a foothold drops away (an edge of a hole); NaN where unmapped."""
         world = np.asarray(xy_m, dtype=float)[:2] - self.shift_xy_m
-        ring = self._ring * (radius_m / (RING_FRACTION * self.foot_radius_m))
-        heights = self.elevation.height_at(world + ring, interpolate=False)
+        heights = self.elevation.height_at(world + self._disc_of(radius_m), interpolate=False)
         return float(np.min(heights)) + self.foot_radius_m + self.offset_m
 
     def height_range(self, xy_m: Array, radius_m: float) -> Array:
         """The map's height range (max - min) over discs of ``radius_m`` about planner-frame points (n, 2) [m]:
         how much of a step a foot placed there would straddle; NaN where part of a disc is unmapped."""
         world = np.asarray(xy_m, dtype=float).reshape(-1, 2) - self.shift_xy_m
-        ring = self._ring[1:] * (radius_m / (RING_FRACTION * self.foot_radius_m))
-        disc = np.vstack([self._ring, ring])
+        disc = np.vstack([self._ring, self._disc_of(radius_m)])  # the foot's own ring, and one at radius_m
         heights = self.elevation.height_at(world[:, None, :] + disc[None, :, :], interpolate=False)
         return np.max(heights, axis=1) - np.min(heights, axis=1)
 

@@ -241,7 +241,6 @@ class GaitPlanner:
         self._plane: GroundPlane | None = None  # the footholds' plane, cached by _ground_plane
         self._plane_key = b""
         self._contact: tuple[bool, ...] | None = None
-        self._lost: frozenset[int] = frozenset()  # supports that bore no load at the step's end: sought down
         self._ungrounded: set[int] = set()  # feet that sought and found no ground, until they touch or swing
         self._closed: set[int] = set()  # legs that took their closing step since the robot stopped
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
@@ -645,18 +644,18 @@ class GaitPlanner:
             raise RuntimeError("GaitPlanner.update before reset")
         self._contact = contact
         while time_s >= self._step.t_end_s - 1e-9:
-            late = self._finish_step(self._step)
+            late, lost = self._finish_step(self._step)
             if self._map is not None:  # the map's height against the footholds, as they now stand
                 self._map_calibrated = self._map.calibrate(self.footholds_w_m)
-            self._step = self._seek_step(self._step, late) if late else self._plan_step(self._step)
+            self._step = self._seek_step(self._step, late, lost) if late or lost else self._plan_step(self._step)
             if self._step.swings:
                 self._made_room = False  # a foot moved: the room step has been used
         return self._evaluate(self._step, time_s)
 
     # --- planning ----------------------------------------------------------------------
-    def _finish_step(self, step: _Step) -> frozenset[int]:
+    def _finish_step(self, step: _Step) -> tuple[frozenset[int], frozenset[int]]:
         """Commit the step's footholds; returns the feet that should have touched down but did not and, on a
-        map in the gaits that stand on four feet or more, the supports that bear no load (``_lost``; on
+        map in the gaits that stand on four feet or more, the supports that bear no load (on
         bricks.laz two rear feet hung clear of the bricks as planned supports, and a front foot lifted over
         the three that carried the robot). A foot whose seek found no ground is not sent down again until it
         touches or swings."""
@@ -676,19 +675,20 @@ class GaitPlanner:
             legs = ", ".join(str(leg + 1) for leg in sorted(late))
             self._emit(step.t_end_s, "late", f"legs {legs} found no ground within reach: support where they are")
             self._ungrounded |= late
-            return frozenset()
-        self._lost = frozenset()
+            return frozenset(), frozenset()
+        lost: frozenset[int] = frozenset()
         if sensing and self._mapped and len(step.swing_legs) <= 2 and not step.held:  # four or more stand
             assert self._contact is not None
             standing = {leg for leg in range(N_LEGS) if leg not in step.swings}
-            self._lost = frozenset(leg for leg in standing if not self._contact[leg]) - self._ungrounded
-            late |= self._lost
-        return frozenset(late)
+            lost = frozenset(leg for leg in standing if not self._contact[leg]) - self._ungrounded
+        return frozenset(late), lost
 
-    def _seek_step(self, prev: _Step, late: frozenset[int]) -> _Step:
-        """Late touch-down: the body comes to rest and the late feet reach on down, as deep as the
-        workspace allows (at most MAX_SEEK_DEPTH_M), until they touch (``land``) or reach the bottom."""
+    def _seek_step(self, prev: _Step, late: frozenset[int], lost: frozenset[int] = frozenset()) -> _Step:
+        """Late touch-down: the body comes to rest and the late feet (and the supports that bear no load,
+        ``lost``) reach on down, as deep as the workspace allows (at most MAX_SEEK_DEPTH_M), until they touch
+        (``land``) or reach the bottom."""
         index = prev.index + 1
+        late = late | lost
         for depth in SEEK_DEPTHS_M:
             duration = 1.875 * depth / SEEK_PEAK_SPEED_MPS  # rest-to-rest quintic peak speed 1.875 d / T
             hold = self._hold_step(prev, index, prev.gait, prev.params, duration)
@@ -699,7 +699,7 @@ class GaitPlanner:
             candidate = replace(hold, swing_legs=frozenset(late), swings=swings, seeking=True, planned={})
             if self._check(candidate)[0] is None:
                 for leg in sorted(late):
-                    why = "bears no load" if leg in self._lost else "not down at the end of its swing"
+                    why = "bears no load" if leg in lost else "not down at the end of its swing"
                     message = f"leg {leg + 1} {why}: reaching down up to {depth:.2f} m"
                     self._events.append(PlannerEvent(prev.t_end_s, "late", message))
                 return candidate
