@@ -1,11 +1,11 @@
 """Footholds from the map: foot-sphere heights over a known box, the map-to-planner calibration, frame shift,
 unknown cells, swing-path obstacles; and the planner's footholds and apexes planned on it, off holes and edges,
-and its supports that bear no load sent down."""
+its supports that bear no load sent down, and its body raised before a swing that cannot lift over its way."""
 
 import numpy as np
 import pytest
 
-from backend.control.gaits import DEFAULT_PARAMS, Gait
+from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait
 from backend.control.mapped_ground import MAX_CALIBRATION_M, MappedGround
 from backend.control.planner import (
     _EDGE_OFFSETS,
@@ -14,6 +14,7 @@ from backend.control.planner import (
     HOLD_STEP_S,
     HOLE_MARGIN_M,
     MAX_EDGE_SHIFT_M,
+    RAISE_STEPS_M,
     SWING_CLEARANCE_M,
     BodyVelocity,
     GaitPlanner,
@@ -178,3 +179,44 @@ def test_mapped_ground_footholds_step_off_a_box_edge(geom) -> None:
     for even in (np.array([0.575, 0.2]), np.array([0.0, 0.2])):  # the box top's middle; the floor
         assert mapped._off_edges(even) is even
     assert blind._off_edges(np.array([BOX_X_M[0], 0.2]))[0] == BOX_X_M[0]
+
+
+def test_mapped_ground_the_body_rises_before_a_swing_that_cannot_lift_over_its_way(geom) -> None:
+    """Leg 1 stands 0.25 m behind its place, a 10 cm box just ahead of it under every foothold it could take:
+    from the walking height its leg is too near its shortest to lift over the box, at any stride or reach. The
+    body first rises (the least of RAISE_STEPS_M that lets the step fit), then leg 1 steps onto the box from
+    the raised height. Blind, the planner knows no box and plans no rise."""
+    top = 0.10
+    x = -2.0 + (np.arange(200) + 0.5) * RES
+    y = -1.0 + (np.arange(100) + 0.5) * RES
+    heights = np.zeros((100, 200))
+    heights[np.ix_(y > 0.2, (x >= -0.05) & (x < 0.45))] = top  # on the left, 3 cm ahead of leg 1's foot
+    box = ElevationMap((-2.0, -1.0), RES, heights, np.ones(heights.shape, bool))
+    feet = _feet_on_floor(geom)
+    feet[0, 0] -= 0.25
+    height = geom.body.standing_height_m
+    mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
+    for p in (mapped, blind):
+        p.request(BodyVelocity(0.05), Gait.ONE_BY_ONE)
+        p.reset(0.0, np.array([-0.35, 0.0, height]), 0.0, feet)
+        p.sense_touch_down(0.015)
+        p._table_index = PHASE_TABLES[Gait.ONE_BY_ONE].steps.index(frozenset({0}))  # leg 1's turn next
+    mapped.set_ground_map(MappedGround.of(box, R))
+    dt, t = 0.002, 0.0
+    steps = {}
+    while t < 6.0:
+        for p in (mapped, blind):
+            p.update(t, (True,) * 6)
+        steps.setdefault(mapped._step.index, mapped._step)
+        t += dt
+    raise_, after = steps[1], steps[2]
+    assert not raise_.swings  # the body rises first, no foot moves
+    rise = raise_.body(raise_.duration_s)[0][2] - raise_.body(0.0)[0][2]
+    assert any(rise == pytest.approx(dz, abs=1e-9) for dz in RAISE_STEPS_M)
+    events = [e.message for e in mapped.drain_events()]
+    assert f"step 1: body up {rise * 100:.0f} cm to lift leg 1 over its way" in events
+    assert set(after.swings) == {0}  # then leg 1 steps, from the raised height, onto the box
+    assert after.swings[0].end_w_m[2] > top
+    assert mapped._check_walk(after)[0] is None
+    assert mapped._feet_w[0, 0] > feet[0, 0] + 0.2
+    assert not any("body up" in e.message for e in blind.drain_events())  # blind, it sees no box to lift over

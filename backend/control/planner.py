@@ -67,6 +67,7 @@ PARTIAL_REACHES = (0.6, 0.3)
 MEND_MIN_M = 0.1  # a foot this far from its place under the body may step there alone
 ROOM_MOVE_M = 0.03  # no foot can step: the body moves this far (per axis) to give a leg at a limit room
 ROOM_NEEDED = 2.0  # ... when the stance's worst limit is within this many times its safety margin
+RAISE_STEPS_M = (0.03, 0.06, 0.09)  # with a map, a swing too low to lift over its way: the body rises first
 HOLD_STEP_S = 0.2  # standing still: re-check the command this often
 TOUCH_DOWN_S = 0.25  # an interrupted swing lands this fast (6 cm at ~0.45 m/s peak foot speed)
 EARLY_TOLERANCE_M = 0.005  # a touch-down this far above the planned foothold counts as early
@@ -246,6 +247,7 @@ class GaitPlanner:
         self._transition: list[int] = []  # after a gait change: the new gait's steps still to take, in order
         self._tidying = False  # onto the stairs gait: feet far from its places step there alone first
         self._made_room = False  # a room step moved the body, and no foot has stepped since
+        self._raised: tuple[frozenset[int], GaitParams] | None = None  # a raise step's swing legs, next at its height
         self._stairs: StairProfile | None = None
         self._stairs_config = StairsConfig()
         self._cog_body = nominal_cog_in_body(geom)
@@ -563,6 +565,7 @@ class GaitPlanner:
         self._ungrounded.clear()
         self._transition.clear()
         self._tidying = self._made_room = False
+        self._raised = None
         x0 = np.array([*body_pos_w_m, body_yaw_rad], dtype=float)
         zero = np.zeros(4)
         body = Quintic.through(x0, zero, zero, x0, zero, zero, HOLD_STEP_S)
@@ -808,6 +811,10 @@ class GaitPlanner:
                 settle = self._settle_step(prev, index, gait, params)
                 if settle is not None:
                     return settle
+        raised, self._raised = self._raised, None
+        if raised is not None and gait == prev.gait and not self._transition:
+            # the step a raise step made room for, at the raised height; the cycle then goes on where it was
+            return self._feasible_step(prev, index, gait, raised[1], raised[0], command)
         if self._transition:
             self._table_index = self._transition.pop(0)
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
@@ -1086,6 +1093,9 @@ class GaitPlanner:
                 if high is None:
                     self._emit(t0, "stride", f"stride shortened to 0%, swings to a fixed apex: {bad}")
                     return apex
+            raise_ = self._raise_step(prev, index, gait, params, swing_legs, duration_s)
+            if raise_ is not None:
+                return raise_
         mend = self._mend_step(prev, index, gait, params, duration_s)
         if mend is not None:
             return mend
@@ -1136,6 +1146,32 @@ class GaitPlanner:
                     way = "" if reach == 1.0 else f" ({reach:.0%} of the way)"
                     self._emit(prev.t_end_s, "stride", f"step {index}: leg {leg + 1} steps alone to its place{way}")
                     return candidate
+        return None
+
+    def _raise_step(
+        self, prev: _Step, index: int, gait: Gait, params: GaitParams, swing_legs: frozenset[int], duration_s: float
+    ) -> _Step | None:
+        """With a map, a step whose swings cannot lift over their way (a tall brick just ahead of a foot, the
+        leg near its shortest on a low body): the body first rises by the least of RAISE_STEPS_M after which
+        the step fits from there at that height, and that step comes next (``_raised``). None when no rise
+        makes it fit. (Without it, on bricks.laz a front foot before a 10 cm brick, the body 5 cm low after a
+        push alarm, failed on "actuator 1 stroke" at the swing's start, while the other legs walked the body on
+        until that foot was 0.6 m behind at its U2 cone: stalled for 140 s, docs/performance.md.)"""
+        if not self._mapped or self._landing_depth_m is None:
+            return None
+        for dz in RAISE_STEPS_M:
+            duration = max(HOLD_STEP_S, 1.875 * dz / SETTLE_SPEED_MPS)  # quintic peak 1.875 d / T
+            hold = self._hold_step(prev, index, gait, params, duration, shift_m=np.array([0.0, 0.0, dz]))
+            if self._check(hold)[0] is not None:
+                return None
+            high = replace(params, body_height_m=params.body_height_m + dz)
+            if self._walk_step(hold, index + 1, gait, high, swing_legs, BodyVelocity(), duration_s)[1] is None:
+                legs = ", ".join(str(leg + 1) for leg in sorted(swing_legs))
+                self._emit(
+                    prev.t_end_s, "stride", f"step {index}: body up {dz * 100:.0f} cm to lift leg {legs} over its way"
+                )
+                self._raised = (swing_legs, high)
+                return hold
         return None
 
     def _room_step(self, prev: _Step, index: int, gait: Gait, params: GaitParams) -> _Step | None:
