@@ -33,6 +33,7 @@ from backend.control.servo import JointServo
 from backend.control.stability import StabilityObserver
 from backend.frames import ActuatorCommand
 from backend.scenarios.rough import RoughSpec
+from backend.scenarios.terrain_walk import set_up_on_terrain
 from backend.sim import SimRobot
 from backend.terrain import scatter_bricks
 from robot_model import REFERENCE
@@ -309,6 +310,38 @@ def rough_terrain(warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, fl
     }
 
 
+def mapped_walk(warmup_s: float = 2.0, measure_s: float = 30.0) -> dict[str, float]:
+    """bricks.laz in ``auto`` from its start, on its map (compliance on): the controller tick, and the ticks at a
+    step boundary, where the planner plans the next step (stride bisection, partial steps, footholds off holes
+    and edges), against the median tick of the same run."""
+    setup = set_up_on_terrain(REFERENCE, TERRAINS / "bricks.laz")
+    sim, controller, frame = setup.sim, setup.controller, setup.frame
+    command = Command(0.08, auto_gait=True)
+    dt = sim.config.control_dt_s
+    for _ in range(round(warmup_s / dt)):
+        actuators, _ = controller.step(frame, command)
+        frame = sim.step(actuators)
+    ticks, boundary, index = [], [], None
+    for _ in range(round(measure_s / dt)):
+        t0 = time.perf_counter()
+        actuators, tel = controller.step(frame, command)
+        ticks.append(time.perf_counter() - t0)
+        if index is not None and tel.step_index != index:  # this tick planned the next step
+            boundary.append(ticks[-1])
+        index = tel.step_index
+        frame = sim.step(actuators)
+    ctl_us, boundary_us = np.array(ticks) * 1e6, np.array(boundary) * 1e6
+    median = float(np.median(ctl_us))
+    return {
+        "controller_tick_median_us": median,
+        "controller_tick_p99_us": float(np.percentile(ctl_us, 99)),
+        "step_boundary_ticks": len(boundary),
+        "step_boundary_tick_median_us": float(np.median(boundary_us)),
+        "step_boundary_tick_max_us": float(boundary_us.max()),
+        "ratio_boundary_max_to_median": float(boundary_us.max()) / median,
+    }
+
+
 def markdown(results: dict) -> str:
     """The figures as Markdown tables, for docs/performance.md."""
     lines = ["| benchmark | value | ratio |", "|---|---|---|"]
@@ -355,6 +388,16 @@ def markdown(results: dict) -> str:
         f"| compliance on | {r['controller_tick_median_us']:.0f} us | {r['controller_tick_p99_us']:.0f} us | "
         f"{r['physics_tick_median_us']:.0f} us | {r['full_stack_rtf']:.2f} | {r['bare_physics_rtf']:.2f} | "
         f"{r['ratio_full_to_bare']:.2f} |",
+    ]
+    m = results["mapped_walk"]
+    lines += [
+        "",
+        "| bricks.laz in auto, on its map (30 s) | controller tick median | p99 | step-boundary ticks "
+        "| their median | their max | max / median tick |",
+        "|---|---|---|---|---|---|---|",
+        f"| compliance on | {m['controller_tick_median_us']:.0f} us | {m['controller_tick_p99_us']:.0f} us | "
+        f"{m['step_boundary_ticks']} | {m['step_boundary_tick_median_us']:.0f} us | "
+        f"{m['step_boundary_tick_max_us']:.0f} us | {m['ratio_boundary_max_to_median']:.1f}x |",
     ]
     return "\n".join(lines)
 
@@ -414,6 +457,7 @@ def main() -> int:
 
     walk = {gait.value: walking(gait) for gait in Gait}
     rough = rough_terrain()
+    mapped = mapped_walk()
 
     results = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__},
@@ -433,6 +477,7 @@ def main() -> int:
         "perception": perception(),
         "console": run_console_bench(),
         "rough_terrain": rough,
+        "mapped_walk": mapped,
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -461,6 +506,12 @@ def main() -> int:
         f"{'rough terrain':12s} {rough['controller_tick_median_us']:8.0f} us {rough['controller_tick_p99_us']:6.0f} us "
         f"{rough['physics_tick_median_us']:6.0f} us {rough['full_stack_rtf']:9.2f} {rough['bare_physics_rtf']:9.2f} "
         f"{rough['ratio_full_to_bare']:6.2f}"
+    )
+    print(
+        f"{'bricks.laz, auto':12s} {mapped['controller_tick_median_us']:8.0f} us "
+        f"{mapped['controller_tick_p99_us']:6.0f} us; {mapped['step_boundary_ticks']} step boundaries: median "
+        f"{mapped['step_boundary_tick_median_us']:.0f} us, max {mapped['step_boundary_tick_max_us']:.0f} us "
+        f"({mapped['ratio_boundary_max_to_median']:.1f}x the median tick)"
     )
     print(f"wrote {RESULTS}")
     if "--markdown" in sys.argv:

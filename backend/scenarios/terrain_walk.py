@@ -22,7 +22,8 @@ from backend.control.compliance import ComplianceConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, max_speed_mps
 from backend.control.posture import PostureConfig
-from backend.control.stairs import STAIRS_STEP_PERIOD_S, stairs_in_map, stairs_params
+from backend.control.stairs import STAIRS_STEP_PERIOD_S, StairProfile, stairs_in_map, stairs_params
+from backend.frames import SensorFrame
 from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
 from backend.perception import terrain_metrics
 from backend.scenarios.common import has_fallen
@@ -58,11 +59,24 @@ def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
     return grid.default_start_xy_yaw
 
 
-def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
-    """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
-    grid = ground_from_file(spec.terrain.read_bytes(), spec.terrain.name)
-    x0, y0, yaw0 = start_pose(grid, spec.terrain)
-    start = (x0, y0 + spec.start_dy_m, yaw0)
+@dataclass
+class TerrainSetup:
+    """A robot standing at the start of a terrain, its controller given the terrain's map and stairs."""
+
+    grid: GroundGrid
+    start: tuple[float, float, float]
+    sim: SimRobot
+    controller: Controller
+    stairs: StairProfile | None
+    frame: SensorFrame  # the sensors the controller was reset on
+
+
+def set_up_on_terrain(geom: RobotGeometry, terrain: Path, start_dy_m: float = 0.0) -> TerrainSetup:
+    """The terrain as the simulated ground and the controller's map, the robot at its start moved ``start_dy_m``
+    sideways, compliance on."""
+    grid = ground_from_file(terrain.read_bytes(), terrain.name)
+    x0, y0, yaw0 = start_pose(grid, terrain)
+    start = (x0, y0 + start_dy_m, yaw0)
     sim = SimRobot(geom, ground=grid, start_xy_yaw=start)
     controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
     frame = sim.read()
@@ -70,6 +84,14 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
     controller.set_terrain(terrain_metrics(grid.elevation))
     stairs = stairs_in_map(grid.elevation, start)
     controller.set_stairs(stairs)
+    return TerrainSetup(grid, start, sim, controller, stairs, frame)
+
+
+def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
+    """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
+    setup = set_up_on_terrain(geom, spec.terrain, spec.start_dy_m)
+    grid, start, sim, controller, frame = setup.grid, setup.start, setup.sim, setup.controller, setup.frame
+    stairs = setup.stairs
     x_end = grid.elevation.extent_xy_m[1] - START_FROM_EDGE_M
     distance_m = max(0.0, x_end - start[0])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
