@@ -95,3 +95,25 @@ def test_auto_gait_crosses_the_scanned_ramp_without_a_fall(geom):
 
     summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "ramp.laz"))
     assert not summary["fell"] and summary["reached_far_edge"], summary
+
+
+def test_auto_gait_crosses_the_scanned_brick_field_without_a_fall(geom):
+    """`hexapod scenario terrain --terrain bricks.laz --gait auto`: the bundled scan of a brick field (bricks up
+    to ~14 cm), crossed to the far edge in one-by-one. Footholds step off the bricks' edges, supports that bear
+    no load reach down, and the body rises before a swing too low to lift over a brick (docs/performance.md:
+    44 of 50 starts within 4.5 cm of this one cross, 1 falls)."""
+    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
+
+    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "bricks.laz"))
+    assert not summary["fell"] and summary["reached_far_edge"], summary
+    assert "one-by-one" in {c["to"] for c in summary["gait_changes"]}
+
+
+def test_auto_gait_crosses_the_scanned_rubble_without_a_fall(geom):
+    """`hexapod scenario terrain --terrain rubble.pcd --gait auto`: the bundled scan of rubble, crossed to the far
+    edge, on a more stable gait than the tripod."""
+    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
+
+    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "rubble.pcd"))
+    assert not summary["fell"] and summary["reached_far_edge"], summary
+    assert {c["to"] for c in summary["gait_changes"]} - {"tripod"}
