@@ -9,6 +9,7 @@ delivers, not what a browser's software WebGL can draw.
 
 from __future__ import annotations
 
+import base64
 import socket
 import subprocess
 import sys
@@ -104,8 +105,9 @@ def _terrain(console: Console) -> dict[str, Any]:
     upload_s = time.perf_counter() - t0
     rows = cols = 200
     y, x = np.mgrid[0:rows, 0:cols] * 0.02
-    grid = {"kind": "grid", "resolution_m": 0.02, "origin_m": [-2.0, -2.0],
-            "heights": (0.05 * np.sin(x * 3) * np.cos(y * 2)).tolist()}  # fmt: skip
+    heights = (0.05 * np.sin(x * 3) * np.cos(y * 2)).astype("<f4")  # a "map" message (docs/protocol.md)
+    grid = {"kind": "grid", "resolution_m": 0.02, "origin_xy_m": [-2.0, -2.0], "shape": [rows, cols],
+            "dtype": "<f4", "heights_b64": base64.b64encode(heights.tobytes()).decode()}  # fmt: skip
     t1 = time.perf_counter()
     with console.server.atomic():
         console.scene.set_terrain(grid)

@@ -455,7 +455,7 @@ def main() -> int:
 
     tick_us = per_call_us(control_tick, 300)
 
-    walk = {gait.value: walking(gait) for gait in Gait}
+    walk = {gait.value: walking(gait) for gait in WALK_SPEED_MPS}  # the walking gaits, not carrying or stairs
     rough = rough_terrain()
     mapped = mapped_walk()
 
