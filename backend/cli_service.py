@@ -34,8 +34,10 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     )
     backend.add_argument(
         "--compliance",
-        action="store_true",
-        help="foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map "
+        "(default on; --no-compliance walks stiff on the flat ground it expects)",
     )
     add_link_arguments(backend, listener=True)
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))

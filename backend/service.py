@@ -60,10 +60,8 @@ class ServiceConfig:
     inbox_size: int = 1024
     commands_per_tick: int = 64
     # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
-    # for the ground (the terrain scenario's controller). Off by default: it costs ~0.3 ms of the 2 ms tick,
-    # and with it on, the browser tests (backend, console, chromium and a second test worker on two cores)
-    # ran for over 25 minutes instead of a few.
-    compliance: bool = False
+    # for the ground (the terrain scenario's controller); it costs ~0.3 ms of the 2 ms tick
+    compliance: bool = True
 
     def __post_init__(self) -> None:
         protocol.check_robot_id(self.robot_id)

@@ -89,9 +89,9 @@ def test_cli_scenario_terrain_refuses_bad_arguments(args, status, message, tmp_p
     assert result.returncode == status and message in result.stderr, result.stderr
 
 
-def test_backend_walks_compliant_when_asked():
-    """`hexapod backend --compliance` switches the foot impedances, touch-down sensing and posture on, so the
-    swings land on a loaded terrain's map; by default it walks stiff."""
+def test_backend_walks_compliant_unless_asked_not_to():
+    """`hexapod backend` walks with the foot impedances, touch-down sensing and posture on, so the swings land
+    on a loaded terrain's map; `--no-compliance` walks stiff."""
     from backend.cli import _parser as build_parser
     from backend.link import LinkOptions
     from backend.service import Backend, ServiceConfig
@@ -99,8 +99,10 @@ def test_backend_walks_compliant_when_asked():
     for compliance in (True, False):
         with Backend(ServiceConfig(compliance=compliance), LinkOptions()) as backend:  # closes its session
             assert backend.controller.compliance.enabled is compliance
+    assert build_parser().parse_args(["backend"]).compliance
     assert build_parser().parse_args(["backend", "--compliance"]).compliance
-    assert not build_parser().parse_args(["backend"]).compliance
+    assert not build_parser().parse_args(["backend", "--no-compliance"]).compliance
+    assert ServiceConfig().compliance
 
 
 def test_backend_that_is_not_stepping_leaves_the_cpu_idle():
