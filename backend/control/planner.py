@@ -1058,9 +1058,11 @@ class GaitPlanner:
         violation: str | None,
     ) -> _Step:
         """No stride fits. In turn: keep only the body's momentum; swing the feet part of the way
-        (PARTIAL_REACHES); a low step from the standing height; else skip the step and bring the body to its
-        standing height. (Bringing the body back over the middle of its feet before a low step was tried:
-        rubble.pcd 1.36 -> 0.51 m, gap.pcd 1.65 -> 1.30 m in auto.)"""
+        (PARTIAL_REACHES); a low step from the standing height (on a map also with its swings to a fixed apex);
+        on a map, the body raised first (:meth:`_raise_step`); one foot far from its place steps alone
+        (:meth:`_mend_step`); the body moves to give a leg room (:meth:`_room_step`); else skip the step and
+        bring the body to its standing height. (Bringing the body back over the middle of its feet before a low
+        step was tried: rubble.pcd 1.36 -> 0.51 m, gap.pcd 1.65 -> 1.30 m in auto.)"""
 
         t0, stairs = prev.t_end_s, self._stairs_active(gait)
         best, bad, _ = self._walk_step(prev, index, gait, params, swing_legs, BodyVelocity(), duration_s)
@@ -1155,7 +1157,7 @@ class GaitPlanner:
         leg near its shortest on a low body): the body first rises by the least of RAISE_STEPS_M after which
         the step fits from there at that height, and that step comes next (``_raised``). None when no rise
         makes it fit. (Without it, on bricks.laz a front foot before a 10 cm brick, the body 5 cm low after a
-        push alarm, failed on "actuator 1 stroke" at the swing's start, while the other legs walked the body on
+        margin alarm, failed on "actuator 1 stroke" at the swing's start, while the other legs walked the body on
         until that foot was 0.6 m behind at its U2 cone: stalled for 140 s, docs/performance.md.)"""
         if not self._mapped or self._landing_depth_m is None:
             return None
