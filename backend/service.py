@@ -510,6 +510,7 @@ class Backend:
             "commands": list(protocol.COMMAND_NAMES),
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
             "lidar_scan": True,  # cmd/lidar sweeps
+            "compliance": cfg.compliance,  # the swings feel for the ground and plan on a loaded terrain's map
         }
 
 

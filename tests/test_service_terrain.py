@@ -128,3 +128,29 @@ def test_service_terrain_upload_needs_the_lease(robot):
             _upload(other, TERRAINS / "ramp.laz", "ramp.laz")
     assert robot.query("map")["name"] == "bricks.laz"
     robot.send("lease", action="release")
+
+
+def test_service_backend_walks_a_loaded_terrain_on_its_map():
+    """The backend's controller is the terrain scenario's (compliance on by default): on the scanned ramp, walked
+    in auto, the swings feel for the ground (touch-downs sensed) on the map's heights: no foot meets the slope
+    far above its plan, and the robot walks on without a fall."""
+    port = free_port()
+    with backend(port, "--speed", "max", "--deadman", "60") as proc, client(port, operator="op-w") as robot:
+        wait_online(robot, proc)
+        assert robot.query("config")["compliance"] is True
+        reply = _upload(robot, TERRAINS / "ramp.laz", "ramp.laz", x_m=-1.3, y_m=0.0)
+        assert reply["accepted"]
+        assert robot.wait_for(lambda c: abs(c.state["body"]["pos_m"][0] + 1.3) < 0.02, 10.0)
+        since = robot.events_received
+        robot.send("gait", gait="auto")
+        robot.send("velocity", vx_mps=0.08)
+        t0 = robot.state["t_s"]
+        assert robot.wait_for(lambda c: c.state["t_s"] > t0 + 30.0, 120.0)
+        state = robot.state
+        events = robot.events_after(since)
+    assert state["body"]["pos_m"][0] > -1.3 + 1.0, state["body"]  # up the ramp
+    assert max(abs(a) for a in state["body"]["rpy_rad"][:2]) < 0.3
+    touchdowns = [e["message"] for e in events if e["kind"] in ("early", "seek")]
+    assert touchdowns, [e["message"] for e in events]
+    early = [float(m.split("touched down ")[1].split(" m")[0]) for m in touchdowns if m.endswith("early")]
+    assert max(early, default=0.0) < 0.05, early  # planned on the map, not on the flat floor
