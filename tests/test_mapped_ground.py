@@ -1,6 +1,7 @@
 """Footholds from the map: foot-sphere heights over a known box, the map-to-planner calibration, frame shift,
 unknown cells, swing-path obstacles; and the planner's footholds and apexes planned on it, off holes and edges,
-its supports that bear no load sent down, and its body raised before a swing that cannot lift over its way."""
+its supports that bear no load sent down, its body raised before a swing that cannot lift over its way, and no
+foot left far behind."""
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from backend.control.planner import (
     EDGE_STEP_M,
     HOLD_STEP_S,
     HOLE_MARGIN_M,
+    MAX_BEHIND_M,
     MAX_EDGE_SHIFT_M,
     RAISE_STEPS_M,
     SWING_CLEARANCE_M,
@@ -220,3 +222,34 @@ def test_mapped_ground_the_body_rises_before_a_swing_that_cannot_lift_over_its_w
     assert mapped._check_walk(after)[0] is None
     assert mapped._feet_w[0, 0] > feet[0, 0] + 0.2
     assert not any("body up" in e.message for e in blind.drain_events())  # blind, it sees no box to lift over
+
+
+def test_mapped_ground_no_step_leaves_a_standing_foot_far_behind(geom) -> None:
+    """On a map, a walking step may not carry the body so far that a standing foot ends more than MAX_BEHIND_M
+    behind its place under the body, further than it started: leg 1 stands 0.25 m behind, leg 2 swings. The
+    stride is shortened to what leaves leg 1 at most MAX_BEHIND_M behind; standing still is no violation (the
+    foot is no further behind); blind, there is no such limit."""
+    feet = _feet_on_floor(geom)
+    feet[0, 0] -= 0.25
+    mapped, blind = GaitPlanner(geom), GaitPlanner(geom)
+    for p in (mapped, blind):
+        p.request(BodyVelocity(0.1), Gait.ONE_BY_ONE)
+        p.reset(0.0, np.array([-0.35, 0.0, geom.body.standing_height_m]), 0.0, feet)
+        p.sense_touch_down(0.015)
+    mapped.set_ground_map(MappedGround.of(_map(), R))
+    params = DEFAULT_PARAMS[Gait.ONE_BY_ONE]
+    prev, swing = mapped._step, frozenset({1})
+
+    def behind_at_end(step):
+        end = step.body(step.duration_s)[0]
+        return end[0] + geom.nominal_feet_in_body[0, 0] - feet[0, 0]
+
+    full = mapped._make_step(prev, 1, Gait.ONE_BY_ONE, params, swing, BodyVelocity(0.1), 1.4)
+    assert behind_at_end(full) > MAX_BEHIND_M and mapped._check(full)[0] is None  # in reach: only this limits it
+    assert mapped._behind_violation(full) == f"leg 1 {behind_at_end(full):.2f} m behind its place"
+    still = mapped._make_step(prev, 1, Gait.ONE_BY_ONE, params, swing, BodyVelocity(), 1.4)
+    assert mapped._behind_violation(still) is None
+    assert blind._behind_violation(full) is None
+    step = mapped._feasible_step(prev, 1, Gait.ONE_BY_ONE, params, swing, BodyVelocity(0.1))
+    assert 0.25 < behind_at_end(step) and behind_at_end(step) <= MAX_BEHIND_M + 1e-9
+    assert any("leg 1" in e.message and "behind its place" in e.message for e in mapped.drain_events())

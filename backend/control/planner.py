@@ -79,6 +79,7 @@ SEEK_DEPTHS_M = (MAX_SEEK_DEPTH_M, 0.10, 0.07, 0.04, 0.02)  # tried in turn: the
 MIN_LIFT_M = 0.03
 SUPPORT_MARGIN_M = 0.05  # a walking step keeps the body's projection this far inside its standing feet
 LIFT_SUPPORT_MIN_M = 0.02  # and no foot lifts with it nearer than this to the edge of the feet left
+MAX_BEHIND_M = 0.3  # with a map, a walking step leaves no standing foot further behind its place than this
 HOLE_MARGIN_M = 0.03  # with a map: a foothold keeps this clear of a hole's edge (beyond the foot's radius)
 MAX_FOOTHOLD_SHIFT_M = 0.3  # ... and is moved along the heading at most this far to find solid ground
 FOOTHOLD_SEARCH_STEP_M = 0.02  # the map's cell
@@ -973,9 +974,33 @@ class GaitPlanner:
         )
 
     def _check_walk(self, step: _Step) -> tuple[str | None, float]:
-        """:meth:`_check` of a walking step, with its support (:meth:`_support_violation`) as a limit too."""
+        """:meth:`_check` of a walking step, with its support (:meth:`_support_violation`) and, on a map, the feet
+        it leaves behind (:meth:`_behind_violation`) as limits too."""
         violation, speed_ratio = self._check(step)
-        return violation or self._support_violation(step), speed_ratio
+        return violation or self._support_violation(step) or self._behind_violation(step), speed_ratio
+
+    def _behind_violation(self, step: _Step) -> str | None:
+        """With a map: why a walking step would carry the body so far that a standing foot ends more than
+        MAX_BEHIND_M behind its place under the body (along the heading), further behind than it started; or
+        None. (On bricks.laz feet that could not step fell behind while the others walked the body on, until
+        all six stood 0.3-0.6 m behind their places, the front ones under the body's centre, and the robot
+        stood 80 s on them and tipped forward.) Not near stairs the map shows: the stairs gait brings every
+        foot to its place first, and held back on the approach in one-by-one, the robot fell at 1.62 m on
+        stairs.ply (docs/performance.md)."""
+        if not self._mapped or self._stairs is not None:
+            return None
+        stance = [leg for leg in range(N_LEGS) if leg not in step.swings]
+        behind = []
+        for t in (0.0, step.duration_s):
+            pos = step.body(t)[0]
+            rot = yaw_rotation(float(pos[3]))[:2, :2]
+            places = pos[:2] + self._nominal_xy[stance] @ rot.T
+            behind.append((places - self._feet_w[stance, :2]) @ rot[:, 0])
+        worse = (behind[1] > MAX_BEHIND_M) & (behind[1] > behind[0] + 1e-9)
+        if not worse.any():
+            return None
+        k = int(np.argmax(np.where(worse, behind[1], -np.inf)))
+        return f"leg {stance[k] + 1} {behind[1][k]:.2f} m behind its place"
 
     def _support_violation(self, step: _Step) -> str | None:
         """Why a walking step would carry the body too near the edge of the feet that stand through it, or
