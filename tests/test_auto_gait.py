@@ -100,8 +100,8 @@ def test_auto_gait_crosses_the_scanned_ramp_without_a_fall(geom):
 def test_auto_gait_crosses_the_scanned_brick_field_without_a_fall(geom):
     """`hexapod scenario terrain --terrain bricks.laz --gait auto`: the bundled scan of a brick field (bricks up
     to ~14 cm), crossed to the far edge in one-by-one. Footholds step off the bricks' edges, supports that bear
-    no load reach down, and the body rises before a swing too low to lift over a brick (docs/performance.md:
-    44 of 50 starts within 4.5 cm of this one cross, 1 falls)."""
+    no load reach down, the body rises before a swing too low to lift over a brick, and no foot is left far
+    behind (docs/performance.md: 46 of 50 starts within 4.5 cm of this one cross, none falls)."""
     from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
 
     summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "bricks.laz"))
