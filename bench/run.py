@@ -31,7 +31,7 @@ from backend.control.gaits import Gait, LegPhase
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo
 from backend.control.stability import StabilityObserver
-from backend.frames import ActuatorCommand
+from backend.frames import ActuatorCommand, SensorFrame
 from backend.scenarios.rough import RoughSpec
 from backend.scenarios.terrain_walk import set_up_on_terrain
 from backend.sim import SimRobot
@@ -91,6 +91,14 @@ def standing_robot() -> tuple[SimRobot, JointServo]:
 WALK_SPEED_MPS = {Gait.TRIPOD: 0.17, Gait.QUADRUPED: 0.10, Gait.ONE_BY_ONE: 0.05}
 
 
+def warm_up(sim: SimRobot, controller: Controller, frame: SensorFrame, command: Command, seconds: float) -> SensorFrame:
+    """Run the stack ``seconds`` of simulated time before measuring; returns the latest frame."""
+    for _ in range(round(seconds / sim.config.control_dt_s)):
+        actuators, _ = controller.step(frame, command)
+        frame = sim.step(actuators)
+    return frame
+
+
 def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, float]:
     """Controller tick cost while walking, and the full stack against the bare physics of the same run."""
     sim = SimRobot(REFERENCE)
@@ -98,12 +106,9 @@ def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[s
     frame = sim.read()
     controller.reset(frame)
     command = Command(WALK_SPEED_MPS[gait], gait=gait)
-    dt = sim.config.control_dt_s
-    for _ in range(round(warmup_s / dt)):
-        actuators, _ = controller.step(frame, command)
-        frame = sim.step(actuators)
+    frame = warm_up(sim, controller, frame, command, warmup_s)
     ctl_s, sim_s, adapt_events = [], [], 0
-    for _ in range(round(measure_s / dt)):
+    for _ in range(round(measure_s / sim.config.control_dt_s)):
         t0 = time.perf_counter()
         actuators, tel = controller.step(frame, command)
         t1 = time.perf_counter()
@@ -286,12 +291,9 @@ def rough_terrain(warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, fl
     frame = sim.read()
     controller.reset(frame)
     command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
-    dt = sim.config.control_dt_s
-    for _ in range(round(warmup_s / dt)):
-        actuators, _ = controller.step(frame, command)
-        frame = sim.step(actuators)
+    frame = warm_up(sim, controller, frame, command, warmup_s)
     ctl_s, sim_s = [], []
-    for _ in range(round(measure_s / dt)):
+    for _ in range(round(measure_s / sim.config.control_dt_s)):
         t0 = time.perf_counter()
         actuators, _ = controller.step(frame, command)
         t1 = time.perf_counter()
@@ -317,12 +319,9 @@ def mapped_walk(warmup_s: float = 2.0, measure_s: float = 30.0) -> dict[str, flo
     setup = set_up_on_terrain(REFERENCE, TERRAINS / "bricks.laz")
     sim, controller, frame = setup.sim, setup.controller, setup.frame
     command = Command(0.08, auto_gait=True)
-    dt = sim.config.control_dt_s
-    for _ in range(round(warmup_s / dt)):
-        actuators, _ = controller.step(frame, command)
-        frame = sim.step(actuators)
+    frame = warm_up(sim, controller, frame, command, warmup_s)
     ticks, boundary, index = [], [], None
-    for _ in range(round(measure_s / dt)):
+    for _ in range(round(measure_s / sim.config.control_dt_s)):
         t0 = time.perf_counter()
         actuators, tel = controller.step(frame, command)
         ticks.append(time.perf_counter() - t0)

@@ -774,9 +774,13 @@ class GaitPlanner:
         scores = [min(index - self._last_swing[leg] for leg in legs) for legs in steps]
         return int(np.argmax(scores))
 
+    def _nominal_places(self, body_xy: Array, yaw: float) -> Array:
+        """The feet's nominal places (6, 2) under a body at ``body_xy`` with heading ``yaw``."""
+        return body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
+
     def _legs_off_nominal(self, body_xy: Array, yaw: float) -> frozenset[int]:
         """Feet further than ``stand_tolerance_m`` (x-y) from their nominal place under the body."""
-        nominal = body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
+        nominal = self._nominal_places(body_xy, yaw)
         off = np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1) >= self.config.stand_tolerance_m
         return frozenset(np.flatnonzero(off).tolist())
 
@@ -993,9 +997,9 @@ class GaitPlanner:
         behind = []
         for t in (0.0, step.duration_s):
             pos = step.body(t)[0]
-            rot = yaw_rotation(float(pos[3]))[:2, :2]
-            places = pos[:2] + self._nominal_xy[stance] @ rot.T
-            behind.append((places - self._feet_w[stance, :2]) @ rot[:, 0])
+            heading = np.array([math.cos(float(pos[3])), math.sin(float(pos[3]))])
+            places = self._nominal_places(pos[:2], float(pos[3]))[stance]
+            behind.append((places - self._feet_w[stance, :2]) @ heading)
         worse = (behind[1] > MAX_BEHIND_M) & (behind[1] > behind[0] + 1e-9)
         if not worse.any():
             return None
@@ -1158,7 +1162,7 @@ class GaitPlanner:
             shift = -cfg.descent_shift_m if self._stairs_down else cfg.support_shift_m
             aims = [aim_foot_xy(self.geom, leg, pos[:3], yaw, pitch, self._cog_body, shift) for leg in range(N_LEGS)]
         else:
-            aims = list(pos[:2] + self._nominal_xy @ yaw_rotation(yaw)[:2, :2].T)
+            aims = list(self._nominal_places(pos[:2], yaw))
         behind = [float(np.linalg.norm(aims[leg] - self._feet_w[leg, :2])) for leg in range(N_LEGS)]
         for leg in sorted(range(N_LEGS), key=lambda k: -behind[k]):
             if behind[leg] < MEND_MIN_M:
