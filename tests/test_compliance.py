@@ -9,12 +9,15 @@ import numpy as np
 import pytest
 
 from backend.control.compliance import (
+    SUPPORT_SETS,
     ComplianceConfig,
     ComplianceController,
     FootImpedance,
     desired_forces_n,
     discretise_impedance,
+    largest_shares_n,
     load_shares_n,
+    static_shares_n,
     step_response_m,
 )
 from backend.control.gaits import Gait, LegPhase
@@ -309,3 +312,94 @@ def test_load_sharing_waits_until_the_supports_have_stood_for_the_settling_time(
     held = ctl.load_offset_z_m.copy()
     ctl.update(plan, forces, (False,) + (True,) * 5, nominal_stance_q(geom))  # foot 1's contact flickers
     assert ctl.load_offset_z_m[0] == held[0]
+
+
+def test_static_shares_of_the_nominal_tripod_are_its_moments_about_the_corner_line(geom) -> None:
+    """Tripod 1-3-5 at the nominal stance, the COG over the body centre: the middle foot 3 carries the
+    COG's distance from the line through feet 1 and 5 over its own (0.518 / 1.209 = 0.4285 W), the
+    corners the rest, halved; sum and moments balance."""
+    xy = geom.nominal_feet_in_body[[0, 2, 4], :2]
+    w = geom.weight_n
+    shares = static_shares_n(xy, np.zeros(2), w)
+    line_y = xy[0, 1]
+    middle = line_y / (line_y - xy[1, 1])
+    np.testing.assert_allclose(shares, w * np.array([(1 - middle) / 2, middle, (1 - middle) / 2]), rtol=1e-12)
+    assert middle == pytest.approx(0.4285, abs=1e-4)
+    np.testing.assert_allclose(_balance(xy, shares), [w, 0.0, 0.0], atol=1e-9)
+
+
+def test_static_shares_balance_any_cog_and_are_least_norm_on_six_feet(geom) -> None:
+    rng = np.random.default_rng(7)
+    xy = geom.nominal_feet_in_body[:, :2] + rng.normal(0.0, 0.05, (6, 2))
+    cog = np.array([0.08, -0.05])
+    shares = static_shares_n(xy, cog, 1000.0)
+    np.testing.assert_allclose(_balance(xy, shares), [1000.0, 1000.0 * cog[0], 1000.0 * cog[1]], rtol=1e-12)
+    null = np.linalg.svd(np.vstack([np.ones(6), xy.T]))[2][3:]
+    np.testing.assert_allclose(null @ shares, 0.0, atol=1e-9)
+
+
+def test_static_shares_need_three_feet_off_a_line() -> None:
+    assert static_shares_n(np.array([[0.5, 0.5], [-0.5, 0.5]]), np.zeros(2), 100.0) is None
+    line = np.array([[x, 0.1] for x in (-0.5, 0.0, 0.5, 0.7)])
+    assert static_shares_n(line, np.zeros(2), 100.0) is None
+
+
+@pytest.mark.parametrize("gait", [Gait.TRIPOD, Gait.QUADRUPED, Gait.ONE_BY_ONE, Gait.STAIRS])
+def test_largest_shares_are_each_support_set_solved_alone(geom, gait) -> None:
+    """All support sets at once equal each solved alone (and never below W / 6)."""
+    rng = np.random.default_rng(11)
+    xy = geom.nominal_feet_in_body[:, :2] + rng.normal(0.0, 0.04, (6, 2))
+    cog, w = np.array([0.05, 0.02]), geom.weight_n
+    expected = np.full(6, w / 6)
+    for row in SUPPORT_SETS[gait]:
+        legs = np.flatnonzero(row)
+        expected[legs] = np.maximum(expected[legs], static_shares_n(xy[legs], cog, w))
+    np.testing.assert_allclose(largest_shares_n(xy, cog, w, SUPPORT_SETS[gait]), expected, rtol=1e-12)
+
+
+def _tripod_stance(geom) -> PlannedState:
+    return replace(_plan(geom, landing=False), phases=(LegPhase.STANCE,) * 6, landing=())
+
+
+def test_load_limit_yields_a_support_to_the_load_above_its_largest_share(geom) -> None:
+    """Leg 3 carries 200 N above load_limit_ratio x its tripod share: its impedance takes dF = 200 N up
+    (one exact tick of eq 18: dX = Bd[0] dF), and nothing else moves; below the limit nothing moves."""
+    cfg = ComplianceConfig()
+    ctl = ComplianceController(geom, cfg, dt_s=DT_S)
+    plan = _tripod_stance(geom)
+    limits = ctl.load_limits_n(plan, (True,) * 6)
+    tripod = static_shares_n(plan.feet_w_m[[0, 2, 4], :2], plan.body_pos_w_m[:2], geom.weight_n)
+    assert limits[2] == pytest.approx(cfg.load_limit_ratio * tripod[1], rel=1e-12)
+    forces = np.zeros((6, 3))
+    forces[:, 2] = 0.9 * limits
+    out = ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    np.testing.assert_allclose(out.offset_w_m, 0.0, atol=1e-12)
+    forces[2, 2] = limits[2] + 200.0
+    out = ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    _, b = discretise_impedance(cfg.mass_z_kg, cfg.damping_z_n_s_per_m, cfg.stiffness_z_n_per_m, DT_S)
+    assert out.offset_w_m[2, 2] == pytest.approx(b[0] * 200.0, rel=1e-9)
+    assert out.offset_w_m[2, 2] > 0.0  # up: the overloaded foot gives way
+    np.testing.assert_allclose(np.delete(out.offset_w_m, 2, axis=0), 0.0, atol=1e-12)
+
+
+def test_load_limit_off_and_in_carrying_gaits_leaves_stance_tracked(geom) -> None:
+    plan = _tripod_stance(geom)
+    off = ComplianceController(geom, ComplianceConfig(load_limit=False), dt_s=DT_S)
+    assert off.load_limits_n(plan, (True,) * 6) is None
+    carrying = ComplianceController(geom, ComplianceConfig(), dt_s=DT_S)
+    assert carrying.load_limits_n(replace(plan, gait=Gait.CARRY_TWO), (True,) * 6) is None
+    forces = np.zeros((6, 3))
+    forces[2, 2] = 5000.0
+    out = off.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+    np.testing.assert_allclose(out.offset_w_m, 0.0, atol=1e-12)
+
+
+def test_load_limit_counts_three_standing_feet_as_the_support(geom) -> None:
+    """A quadruped standing on three of its four supports (one hanging): the three carry the weight
+    between them, so the limit is at least their determinate shares."""
+    ctl = ComplianceController(geom, ComplianceConfig(), dt_s=DT_S)
+    plan = replace(_tripod_stance(geom), gait=Gait.QUADRUPED)
+    contact = (True, False, True, False, True, False)  # legs 1, 3, 5 stand
+    limits = ctl.load_limits_n(plan, contact)
+    three = static_shares_n(plan.feet_w_m[[0, 2, 4], :2], plan.body_pos_w_m[:2], geom.weight_n)
+    assert np.all(limits[[0, 2, 4]] >= ctl.config.load_limit_ratio * three - 1e-9)

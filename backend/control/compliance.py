@@ -23,6 +23,22 @@ support foot must not chase its load through the impedance: with the ground
 rigid and the servo stiff, that force loop rings at ~20 Hz (measured with the
 Kalman-filtered force as the tracked value).
 
+Stance load limit: the tracked value is capped at ``load_limit_ratio`` (1.05)
+times the most the foot carries standing still, its largest static share of
+the weight over the support sets of its gait (:func:`largest_shares_n`; the
+tripod's middle foot 0.43 W, its corners 0.29 W). Above the cap dF > 0, and
+the foot gives way to the excess. A tripod walking on level ground touches
+it in a fifth of its ticks, by 5 N at the median (0.6 mm of give; the swing
+legs' mass moves the COG). The dynamic overloads go far past it: a foot
+landing on a brick while the other tripod still stands, or a tripod catching
+the body at the swap. Both reach 1.5x the share and more on the servo's
+stiffness (1 mm of screw error is 400 N). With the cap the impedance sheds
+them at about dF / Bd. On 20 mm
+bricks (seed 0) the 10 ms peak fell from 674 N to 615 N, against 833 N with
+compliance off (docs/performance.md). The statics are determinate on three
+feet, so the cap cannot move a tripod's load. It only keeps the servo from
+holding the peak.
+
 Each support's share of the weight is tracked by a slow loop of its own
 (stance load sharing, :meth:`ComplianceController.share_load`): a support
 that has stood for ``load_settle_s`` moves up at ``load_share_rate_m_per_n_s``
@@ -72,7 +88,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from backend.control.feasibility import yaw_rotation
-from backend.control.gaits import LegPhase
+from backend.control.gaits import PHASE_TABLES, LegPhase
 from backend.control.planner import PlannedState
 from backend.control.posture import leveled_rotation
 from backend.params import tunable, validate
@@ -111,6 +127,10 @@ class ComplianceConfig:
     # A support shares load (or reaches down) only once it has stood (or hung) this long: the tripod's
     # swap and a foot seating on a brick are transients the slow loop must not chase.
     load_settle_s: float = tunable(0.1, 0.0, 1.0, 0.01, "s")
+    # Stance load limit (module docstring): a support yields to the load it carries above this many times
+    # the most it carries standing still in a support set of its gait (the 5 % covers the body's own sway).
+    load_limit: bool = True
+    load_limit_ratio: float = tunable(1.05, 1.0, 3.0, 0.01, "x share")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -173,34 +193,80 @@ def step_response_m(
     return static * (1.0 + (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s1 - s2))
 
 
-def load_shares_n(feet_xy_m: Array, force_z_n: Array) -> Array:
-    """Each support foot's share of the vertical load (n,): the least-squares (minimum-norm) forces with
-    the same total and the same centre of pressure as ``force_z_n`` over feet at ``feet_xy_m`` (n, 2).
-    The difference from the measured forces lies in the null space of the balance equations: moving the
-    feet to remove it squeezes load from one foot to another without pushing the body. Three feet or
-    fewer (or feet on a line) carry a determinate load: returned unchanged.
+def static_shares_n(feet_xy_m: Array, cog_xy_m: Array, total_n: float) -> Array | None:
+    """The vertical loads (n,) [N] on support feet at ``feet_xy_m`` (n, 2) that hold ``total_n`` with its
+    centre at ``cog_xy_m`` (2,): statics, sum F_i = W and sum F_i (p_i - c) = 0, solved for the least-norm
+    loads (for three feet the only ones). None for fewer than three feet or feet on a line.
 
-    With A the balance rows (1, x_i, y_i) about the feet's centroid, the shares are A^T (A A^T)^-1 A f;
-    A A^T = diag(n, S) with S the feet's 2 x 2 second moment, so they come in closed form:
-    F_i = mean(f) + (x_i, y_i) S^-1 sum_j (x_j, y_j) f_j."""
-    f = np.asarray(force_z_n, dtype=float)
-    if f.size <= 3:
-        return f.copy()
+    With p_i about the feet's centroid p and S = sum p_i p_i^T (2 x 2):
+    F_i = W / n + p_i^T S^-1 W (c - p)."""
     xy = np.asarray(feet_xy_m, dtype=float)
-    xy = xy - xy.mean(axis=0)
+    if len(xy) < 3:
+        return None
+    centroid = xy.mean(axis=0)
+    xy = xy - centroid
     sxx, syy, sxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
     det = sxx * syy - sxy * sxy
     if det <= 1e-9 * (sxx + syy) ** 2:
-        return f.copy()
-    mx, my = float(xy[:, 0] @ f), float(xy[:, 1] @ f)
+        return None
+    mx, my = total_n * (float(cog_xy_m[0]) - centroid[0]), total_n * (float(cog_xy_m[1]) - centroid[1])
     lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
-    return f.mean() + xy[:, 0] * lx + xy[:, 1] * ly
+    return total_n / len(xy) + xy[:, 0] * lx + xy[:, 1] * ly
 
 
-def desired_forces_n(phases: tuple[LegPhase, ...], measured_n: Array) -> Array:
-    """Desired ground force per foot (6, 3): zero in swing, the measured force in stance (tracked)."""
+def load_shares_n(feet_xy_m: Array, force_z_n: Array) -> Array:
+    """Each support foot's share of the vertical load (n,): the least-squares (minimum-norm) forces with
+    the same total and the same centre of pressure as ``force_z_n`` over feet at ``feet_xy_m`` (n, 2)
+    (:func:`static_shares_n` at the measured centre of pressure). The difference from the measured forces
+    lies in the null space of the balance equations: moving the feet to remove it squeezes load from one
+    foot to another without pushing the body. Three feet or fewer (or feet on a line) carry a determinate
+    load: returned unchanged."""
+    f = np.asarray(force_z_n, dtype=float)
+    total = float(f.sum())
+    if f.size <= 3 or total <= 0.0:
+        return f.copy()
+    xy = np.asarray(feet_xy_m, dtype=float)
+    shares = static_shares_n(xy, f @ xy / total, total)
+    return f.copy() if shares is None else shares
+
+
+def largest_shares_n(feet_xy_m: Array, cog_xy_m: Array, total_n: float, support: Array) -> Array:
+    """Each foot's largest static share (6,) [N] (:func:`static_shares_n`) over support sets given as
+    rows of a mask (k, 6) (sets of fewer than three feet or on a line are skipped): the most it carries
+    standing still in any of them, and at least the six feet's mean, W / 6. All sets at once."""
+    mask = np.asarray(support, dtype=bool)
+    count = mask.sum(axis=1)  # (k,)
+    weights = mask.astype(float)
+    xy = np.asarray(feet_xy_m, dtype=float)
+    centroid = weights @ xy / np.maximum(count, 1)[:, None]  # (k, 2)
+    dx = xy[None, :, 0] - centroid[:, 0:1]  # (k, 6)
+    dy = xy[None, :, 1] - centroid[:, 1:2]
+    sxx, syy, sxy = (weights * dx * dx).sum(axis=1), (weights * dy * dy).sum(axis=1), (weights * dx * dy).sum(axis=1)
+    det = sxx * syy - sxy * sxy
+    valid = (count >= 3) & (det > 1e-9 * (sxx + syy) ** 2)
+    det = np.where(valid, det, 1.0)
+    mx, my = total_n * (float(cog_xy_m[0]) - centroid[:, 0]), total_n * (float(cog_xy_m[1]) - centroid[:, 1])
+    lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
+    shares = total_n / np.maximum(count, 1)[:, None] + dx * lx[:, None] + dy * ly[:, None]
+    shares = np.where(mask & valid[:, None], shares, -np.inf)
+    return np.maximum(total_n / N_LEGS, shares.max(axis=0))
+
+
+# per gait, the legs that support in each step of its cycle: a mask (steps, 6)
+SUPPORT_SETS = {
+    gait: np.array([[leg in table.walking_legs - swing for leg in range(N_LEGS)] for swing in table.steps])
+    for gait, table in PHASE_TABLES.items()
+}
+
+
+def desired_forces_n(phases: tuple[LegPhase, ...], measured_n: Array, limit_z_n: Array | None = None) -> Array:
+    """Desired ground force per foot (6, 3): zero in swing; in stance the measured force (tracked), its
+    vertical part capped at ``limit_z_n`` (6,) when given (the stance load limit)."""
     stance = np.array([p is LegPhase.STANCE for p in phases])
-    return np.where(stance[:, None], measured_n, 0.0)
+    desired = np.where(stance[:, None], measured_n, 0.0)
+    if limit_z_n is not None:
+        desired[:, 2] = np.where(stance, np.minimum(desired[:, 2], limit_z_n), desired[:, 2])
+    return desired
 
 
 class FootImpedance:
@@ -311,7 +377,7 @@ class ComplianceController:
         """One tick: the plan (after posture), measured ground forces (6, 3), the observer's contacts,
         the encoder extensions (6, 3) and the measured body roll, pitch (yaw) [rad] (None: touched-down
         feet at the commanded body pose, no odometry) -> compliant plan and touch-downs."""
-        desired = desired_forces_n(plan.phases, foot_force_w_n)
+        desired = desired_forces_n(plan.phases, foot_force_w_n, self.load_limits_n(plan, contact))
         offset, rate = self.impedance.update(np.asarray(foot_force_w_n, dtype=float) - desired)
         offset, rate = offset.copy(), rate.copy()
         load, load_rate = self.share_load(plan, np.asarray(foot_force_w_n, dtype=float)[:, 2], contact)
@@ -330,6 +396,25 @@ class ComplianceController:
         for leg, foot in touch_downs.items():
             self.impedance.rebase(leg, foot - plan.feet_w_m[leg])
         return ComplianceOutput(compliant, offset, touch_downs)
+
+    def load_limits_n(self, plan: PlannedState, contact: tuple[bool, ...]) -> Array | None:
+        """The stance load limit per foot (6,) [N], or None (switched off, or a carrying gait: the payload
+        moves the COG, and those gaits plan the COG into their supports themselves). load_limit_ratio x each
+        foot's largest static share of the weight (:func:`largest_shares_n`) over the gait's support sets,
+        and over the feet standing now (stance, in contact) when they are three (a determinate load: a gait
+        standing on four feet with one hanging carries its weight on the three), with the COG over the
+        planned body centre (the nominal COG is 1.5 mm ahead of it)."""
+        cfg = self.config
+        table = PHASE_TABLES[plan.gait]
+        if not cfg.load_limit or table.held:
+            return None
+        standing = np.fromiter((p is LegPhase.STANCE for p in plan.phases), dtype=bool, count=N_LEGS)
+        standing &= np.asarray(contact, dtype=bool)
+        sets = SUPPORT_SETS[plan.gait]
+        if np.count_nonzero(standing) == 3:
+            sets = np.vstack([sets, standing])
+        shares = largest_shares_n(plan.feet_w_m[:, :2], plan.body_pos_w_m[:2], self.geom.weight_n, sets)
+        return cfg.load_limit_ratio * shares
 
     def actual_foot_w(self, plan: PlannedState, actuator_pos_m: Array, leg: int) -> Array:
         """Eq (1) with the leg FK of the measured extensions, at the commanded body pose (planner frame)."""

@@ -137,7 +137,6 @@ PHASE_TABLES: dict[Gait, PhaseTable] = {
     Gait.ONE_BY_ONE: _table("5+1", *((leg,) for leg in WAVE_ORDER_1BASED)),
     Gait.CARRY_ONE: carry_one_table(0),
     Gait.CARRY_TWO: _table("2 held + crawl", *((leg,) for leg in CRAWL_ORDER_1BASED), held_1based=(1, 2)),
-    Gait.ONE_BY_ONE: _table("5+1", (4,), (3,), (2,), (5,), (6,), (1,)),
     # two 4+2 steps (middle pair, front pair), then two 5+1 steps (rear legs one by one): see above
     Gait.STAIRS: _table("4+2,4+2,5+1,5+1", (3, 6), (1, 2), (4,), (5,)),
 }
