@@ -131,6 +131,10 @@ class ComplianceConfig:
     # the most it carries standing still in a support set of its gait (the 5 % covers the body's own sway).
     load_limit: bool = True
     load_limit_ratio: float = tunable(1.05, 1.0, 3.0, 0.01, "x share")
+    # ... or above the foot's own load held this long (a low-pass time constant), whichever is higher: the
+    # limit is for the sudden overloads; a foot that stays loaded above its share (six feet on uneven
+    # ground) carries it on its servo again, and does not keep giving way.
+    load_limit_follow_s: float = tunable(0.5, 0.05, 5.0, 0.05, "s")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -328,6 +332,8 @@ class ComplianceController:
         self._held_s = np.zeros(N_LEGS)  # how long each support has been in (or out of) contact
         self._held_contact = np.zeros(N_LEGS, dtype=bool)
         self._fk_guess = nominal_feet_in_leg_frames(geom)
+        self._held_load_z_n = np.zeros(N_LEGS)  # each foot's vertical load, low-passed (load_limit_follow_s)
+        self._follow = 1.0 - math.exp(-dt_s / self.config.load_limit_follow_s)
 
     @property
     def enabled(self) -> bool:
@@ -338,6 +344,7 @@ class ComplianceController:
         self.load_offset_z_m = np.zeros(N_LEGS)
         self._held_s = np.zeros(N_LEGS)
         self._held_contact = np.zeros(N_LEGS, dtype=bool)
+        self._held_load_z_n = np.zeros(N_LEGS)
 
     def share_load(self, plan: PlannedState, force_z_n: Array, contact: tuple[bool, ...]) -> tuple[Array, Array]:
         """One tick of stance load sharing: (offsets, rates) in world z (6,). Supports (stance, not on their
@@ -377,7 +384,12 @@ class ComplianceController:
         """One tick: the plan (after posture), measured ground forces (6, 3), the observer's contacts,
         the encoder extensions (6, 3) and the measured body roll, pitch (yaw) [rad] (None: touched-down
         feet at the commanded body pose, no odometry) -> compliant plan and touch-downs."""
-        desired = desired_forces_n(plan.phases, foot_force_w_n, self.load_limits_n(plan, contact))
+        force_z = np.asarray(foot_force_w_n, dtype=float)[:, 2]
+        self._held_load_z_n += self._follow * (force_z - self._held_load_z_n)
+        limits = self.load_limits_n(plan, contact)
+        if limits is not None:
+            limits = np.maximum(limits, self._held_load_z_n)
+        desired = desired_forces_n(plan.phases, foot_force_w_n, limits)
         offset, rate = self.impedance.update(np.asarray(foot_force_w_n, dtype=float) - desired)
         offset, rate = offset.copy(), rate.copy()
         load, load_rate = self.share_load(plan, np.asarray(foot_force_w_n, dtype=float)[:, 2], contact)
@@ -398,7 +410,8 @@ class ComplianceController:
         return ComplianceOutput(compliant, offset, touch_downs)
 
     def load_limits_n(self, plan: PlannedState, contact: tuple[bool, ...]) -> Array | None:
-        """The stance load limit per foot (6,) [N], or None (switched off, or a carrying gait: the payload
+        """The stance load limit per foot (6,) [N] from the statics (:meth:`update` raises it to a load the
+        foot has held for ``load_limit_follow_s``), or None (switched off, or a carrying gait: the payload
         moves the COG, and those gaits plan the COG into their supports themselves). load_limit_ratio x each
         foot's largest static share of the weight (:func:`largest_shares_n`) over the gait's support sets,
         and over the feet standing now (stance, in contact) when they are three (a determinate load: a gait
