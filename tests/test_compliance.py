@@ -382,7 +382,7 @@ def test_load_limit_yields_a_support_to_the_load_above_its_largest_share(geom) -
     np.testing.assert_allclose(np.delete(out.offset_w_m, 2, axis=0), 0.0, atol=1e-12)
 
 
-def test_load_limit_off_and_in_carrying_gaits_leaves_stance_tracked(geom) -> None:
+def test_load_limit_off_on_a_map_and_in_carrying_gaits_leaves_stance_tracked(geom) -> None:
     plan = _tripod_stance(geom)
     off = ComplianceController(geom, ComplianceConfig(load_limit=False), dt_s=DT_S)
     assert off.load_limits_n(plan, (True,) * 6) is None
@@ -392,6 +392,8 @@ def test_load_limit_off_and_in_carrying_gaits_leaves_stance_tracked(geom) -> Non
     forces[2, 2] = 5000.0
     out = off.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
     np.testing.assert_allclose(out.offset_w_m, 0.0, atol=1e-12)
+    on_a_map = carrying.update(plan, forces, (True,) * 6, nominal_stance_q(geom), limit_loads=False)
+    np.testing.assert_allclose(on_a_map.offset_w_m, 0.0, atol=1e-12)
 
 
 def test_load_limit_counts_three_standing_feet_as_the_support(geom) -> None:
@@ -403,3 +405,22 @@ def test_load_limit_counts_three_standing_feet_as_the_support(geom) -> None:
     limits = ctl.load_limits_n(plan, contact)
     three = static_shares_n(plan.feet_w_m[[0, 2, 4], :2], plan.body_pos_w_m[:2], geom.weight_n)
     assert np.all(limits[[0, 2, 4]] >= ctl.config.load_limit_ratio * three - 1e-9)
+
+
+def test_load_limit_follows_a_load_the_foot_keeps(geom) -> None:
+    """A steady overload is the foot's own after a few load_limit_follow_s: the foot first gives way, then
+    its limit has risen to the load (the exact low-pass 1 - exp(-t / tau)) and it comes back."""
+    cfg = ComplianceConfig()
+    ctl = ComplianceController(geom, cfg, dt_s=DT_S)
+    plan = _tripod_stance(geom)
+    forces = np.zeros((6, 3))
+    forces[:, 2] = 0.5 * ctl.load_limits_n(plan, (True,) * 6)
+    forces[2, 2] = ctl.load_limits_n(plan, (True,) * 6)[2] + 200.0
+    offsets = []
+    for _ in range(5000):
+        ctl.update(plan, forces, (True,) * 6, nominal_stance_q(geom))
+        offsets.append(ctl.impedance.offset_m[2, 2])  # the impedance's dX (load sharing aside)
+    assert max(offsets) > 0.005  # gave way by millimetres
+    assert abs(offsets[-1]) < 1e-4  # and came back: 10 s = 20 tau
+    held = forces[2, 2] * (1.0 - math.exp(-5000 * DT_S / cfg.load_limit_follow_s))
+    assert ctl._steady_load_z_n[2] == pytest.approx(held, rel=1e-9)

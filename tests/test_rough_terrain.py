@@ -39,9 +39,9 @@ def test_rough_terrain_brick_step_stops_on_the_brick(runs) -> None:
 
 def test_rough_terrain_compliance_softens_touch_downs_and_keeps_the_body_level(runs) -> None:
     """Same bricks and seed, compliance off: a 30 % higher peak foot force (issue #5) and a more tilted
-    body. The peak is the load a foot holds for 10 ms (seed 0: 833 N off against 615 N on, 1.35x;
+    body. The peak is the load a foot holds for 10 ms (seed 0: 833 N off against 622 N on, 1.34x;
     without the stance load limit 674 N, 1.24x). The one-sample peak is a strike, the same either way
-    (841 against 827 N): a foot meeting the ground carries 40 kg of screw armature, and for one 2 ms
+    (841 against 819 N): a foot meeting the ground carries 40 kg of screw armature, and for one 2 ms
     sample the contact stops it (docs/performance.md, "Rough terrain")."""
     on, off, _ = runs
     assert off["peak_foot_force_10ms_n"] > 1.3 * on["peak_foot_force_10ms_n"]

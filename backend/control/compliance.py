@@ -33,11 +33,20 @@ legs' mass moves the COG). The dynamic overloads go far past it: a foot
 landing on a brick while the other tripod still stands, or a tripod catching
 the body at the swap. Both reach 1.5x the share and more on the servo's
 stiffness (1 mm of screw error is 400 N). With the cap the impedance sheds
-them at about dF / Bd. On 20 mm
-bricks (seed 0) the 10 ms peak fell from 674 N to 615 N, against 833 N with
-compliance off (docs/performance.md). The statics are determinate on three
+them at about dF / Bd. On 20 mm bricks (seed 0) the 10 ms peak fell from
+674 N to 622 N, against 833 N with compliance off (docs/performance.md). The statics are determinate on three
 feet, so the cap cannot move a tripod's load. It only keeps the servo from
-holding the peak.
+holding the peak. The cap rises to any load the foot has held for
+``load_limit_follow_s`` (0.5 s), so it acts on sudden overloads only. A foot
+that stays above its share, on six uneven feet, carries the load on its servo
+again. Without that, a front foot on bricks.laz gave way by 2 cm for 6 s
+under a steady 450 N, and the pitched robot fell.
+
+The controller limits loads only when walking blind (``update(...,
+limit_loads=False)`` on a map). On the bundled scans the cap made the walks
+faster, but no safer. Without the follow, bricks.laz from 50 starts had 2 falls
+where main has none. With it, rubble.pcd fell from its documented start, and
+bricks.laz ran out of time from its own.
 
 Each support's share of the weight is tracked by a slow loop of its own
 (stance load sharing, :meth:`ComplianceController.share_load`): a support
@@ -197,6 +206,24 @@ def step_response_m(
     return static * (1.0 + (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s1 - s2))
 
 
+def _set_shares(xy: Array, mask: Array, cog_xy_m: Array, total_n: float) -> tuple[Array, Array]:
+    """The statics of :func:`static_shares_n` for k support sets at once, each a row of ``mask`` (k, n)
+    over the feet ``xy`` (n, 2): (loads (k, n), zero off the set; valid (k,): three feet or more, not on
+    a line)."""
+    weights = mask.astype(float)
+    count = np.maximum(weights.sum(axis=1), 1.0)  # (k,)
+    centroid = weights @ xy / count[:, None]  # (k, 2)
+    dx = xy[None, :, 0] - centroid[:, 0:1]  # (k, n)
+    dy = xy[None, :, 1] - centroid[:, 1:2]
+    sxx, syy, sxy = (weights * dx * dx).sum(axis=1), (weights * dy * dy).sum(axis=1), (weights * dx * dy).sum(axis=1)
+    det = sxx * syy - sxy * sxy
+    valid = (weights.sum(axis=1) >= 3) & (det > 1e-9 * (sxx + syy) ** 2)
+    det = np.where(valid, det, 1.0)
+    mx, my = total_n * (float(cog_xy_m[0]) - centroid[:, 0]), total_n * (float(cog_xy_m[1]) - centroid[:, 1])
+    lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
+    return weights * (total_n / count[:, None] + dx * lx[:, None] + dy * ly[:, None]), valid
+
+
 def static_shares_n(feet_xy_m: Array, cog_xy_m: Array, total_n: float) -> Array | None:
     """The vertical loads (n,) [N] on support feet at ``feet_xy_m`` (n, 2) that hold ``total_n`` with its
     centre at ``cog_xy_m`` (2,): statics, sum F_i = W and sum F_i (p_i - c) = 0, solved for the least-norm
@@ -205,17 +232,8 @@ def static_shares_n(feet_xy_m: Array, cog_xy_m: Array, total_n: float) -> Array 
     With p_i about the feet's centroid p and S = sum p_i p_i^T (2 x 2):
     F_i = W / n + p_i^T S^-1 W (c - p)."""
     xy = np.asarray(feet_xy_m, dtype=float)
-    if len(xy) < 3:
-        return None
-    centroid = xy.mean(axis=0)
-    xy = xy - centroid
-    sxx, syy, sxy = float(xy[:, 0] @ xy[:, 0]), float(xy[:, 1] @ xy[:, 1]), float(xy[:, 0] @ xy[:, 1])
-    det = sxx * syy - sxy * sxy
-    if det <= 1e-9 * (sxx + syy) ** 2:
-        return None
-    mx, my = total_n * (float(cog_xy_m[0]) - centroid[0]), total_n * (float(cog_xy_m[1]) - centroid[1])
-    lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
-    return total_n / len(xy) + xy[:, 0] * lx + xy[:, 1] * ly
+    shares, valid = _set_shares(xy, np.ones((1, len(xy)), dtype=bool), cog_xy_m, total_n)
+    return shares[0] if valid[0] else None
 
 
 def load_shares_n(feet_xy_m: Array, force_z_n: Array) -> Array:
@@ -239,19 +257,7 @@ def largest_shares_n(feet_xy_m: Array, cog_xy_m: Array, total_n: float, support:
     rows of a mask (k, 6) (sets of fewer than three feet or on a line are skipped): the most it carries
     standing still in any of them, and at least the six feet's mean, W / 6. All sets at once."""
     mask = np.asarray(support, dtype=bool)
-    count = mask.sum(axis=1)  # (k,)
-    weights = mask.astype(float)
-    xy = np.asarray(feet_xy_m, dtype=float)
-    centroid = weights @ xy / np.maximum(count, 1)[:, None]  # (k, 2)
-    dx = xy[None, :, 0] - centroid[:, 0:1]  # (k, 6)
-    dy = xy[None, :, 1] - centroid[:, 1:2]
-    sxx, syy, sxy = (weights * dx * dx).sum(axis=1), (weights * dy * dy).sum(axis=1), (weights * dx * dy).sum(axis=1)
-    det = sxx * syy - sxy * sxy
-    valid = (count >= 3) & (det > 1e-9 * (sxx + syy) ** 2)
-    det = np.where(valid, det, 1.0)
-    mx, my = total_n * (float(cog_xy_m[0]) - centroid[:, 0]), total_n * (float(cog_xy_m[1]) - centroid[:, 1])
-    lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
-    shares = total_n / np.maximum(count, 1)[:, None] + dx * lx[:, None] + dy * ly[:, None]
+    shares, valid = _set_shares(np.asarray(feet_xy_m, dtype=float), mask, cog_xy_m, total_n)
     shares = np.where(mask & valid[:, None], shares, -np.inf)
     return np.maximum(total_n / N_LEGS, shares.max(axis=0))
 
@@ -332,7 +338,7 @@ class ComplianceController:
         self._held_s = np.zeros(N_LEGS)  # how long each support has been in (or out of) contact
         self._held_contact = np.zeros(N_LEGS, dtype=bool)
         self._fk_guess = nominal_feet_in_leg_frames(geom)
-        self._held_load_z_n = np.zeros(N_LEGS)  # each foot's vertical load, low-passed (load_limit_follow_s)
+        self._steady_load_z_n = np.zeros(N_LEGS)  # each foot's vertical load, low-passed (load_limit_follow_s)
         self._follow = 1.0 - math.exp(-dt_s / self.config.load_limit_follow_s)
 
     @property
@@ -344,7 +350,7 @@ class ComplianceController:
         self.load_offset_z_m = np.zeros(N_LEGS)
         self._held_s = np.zeros(N_LEGS)
         self._held_contact = np.zeros(N_LEGS, dtype=bool)
-        self._held_load_z_n = np.zeros(N_LEGS)
+        self._steady_load_z_n = np.zeros(N_LEGS)
 
     def share_load(self, plan: PlannedState, force_z_n: Array, contact: tuple[bool, ...]) -> tuple[Array, Array]:
         """One tick of stance load sharing: (offsets, rates) in world z (6,). Supports (stance, not on their
@@ -380,19 +386,21 @@ class ComplianceController:
         contact: tuple[bool, ...],
         actuator_pos_m: Array,
         body_rpy_rad: Array | None = None,
+        limit_loads: bool = True,
     ) -> ComplianceOutput:
         """One tick: the plan (after posture), measured ground forces (6, 3), the observer's contacts,
         the encoder extensions (6, 3) and the measured body roll, pitch (yaw) [rad] (None: touched-down
-        feet at the commanded body pose, no odometry) -> compliant plan and touch-downs."""
-        force_z = np.asarray(foot_force_w_n, dtype=float)[:, 2]
-        self._held_load_z_n += self._follow * (force_z - self._held_load_z_n)
-        limits = self.load_limits_n(plan, contact)
+        feet at the commanded body pose, no odometry) -> compliant plan and touch-downs. ``limit_loads``
+        False: no stance load limit this tick (the controller walks on a map without it)."""
+        forces = np.asarray(foot_force_w_n, dtype=float)
+        self._steady_load_z_n += self._follow * (forces[:, 2] - self._steady_load_z_n)
+        limits = self.load_limits_n(plan, contact) if limit_loads else None
         if limits is not None:
-            limits = np.maximum(limits, self._held_load_z_n)
-        desired = desired_forces_n(plan.phases, foot_force_w_n, limits)
-        offset, rate = self.impedance.update(np.asarray(foot_force_w_n, dtype=float) - desired)
+            limits = np.maximum(limits, self._steady_load_z_n)
+        desired = desired_forces_n(plan.phases, forces, limits)
+        offset, rate = self.impedance.update(forces - desired)
         offset, rate = offset.copy(), rate.copy()
-        load, load_rate = self.share_load(plan, np.asarray(foot_force_w_n, dtype=float)[:, 2], contact)
+        load, load_rate = self.share_load(plan, forces[:, 2], contact)
         offset[:, 2] += load
         rate[:, 2] += load_rate
         feet = plan.feet_w_m + offset

@@ -416,9 +416,12 @@ class Controller:
         if not self._sensing:
             return plan
         leveled = self.posture.update(plan, self._body_rpy_rad)
-        # touched-down feet by leg odometry when walking blind, at the commanded pose on a map (compliance.py)
-        rpy = self._body_rpy_rad if self.planner.blind else None
-        out = self.compliance.update(leveled, sensors.foot_force_w_n, estimate.contact, sensors.actuator_pos_m, rpy)
+        # touched-down feet by leg odometry when walking blind, at the commanded pose on a map; the stance
+        # load limit only when walking blind (compliance.py)
+        blind = self.planner.blind
+        rpy = self._body_rpy_rad if blind else None
+        forces = sensors.foot_force_w_n
+        out = self.compliance.update(leveled, forces, estimate.contact, sensors.actuator_pos_m, rpy, limit_loads=blind)
         for leg, foot in out.touch_downs.items():
             self.planner.land(t, leg, foot)
         self._offset = out.offset_w_m
