@@ -27,20 +27,22 @@ Stance load limit: the tracked value is capped at ``load_limit_ratio`` (1.05)
 times the most the foot carries standing still, its largest static share of
 the weight over the support sets of its gait (:func:`largest_shares_n`; the
 tripod's middle foot 0.43 W, its corners 0.29 W). Above the cap dF > 0, and
-the foot gives way to the excess. A tripod walking on level ground touches
-it in a fifth of its ticks, by 5 N at the median (0.6 mm of give; the swing
-legs' mass moves the COG). The dynamic overloads go far past it: a foot
-landing on a brick while the other tripod still stands, or a tripod catching
-the body at the swap. Both reach 1.5x the share and more on the servo's
-stiffness (1 mm of screw error is 400 N). With the cap the impedance sheds
-them at about dF / Bd. On 20 mm bricks (seed 0) the 10 ms peak fell from
-674 N to 622 N, against 833 N with compliance off (docs/performance.md). The statics are determinate on three
-feet, so the cap cannot move a tripod's load. It only keeps the servo from
-holding the peak. The cap rises to any load the foot has held for
-``load_limit_follow_s`` (0.5 s), so it acts on sudden overloads only. A foot
-that stays above its share, on six uneven feet, carries the load on its servo
-again. Without that, a front foot on bricks.laz gave way by 2 cm for 6 s
-under a steady 450 N, and the pitched robot fell.
+the foot gives way to the excess.
+- A tripod walking on level ground touches the cap in a fifth of its ticks,
+  by 5 N at the median (0.6 mm of give).
+- The dynamic overloads go far past it: a foot landing on a brick while the
+  other tripod still stands, or a tripod catching the body at the swap. Both
+  reach 1.5x the share and more on the servo's stiffness (1 mm of screw error
+  is 400 N). With the cap the impedance sheds them at about dF / Bd.
+- On 20 mm bricks (seed 0) the 10 ms peak fell from 674 N to 622 N, against
+  833 N with compliance off (docs/performance.md).
+- The statics are determinate on three feet, so the cap cannot move a
+  tripod's load. It only keeps the servo from holding the peak.
+- The cap rises to any load the foot has held for ``load_limit_follow_s``
+  (0.5 s), so it acts on sudden overloads only: a foot that stays above its
+  share, on six uneven feet, carries the load on its servo again. Without
+  that, a front foot on bricks.laz gave way by 2 cm for 6 s under a steady
+  450 N, and the pitched robot fell.
 
 The controller limits loads only when walking blind (``update(...,
 limit_loads=False)`` on a map). On the bundled scans the cap made the walks
