@@ -101,6 +101,11 @@ class PhaseTable:
         return tuple(N_LEGS - len(step) for step in self.steps)
 
     @property
+    def support_legs(self) -> tuple[frozenset[int], ...]:
+        """The legs on the ground in each step: the walking legs that do not swing in it."""
+        return tuple(self.walking_legs - step for step in self.steps)
+
+    @property
     def stance_steps(self) -> int:
         """Steps a leg stays on the ground between two swings."""
         return self.n_steps - 1
