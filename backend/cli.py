@@ -2,7 +2,7 @@
 
 hexapod model --xml FILE                       write the generated MJCF
 hexapod scenario stand --duration 10 --out DIR stand and write DIR/summary.json
-hexapod terrain FILE --resolution 0.02 --out DIR  point cloud -> elevation map, metrics, stairs
+hexapod terrain FILE [--roi X0,X1,Y0,Y1] [--resolution R] --out DIR  cloud -> world: map, metrics, start poses
 hexapod scenario stairs --steps 4 --rise 0.12 --run 0.30 --out DIR  climb up and down a staircase
 """
 
@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from backend.cli_args import duration, finite, positive
+from backend.cli_args import duration, finite, positive, roi_box, start_pose
 from backend.cli_service import HANDLERS as SERVICE_HANDLERS
 from backend.cli_service import add_service_parsers
 from backend.control.gaits import Gait
@@ -81,7 +81,10 @@ def _parser() -> argparse.ArgumentParser:
 
     terrain = commands.add_parser("terrain", help="point cloud -> elevation map, terrain metrics and stairs")
     terrain.add_argument("file", type=Path, help="PLY, PCD, LAS/LAZ, XYZ/CSV/TXT or NPY point cloud")
-    terrain.add_argument("--resolution", type=positive, default=0.02, help="grid cell size [m] (default 0.02)")
+    terrain.add_argument(
+        "--resolution", type=positive, default=None, help="grid cell size [m] (default: from the point density)"
+    )
+    terrain.add_argument("--roi", type=roi_box, default=None, metavar="X0,X1,Y0,Y1", help="the world's region [m]")
     terrain.add_argument("--out", type=Path, default=Path("out/terrain"), help="folder for summary.json, elevation.png")
 
     walk_terrain = scenarios.add_parser("terrain", help="walk across a point-cloud terrain (gait or auto)")
@@ -91,6 +94,10 @@ def _parser() -> argparse.ArgumentParser:
     walk_terrain.add_argument(
         "--start-dy", type=finite, default=0.0, metavar="M", help="start this far to the side (+y) [m] (default 0)"
     )
+    walk_terrain.add_argument(
+        "--start", type=start_pose, default=None, metavar="X,Y,YAW", help="start pose [m, m, rad] (default: found)"
+    )
+    walk_terrain.add_argument("--duration", type=duration, default=None, help="bound the walk [s of simulated time]")
     walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
 
     add_service_parsers(commands)
@@ -257,11 +264,20 @@ def _cmd_terrain_walk(args: argparse.Namespace) -> int:
     from robot_model import REFERENCE
 
     gait = None if args.gait == "auto" else args.gait
-    spec = TerrainWalkSpec(terrain=args.terrain, gait=gait, speed_mps=args.vx, start_dy_m=args.start_dy)
+    spec = TerrainWalkSpec(
+        terrain=args.terrain,
+        gait=gait,
+        speed_mps=args.vx,
+        start_dy_m=args.start_dy,
+        start_xy_yaw=args.start,
+        duration_s=args.duration,
+    )
     summary = run_terrain_walk(REFERENCE, spec)
     path = write_summary(args.out, summary)
-    keys = ("terrain", "gait", "fell", "distance_m", "target_distance_m", "reached_far_edge", "min_margin")
-    print(json.dumps({k: summary[k] for k in keys}, indent=2))
+    keys = ("terrain", "gait", "fell", "start_xy_yaw", "distance_m", "target_distance_m", "reached_far_edge")
+    print(json.dumps({k: summary[k] for k in (*keys, "end_of_map", "min_margin", "duration_s")}, indent=2))
+    for event in summary["events"]:
+        print(f"  {event['t_s']:7.2f} s  {event['message']}")
     for change in summary["gait_changes"]:
         print(f"  {change['t_s']:7.2f} s  {change['from']} -> {change['to']}: {change['reason']}")
     print(f"wrote {path}")
@@ -271,7 +287,7 @@ def _cmd_terrain_walk(args: argparse.Namespace) -> int:
 def _cmd_terrain(args: argparse.Namespace) -> int:
     from backend.perception.report import run_terrain_command
 
-    text, json_path, png_path = run_terrain_command(args.file, args.out, args.resolution)
+    text, json_path, png_path = run_terrain_command(args.file, args.out, args.resolution, args.roi)
     print(text)
     print(f"wrote {json_path}, {png_path}")
     return 0

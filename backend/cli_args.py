@@ -39,3 +39,25 @@ def speed(text: str) -> float | None:
     if text.strip().lower() == "max":
         return None
     return positive(text)
+
+
+def _numbers(text: str, count: int, what: str) -> tuple[float, ...]:
+    parts = text.split(",")
+    if len(parts) != count:
+        raise argparse.ArgumentTypeError(f"{what} needs {count} comma-separated numbers, got {text!r}")
+    values = tuple(finite(p.strip()) for p in parts)
+    return values
+
+
+def roi_box(text: str) -> tuple[float, float, float, float]:
+    """``X0,X1,Y0,Y1`` [m] with X0 < X1 and Y0 < Y1."""
+    x0, x1, y0, y1 = _numbers(text, 4, "ROI X0,X1,Y0,Y1")
+    if not (x0 < x1 and y0 < y1):
+        raise argparse.ArgumentTypeError(f"ROI needs X0 < X1 and Y0 < Y1, got {text}")
+    return x0, x1, y0, y1
+
+
+def start_pose(text: str) -> tuple[float, float, float]:
+    """``X,Y,YAW`` [m, m, rad]."""
+    x, y, yaw = _numbers(text, 3, "start X,Y,YAW")
+    return x, y, yaw

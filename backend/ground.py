@@ -16,15 +16,20 @@ the flat floor, lowered to the grid's lowest height.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
-from backend.perception import ElevationMap, UnknownFill, build_elevation_map, heightfield_data, load_cloud_bytes
+from backend.perception import ElevationMap, UnknownFill, heightfield_data
 from backend.perception.mujoco_terrain import filled_heights, terrain_mesh
+from backend.perception.start_poses import StartPose
 from robot_model.mjcf import Ground
 from robot_model.rotations import Array
 
+MAX_HEIGHT_M = 10_000.0
+MAX_RELIEF_M = 300.0  # within one world
 MAX_GRID_CELLS = 1024 * 1024  # a 20 m x 20 m map at 2 cm; MuJoCo compiles it in well under a second
 MIN_RELIEF_M = 0.001  # a heightfield needs a positive height range
 RAY_MESH_RIPPLE_M = 2e-5
@@ -38,6 +43,8 @@ class GroundGrid:
 
     elevation: ElevationMap
     points_m: Array | None = None  # the raw cloud it came from (subsampled), for drawing
+    start_poses: tuple[StartPose, ...] = ()  # where the robot can stand, best first (from the start-pose search)
+    info: dict[str, Any] = field(default_factory=dict)  # the load's summary (terrain_world.world_summary)
 
     def __post_init__(self) -> None:
         heights = self.elevation.heights
@@ -45,8 +52,10 @@ class GroundGrid:
             raise ValueError(f"ground grid of {heights.size} cells exceeds the {MAX_GRID_CELLS} cell cap")
         if not np.any(np.isfinite(heights)):
             raise ValueError("ground grid has no known height")
-        if np.nanmax(np.abs(heights)) > 100.0:
-            raise ValueError("ground heights beyond +-100 m: wrong units or an unlevelled cloud?")
+        if np.nanmax(np.abs(heights)) > MAX_HEIGHT_M or np.nanmax(heights) - np.nanmin(heights) > MAX_RELIEF_M:
+            raise ValueError(
+                f"ground heights beyond +-{MAX_HEIGHT_M:g} m or a relief over {MAX_RELIEF_M:g} m: wrong units?"
+            )
         if not (math.isfinite(self.elevation.resolution_m) and 0.001 <= self.elevation.resolution_m <= 1.0):
             raise ValueError(f"grid resolution must be in [0.001, 1] m, got {self.elevation.resolution_m}")
         if not all(math.isfinite(v) and abs(v) < 1e4 for v in self.elevation.origin_xy_m):
@@ -80,7 +89,7 @@ class GroundGrid:
         """Centre of cell (0, 0) [m]."""
         return np.array(self.elevation.origin_xy_m) + 0.5 * self.resolution_m
 
-    @property
+    @cached_property
     def filled_m(self) -> Array:
         """Heights with unknown cells at the lowest known height (what the simulator stands on)."""
         return filled_heights(self.elevation, UnknownFill.LOWEST)
@@ -104,7 +113,10 @@ class GroundGrid:
 
     @property
     def default_start_xy_yaw(self) -> tuple[float, float, float]:
-        """Where a robot starts on this terrain unless told: at its -x edge, mid-width, facing +x."""
+        """Where a robot starts on this terrain unless told: the best start pose found, else at its -x edge,
+        mid-width, facing +x."""
+        if self.start_poses:
+            return self.start_poses[0].xy_yaw
         x_min, _, y_min, y_max = self.elevation.extent_xy_m
         return x_min + START_FROM_EDGE_M, 0.5 * (y_min + y_max), 0.0
 
@@ -134,10 +146,31 @@ def flat_ground(half_extent_m: float = 25.0) -> Ground:
     return Ground(None, None, None, vertices, np.array([[0, 1, 2], [0, 2, 3]]), 0.0)
 
 
-def ground_from_file(data: bytes, filename: str) -> GroundGrid:
-    """The ground a point-cloud file describes (any format perception reads); ValueError saying why."""
-    cloud = load_cloud_bytes(data, filename)
-    points = cloud.points_m
-    if len(points) > MAX_DRAWN_POINTS:
-        points = points[np.random.default_rng(0).choice(len(points), MAX_DRAWN_POINTS, replace=False)]
-    return GroundGrid(build_elevation_map(cloud.points_m), points)
+class NoPlaceToStandError(ValueError):
+    """A cloud that loads but gives the robot nowhere to stand: the one-line reason, and the load's summary
+    with the overview's points (k, 3) [m] to show."""
+
+    def __init__(self, reason: str, info: dict[str, Any], overview_points_m: Array) -> None:
+        super().__init__(reason, info, overview_points_m)
+        self.reason, self.info, self.overview_points_m = reason, info, overview_points_m
+
+    def __str__(self) -> str:
+        return self.reason
+
+
+def ground_from_file(
+    data: bytes,
+    filename: str,
+    roi_m: tuple[float, float, float, float] | None = None,
+    resolution_m: float | None = None,
+) -> GroundGrid:
+    """The ground a point-cloud file describes (any format perception reads), with its start poses, for the
+    ROI asked (default: chosen); NoPlaceToStandError when the robot cannot stand anywhere on it, ValueError
+    (TerrainError) saying why when the file is unusable."""
+    from backend.terrain_world import WorldRequest, load_world, world_summary
+
+    world = load_world(data, filename, WorldRequest(roi_m=roi_m, resolution_m=resolution_m))
+    info = world_summary(world)
+    if world.ground is None or not world.search.poses:
+        raise NoPlaceToStandError(f"{filename}: {world.no_start_reason}", info, world.overview.points_m)
+    return GroundGrid(world.ground.elevation, world.ground.points_m, world.search.poses, info)

@@ -93,7 +93,7 @@ class Backend:
         self.geom = geom
         self.sim = SimRobot(geom)
         self.terrain_name: str | None = None
-        self._terrain = TerrainWorker(geom, self.sim.config, ground_loader)
+        self._terrain = TerrainWorker(geom, self.sim.config, ground_loader, self._terrain_stage)
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self._lidar = LidarSweeper()
         self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
@@ -151,6 +151,13 @@ class Backend:
         self._session.close()
         self._session = None  # type: ignore[assignment]
 
+    def _terrain_stage(self, job: TerrainJob, stage: str) -> None:
+        """The terrain worker's thread: a job entered a stage (an event for the uploader's progress)."""
+        what = {"parse": "reading and mapping the cloud", "world": "building the world"}.get(stage, stage)
+        self._async_events.append(
+            self._loop_event("terrain", f"terrain {job.name}: {what}", operator=job.operator, stage=stage)
+        )
+
     def _on_command(self, sample: zenoh.Sample) -> None:
         """Zenoh callback: enqueue only."""
         self._inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
@@ -186,6 +193,15 @@ class Backend:
                 reason = "start pose x_m, y_m, yaw_rad must be finite numbers within 1000 m"
                 reply(False, {"v": 1, "accepted": False, "reason": reason})
                 return
+        roi: tuple[float, float, float, float] | None = None
+        if "roi" in params:
+            try:
+                roi = tuple(float(v) for v in params["roi"].split(","))  # type: ignore[assignment]
+                if len(roi) != 4 or not all(math.isfinite(v) for v in roi) or not (roi[0] < roi[1] and roi[2] < roi[3]):
+                    raise ValueError
+            except ValueError:
+                reply(False, {"v": 1, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
+                return
         name = params.get("name", "upload")
         operator = params.get("operator", protocol.DEFAULT_OPERATOR)
         holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
@@ -195,7 +211,7 @@ class Backend:
                 {"v": 1, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
             )
             return
-        self._terrain.submit(TerrainJob(name, data, None, start, reply, operator))  # type: ignore[arg-type]
+        self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
 
     def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] | None = None) -> None:
         """Load a terrain file before the loop starts (``--terrain``); ValueError / OSError saying why."""
@@ -284,7 +300,7 @@ class Backend:
                 self._async_events.append(
                     self._loop_event("refused", f"terrain refused: {result.reason}", command="terrain")
                 )
-                job.reply(False, {"v": 1, "accepted": False, "reason": result.reason})
+                job.reply(False, {"v": 1, "accepted": False, "reason": result.reason, **result.details})
                 continue
             self._lidar.stop(self.sim)
             self._lidar.reset_map()
@@ -303,7 +319,17 @@ class Backend:
             ny, nx = self.sim.ground.shape
             message = f"terrain {job.name} loaded ({nx} x {ny} cells) in {result.load_s:.2f} s; robot standing"
             self._async_events.append(self._loop_event("terrain", message, operator=job.operator, command="terrain"))
-            job.reply(True, {"v": 1, "accepted": True, "name": job.name, "shape": [ny, nx], "load_s": result.load_s})
+            job.reply(
+                True,
+                {
+                    "v": 1,
+                    "accepted": True,
+                    "name": job.name,
+                    "shape": [ny, nx],
+                    "load_s": result.load_s,
+                    "start_xy_yaw": list(job.start_xy_yaw),
+                },
+            )
 
     def _status(self) -> dict[str, Any]:
         lease = self._lease

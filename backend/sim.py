@@ -15,6 +15,7 @@ import numpy as np
 
 from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
 from backend.ground import GroundGrid, flat_ground
+from backend.perception.start_poses import EXACT_ANGLES, EXACT_RINGS, foot_rest_heights
 from backend.terrain import Brick
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
@@ -198,16 +199,10 @@ class SimRobot:
 
     def _sphere_rest_height_m(self, xy: Array) -> Array:
         """Centre height (n,) [m] of a foot sphere resting on the ground over (n, 2): the highest contact
-        under it, max over the disk of ground(p) + sqrt(r^2 - |p - c|^2). On a scanned heightfield the
+        under it (:func:`backend.perception.start_poses.foot_rest_heights`). On a scanned heightfield the
         ground under the centre alone can lie centimetres below a neighbouring bump: a foot placed there
         starts inside the bump, and the robot bounces off its start."""
-        r = self.geom.leg.foot_radius_m
-        radii = r * np.linspace(0.0, 1.0, 7)[:, None]
-        angles = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)[None, :]
-        offsets = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=-1).reshape(-1, 2)  # (k, 2)
-        lift = np.sqrt(np.maximum(r * r - np.sum(offsets**2, axis=1), 0.0))  # (k,)
-        points = np.asarray(xy, dtype=float)[:, None, :] + offsets[None, :, :]  # (n, k, 2)
-        return np.max(self.ground_height_m(points) + lift[None, :], axis=1)
+        return foot_rest_heights(self.ground_height_m, xy, self.geom.leg.foot_radius_m, EXACT_RINGS, EXACT_ANGLES)
 
     def set_spindle_rate(self, rate_rad_s: float) -> None:
         """Spin the LIDAR spindle (a velocity servo) at this rate from the next tick."""

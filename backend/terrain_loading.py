@@ -26,7 +26,7 @@ import numpy as np
 
 from backend import protocol
 from backend.control.stairs import StairProfile, stairs_in_map
-from backend.ground import GroundGrid
+from backend.ground import GroundGrid, NoPlaceToStandError
 from backend.perception import detect_stairs, terrain_metrics
 from backend.perception.metrics import TerrainMetrics, summarise
 from backend.sim import SimConfig, SimRobot
@@ -37,8 +37,10 @@ from robot_model.rotations import Array
 MAX_UPLOAD_BYTES = 256 * 1024 * 1024
 PENDING_JOBS = 2
 
-GroundLoader = Callable[[bytes, str], GroundGrid]  # (file bytes, file name) -> grid, or ValueError saying why
+# (file bytes, file name) -> grid, or ValueError saying why (NoPlaceToStandError: with the overview to show)
+GroundLoader = Callable[[bytes, str], GroundGrid]
 Reply = Callable[[bool, dict], None]  # (accepted, message body)
+Stage = Callable[["TerrainJob", str], None]  # a job entering a stage ("parse", "world"): for progress events
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,7 @@ class TerrainJob:
     start_xy_yaw: tuple[float, float, float] | None  # None: the terrain's default start
     reply: Reply
     operator: str = protocol.DEFAULT_OPERATOR
+    roi_m: tuple[float, float, float, float] | None = None  # None: chosen by the loader
 
 
 @dataclass(frozen=True)
@@ -60,13 +63,17 @@ class TerrainResult:
     map_bytes: bytes = b""  # the ``map`` reply for the new terrain, encoded off the loop
     metrics: TerrainMetrics | None = None  # per-cell slope, step, roughness, traversability
     stairs: StairProfile | None = None  # stairs the map shows ahead of the start pose (for the stairs gait)
+    details: dict = dataclasses.field(default_factory=dict)  # more for the reply (the overview of a refusal)
 
 
 class TerrainWorker:
     """One thread that turns terrain jobs into ready-to-use simulated worlds."""
 
-    def __init__(self, geom: RobotGeometry, sim_config: SimConfig, loader: GroundLoader | None) -> None:
+    def __init__(
+        self, geom: RobotGeometry, sim_config: SimConfig, loader: GroundLoader | None, stage: Stage | None = None
+    ) -> None:
         self._geom, self._sim_config, self._loader = geom, sim_config, loader
+        self._stage = stage or (lambda job, name: None)
         self._jobs: queue.Queue[TerrainJob | None] = queue.Queue(maxsize=PENDING_JOBS)
         self.results: collections.deque[TerrainResult] = collections.deque()
         self._thread = threading.Thread(target=self._run, name="terrain-loader", daemon=True)
@@ -103,7 +110,11 @@ class TerrainWorker:
             try:
                 data = job.data if job.data is not None else Path(job.path).read_bytes()  # type: ignore[arg-type]
                 assert self._loader is not None
-                grid = self._loader(data, job.name)
+                self._stage(job, "parse")
+                grid = (
+                    self._loader(data, job.name, job.roi_m) if job.roi_m is not None else self._loader(data, job.name)
+                )
+                self._stage(job, "world")
                 start = job.start_xy_yaw or grid.default_start_xy_yaw
                 try:
                     sim = SimRobot(self._geom, self._sim_config, ground=grid, start_xy_yaw=start)
@@ -118,9 +129,25 @@ class TerrainWorker:
                 stairs = stairs_in_map(grid.elevation, start)
                 self.results.append(TerrainResult(job, sim, None, time.monotonic() - t0, map_bytes, metrics, stairs))
             except Exception as err:  # any failure is this job's refusal; the worker lives on
-                reason = str(err) or type(err).__name__
+                reason = str(err).splitlines()[0] if str(err) else type(err).__name__
                 reason = reason if job.name in reason else f"{job.name}: {reason}"
-                self.results.append(TerrainResult(job, None, reason, time.monotonic() - t0))
+                details = overview_details(err) if isinstance(err, NoPlaceToStandError) else {}
+                self.results.append(TerrainResult(job, None, reason, time.monotonic() - t0, details=details))
+
+
+def overview_details(err: NoPlaceToStandError) -> dict:
+    """A refusal's overview: what the console draws of a cloud the robot cannot stand on."""
+    info = err.info
+    return {
+        "overview": {
+            "bounds_min_m": info["overview"]["bounds_min_m"],
+            "bounds_max_m": info["overview"]["bounds_max_m"],
+            "roi_m": info["roi_m"],
+            "points_count": len(err.overview_points_m),
+            "points_b64": _b64(err.overview_points_m),
+        },
+        "summary": {k: info[k] for k in ("points", "points_used", "point_spacing_m", "roi_m", "resolution_m", "notes")},
+    }
 
 
 def _refusal(reason: str) -> dict:
@@ -160,4 +187,12 @@ def map_message(grid: GroundGrid | None, name: str | None, *, metrics: TerrainMe
     if grid.points_m is not None:
         message["points_count"] = len(grid.points_m)
         message["points_b64"] = _b64(grid.points_m)
+    message["start_poses"] = [p.to_dict() for p in grid.start_poses]
+    info = grid.info
+    if info:
+        message["roi_m"] = info.get("roi_m")
+        message["interpolated_fraction"] = info.get("interpolated_fraction")
+        message["load_notes"] = info.get("notes", [])
+        bounds = info.get("overview", {})
+        message["overview"] = {"bounds_min_m": bounds.get("bounds_min_m"), "bounds_max_m": bounds.get("bounds_max_m")}
     return message

@@ -212,10 +212,13 @@ def test_perception_io_drops_non_finite_points(ground_cloud):
 
 
 def test_perception_io_refuses_absurd_extent(rng):
-    huge = rng.uniform(-5e5, 5e5, (2000, 3))
+    """Kilometre tiles load (the robot's world is a region of them); a planet-sized extent is wrong units."""
+    huge = rng.uniform(-5e8, 5e8, (2000, 3))
     _refused(_npy(huge), "huge.npy", "absurd extent")
-    feet_as_km = rng.uniform(0, 1, (2000, 3))
-    _refused(_npy(feet_as_km), "scaled.npy", "absurd extent", config=CloudConfig(scale=2000.0))
+    hundreds = rng.uniform(0, 100, (2000, 3))
+    _refused(_npy(hundreds), "scaled.npy", "absurd extent", config=CloudConfig(scale=1e4))
+    tile = rng.uniform(0, 5000, (2000, 3)) * [1, 1, 0.01]
+    assert len(load_cloud_bytes(_npy(tile), "tile.npy").points_m) > 1900
 
 
 @pytest.mark.parametrize(("filename", "options"), FORMATS, ids=[f"{f}-{'-'.join(o.values())}" for f, o in FORMATS])

@@ -99,7 +99,7 @@ def test_perception_map_size_cap_coarsens():
 
 def test_perception_map_fuse_equals_binning_the_union(rng):
     pts = np.column_stack([rng.uniform(0, 2, (20000, 2)), rng.normal(0, 0.01, 20000)])
-    config = MapConfig(fill_max_gap_m=0.0)
+    config = MapConfig(fill_max_gap_m=0.0, interpolate_spacings=0.0)  # no fill: the binned cells alone
     whole = build_elevation_map(pts, config, extent_xy_m=(0, 2, 0, 2))
     first = build_elevation_map(pts[:10000], config, extent_xy_m=(0, 2, 0, 2))
     before = first.heights.copy()

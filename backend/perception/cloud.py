@@ -2,20 +2,32 @@
 
 ``load_cloud(path)`` / ``load_cloud_bytes(data, filename)`` read a file (see
 :mod:`backend.perception.readers`) and return a :class:`Cloud` in the *terrain
-frame*: metres, the dominant ground plane levelled to z = 0, the xy bounds
-centred on the origin. The transform from file coordinates is kept, so poses
-given in the file's frame can be mapped (``Cloud.to_terrain``).
+frame*: metres, z up, the xy bounds centred on the origin, the ground near
+z = 0. The transform from file coordinates is kept, so poses given in the
+file's frame can be mapped (``Cloud.to_terrain``).
 
-Levelling (RANSAC then least squares): the plane ``n . p = d`` with the most
-inliers within ``ransac_threshold_m`` among one point per 5 cm voxel (so a
-plane wins by its area, not by how densely a nearby scanner sampled it) is
-refined by principal axes of its inliers in the whole cloud, on tightening bands; the
-cloud is rotated by the smallest rotation taking n to +z (Rodrigues, axis
-n x z) and shifted so that the plane is z = 0.
+Outliers (:func:`statistical_outliers`, in the spirit of PCL's
+StatisticalOutlierRemoval): a point whose mean distance to its ``outlier_k``
+nearest neighbours is more than ``outlier_ratio`` times the median of its
+neighbours' own mean distances is dropped. The test is relative to the
+cloud's own local spacing, so a sparse airborne tile and the far field of a
+ground scan are kept, and no cloud is ever all outliers.
+
+Levelling (:func:`levelling`) only when the data are evidently in a tilted
+sensor frame: no CRS in the file, and a dominant plane (RANSAC, then least
+squares: the plane ``n . p = d`` with the most inliers within
+``ransac_threshold_m`` among one point per 5 cm voxel, so a plane wins by its
+area; only planes within ``level_max_tilt_deg`` of horizontal compete, so a
+wall never becomes the floor) that carries at least ``level_min_support`` of
+the area and is tilted more than ``level_min_tilt_deg``. The cloud is then
+rotated by the smallest rotation taking n to +z (Rodrigues, axis n x z).
+Georeferenced data (a CRS) keep their z. Either way the ground plane's height
+at the centre becomes z = 0, and ``Cloud.notes`` say what was done and why.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,12 +55,15 @@ class CloudConfig:
     """How a cloud is cleaned. ``crop_xy_m`` = (x_min, x_max, y_min, y_max) in the terrain frame, or None."""
 
     scale: float = tunable(1.0, 1e-4, 1e4, 0.001, "")  # user scale on top of the file's units
-    max_extent_m: float = tunable(500.0, 1.0, 10_000.0, 1.0, "m")
-    outlier_voxel_m: float = tunable(0.10, 0.01, 1.0, 0.01, "m")
-    outlier_min_neighbours: float = tunable(4, 0, 100, 1, "points")  # in the 3x3x3 voxels around a point
+    max_extent_m: float = tunable(100_000.0, 1.0, 1_000_000.0, 1.0, "m")  # beyond: wrong units
+    outlier_k: float = tunable(8, 2, 64, 1, "points")
+    outlier_ratio: float = tunable(3.0, 1.5, 20.0, 0.1, "")
     ransac_threshold_m: float = tunable(0.03, 0.002, 0.5, 0.001, "m")
     ransac_iterations: float = tunable(200, 10, 5000, 10, "")
-    level: bool = True  # rotate the dominant ground plane to z = 0 (False: keep the file's orientation and z)
+    level_min_tilt_deg: float = tunable(5.0, 0.0, 45.0, 0.5, "deg")
+    level_max_tilt_deg: float = tunable(45.0, 5.0, 89.0, 1.0, "deg")
+    level_min_support: float = tunable(0.2, 0.0, 1.0, 0.01, "")  # of the area sample within the band
+    level: bool = True  # level an evidently tilted cloud (False: keep the file's orientation)
     recentre: bool = True
     drop_noise_classes: bool = True
     drop_outliers: bool = True
@@ -87,6 +102,8 @@ class Cloud:
     ground_normal_raw: Array
     unit_scale: Array = field(default_factory=lambda: np.ones(3))
     notes: tuple[str, ...] = field(default_factory=tuple)
+    levelled: bool = False
+    crs: str | None = None
 
     def to_terrain(self, p_file: Array) -> Array:
         """File-frame points (..., 3) [file units] into the terrain frame [m]."""
@@ -123,7 +140,24 @@ def load_cloud_bytes(data: bytes, filename: str, config: CloudConfig | None = No
 
 
 def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
-    """Scale, drop non-finite / noise / outlier points, check the extent, level, recentre, crop."""
+    """:func:`prepare_cloud`, then the crop, then the statistical outlier test on what is left."""
+    cloud = prepare_cloud(raw, source, config)
+    xyz, dropped = cloud.points_m, dict(cloud.dropped)
+    if config.crop_xy_m is not None:
+        inside = in_box(xyz, config.crop_xy_m)
+        dropped["cropped"] = int(len(xyz) - inside.sum())
+        xyz = xyz[inside]
+        if len(xyz) == 0:
+            raise TerrainError(f"{source}: the crop {config.crop_xy_m} leaves no points")
+    if config.drop_outliers:
+        keep = statistical_outliers(xyz, int(config.outlier_k), config.outlier_ratio)
+        dropped["outliers"] = int(len(xyz) - keep.sum())
+        xyz = xyz if keep.all() else xyz[keep]
+    return dataclasses.replace(cloud, points_m=xyz, dropped=dropped)
+
+
+def prepare_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
+    """Scale, drop non-finite / noise / far-stray points, check the extent, level if evident, recentre."""
     xyz = raw.xyz
     n_read = len(xyz)
     dropped: dict[str, int] = {}
@@ -135,35 +169,66 @@ def clean_cloud(raw: RawPoints, source: str, config: CloudConfig) -> Cloud:
         dropped["noise_class"] = int((raw.noise & keep).sum())
         keep &= ~raw.noise
     xyz = xyz if keep.all() else xyz[keep]
-    xyz = xyz * config.scale if config.scale != 1.0 else xyz.copy()  # a fresh array: shifted in place below
     if len(xyz) == 0:
         raise TerrainError(f"{source}: no points left after dropping noise classes")
+    unit_scale, notes = raw.unit_scale_m * config.scale, [f"units: {raw.units}"]
+    if raw.geographic:
+        degrees_m, note = geographic_scale_m(xyz, raw.offset_m)
+        notes.append(note)
+        xyz, unit_scale = xyz * degrees_m, unit_scale * degrees_m
+    xyz = xyz * config.scale if config.scale != 1.0 else xyz.copy()  # a fresh array: shifted in place below
     robust_lo, robust_hi = robust_bounds(xyz)
     _check_extent(robust_hi - robust_lo, source, config)  # stray points cannot trip this one
-    if config.drop_outliers:
-        xyz = _drop_outliers(xyz, robust_lo, robust_hi, config, source, dropped)
-    _check_extent(column_max(xyz) - column_min(xyz), source, config)
-    xyz, normal, R, shift = _level_and_centre(xyz, config)
-    if config.crop_xy_m is not None:
-        x0, x1, y0, y1 = config.crop_xy_m
-        inside = (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
-        dropped["cropped"] = int(len(xyz) - inside.sum())
-        xyz = xyz[inside]
-        if len(xyz) == 0:
-            raise TerrainError(f"{source}: the crop {config.crop_xy_m} leaves no points")
+    near = in_box(xyz, robust_lo - config.max_extent_m, robust_hi + config.max_extent_m)
+    dropped["far_strays"] = int(len(xyz) - near.sum())
+    xyz = xyz if near.all() else xyz[near]
+    xyz, normal, R, shift, level_note = _level_and_centre(xyz, raw.crs, config)
+    notes.append(level_note)
     return Cloud(
         points_m=xyz,
         source=source,
         units=raw.units,
         n_read=n_read,
         dropped=dropped,
-        offset_m=raw.offset_m * config.scale,
+        offset_m=raw.offset_m * (unit_scale / np.where(raw.unit_scale_m > 0, raw.unit_scale_m, 1.0)),
         R_level=R,
         shift_m=shift,
         ground_normal_raw=normal,
-        unit_scale=raw.unit_scale_m * config.scale,
-        notes=(f"units: {raw.units}",),
+        unit_scale=unit_scale,
+        notes=tuple(notes),
+        levelled=not np.allclose(R, np.eye(3)),
+        crs=raw.crs,
     )
+
+
+EARTH_M_PER_DEGREE_LAT = 110_574.0
+EARTH_M_PER_DEGREE_LON_EQUATOR = 111_320.0
+
+
+def geographic_scale_m(xyz: Array, offset: Array) -> tuple[Array, str]:
+    """Metres per degree (3,) for x = longitude, y = latitude about the cloud's centre (equirectangular),
+    with a note; coordinates that are no plausible angles (|lon| > 180 or |lat| > 90) stay as read."""
+    lon = (column_min(xyz[:, :1])[0] + offset[0], column_max(xyz[:, :1])[0] + offset[0])
+    lat = (column_min(xyz[:, 1:2])[0] + offset[1], column_max(xyz[:, 1:2])[0] + offset[1])
+    if max(abs(lon[0]), abs(lon[1])) > 180.0 or max(abs(lat[0]), abs(lat[1])) > 90.0:
+        return np.ones(3), (
+            f"the file declares longitude/latitude in degrees, but its coordinates (x {lon[0]:.4g}..{lon[1]:.4g}, "
+            f"y {lat[0]:.4g}..{lat[1]:.4g}) are no plausible angles: read as metres"
+        )
+    lat0 = np.radians(0.5 * (lat[0] + lat[1]))
+    scale = np.array([EARTH_M_PER_DEGREE_LON_EQUATOR * np.cos(lat0), EARTH_M_PER_DEGREE_LAT, 1.0])
+    return scale, f"longitude/latitude in degrees turned into metres about latitude {np.degrees(lat0):.4f} deg"
+
+
+def in_box(xyz: Array, lo, hi=None) -> Array:
+    """(n,) bool: inside an xy box ``(x0, x1, y0, y1)`` (one argument) or inside the 3-D box [lo, hi]."""
+    if hi is None:
+        x0, x1, y0, y1 = lo
+        return (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
+    inside = np.ones(len(xyz), dtype=bool)
+    for k in range(3):
+        inside &= (xyz[:, k] >= lo[k]) & (xyz[:, k] <= hi[k])
+    return inside
 
 
 def _check_extent(extent: Array, source: str, config: CloudConfig) -> None:
@@ -174,34 +239,67 @@ def _check_extent(extent: Array, source: str, config: CloudConfig) -> None:
         )
 
 
-def _drop_outliers(
-    xyz: Array, robust_lo: Array, robust_hi: Array, config: CloudConfig, source: str, dropped: dict[str, int]
-) -> Array:
-    """Points far outside the robust box are outliers outright (they would also overflow the voxel keys)."""
-    lo, hi = robust_lo - config.max_extent_m, robust_hi + config.max_extent_m
-    near = np.ones(len(xyz), dtype=bool)
-    for k in range(3):
-        near &= (xyz[:, k] >= lo[k]) & (xyz[:, k] <= hi[k])
-    inliers = near.copy()
-    inliers[near] = isolated_mask(xyz[near], config.outlier_voxel_m, int(config.outlier_min_neighbours))
-    dropped["outliers"] = int(len(xyz) - inliers.sum())
-    if not inliers.any():
-        raise TerrainError(f"{source}: every point is an isolated outlier")
-    return xyz if inliers.all() else xyz[inliers]
+SOR_MAX_POINTS = 2_000_000  # beyond, the test runs on a seeded sample and the rest is thinned away
 
 
-def _level_and_centre(xyz: Array, config: CloudConfig) -> tuple[Array, Array, Array, Array]:
-    """Rotate the ground plane to z = 0 and centre the xy bounds: (points, raw normal, R, shift)."""
-    normal, R, shift = np.array([0.0, 0.0, 1.0]), np.eye(3), np.zeros(3)
-    if config.level and len(xyz) >= 3:
-        normal, d = ground_plane(xyz, config.ransac_threshold_m, int(config.ransac_iterations), rng_for(config))
+def statistical_outliers(xyz: Array, k: int = 8, ratio: float = 3.0) -> Array:
+    """(n,) bool, True for inliers: mean distance to the k nearest neighbours d_i <= ratio * median_j(d_j)
+    over those neighbours j (scipy's cKDTree). Clouds of at most k points are all inliers. Above
+    ``SOR_MAX_POINTS`` only a seeded sample of that size is tested; the other points are dropped (thinned)."""
+    n = len(xyz)
+    if n <= k:
+        return np.ones(n, dtype=bool)
+    from scipy.spatial import cKDTree
+
+    if n > SOR_MAX_POINTS:
+        sample = np.sort(np.random.default_rng(0).choice(n, SOR_MAX_POINTS, replace=False))
+        keep = np.zeros(n, dtype=bool)
+        keep[sample] = statistical_outliers(xyz[sample], k, ratio)
+        return keep
+    tree = cKDTree(xyz)
+    distance, index = tree.query(xyz, k=k + 1, workers=-1)
+    mean_d = distance[:, 1:].mean(axis=1)
+    local = np.median(mean_d[index[:, 1:]], axis=1)
+    return mean_d <= ratio * np.maximum(local, 1e-9)
+
+
+def _level_and_centre(xyz: Array, crs: str | None, config: CloudConfig) -> tuple[Array, Array, Array, Array, str]:
+    """Level an evidently tilted cloud, centre the xy bounds, put the ground at z = 0 under the centre:
+    (points, raw ground normal, R, shift, a note saying what was done and why)."""
+    R, shift = np.eye(3), np.zeros(3)
+    if len(xyz) < 3:
+        return xyz, np.array([0.0, 0.0, 1.0]), R, shift, "too few points to find a ground plane"
+    rng = rng_for(config)
+    normal, d, support = ground_plane(
+        xyz, config.ransac_threshold_m, int(config.ransac_iterations), rng, max_tilt_deg=config.level_max_tilt_deg
+    )
+    level, note = levelling(normal, support, crs, config)
+    if level:
         R = rotation_to_z(normal)
         xyz = rotate(xyz, R)
-        shift[2] = -d  # the plane n.p = d lands on z = d after the rotation
     if config.recentre:
         shift[:2] = -(column_min(xyz[:, :2]) + column_max(xyz[:, :2])) / 2.0
+    if level:
+        shift[2] = -d  # the plane n.p = d lands on z = d after the rotation
+    else:  # the plane's height under the centre of the xy bounds
+        centre = -shift[:2] if config.recentre else 0.5 * (column_min(xyz[:, :2]) + column_max(xyz[:, :2]))
+        shift[2] = -(d - normal[0] * centre[0] - normal[1] * centre[1]) / max(normal[2], 1e-6)
     xyz += shift
-    return xyz, normal, R, shift
+    return xyz, normal, R, shift, note
+
+
+def levelling(normal: Array, support: float, crs: str | None, config: CloudConfig) -> tuple[bool, str]:
+    """Whether to level a cloud whose dominant plane has ``normal`` and carries ``support`` of the area, and why."""
+    tilt = float(np.degrees(np.arccos(np.clip(normal[2], -1.0, 1.0))))
+    if not config.level:
+        return False, "levelling off"
+    if crs is not None:
+        return False, f"not levelled: the file is georeferenced ({crs}), its z is up (ground plane {tilt:.1f} deg)"
+    if support < config.level_min_support:
+        return False, f"not levelled: no dominant ground plane (the best holds {support:.0%} of the area)"
+    if tilt <= config.level_min_tilt_deg:
+        return False, f"not levelled: the ground plane is {tilt:.1f} deg from horizontal"
+    return True, f"levelled: no CRS and a dominant plane ({support:.0%} of the area) tilted {tilt:.1f} deg"
 
 
 def rng_for(config: CloudConfig) -> np.random.Generator:
@@ -229,29 +327,6 @@ def robust_bounds(xyz: Array, fraction: float = 0.001) -> tuple[Array, Array]:
     return q[:, 0], q[:, 1]
 
 
-def isolated_mask(xyz: Array, voxel_m: float, min_neighbours: int) -> Array:
-    """True for points with at least ``min_neighbours`` other points in their 3x3x3 voxel block.
-
-    Points on a voxel grid of edge ``voxel_m``; the count per voxel comes from
-    the unique voxel keys, the block count from 27 sorted look-ups. (n,) bool.
-    """
-    if min_neighbours <= 0 or len(xyz) == 0:
-        return np.ones(len(xyz), dtype=bool)
-    ijk = np.floor((xyz - column_min(xyz)) / voxel_m).astype(np.int64) + 1
-    dims = column_max(ijk) + 2
-    keys = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    block = np.zeros(len(uniq), dtype=np.int64)
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            for dz in (-1, 0, 1):
-                probe = uniq + (dx * dims[1] + dy) * dims[2] + dz
-                idx = np.searchsorted(uniq, probe)
-                idx[idx == len(uniq)] = 0
-                block += np.where(uniq[idx] == probe, counts[idx], 0)
-    return (block - 1 >= min_neighbours)[inverse.ravel()]
-
-
 def voxel_representatives(xyz: Array, voxel_m: float) -> Array:
     """One point per occupied voxel of edge ``voxel_m`` (k, 3): a sample whose density follows area, not range."""
     ijk = np.floor((xyz - column_min(xyz)) / voxel_m).astype(np.int64)
@@ -261,8 +336,12 @@ def voxel_representatives(xyz: Array, voxel_m: float) -> Array:
     return xyz[first]
 
 
-def ground_plane(xyz: Array, threshold_m: float, iterations: int, rng: np.random.Generator) -> tuple[Array, float]:
-    """Dominant plane ``n . p = d`` (n unit, n_z > 0) of a cloud: RANSAC on a sample, least-squares refits."""
+def ground_plane(
+    xyz: Array, threshold_m: float, iterations: int, rng: np.random.Generator, *, max_tilt_deg: float = 90.0
+) -> tuple[Array, float, float]:
+    """Dominant plane ``n . p = d`` (n unit, n_z > 0) of a cloud among planes within ``max_tilt_deg`` of
+    horizontal: RANSAC on an area sample, least-squares refits. Returns (n, d, the fraction of the area
+    sample within ``threshold_m`` of it)."""
     sample = xyz if len(xyz) <= 4 * RANSAC_SAMPLE else xyz[rng.choice(len(xyz), 4 * RANSAC_SAMPLE, replace=False)]
     sample = voxel_representatives(sample, RANSAC_VOXEL_M)
     if len(sample) > RANSAC_SAMPLE:
@@ -272,8 +351,11 @@ def ground_plane(xyz: Array, threshold_m: float, iterations: int, rng: np.random
     a, b, c = sample[triples[:, 0]], sample[triples[:, 1]], sample[triples[:, 2]]
     normals = np.cross(b - a, c - a)
     norms = np.linalg.norm(normals, axis=1)
+    min_nz = np.cos(np.radians(max_tilt_deg)) - 1e-12
     for k in np.flatnonzero(norms > 1e-9):
         n = normals[k] / norms[k]
+        if abs(n[2]) < min_nz:
+            continue
         count = int(np.count_nonzero(np.abs(sample @ n - n @ a[k]) < threshold_m))
         if count > best_count:
             best_count, best = count, (n, float(n @ a[k]))
@@ -291,7 +373,8 @@ def ground_plane(xyz: Array, threshold_m: float, iterations: int, rng: np.random
         d = float(n @ centroid)
     if n[2] < 0.0:
         n, d = -n, -d
-    return n, d
+    support = float(np.count_nonzero(np.abs(sample @ n - d) < threshold_m)) / max(len(sample), 1)
+    return n, d, support
 
 
 def rotation_to_z(n: Array) -> Array:

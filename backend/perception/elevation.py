@@ -8,12 +8,29 @@ its centre is ``origin_xy_m + (j + 0.5, i + 0.5) * resolution_m``.
 Pipeline (:func:`build_elevation_map`): bin the points per cell (max, or a
 percentile of the z in the cell), despike (a cell more than
 ``despike_threshold_m`` above or below all eight neighbours takes their
-median), fill holes no farther than ``fill_max_gap_m`` from an observed cell
-with the nearest observed height. Larger gaps stay **unknown** (NaN): metrics
-treat them as not traversable and count them in ``unknown_fraction``;
-:mod:`backend.perception.mujoco_terrain` fills them for contact as documented
-there. Grids are capped at ``max_cells_per_side`` cells per side: a larger
-extent coarsens the resolution (and says so in ``notes``).
+median), then fill the empty cells in two ways:
+
+- **interpolated** (sparse sampling): an empty cell no farther than
+  ``interpolate_spacings`` point spacings from an observed cell, with observed
+  cells within that radius in all four quadrants around it (so the fill never
+  extrapolates past the data's edge), takes the Gaussian-weighted mean of them
+  (normalised convolution);
+- **shadow-filled** (an occlusion in a dense scan): any other empty cell no
+  farther than ``fill_max_gap_m`` takes the nearest observed height, which
+  keeps the step of the object that cast the shadow.
+
+Larger gaps stay **unknown** (NaN): metrics treat them as not traversable and
+count them in ``unknown_fraction``; :mod:`backend.perception.mujoco_terrain`
+fills them for contact as documented there. ``variance_m2`` is the height
+uncertainty per cell (as elevation_mapping keeps one): an observed cell's
+sample variance of its points' z plus the sensor floor, a filled cell's
+``(FILL_SIGMA_PER_M * d)^2`` with d its distance to the nearest observed cell
+(a prior: unseen ground may differ by a quarter of the way to the data).
+
+:func:`resolution_for` chooses the grid from the point density: the finest of
+``RESOLUTIONS_M`` at which the points fill at least ``MIN_COVERAGE`` of the
+cells of their footprint. Grids are capped at ``max_cells_per_side`` cells per
+side: a larger extent coarsens the resolution (and says so in ``notes``).
 
 Maps are immutable (the arrays are read-only): fusing new points or loading a
 new file makes a new map and never changes one in use.
@@ -47,6 +64,7 @@ class MapConfig:
     percentile: float = tunable(90.0, 50.0, 100.0, 1.0, "%")
     despike_threshold_m: float = tunable(0.05, 0.005, 1.0, 0.005, "m")
     fill_max_gap_m: float = tunable(0.10, 0.0, 1.0, 0.01, "m")
+    interpolate_spacings: float = tunable(2.5, 0.0, 10.0, 0.5, "")  # how far interpolation reaches, in spacings
     max_cells_per_side: float = tunable(1024, 64, 4096, 64, "cells")  # MuJoCo: 401^2 costs ~0.4 ms to rewrite
 
     def __post_init__(self) -> None:
@@ -76,11 +94,16 @@ class ElevationMap:
     heights: Array
     observed: Array
     notes: tuple[str, ...] = field(default_factory=tuple)
+    variance_m2: Array | None = None  # (ny, nx) height variance [m^2], NaN where unknown; None: not estimated
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "origin_xy_m", (float(self.origin_xy_m[0]), float(self.origin_xy_m[1])))
         object.__setattr__(self, "heights", _readonly(np.asarray(self.heights, dtype=np.float64)))
         object.__setattr__(self, "observed", _readonly(np.asarray(self.observed, dtype=bool)))
+        if self.variance_m2 is not None:
+            object.__setattr__(self, "variance_m2", _readonly(np.asarray(self.variance_m2, dtype=np.float64)))
+            if self.variance_m2.shape != self.heights.shape:
+                raise ValueError("variance_m2 must have the shape of heights")
         if self.heights.ndim != 2 or self.heights.shape != self.observed.shape or min(self.heights.shape) < 2:
             raise ValueError(
                 f"heights and observed must be the same (ny, nx) with ny, nx >= 2, got {self.heights.shape}"
@@ -101,6 +124,17 @@ class ElevationMap:
     @property
     def unknown_fraction(self) -> float:
         return float(1.0 - self.known.mean())
+
+    @property
+    def interpolated(self) -> Array:
+        """(ny, nx) bool: a height that no point gave (interpolated or shadow-filled)."""
+        return self.known & ~self.observed
+
+    @property
+    def interpolated_fraction(self) -> float:
+        """Interpolated cells over known cells."""
+        known = int(self.known.sum())
+        return float(self.interpolated.sum()) / known if known else 0.0
 
     @property
     def extent_xy_m(self) -> tuple[float, float, float, float]:
@@ -235,18 +269,132 @@ def fill_holes(heights: Array, max_gap_cells: float) -> Array:
     return out
 
 
-def finish_map(raw: Array, origin_xy_m, resolution_m: float, config: MapConfig, notes=()) -> ElevationMap:
-    """Despike and fill a binned (ny, nx) grid (NaN = empty) into an ElevationMap."""
+def finish_map(
+    raw: Array,
+    origin_xy_m,
+    resolution_m: float,
+    config: MapConfig,
+    notes=(),
+    *,
+    spacing_m: float | None = None,
+    cell_variance_m2: Array | None = None,
+) -> ElevationMap:
+    """Despike and fill a binned (ny, nx) grid (NaN = empty) into an ElevationMap.
+
+    With the points' ``spacing_m``, empty cells within ``interpolate_spacings`` spacings are interpolated
+    where the data surround them, and the variance layer is made (``cell_variance_m2``: the observed
+    cells' own); without, only the nearest-height fill (a fused LIDAR map)."""
     observed = np.isfinite(raw)
     heights = despike(raw, config.despike_threshold_m)
-    heights = fill_holes(heights, config.fill_max_gap_m / resolution_m)
-    return ElevationMap(origin_xy_m, resolution_m, heights, observed, tuple(notes))
+    if spacing_m is None:
+        return ElevationMap(
+            origin_xy_m, resolution_m, fill_holes(heights, config.fill_max_gap_m / resolution_m), observed, tuple(notes)
+        )
+    radius_cells = config.interpolate_spacings * spacing_m / resolution_m
+    interpolated = interpolate_surrounded(heights, radius_cells)
+    filled = fill_holes(interpolated, config.fill_max_gap_m / resolution_m)
+    variance = fill_variance(observed, np.isfinite(filled), resolution_m, cell_variance_m2)
+    return ElevationMap(origin_xy_m, resolution_m, filled, observed, tuple(notes), variance)
+
+
+SENSOR_SIGMA_M = 0.01  # the floor of an observed cell's height uncertainty
+FILL_SIGMA_PER_M = 0.25  # a filled cell's uncertainty per metre to the nearest observed cell
+
+
+def interpolate_surrounded(heights: Array, radius_cells: float) -> Array:
+    """Empty cells (NaN) with known cells within ``radius_cells`` in all four quadrants around them take the
+    Gaussian-weighted mean (sigma = radius / 2) of the known heights; others stay NaN. (ny, nx)."""
+    known = np.isfinite(heights)
+    reach = int(np.floor(radius_cells))
+    if reach < 1 or known.all() or not known.any():
+        return heights.copy()
+    size = reach + 1
+    ahead, behind = -(size // 2), (size - 1) // 2  # windows [i, i + reach] and [i - reach, i]
+    surrounded = ~known
+    for oy in (ahead, behind):
+        for ox in (ahead, behind):
+            surrounded &= ndimage.maximum_filter(known, size=size, origin=(oy, ox), mode="constant", cval=False)
+    if not surrounded.any():
+        return heights.copy()
+    sigma = max(radius_cells / 2.0, 0.5)
+    weight = ndimage.gaussian_filter(known.astype(np.float64), sigma, mode="constant", truncate=2.0)
+    total = ndimage.gaussian_filter(np.where(known, heights, 0.0), sigma, mode="constant", truncate=2.0)
+    out = heights.copy()
+    ok = surrounded & (weight > 1e-9)
+    out[ok] = total[ok] / weight[ok]
+    return out
+
+
+def fill_variance(observed: Array, known: Array, resolution_m: float, cell_variance_m2: Array | None) -> Array:
+    """The variance layer (see the module docstring): (ny, nx) [m^2], NaN where unknown."""
+    own = np.zeros(observed.shape) if cell_variance_m2 is None else np.nan_to_num(cell_variance_m2)
+    variance = np.where(observed, own + SENSOR_SIGMA_M**2, np.nan)
+    filled = known & ~observed
+    if filled.any() and observed.any():
+        distance_m = ndimage.distance_transform_edt(~observed) * resolution_m
+        variance[filled] = SENSOR_SIGMA_M**2 + (FILL_SIGMA_PER_M * distance_m[filled]) ** 2
+    return variance
+
+
+RESOLUTIONS_M = (0.02, 0.025, 0.03, 0.04, 0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+MIN_COVERAGE = 0.5  # of the footprint's cells that must hold a point at the chosen resolution
+FOOTPRINT_CELLS = 4  # the footprint: cells of FOOTPRINT_CELLS x the resolution that hold any point
+
+
+def coverage(points_xy: Array, resolution_m: float) -> float:
+    """Fraction of the fine cells (edge ``resolution_m``) inside the points' footprint that hold a point."""
+    lo = np.array([points_xy[:, 0].min(), points_xy[:, 1].min()])
+    fine = np.floor((points_xy - lo) / resolution_m).astype(np.int64)
+    width = int(fine[:, 0].max()) + 1
+    occupied = np.unique(fine[:, 1] * width + fine[:, 0])
+    coarse_x, coarse_y = (occupied % width) // FOOTPRINT_CELLS, (occupied // width) // FOOTPRINT_CELLS
+    footprint = np.unique(coarse_y * (width // FOOTPRINT_CELLS + 1) + coarse_x)
+    return len(occupied) / (len(footprint) * FOOTPRINT_CELLS**2)
+
+
+def point_spacing_m(points_xy: Array) -> float:
+    """The points' mean spacing [m]: 1 / sqrt(points per square metre of their footprint at 10 cm cells,
+    or coarser when sparse)."""
+    for cell_m in (0.1, 0.5, 2.0, 10.0, 50.0):
+        lo = np.array([points_xy[:, 0].min(), points_xy[:, 1].min()])
+        cells = np.floor((points_xy - lo) / cell_m).astype(np.int64)
+        width = int(cells[:, 0].max()) + 1
+        occupied = len(np.unique(cells[:, 1] * width + cells[:, 0]))
+        if len(points_xy) >= 2 * occupied or cell_m == 50.0:  # most cells hold two points or more
+            return float(np.sqrt(occupied * cell_m**2 / len(points_xy)))
+    raise AssertionError("unreachable")
+
+
+def resolution_for(points_xy: Array, side_m: float, max_cells_per_side: int) -> float:
+    """The finest of ``RESOLUTIONS_M`` whose coverage is at least ``MIN_COVERAGE`` and whose grid of a
+    ``side_m`` square fits ``max_cells_per_side``; the coarsest when none reaches it."""
+    floor = side_m / (max_cells_per_side - 1)
+    for resolution in RESOLUTIONS_M:
+        if resolution >= floor and coverage(points_xy, resolution) >= MIN_COVERAGE:
+            return resolution
+    return max(RESOLUTIONS_M[-1], floor)
+
+
+def cell_variance(points: Array, origin_xy_m, resolution_m: float, shape: tuple[int, int]) -> Array:
+    """Sample variance [m^2] of the z of the points in each cell, NaN where empty. (ny, nx)."""
+    ny, nx = shape
+    u = np.floor((points[:, 0] - origin_xy_m[0]) / resolution_m).astype(np.int64)
+    v = np.floor((points[:, 1] - origin_xy_m[1]) / resolution_m).astype(np.int64)
+    inside = (u >= 0) & (u < nx) & (v >= 0) & (v < ny)
+    cell, z = (v * nx + u)[inside], points[inside, 2]
+    count = np.bincount(cell, minlength=ny * nx)
+    mean = np.bincount(cell, z, minlength=ny * nx) / np.maximum(count, 1)
+    square = np.bincount(cell, (z - mean[cell]) ** 2, minlength=ny * nx)
+    variance = np.where(count > 0, square / np.maximum(count, 1), np.nan)
+    return variance.reshape(ny, nx)
 
 
 def build_elevation_map(
     points: Array, config: MapConfig | None = None, *, extent_xy_m: tuple[float, float, float, float] | None = None
 ) -> ElevationMap:
-    """Elevation map of a cloud (n, 3) [m] (terrain frame); ``extent_xy_m`` fixes the grid, else the points' bounds."""
+    """Elevation map of a cloud (n, 3) [m] (terrain frame); ``extent_xy_m`` fixes the grid, else the points' bounds.
+
+    Holes are interpolated at the points' own spacing and the variance layer is made (module docstring)."""
     config = config or MapConfig()
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
@@ -260,7 +408,9 @@ def build_elevation_map(
     raw = bin_points(points, origin, res, shape, config.binning, config.percentile)
     if not np.isfinite(raw).any():
         raise TerrainError("elevation map: no point falls inside the grid")
-    return finish_map(raw, origin, res, config, notes)
+    spacing = point_spacing_m(points[:, :2])
+    variance = cell_variance(points, origin, res, shape)
+    return finish_map(raw, origin, res, config, notes, spacing_m=spacing, cell_variance_m2=variance)
 
 
 def empty_map(extent_xy_m: tuple[float, float, float, float], resolution_m: float = 0.02) -> ElevationMap:

@@ -74,6 +74,8 @@ class RawPoints:
     noise: Array | None
     units: str
     unit_scale_m: Array
+    crs: str | None = None  # the coordinate reference system the file declares, or None
+    geographic: bool = False  # the CRS says x, y are longitude, latitude in degrees
 
 
 def read_points(data: bytes, filename: str, *, max_points: int = MAX_POINTS) -> RawPoints:
@@ -89,7 +91,9 @@ def read_points(data: bytes, filename: str, *, max_points: int = MAX_POINTS) -> 
         suffix, _read_text
     )
     try:
-        xyz, scale, noise, units = reader(data, filename, max_points)
+        result = reader(data, filename, max_points)
+        xyz, scale, noise, units = result[:4]
+        crs, geographic = result[4:6] if len(result) > 4 else (None, False)
     except TerrainError:
         raise
     except MemoryError:
@@ -106,7 +110,9 @@ def read_points(data: bytes, filename: str, *, max_points: int = MAX_POINTS) -> 
     offset = np.floor(column_min(xyz[finite] if not finite.all() else xyz)) if finite.any() else np.zeros(3)
     scale3 = np.broadcast_to(np.asarray(scale, dtype=np.float64), (3,)).copy()
     xyz = (xyz - offset) * scale3
-    return RawPoints(xyz=xyz, offset_m=offset * scale3, noise=noise, units=units, unit_scale_m=scale3)
+    return RawPoints(
+        xyz=xyz, offset_m=offset * scale3, noise=noise, units=units, unit_scale_m=scale3, crs=crs, geographic=geographic
+    )
 
 
 def _suffix(filename: str) -> str:
@@ -246,7 +252,29 @@ def _read_las(data: bytes, filename: str, max_points: int):
     xyz = ints * scales + offsets
     xy_unit, z_unit, units = las_units_m(header.vlrs)
     noise = np.isin(np.asarray(las.classification), LAS_NOISE_CLASSES)
-    return xyz, (xy_unit, xy_unit, z_unit), noise, units
+    crs, geographic = las_crs(header.vlrs)
+    if geographic:  # degrees: the cleaning turns them into metres where they are plausible angles
+        xy_unit = 1.0
+    return xyz, (xy_unit, xy_unit, z_unit), noise, units, crs, geographic
+
+
+GEOKEY_MODEL_TYPE = 1024
+MODEL_TYPE_GEOGRAPHIC = 2
+
+
+def las_crs(vlrs) -> tuple[str | None, bool]:
+    """The CRS a LAS file declares (GeoTIFF keys or WKT), described, and whether it is geographic (degrees)."""
+    for vlr in vlrs:
+        keys = getattr(vlr, "geo_keys", None)
+        if keys is not None:
+            by_id = {k.id: k.value_offset for k in keys if k.tiff_tag_location == 0}
+            geographic = by_id.get(GEOKEY_MODEL_TYPE) == MODEL_TYPE_GEOGRAPHIC
+            return ("geographic" if geographic else "projected") + " CRS (GeoTIFF keys)", geographic
+        wkt = getattr(vlr, "string", None)
+        if isinstance(wkt, str) and wkt.strip():
+            geographic = wkt.lstrip().upper().startswith(("GEOGCS", "GEOGCRS", "GEODCRS"))
+            return ("geographic" if geographic else "projected") + " CRS (WKT)", geographic
+    return None, False
 
 
 _WKT_UNIT = re.compile(r'(?:LENGTH)?UNIT\s*\[\s*"([^"]+)"\s*,\s*([0-9.eE+-]+)')

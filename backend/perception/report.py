@@ -1,88 +1,98 @@
-"""The ``hexapod terrain FILE`` report: load, map, metrics, stairs -> figures, summary.json, elevation.png."""
+"""The ``hexapod terrain FILE`` report: the world a cloud becomes (:mod:`backend.terrain_world`), metrics,
+stairs, start poses -> figures, summary.json, elevation.png."""
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from backend.perception.cloud import CloudConfig, load_cloud
-from backend.perception.elevation import ElevationMap, MapConfig, build_elevation_map
-from backend.perception.metrics import TerrainMetrics, summarise, terrain_metrics
+from backend.perception.elevation import ElevationMap
+from backend.perception.metrics import TerrainMetrics, summarise
+from backend.perception.readers import MAX_FILE_BYTES, TerrainError
 from backend.perception.stairs import detect_stairs
 
 DEG = 180.0 / np.pi
 
 
-def terrain_report(path: Path, resolution_m: float = 0.02) -> tuple[dict, ElevationMap, TerrainMetrics]:
-    """Everything ``hexapod terrain`` prints and writes, as a JSON-ready dict, with the map and metrics."""
-    t0 = time.perf_counter()
-    cloud = load_cloud(path, CloudConfig())
-    t1 = time.perf_counter()
-    elevation = build_elevation_map(cloud.points_m, MapConfig(resolution_m=resolution_m))
-    metrics = terrain_metrics(elevation)
-    t2 = time.perf_counter()
-    stairs = detect_stairs(elevation)
-    lo, hi = cloud.bounds_m
-    tilt_deg = float(np.degrees(np.arccos(np.clip(cloud.ground_normal_raw[2], -1.0, 1.0))))
-    summary = {
-        "file": str(path),
-        "units": cloud.units,
-        "points_read": cloud.n_read,
-        "points": len(cloud.points_m),
-        "dropped": cloud.dropped,
-        "ground_tilt_levelled_deg": tilt_deg,
-        "bounds_min_m": lo.tolist(),
-        "bounds_max_m": hi.tolist(),
-        "grid": {
-            "nx": elevation.shape[1],
-            "ny": elevation.shape[0],
-            "resolution_m": elevation.resolution_m,
-            "origin_xy_m": list(elevation.origin_xy_m),
-            "observed_fraction": float(elevation.observed.mean()),
-            "unknown_fraction": elevation.unknown_fraction,
-            "notes": list(elevation.notes),
-        },
-        "metrics": summarise(metrics).to_dict(),
-        "stairs": None if stairs is None else stairs.to_dict(),
-        "timing_s": {"load": t1 - t0, "map_and_metrics": t2 - t1},
-    }
-    return summary, elevation, metrics
+def terrain_report(
+    path: Path, resolution_m: float | None = None, roi_m: tuple[float, float, float, float] | None = None
+) -> tuple[dict, ElevationMap | None, TerrainMetrics | None]:
+    """Everything ``hexapod terrain`` prints and writes, as a JSON-ready dict, with the map and metrics
+    (None when the ROI gave no map). TerrainError when the file is unusable."""
+    from backend.terrain_world import WorldRequest, load_world, world_summary
+
+    path = Path(path)
+    size = _file_size(path)
+    if size > MAX_FILE_BYTES:
+        raise TerrainError(f"{path}: {size:,} bytes is over the {MAX_FILE_BYTES:,} byte limit")
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise TerrainError(f"{path}: cannot read ({err.strerror or err})") from None
+    world = load_world(data, str(path), WorldRequest(roi_m=roi_m, resolution_m=resolution_m))
+    summary = world_summary(world)
+    if world.metrics is None:
+        return summary, None, None
+    summary["metrics"] = summarise(world.metrics).to_dict()
+    stairs = detect_stairs(world.metrics.elevation)
+    summary["stairs"] = None if stairs is None else stairs.to_dict()
+    return summary, world.metrics.elevation, world.metrics
+
+
+def _file_size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError as err:
+        raise TerrainError(f"{path}: cannot read ({err.strerror or err})") from None
 
 
 def format_report(summary: dict) -> str:
     """The human-readable lines printed by ``hexapod terrain``."""
-    g, m = summary["grid"], summary["metrics"]
-    lo, hi = summary["bounds_min_m"], summary["bounds_max_m"]
+    lo, hi = summary["overview"]["bounds_min_m"], summary["overview"]["bounds_max_m"]
 
     def fmt(value, scale=1.0, unit="", digits=3):
         return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
 
     dropped = ", ".join(f"{k} {v:,}" for k, v in summary["dropped"].items() if v) or "none"
+    roi = summary["roi_m"]
     lines = [
         f"{summary['file']}: {summary['points']:,} points ({summary['points_read']:,} read; dropped: {dropped})",
-        f"units: {summary['units']}; levelled a {summary['ground_tilt_levelled_deg']:.2f} deg ground tilt",
-        f"bounds: x [{lo[0]:.3f}, {hi[0]:.3f}] y [{lo[1]:.3f}, {hi[1]:.3f}] z [{lo[2]:.3f}, {hi[2]:.3f}] m",
-        f"grid: {g['nx']} x {g['ny']} cells of {g['resolution_m']:.3g} m; observed {g['observed_fraction']:.1%}, "
-        f"unknown {g['unknown_fraction']:.1%}",
-        f"slope: max {fmt(m['max_slope_rad'], DEG, ' deg', 1)}, p95 {fmt(m['p95_slope_rad'], DEG, ' deg', 1)}",
-        f"step height: max {fmt(m['max_step_m'], unit=' m')}; roughness: mean {fmt(m['mean_roughness_m'], unit=' m')}, "
-        f"p95 {fmt(m['p95_roughness_m'], unit=' m')}",
-        f"traversability: mean {fmt(m['mean_traversability'], digits=2)}, "
-        f"untraversable {fmt(m['untraversable_fraction'], 100, ' %', 1)} of known cells",
+        f"cloud: x [{lo[0]:.3f}, {hi[0]:.3f}] y [{lo[1]:.3f}, {hi[1]:.3f}] z [{lo[2]:.3f}, {hi[2]:.3f}] m",
+        f"ROI ({'chosen' if summary['roi_chosen'] else 'given'}): x [{roi[0]:.2f}, {roi[1]:.2f}] "
+        f"y [{roi[2]:.2f}, {roi[3]:.2f}] m, {summary['points_used']:,} points {summary['point_spacing_m']:.3g} m apart",
     ]
-    for note in g["notes"]:
-        lines.append(f"note: {note}")
-    s = summary["stairs"]
-    if s is None:
-        lines.append("stairs: none found")
-    else:
+    lines += [f"note: {note}" for note in summary["notes"]]
+    g = summary.get("grid")
+    if g is not None:
+        m = summary["metrics"]
+        lines += [
+            f"grid: {g['nx']} x {g['ny']} cells of {g['resolution_m']:.3g} m; observed {g['observed_fraction']:.1%}, "
+            f"interpolated {summary['interpolated_fraction']:.1%} of known, unknown {g['unknown_fraction']:.1%}",
+            f"slope: max {fmt(m['max_slope_rad'], DEG, ' deg', 1)}, p95 {fmt(m['p95_slope_rad'], DEG, ' deg', 1)}",
+            f"step height: max {fmt(m['max_step_m'], unit=' m')}; roughness: mean "
+            f"{fmt(m['mean_roughness_m'], unit=' m')}, p95 {fmt(m['p95_roughness_m'], unit=' m')}",
+            f"traversability: mean {fmt(m['mean_traversability'], digits=2)}, "
+            f"untraversable {fmt(m['untraversable_fraction'], 100, ' %', 1)} of known cells",
+        ]
+        lines += [f"note: {note}" for note in g["notes"]]
+        s = summary["stairs"]
         lines.append(
-            f"stairs: {s['count']} steps, rise {s['rise_m']:.3f} m, run {s['run_m']:.3f} m, "
+            "stairs: none found"
+            if s is None
+            else f"stairs: {s['count']} steps, rise {s['rise_m']:.3f} m, run {s['run_m']:.3f} m, "
             f"heading {s['heading_deg']:.0f} deg"
         )
+    poses = summary["start_poses"]
+    if poses:
+        best = poses[0]
+        lines.append(
+            f"start poses: {len(poses)}; best x {best['x_m']:.2f} m, y {best['y_m']:.2f} m, "
+            f"yaw {best['yaw_rad'] * DEG:.0f} deg (score {best['score']:.2f})"
+        )
+    else:
+        lines.append(summary["no_start_reason"])
     return "\n".join(lines)
 
 
@@ -112,11 +122,39 @@ def write_png(path: Path, elevation: ElevationMap, metrics: TerrainMetrics, titl
     return path
 
 
-def run_terrain_command(path: Path, out_dir: Path, resolution_m: float) -> tuple[str, Path, Path]:
+def write_overview_png(path: Path, summary: dict, title: str) -> Path:
+    """The bounds and ROI box, when there is no map to draw."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lo, hi = summary["overview"]["bounds_min_m"], summary["overview"]["bounds_max_m"]
+    x0, x1, y0, y1 = summary["roi_m"]
+    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    ax.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, label="cloud"))
+    ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, color="red", label="ROI"))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.legend()
+    ax.set_title(f"{title}: {summary['no_start_reason']}"[:90], fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def run_terrain_command(
+    path: Path, out_dir: Path, resolution_m: float | None = None, roi_m: tuple[float, float, float, float] | None = None
+) -> tuple[str, Path, Path]:
     """Report on ``path`` and write ``out_dir``/summary.json and elevation.png; returns (text, json, png)."""
-    summary, elevation, metrics = terrain_report(path, resolution_m)
+    summary, elevation, metrics = terrain_report(path, resolution_m, roi_m)
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path = out_dir / "summary.json"
     json_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    png_path = write_png(out_dir / "elevation.png", elevation, metrics, Path(path).name)
+    if elevation is None or metrics is None:
+        png_path = write_overview_png(out_dir / "elevation.png", summary, Path(path).name)
+    else:
+        png_path = write_png(out_dir / "elevation.png", elevation, metrics, Path(path).name)
     return format_report(summary), json_path, png_path

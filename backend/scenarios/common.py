@@ -19,10 +19,11 @@ FALL_HEIGHT_FRACTION = 0.6  # hip plane below 60 % of standing height: the body 
 FALL_TILT_RAD = math.radians(45.0)
 
 
-def has_fallen(frame: SensorFrame, geom: RobotGeometry) -> bool:
-    """True when the body touches the ground, is down, or is tipped past recovery (ground truth)."""
+def has_fallen(frame: SensorFrame, geom: RobotGeometry, ground_z_m: float = 0.0) -> bool:
+    """True when the body touches the ground, is down (its hip plane over ``ground_z_m``, the ground under
+    it), or is tipped past recovery (ground truth)."""
     up_z = quat_to_mat(frame.body_quat_wxyz)[2, 2]
-    low = frame.body_pos_w_m[2] < FALL_HEIGHT_FRACTION * geom.body.standing_height_m
+    low = frame.body_pos_w_m[2] - ground_z_m < FALL_HEIGHT_FRACTION * geom.body.standing_height_m
     return bool(frame.body_on_ground or low or up_z < math.cos(FALL_TILT_RAD))
 
 

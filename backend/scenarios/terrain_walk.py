@@ -1,11 +1,15 @@
 """Walking across a point-cloud terrain, with the operator's gait or the rolling (``auto``) choice.
 
-The terrain file becomes the simulated ground (heightfield) and the robot's
-prior map (its metrics feed the auto gait; stairs it shows are handed to the
-stairs gait, which the auto gait walks near them). The robot starts at the terrain's
-start pose (``static/terrains/index.json`` for a bundled sample, else the -x
-edge), walks forward with compliance on (touch-downs sensed, feet soft) and
-stops when it reaches the far edge, falls, or runs out of time.
+The terrain file becomes the simulated ground (heightfield of its region of
+interest) and the robot's prior map (its metrics feed the auto gait; stairs it
+shows are handed to the stairs gait, which the auto gait walks near them). The
+robot starts at the documented start pose of a bundled sample
+(``static/terrains/index.json``), else at the best start pose the loader found,
+or at the operator's ``start``; it walks along its start heading with compliance
+on (touch-downs sensed, feet soft) and stops when it reaches the end of the map
+ahead (the map's edge, or where the known ground ends: ``END_GAP_M`` of unknown
+cells in a row), falls, or runs out of time (``duration_s``, or an allowance
+for the slowest gait). ``distance_m`` is measured along the start heading.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from robot_model.geometry import RobotGeometry
 TIME_ALLOWANCE = 3.0  # times the nominal crossing time, plus a margin, before giving up
 EXTRA_TIME_S = 20.0
 MAX_START_DY_M = 0.5  # the bundled terrains are 2 m wide
+END_GAP_M = 0.5  # unknown ground this long across the path is the end of the map, not a gap to cross
+CORRIDOR_HALF_WIDTH_M = 0.5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,8 +49,12 @@ class TerrainWalkSpec:
     gait: Gait | None = None  # None: auto
     speed_mps: float = 0.08
     start_dy_m: float = 0.0  # the start moved sideways (+y) from the documented pose
+    start_xy_yaw: tuple[float, float, float] | None = None  # None: documented, else the best start pose
+    duration_s: float | None = None  # None: an allowance for the slowest gait the walk may take
 
     def __post_init__(self) -> None:
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
+            raise ValueError(f"duration must be in (0, 3600] s, got {self.duration_s}")
         if not (math.isfinite(self.speed_mps) and 0.0 < self.speed_mps <= 0.2):
             raise ValueError(f"speed must be in (0, 0.2] m/s, got {self.speed_mps}")
         if not (math.isfinite(self.start_dy_m) and abs(self.start_dy_m) <= MAX_START_DY_M):
@@ -52,7 +62,7 @@ class TerrainWalkSpec:
 
 
 def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
-    """The bundled sample's documented start pose, else the terrain's -x edge."""
+    """The bundled sample's documented start pose, else the best start pose found (else the -x edge)."""
     for entry in read_index(terrain.parent / "index.json"):
         if entry.get("file") == terrain.name:
             return documented_start(entry) or grid.default_start_xy_yaw
@@ -71,11 +81,16 @@ class TerrainSetup:
     frame: SensorFrame  # the sensors the controller was reset on
 
 
-def set_up_on_terrain(geom: RobotGeometry, terrain: Path, start_dy_m: float = 0.0) -> TerrainSetup:
-    """The terrain as the simulated ground and the controller's map, the robot at its start moved ``start_dy_m``
-    sideways, compliance on."""
+def set_up_on_terrain(
+    geom: RobotGeometry,
+    terrain: Path,
+    start_dy_m: float = 0.0,
+    start_xy_yaw: tuple[float, float, float] | None = None,
+) -> TerrainSetup:
+    """The terrain as the simulated ground and the controller's map, the robot at ``start_xy_yaw`` (default
+    :func:`start_pose`) moved ``start_dy_m`` sideways, compliance on."""
     grid = ground_from_file(terrain.read_bytes(), terrain.name)
-    x0, y0, yaw0 = start_pose(grid, terrain)
+    x0, y0, yaw0 = start_xy_yaw or start_pose(grid, terrain)
     start = (x0, y0 + start_dy_m, yaw0)
     sim = SimRobot(geom, ground=grid, start_xy_yaw=start)
     controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
@@ -87,13 +102,40 @@ def set_up_on_terrain(geom: RobotGeometry, terrain: Path, start_dy_m: float = 0.
     return TerrainSetup(grid, start, sim, controller, stairs, frame)
 
 
+def distance_ahead_m(grid: GroundGrid, start: tuple[float, float, float]) -> tuple[float, str]:
+    """How far the walk may go along the start heading, and why it ends there: the map's edge less the
+    stance's reach, or where ``END_GAP_M`` of unknown ground in a row crosses the path's corridor."""
+    x0, x1, y0, y1 = grid.elevation.extent_xy_m
+    heading = np.array([math.cos(start[2]), math.sin(start[2])])
+    origin = np.array(start[:2])
+    limits = []
+    for k, (lo, hi) in enumerate(((x0, x1), (y0, y1))):
+        if abs(heading[k]) > 1e-9:
+            limits.append(((hi if heading[k] > 0 else lo) - origin[k]) / heading[k])
+    edge = max(0.0, min(limits) - START_FROM_EDGE_M)
+    step = grid.resolution_m
+    s = np.arange(0.0, edge + START_FROM_EDGE_M, step)
+    normal = np.array([-heading[1], heading[0]])
+    lateral = np.linspace(-CORRIDOR_HALF_WIDTH_M, CORRIDOR_HALF_WIDTH_M, 5)
+    points = origin + s[:, None, None] * heading + lateral[None, :, None] * normal
+    i, j, inside = grid.elevation.cell_of(points)
+    unknown = np.any(~inside | ~np.isfinite(grid.elevation.heights[i, j]), axis=1)
+    run = max(1, round(END_GAP_M / step))
+    gaps = np.convolve(unknown.astype(int), np.ones(run, dtype=int), mode="valid") >= run
+    if gaps.any():
+        end = max(0.0, float(s[int(np.argmax(gaps))]) - START_FROM_EDGE_M)
+        if end < edge:
+            return end, f"the known ground ends {end + START_FROM_EDGE_M:.2f} m ahead"
+    return edge, "the far edge of the map"
+
+
 def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
     """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
-    setup = set_up_on_terrain(geom, spec.terrain, spec.start_dy_m)
+    setup = set_up_on_terrain(geom, spec.terrain, spec.start_dy_m, spec.start_xy_yaw)
     grid, start, sim, controller, frame = setup.grid, setup.start, setup.sim, setup.controller, setup.frame
     stairs = setup.stairs
-    x_end = grid.elevation.extent_xy_m[1] - START_FROM_EDGE_M
-    distance_m = max(0.0, x_end - start[0])
+    distance_m, end_reason = distance_ahead_m(grid, start)
+    heading = np.array([math.cos(start[2]), math.sin(start[2])])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
     # The time allowed is for the slowest gait the walk may take: auto's most stable, one-by-one (0.046 m/s
     # at its stride limit), or the gait asked for; the stairs gait at its own pace.
@@ -102,10 +144,12 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
     if stairs is not None and spec.gait in (None, Gait.STAIRS):  # one run per stairs-gait cycle
         stride_m = stairs_params(float(np.abs(stairs.rise_m).max()), stairs.min_run_m).stride_limit_m
         speed = min(speed, stride_m / (PHASE_TABLES[Gait.STAIRS].stance_steps * STAIRS_STEP_PERIOD_S))
-    max_ticks = round((TIME_ALLOWANCE * distance_m / speed + EXTRA_TIME_S) / sim.config.control_dt_s)
-    fell, min_margin, changes, adaptations = False, 1.0, [], []
+    allowance_s = TIME_ALLOWANCE * distance_m / speed + EXTRA_TIME_S
+    max_ticks = round((spec.duration_s or allowance_s) / sim.config.control_dt_s)
+    fell, min_margin, changes, adaptations, events = False, 1.0, [], [], []
     t_start = frame.time_s
     wall0 = time.perf_counter()
+    along = 0.0
     for _ in range(max_ticks):
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
@@ -118,22 +162,27 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
                 adaptations.append({"t_s": e.time_s, "message": e.message})
         if tel.time_s - t_start > OBSERVER_WARMUP_S:
             min_margin = min(min_margin, tel.stability.margin)
-        if has_fallen(frame, geom):
+        body_xy = frame.body_pos_w_m[:2]
+        if has_fallen(frame, geom, float(grid.height_at(body_xy))):
             fell = True
             break
-        if frame.body_pos_w_m[0] >= x_end:
+        along = float((body_xy - np.array(start[:2])) @ heading)
+        if along >= distance_m:
+            events.append({"t_s": frame.time_s, "kind": "stopped", "message": f"stopped: {end_reason}"})
             break
     return {
         "terrain": spec.terrain.name,
         "gait": "auto" if spec.gait is None else spec.gait.value,
         "fell": fell,
         "start_xy_yaw": list(start),
-        "distance_m": float(frame.body_pos_w_m[0] - start[0]),
+        "distance_m": along,
         "target_distance_m": distance_m,
-        "reached_far_edge": bool(frame.body_pos_w_m[0] >= x_end),
+        "end_of_map": end_reason,
+        "reached_far_edge": bool(along >= distance_m),
         "duration_s": frame.time_s,
         "gait_changes": changes,
         "adaptations": adaptations,
+        "events": events,
         "min_margin": min_margin,
         "stairs_risers_in_map": 0 if stairs is None else len(stairs.riser_s_m),
         "sim_rtf": frame.time_s / max(time.perf_counter() - wall0, 1e-9),
