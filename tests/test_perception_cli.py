@@ -18,7 +18,8 @@ def test_cli_terrain_reports_a_bundled_sample(tmp_path):
     assert result.returncode == 0, result.stderr
     for words in (
         "points",
-        "bounds: x [",
+        "cloud: x [",
+        "start poses: ",
         "grid: 20",
         "slope: max",
         "step height: max",

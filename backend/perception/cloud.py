@@ -243,9 +243,12 @@ SOR_MAX_POINTS = 2_000_000  # beyond, the test runs on a seeded sample and the r
 
 
 def statistical_outliers(xyz: Array, k: int = 8, ratio: float = 3.0) -> Array:
-    """(n,) bool, True for inliers: mean distance to the k nearest neighbours d_i <= ratio * median_j(d_j)
-    over those neighbours j (scipy's cKDTree). Clouds of at most k points are all inliers. Above
-    ``SOR_MAX_POINTS`` only a seeded sample of that size is tested; the other points are dropped (thinned)."""
+    """(n,) bool, True for inliers (scipy's cKDTree): d_i, the mean distance to the k nearest neighbours, is at
+    most ``ratio`` times the local spacing, the smaller of the median d_j over those neighbours and the median
+    d over the points in the same xy cell (``OUTLIER_CELL_SPACINGS`` median spacings wide, at least
+    ``OUTLIER_CELL_M``). The neighbours catch a lone point; the cell catches a sparse swarm over dense ground
+    (dust, birds), whose members are each other's neighbours. Clouds of at most k points are all inliers.
+    Above ``SOR_MAX_POINTS`` only a seeded sample of that size is tested; the other points are thinned away."""
     n = len(xyz)
     if n <= k:
         return np.ones(n, dtype=bool)
@@ -259,8 +262,23 @@ def statistical_outliers(xyz: Array, k: int = 8, ratio: float = 3.0) -> Array:
     tree = cKDTree(xyz)
     distance, index = tree.query(xyz, k=k + 1, workers=-1)
     mean_d = distance[:, 1:].mean(axis=1)
-    local = np.median(mean_d[index[:, 1:]], axis=1)
+    neighbours = np.median(mean_d[index[:, 1:]], axis=1)
+    cell_m = max(OUTLIER_CELL_M, OUTLIER_CELL_SPACINGS * float(np.median(mean_d)))
+    ij = np.floor((xyz[:, :2] - column_min(xyz[:, :2])) / cell_m).astype(np.int64)
+    cell = ij[:, 1] * (int(ij[:, 0].max()) + 1) + ij[:, 0]
+    order = np.lexsort((mean_d, cell))
+    sorted_cell = cell[order]
+    starts = np.flatnonzero(np.r_[True, sorted_cell[1:] != sorted_cell[:-1]])
+    sizes = np.diff(np.r_[starts, n])
+    medians = mean_d[order][starts + (sizes - 1) // 2]
+    in_cell = np.empty(n)
+    in_cell[order] = np.repeat(medians, sizes)
+    local = np.minimum(neighbours, in_cell)
     return mean_d <= ratio * np.maximum(local, 1e-9)
+
+
+OUTLIER_CELL_M = 0.5
+OUTLIER_CELL_SPACINGS = 20.0
 
 
 def _level_and_centre(xyz: Array, crs: str | None, config: CloudConfig) -> tuple[Array, Array, Array, Array, str]:

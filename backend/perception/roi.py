@@ -7,7 +7,8 @@ is a square window of it, ``ROI_SIDE_M`` on a side by default, and the whole clo
 Unless the operator places the ROI, :func:`roi_centres` proposes centres, best first: the overview cells
 whose points are dense enough to carry a foot (spacing at most ``MAX_FOOT_SPACING_M``) and whose
 height spread (10th to 90th percentile) is small for their size, scored over a stance-sized
-neighbourhood and weighted by density. The loader tries them in order until one holds a place to stand.
+neighbourhood and weighted by density; a centre is the mean place of its cell's points. The loader
+tries them in order until one holds a place to stand.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class Overview:
     counts: Array
     spread_m: Array
     points_m: Array
+    centroid_xy_m: Array  # (ny, nx, 2): the mean place of each cell's points (NaN where empty)
 
     @property
     def extent_xy_m(self) -> RoiBox:
@@ -77,7 +79,12 @@ def make_overview(points: Array) -> Overview:
     j = ((sample[:, 0] - lo[0]) // cell).astype(np.int64)
     i = ((sample[:, 1] - lo[1]) // cell).astype(np.int64)
     cell_id = i * nx + j
-    counts = np.bincount(cell_id, minlength=ny * nx) * weight
+    raw_counts = np.bincount(cell_id, minlength=ny * nx)
+    counts = raw_counts * weight
+    with np.errstate(invalid="ignore", divide="ignore"):
+        centroid = np.stack(
+            [np.bincount(cell_id, sample[:, k], minlength=ny * nx) / raw_counts for k in range(2)], axis=-1
+        )
     order = np.lexsort((sample[:, 2], cell_id))
     sorted_cells, sorted_z = cell_id[order], sample[order, 2]
     starts = np.flatnonzero(np.r_[True, sorted_cells[1:] != sorted_cells[:-1]])
@@ -96,6 +103,7 @@ def make_overview(points: Array) -> Overview:
         counts.reshape(ny, nx),
         spread.reshape(ny, nx),
         np.ascontiguousarray(drawn, dtype=np.float64),
+        centroid.reshape(ny, nx, 2),
     )
 
 
@@ -115,8 +123,10 @@ def roi_centres(overview: Overview, side_m: float, count: int = 3) -> list[tuple
         if len(centres) >= count or score.flat[flat_index] <= 0.0:
             break
         i, j = np.unravel_index(flat_index, score.shape)
-        x = overview.origin_xy_m[0] + (j + 0.5) * cell
-        y = overview.origin_xy_m[1] + (i + 0.5) * cell
+        x, y = overview.centroid_xy_m[i, j]
+        if not (np.isfinite(x) and np.isfinite(y)):  # an empty cell amid good ones: its middle
+            x = overview.origin_xy_m[0] + (j + 0.5) * cell
+            y = overview.origin_xy_m[1] + (i + 0.5) * cell
         if all(math.hypot(x - cx, y - cy) >= 0.5 * side_m for cx, cy in centres):
             centres.append((float(x), float(y)))
     return centres or [_middle(overview)]

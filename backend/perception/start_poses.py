@@ -9,7 +9,7 @@ It is **feasible** when
   (not on an edge, not in a hole);
 - every actuator keeps ``min_stroke_margin_m`` from both stroke ends and every joint ``min_cone_margin_deg``
   from its cone limit (the legs can still move from there);
-- the body clears the ground under its shell by ``min_body_clearance_m``;
+- the body clears the highest ground within reach of its shell (any heading) by ``min_body_clearance_m``;
 - the normalised energy stability margin (below) is at least ``min_support_margin``.
 
 Feasible poses are ranked by ``score`` in [0, 1], the weighted mean of: the support margin, flatness
@@ -203,6 +203,7 @@ class StartPoseFinder:
         yaws = np.arange(N_YAWS) * (2.0 * math.pi / N_YAWS)
         xy = np.repeat(places, N_YAWS, axis=0)
         yaw = np.tile(yaws, len(places))
+        self._shell_top = self._shell_maxima(elevation)
         figures = self._evaluate(elevation, traversability, height_at, xy, yaw, COARSE_RINGS, COARSE_ANGLES, failures)
         ok = figures["ok"]
         if not ok.any():
@@ -293,7 +294,8 @@ class StartPoseFinder:
         reach_ok = (stroke >= cfg.min_stroke_margin_m) & (cone >= math.radians(cfg.min_cone_margin_deg))
         _count(failures, ok & ~reach_ok, "the ground under a foot is out of the leg's reach (too high or too low)")
         ok &= reach_ok
-        clearance = body[:, 2] - self._shell[2] - self._ground_under_shell(height_at, body[:, :2], yaw)
+        ci, cj, _ = elevation.cell_of(body[:, :2])
+        clearance = body[:, 2] - self._shell[2] - self._shell_top[ci, cj]
         clear_ok = clearance >= cfg.min_body_clearance_m
         _count(failures, ok & ~clear_ok, "the ground under the body is too high")
         ok &= clear_ok
@@ -306,14 +308,12 @@ class StartPoseFinder:
         flatness = feet[..., 2].max(axis=1) - feet[..., 2].min(axis=1)
         return {"ok": ok, "support": support, "flatness": flatness, "stroke": stroke}
 
-    def _ground_under_shell(self, height_at: HeightAt, xy: Array, yaw: Array) -> Array:
-        """The highest ground under the body's shell (a 5 x 5 sample of its footprint), (n,) [m]."""
+    def _shell_maxima(self, elevation: ElevationMap) -> Array:
+        """(ny, nx): the highest known ground within the shell's circumscribed square around each cell (any yaw)."""
         sx, sy, _ = self._shell
-        u, v = np.meshgrid(np.linspace(-sx, sx, 5), np.linspace(-sy, sy, 5))
-        local = np.column_stack([u.ravel(), v.ravel()])
-        R = yaw_matrices(yaw)[..., :2, :2]
-        points = xy[:, None, :] + np.einsum("nij,kj->nki", R, local)
-        return np.max(height_at(points), axis=1)
+        half_cells = math.ceil(math.hypot(sx, sy) / elevation.resolution_m)
+        heights = np.where(np.isfinite(elevation.heights), elevation.heights, -np.inf)
+        return ndimage.maximum_filter(heights, size=2 * half_cells + 1, mode="nearest")
 
     def _run_ahead(self, elevation: ElevationMap, traversability: Array, xy: Array, yaw: Array) -> Array:
         """How far [m] along its heading each pose's corridor (the stance's width) stays known and traversable."""
