@@ -27,7 +27,12 @@ MAX_LIDAR_POINTS = 100_000  # a sweep of the bundled terrains returns 25-45 k
 
 
 class QueryError(RuntimeError):
-    """A query that got no reply, or an error reply (the text says which and why)."""
+    """A query that got no reply, or an error reply (the text says which and why; ``body`` is the error
+    reply's whole message, e.g. a terrain refusal's ``overview``)."""
+
+    def __init__(self, message: str, body: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.body = body or {}
 
 
 class RobotClient:
@@ -207,5 +212,6 @@ class RobotClient:
                 detail = json.loads(reply.err.payload.to_bytes())
             except (ValueError, UnicodeDecodeError):
                 detail = {"reason": reply.err.payload.to_bytes().decode(errors="replace")}
-            raise QueryError(f"{what}: {detail.get('reason', detail)}")
+            body = detail if isinstance(detail, dict) else {"reason": str(detail)}
+            raise QueryError(f"{what}: {body.get('reason', detail)}", body)
         raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r} within {timeout_s:g} s")

@@ -45,6 +45,7 @@ class GroundGrid:
     points_m: Array | None = None  # the raw cloud it came from (subsampled), for drawing
     start_poses: tuple[StartPose, ...] = ()  # where the robot can stand, best first (from the start-pose search)
     info: dict[str, Any] = field(default_factory=dict)  # the load's summary (terrain_world.world_summary)
+    overview_points_m: Array | None = None  # a thinning of the whole cloud (k, 3) [m], for the overview
 
     def __post_init__(self) -> None:
         heights = self.elevation.heights
@@ -173,4 +174,4 @@ def ground_from_file(
     info = world_summary(world)
     if world.ground is None or not world.search.poses:
         raise NoPlaceToStandError(f"{filename}: {world.no_start_reason}", info, world.overview.points_m)
-    return GroundGrid(world.ground.elevation, world.ground.points_m, world.search.poses, info)
+    return GroundGrid(world.ground.elevation, world.ground.points_m, world.search.poses, info, world.overview.points_m)

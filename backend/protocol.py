@@ -38,6 +38,7 @@ ROBOT_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 OPERATOR_RE = re.compile(r"^[A-Za-z0-9_.@:-]{1,64}$")
 DEFAULT_OPERATOR = "anonymous"
 MAX_COMMAND_BYTES = 16 * 1024  # a command is a few hundred bytes; anything larger is refused unread
+MAX_UPLOAD_BYTES = 256 * 1024 * 1024  # a terrain upload (the console and the backend both hold to it)
 MAX_STAMP_S = 1e11  # a timestamp beyond year 5000 is garbage
 
 COMMAND_NAMES = ("velocity", "gait", "params", "push", "estop", "reset", "lease", "terrain", "lidar")

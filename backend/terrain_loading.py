@@ -34,7 +34,7 @@ from robot_model.geometry import RobotGeometry
 from robot_model.leg import WorkspaceError
 from robot_model.rotations import Array
 
-MAX_UPLOAD_BYTES = 256 * 1024 * 1024
+MAX_UPLOAD_BYTES = protocol.MAX_UPLOAD_BYTES
 PENDING_JOBS = 2
 
 # (file bytes, file name) -> grid, or ValueError saying why (NoPlaceToStandError: with the overview to show)
@@ -135,19 +135,24 @@ class TerrainWorker:
                 self.results.append(TerrainResult(job, None, reason, time.monotonic() - t0, details=details))
 
 
+def overview_message(info: dict, points_m: Array | None) -> dict:
+    """The whole cloud at a glance (docs/protocol.md "overview"): its bounds, the ROI, thinned points."""
+    message = {
+        "bounds_min_m": info["overview"]["bounds_min_m"],
+        "bounds_max_m": info["overview"]["bounds_max_m"],
+        "roi_m": info["roi_m"],
+        "points_count": 0 if points_m is None else len(points_m),
+    }
+    if points_m is not None:
+        message["points_b64"] = _b64(points_m)
+    return message
+
+
 def overview_details(err: NoPlaceToStandError) -> dict:
     """A refusal's overview: what the console draws of a cloud the robot cannot stand on."""
     info = err.info
-    return {
-        "overview": {
-            "bounds_min_m": info["overview"]["bounds_min_m"],
-            "bounds_max_m": info["overview"]["bounds_max_m"],
-            "roi_m": info["roi_m"],
-            "points_count": len(err.overview_points_m),
-            "points_b64": _b64(err.overview_points_m),
-        },
-        "summary": {k: info[k] for k in ("points", "points_used", "point_spacing_m", "roi_m", "resolution_m", "notes")},
-    }
+    keys = ("points", "points_used", "point_spacing_m", "roi_m", "resolution_m", "notes")
+    return {"overview": overview_message(info, err.overview_points_m), "summary": {k: info[k] for k in keys}}
 
 
 def _refusal(reason: str) -> dict:
@@ -193,6 +198,5 @@ def map_message(grid: GroundGrid | None, name: str | None, *, metrics: TerrainMe
         message["roi_m"] = info.get("roi_m")
         message["interpolated_fraction"] = info.get("interpolated_fraction")
         message["load_notes"] = info.get("notes", [])
-        bounds = info.get("overview", {})
-        message["overview"] = {"bounds_min_m": bounds.get("bounds_min_m"), "bounds_max_m": bounds.get("bounds_max_m")}
+        message["overview"] = overview_message(info, grid.overview_points_m)
     return message

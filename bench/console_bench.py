@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -115,11 +116,34 @@ def _terrain(console: Console) -> dict[str, Any]:
     draw_s = time.perf_counter() - t1
     with console.server.atomic():
         console.scene.set_terrain({"kind": "flat"})
-    return {
+    out = {
         "upload_1mb_round_trip_s": upload_s,
         "upload_reply": str(reply)[:120],
         "draw_200x200_grid_s": draw_s,
     }
+    scan = Path(__file__).resolve().parents[2] / "shared" / "lidar" / "octomap_scan.xyz"
+    if scan.is_file():
+        out["octomap"] = _real_scan_shown(console, scan)
+    return out
+
+
+def _real_scan_shown(console: Console, path: Path) -> dict[str, Any]:
+    """A real scan's upload to shown: the backend's load (parse, map, start poses, world) and reply, the map
+    query, and the console's draw of terrain, overview and start poses, sent to the browsers."""
+    data = path.read_bytes()
+    t0 = time.perf_counter()
+    reply = console.robot.query(f"terrain?name={path.name}", payload=data, timeout_s=60.0)
+    t1 = time.perf_counter()
+    new_map = console.robot.query("map", timeout_s=60.0)
+    t2 = time.perf_counter()
+    with console.server.atomic():
+        console.scene.set_terrain(new_map)
+        console.loads.draw_overlay(new_map.get("overview"), new_map.get("start_poses") or [], new_map)
+    console.server.flush()
+    t3 = time.perf_counter()
+    return {"bytes": len(data), "load_and_reply_s": t1 - t0, "map_query_s": t2 - t1, "draw_s": t3 - t2,
+            "upload_to_shown_s": t3 - t0, "backend_load_s": reply.get("load_s"),
+            "start_poses": len(new_map.get("start_poses") or [])}  # fmt: skip
 
 
 def run_console_bench() -> dict[str, Any]:
@@ -171,6 +195,13 @@ def console_markdown(results: dict[str, Any]) -> list[str]:
         f"| 1 MB upload to the backend's reply | {1e3 * t['upload_1mb_round_trip_s']:.0f} ms |",
         f"| draw a 200 x 200 height grid (mesh + send) | {1e3 * t['draw_200x200_grid_s']:.0f} ms |",
     ]
+    o = t.get("octomap")
+    if o is not None:
+        lines.append(
+            f"| octomap_scan.xyz ({o['bytes'] / 1e6:.1f} MB) upload to shown: backend load + reply, map, draw | "
+            f"{o['upload_to_shown_s']:.2f} s ({o['load_and_reply_s']:.2f} + {o['map_query_s']:.2f} + "
+            f"{o['draw_s']:.2f} s; {o['start_poses']} start poses) |"
+        )
     return lines
 
 

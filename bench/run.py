@@ -187,6 +187,7 @@ def perception() -> dict:
     input_mb = ten_m.nbytes / 1e6
     ten_m = np.empty((0, 3))
 
+    world = terrain_worlds(rng)
     terrain = build_elevation_map(load_cloud(TERRAINS / "bricks.laz").points_m)
     cast = heightfield_caster(terrain)
     config = LidarConfig()
@@ -214,6 +215,55 @@ def perception() -> dict:
         "heightfield_data_ms": hfield_s * 1e3,
         "terrain_mesh_ms": mesh_s * 1e3,
         "terrain_cells": list(terrain.shape),
+        **world,
+    }
+
+
+def airborne_tile(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n points (n, 3) of a 2 x 1.25 km airborne tile (4 points per square metre), rolling hills, 3 cm noise,
+    at UTM-like coordinates."""
+    xy = rng.uniform([0.0, 0.0], [2000.0, 1250.0], (n, 2))
+    z = 30.0 * np.sin(xy[:, 0] / 300.0) + 15.0 * np.cos(xy[:, 1] / 200.0) + rng.normal(0.0, 0.03, n)
+    return np.column_stack([xy + np.array([512_000.0, 4_100_000.0]), z + 200.0])
+
+
+def terrain_worlds(rng: np.random.Generator) -> dict:
+    """A 10M-point airborne tile to its ROI map and start poses (peak memory of the pipeline, the points'
+    own array included), and the start-pose search alone on a 500 x 500 map."""
+    from backend.ground import GroundGrid
+    from backend.perception import build_elevation_map, terrain_metrics
+    from backend.perception.cloud import CloudConfig, prepare_cloud
+    from backend.perception.readers import RawPoints
+    from backend.perception.start_poses import StartPoseFinder
+    from backend.terrain_world import WorldRequest, build_world
+
+    points = airborne_tile(10_000_000, rng)
+    offset = np.floor(points.min(axis=0))
+    raw = RawPoints(points - offset, offset, None, "metres", np.ones(3), crs="projected CRS (bench)")
+    points = np.empty((0, 3))
+    tracemalloc.start()
+    start = time.perf_counter()
+    world = build_world(prepare_cloud(raw, "tile", CloudConfig()), WorldRequest())
+    tile_s = time.perf_counter() - start
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    input_mb = raw.xyz.nbytes / 1e6
+    del raw
+    flat = synthetic_cloud(1_000_000, 10.0, rng)
+    elevation = build_elevation_map(flat)
+    grid = GroundGrid(elevation)
+    traversability = terrain_metrics(elevation).traversability
+    finder = StartPoseFinder(REFERENCE)
+    search_s = best_s(lambda: finder.find(elevation, traversability, grid.height_at), 3)
+    return {
+        "world_10m_tile_s": tile_s,
+        "world_10m_tile_peak_mb": peak / 1e6 + input_mb,
+        "world_10m_tile_cells": list(world.ground.shape) if world.ground is not None else None,
+        "world_10m_tile_start_poses": len(world.search.poses),
+        "world_10m_tile_timing_s": world.timing_s,
+        "start_pose_search_cells": list(elevation.shape),
+        "start_pose_search_s": search_s,
+        "start_pose_search_tried": finder.find(elevation, traversability, grid.height_at).tried,
     }
 
 
@@ -248,11 +298,26 @@ def perception_markdown(p: dict) -> str:
             "",
         ),
         ("ray-only mesh of the same map", f"{p['terrain_mesh_ms']:.2f} ms", ""),
+        (
+            f"10M-point airborne tile -> ROI map ({_cells(p['world_10m_tile_cells'])}) + "
+            f"{p['world_10m_tile_start_poses']} start poses",
+            f"{p['world_10m_tile_s']:.2f} s, peak {p['world_10m_tile_peak_mb']:.0f} MB",
+            f"{p['world_10m_tile_s'] / sort:.0f}x sort",
+        ),
+        (
+            f"start-pose search, {_cells(p['start_pose_search_cells'])} map, {p['start_pose_search_tried']:,} poses",
+            f"{p['start_pose_search_s']:.2f} s",
+            f"{p['start_pose_search_s'] / sort:.0f}x sort",
+        ),
         ("baseline: np.sort of 1M float64", f"{sort * 1e3:.0f} ms", "1"),
     ]
     lines = ["| perception | value | ratio |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return "\n".join(lines)
+
+
+def _cells(shape: list[int] | None) -> str:
+    return "none" if shape is None else f"{shape[1]} x {shape[0]}"
 
 
 def compliance_tick_us(geom, six_supports: bool = False) -> float:

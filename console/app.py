@@ -15,7 +15,6 @@ import logging
 import queue
 import threading
 import time
-import urllib.parse
 from collections.abc import Callable
 from typing import Any
 
@@ -30,13 +29,13 @@ from console.operator import Operator
 from console.panels import OperatorPanel, SharedPanel, status_markdown
 from console.scenario import PushSequence
 from console.scene import RobotScene
+from console.terrain_loads import UPLOAD_TIMEOUT_S, TerrainLoads
+from console.terrain_overlay import TerrainOverlay
 
 SCENE_HZ = 30.0
 PLOT_HZ = 10.0
 STATUS_HZ = 4.0
 REFRESH_RETRY_S = 3.0
-UPLOAD_TIMEOUT_S = 60.0
-MAX_UPLOAD_BYTES = 256 * 1024 * 1024
 EVENT_LOG_LINES = 8
 NOTIFY_KINDS = {"estop": "red", "adapt": "yellow", "reset": "blue"}
 
@@ -76,7 +75,8 @@ class Console:
         self._last_event: dict | None = None
         self._event_lines: list[str] = []
         self._follow_from: dict[int, np.ndarray] = {}
-        self.last_upload: dict[str, Any] | None = None  # for tests and benchmarks
+        self.overlay = TerrainOverlay(self.server.scene)
+        self.loads = TerrainLoads(self)
         self.scene_update_cpu_s = 0.0
         self._lidar_seen = 0
         self.server.on_client_connect(self._client_connected)
@@ -90,6 +90,27 @@ class Console:
     def state(self) -> dict[str, Any] | None:
         return self.robot.state
 
+    @property
+    def last_upload(self) -> dict[str, Any] | None:
+        """The last terrain load's figures (for tests and benchmarks)."""
+        return self.loads.last_upload
+
+    def submit(self, job: Callable[[], None]) -> None:
+        """Run ``job`` on the worker thread (blocking queries)."""
+        self._jobs.put(job)
+
+    def post(self, action: Callable[[], None]) -> None:
+        """Run ``action`` on the console loop (the single writer of scene and panels)."""
+        self._inbox.put(action)
+
+    def panels(self) -> list[OperatorPanel]:
+        """The connected operators' panels (console loop)."""
+        return list(self._panels.values())
+
+    @staticmethod
+    def metrics_markdown(terrain_map: dict[str, Any]) -> str:
+        return terrain_metrics_markdown(terrain_map)
+
     def __enter__(self) -> Console:
         return self
 
@@ -98,7 +119,7 @@ class Console:
 
     def close(self) -> None:
         self._jobs.put(None)
-        self._worker.join(timeout=UPLOAD_TIMEOUT_S)
+        self._worker.join(timeout=UPLOAD_TIMEOUT_S)  # a load under way finishes
         self.server.stop()
         self.robot.close()
 
@@ -112,7 +133,8 @@ class Console:
     def _attach(self, panel: OperatorPanel) -> None:
         if self.config:
             panel.set_config(self.config)
-        panel.metrics.content = terrain_metrics_markdown(self.terrain_map)
+        panel.terrain.metrics.content = terrain_metrics_markdown(self.terrain_map)
+        panel.terrain.show_world(self.overlay.start_poses, self.overlay.roi_m, None)
         self._panels[panel.client.client_id] = panel
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
@@ -132,13 +154,17 @@ class Console:
         self, panel: OperatorPanel, name: str, content: bytes, start: dict[str, float] | None = None
     ) -> None:
         """Send a file to the backend's terrain queryable (on the worker thread); the page shows the outcome.
-        ``start``: x_m, y_m, yaw_rad where the robot is stood on it (default: the terrain's edge)."""
-        size_mb = len(content) / 1e6
-        note = panel.client.add_notification(
-            f"Uploading {name}", f"{size_mb:.2f} MB to the backend...", loading=True, with_close_button=False
-        )
-        received_s = time.monotonic()
-        self._jobs.put(lambda: self._upload(panel, note, name, content, received_s, start))
+        ``start``: x_m, y_m, yaw_rad where the robot is stood on it (default: the best start pose found)."""
+        self.loads.upload(panel, name, content, start)
+
+    def reload_terrain(self, panel: OperatorPanel, *, start: dict[str, float] | None = None,
+                       roi: tuple[float, float, float, float] | None = None) -> None:  # fmt: skip
+        """The last file sent again, with the operator's start pose or ROI."""
+        self.loads.reload(panel, start, roi)
+
+    def picked(self, tab: Any, origin: tuple[float, float, float], direction: tuple[float, float, float]) -> None:
+        """A click on the terrain while a tab picks a start or an ROI centre (viser callback: enqueues)."""
+        self.loads.picked(tab, origin, direction)
 
     def start_sequence(self, panel: OperatorPanel, *, walk: bool) -> None:
         sequence = PushSequence(walk_mps=None) if not walk else PushSequence()
@@ -178,60 +204,14 @@ class Console:
             with self.server.atomic():
                 self.scene.set_robot(description)
                 self.scene.set_terrain(terrain_map)
+                self.loads.draw_overlay(terrain_map.get("overview"), terrain_map.get("start_poses") or [], terrain_map)
             self.terrain_map = terrain_map
             self._have_robot = True
             self._refresh_pending = False
             for panel in self._panels.values():
                 panel.set_config(config)
-                panel.metrics.content = terrain_metrics_markdown(terrain_map)
-
-        self._inbox.put(apply)
-
-    def _upload(self, panel: OperatorPanel, note: viser.NotificationHandle, name: str, content: bytes,
-                received_s: float, start: dict[str, float] | None = None) -> None:  # fmt: skip
-        t0 = time.monotonic()
-        if not content:
-            reason = "the file is empty"
-        elif len(content) > MAX_UPLOAD_BYTES:
-            reason = f"the file is larger than {MAX_UPLOAD_BYTES // 2**20} MiB"
-        else:
-            reason = None
-        reply: dict[str, Any] | None = None
-        new_map: dict[str, Any] | None = None
-        if reason is None:
-            params = {"name": name, "operator": panel.operator.operator_id, **(start or {})}
-            selector = "terrain?" + ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
-            try:
-                reply = self.robot.query(selector, payload=content, timeout_s=UPLOAD_TIMEOUT_S)
-                if reply.get("accepted") is False:
-                    reason = str(reply.get("reason", "refused"))
-                else:
-                    new_map = self.robot.query("map", timeout_s=UPLOAD_TIMEOUT_S)
-            except (QueryError, ProtocolError) as err:
-                reason = str(err).split(": ", 1)[-1]
-        replied_s = time.monotonic()
-
-        def apply() -> None:
-            if new_map is not None:
-                with self.server.atomic():
-                    self.scene.set_terrain(new_map)
-                self.terrain_map = new_map
-                self.server.flush()
-            shown_s = time.monotonic()
-            self.last_upload = {
-                "name": name, "bytes": len(content), "accepted": reason is None, "reason": reason,
-                "query_s": replied_s - t0, "upload_to_shown_s": shown_s - received_s,
-            }  # fmt: skip
-            if reason is None:
-                note.title, note.color = f"Terrain {name} loaded", "green"
-                note.body = f"{len(content) / 1e6:.2f} MB in {shown_s - received_s:.2f} s"
-                panel.terrain_status.content = f"terrain: **{name}**"
-                for p in self._panels.values():
-                    p.metrics.content = terrain_metrics_markdown(new_map or {})
-            else:
-                note.title, note.color, note.body = f"Terrain {name} refused", "red", reason
-                panel.terrain_status.content = f"**upload of {name} failed:** {reason}  \nthe terrain is unchanged"
-            note.loading, note.with_close_button = False, True
+                panel.terrain.metrics.content = terrain_metrics_markdown(terrain_map)
+                panel.terrain.show_world(terrain_map.get("start_poses") or [], terrain_map.get("roi_m"), None)
 
         self._inbox.put(apply)
 
@@ -362,6 +342,8 @@ class Console:
             who = event.get("operator")
             self._event_lines.append(f"`{event.get('t_s', 0):7.2f}` **{kind}**" + (f" ({who})" if who else "")
                                      + f": {message}")  # fmt: skip
+            if kind == "terrain" and event.get("stage"):
+                self.loads.stage(event)
             if kind == "refused" and who in by_operator:
                 by_operator[who].notify(f"{event.get('command', 'command')} refused", message)
             elif kind in NOTIFY_KINDS:

@@ -9,19 +9,18 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
-from backend.terrain_index import SAMPLES_INDEX, read_index, start_pose
 from console.geometry import yaw_of
 from console.history import StabilityHistory
 from console.operator import KEYS, Motion, Operator, Velocity
 from console.scenario import PAPER_FORCES_N, PUSH_DURATION_S, PUSH_POINT_BODY_M
 from console.scene import Layers
+from console.terrain_panel import TerrainTab
 
 LEG_COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4")
 PUSH_DIRECTIONS = {"left": 90.0, "right": -90.0, "forward": 0.0, "backward": 180.0}
@@ -31,20 +30,6 @@ DRIVE_BUTTONS = (
     ("Right", Motion.RIGHT, "D"), ("Turn left", Motion.TURN_LEFT, "Q"), ("Turn right", Motion.TURN_RIGHT, "E"),
 )  # fmt: skip
 NO_TERRAIN_UPLOAD = "terrain upload is not available in this backend"
-NO_LIDAR = "LIDAR scans are not available in this backend yet"
-NO_SAMPLES = "no bundled sample terrains found (static/terrains/index.json)"
-
-
-def bundled_terrains(index: Path = SAMPLES_INDEX) -> dict[str, tuple[Path, dict[str, float]]]:
-    """Name -> (file, start pose) of the sample terrains listed in static/terrains/index.json."""
-    samples = {}
-    for entry in read_index(index):
-        pose = start_pose(entry)
-        path = index.parent / entry["file"]
-        if path.is_file():
-            start = {} if pose is None else dict(zip(("x_m", "y_m", "yaw_rad"), pose, strict=True))
-            samples[f"{entry['name']} ({entry['file']})"] = (path, start)
-    return samples
 
 
 def _plot(gui: viser.GuiApi, title: str, series: tuple, n: int, y_range: tuple[float, float] | None, order: float):
@@ -169,7 +154,7 @@ class OperatorPanel:
         with tabs.add_tab("Gait", viser.Icon.WALK):
             self._build_gait(gui)
         with tabs.add_tab("Terrain", viser.Icon.MOUNTAIN):
-            self._build_terrain(gui)
+            self.terrain = TerrainTab(gui, self, console)
         with tabs.add_tab("Push", viser.Icon.ARROW_BIG_RIGHT):
             self._build_push(gui)
         with tabs.add_tab("Scenario", viser.Icon.PLAYER_PLAY):
@@ -270,9 +255,9 @@ class OperatorPanel:
                         label, min=b["min"], max=b["max"], step=b["step"], initial_value=b["default"]
                     )
         terrain_ok = bool(config.get("terrain_upload"))
-        self.upload.disabled = False  # always try: the backend's reply says whether it can
-        self.terrain_note.content = "" if terrain_ok else f"note: {NO_TERRAIN_UPLOAD} yet; uploads are refused."
-        self.lidar.disabled = not config.get("lidar_scan")
+        self.terrain.upload.disabled = False  # always try: the backend's reply says whether it can
+        self.terrain.terrain_note.content = "" if terrain_ok else f"note: {NO_TERRAIN_UPLOAD} yet; uploads are refused."
+        self.terrain.lidar.disabled = not config.get("lidar_scan")
 
     def reflect_gait(self, operator_gait: str) -> None:
         """Show the gait the operators asked for when it changes on the backend (not fighting a fresh pick)."""
@@ -282,46 +267,6 @@ class OperatorPanel:
         match = next((o for o in self.gait.options if self._gait_value(o) == operator_gait), None)
         if match is not None and match != self.gait.value:
             self.gait.value = match
-
-    # ------------------------------------------------------------ terrain
-
-    def _build_terrain(self, gui: viser.GuiApi) -> None:
-        self.upload = gui.add_upload_button(
-            "Upload point cloud",
-            icon=viser.Icon.UPLOAD,
-            hint="PCD, PLY, LAS/LAZ, XYZ/CSV, NPY, E57 (parsed by the backend)",
-        )
-        self.terrain_note = gui.add_markdown("")
-        self.terrain_status = gui.add_markdown("terrain: flat ground")
-
-        @self.upload.on_upload
-        def _(event: viser.GuiEvent) -> None:
-            file = event.target.value
-            self.console.upload_terrain(self, file.name, file.content)
-
-        samples = bundled_terrains()
-        names = tuple(samples) or ("(none)",)
-        hint = None if samples else NO_SAMPLES
-        self.samples = gui.add_dropdown("bundled samples", names, disabled=not samples, hint=hint)
-        self.load_sample = gui.add_button("Load sample", disabled=not samples, icon=viser.Icon.MAP)
-
-        @self.load_sample.on_click
-        def _(_: viser.GuiEvent) -> None:
-            sample = samples.get(self.samples.value)
-            if sample is not None:
-                path, start = sample
-                self.console.upload_terrain(self, path.name, path.read_bytes(), start)
-
-        self.lidar = gui.add_button("LIDAR scan", disabled=True, hint=NO_LIDAR)
-
-        @self.lidar.on_click
-        def _(_: viser.GuiEvent) -> None:
-            if self.lidar.disabled:
-                self.notify("LIDAR", NO_LIDAR, color="yellow")
-            else:
-                self.operator.send("lidar", action="sweep")
-
-        self.metrics = gui.add_markdown("")
 
     # ------------------------------------------------------------ push
 

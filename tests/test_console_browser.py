@@ -8,6 +8,7 @@ robot's state over Zenoh and never commands. The screenshot goes to
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import threading
@@ -233,7 +234,7 @@ def test_console_corrupt_upload_shows_the_error_and_keeps_the_terrain(rig):
     page.locator("input[type=file]").first.set_input_files(
         files=[{"name": "corrupt.pcd", "mimeType": "application/octet-stream", "buffer": b"\x00garbage\xff" * 100}]
     )
-    page.get_by_text("upload of corrupt.pcd failed").first.wait_for(timeout=UI_TIMEOUT_MS)
+    page.get_by_text("corrupt.pcd refused:").first.wait_for(timeout=UI_TIMEOUT_MS)
     page.get_by_text("the terrain is unchanged").first.wait_for(timeout=UI_TIMEOUT_MS)
     page.get_by_text("Terrain corrupt.pcd refused").first.wait_for(timeout=UI_TIMEOUT_MS)
     assert rig.observer.query("map") == before
@@ -319,3 +320,92 @@ def test_console_survives_a_page_refresh_and_a_backend_restart(rig):
     finally:
         page.mouse.up()
     assert rig.console.proc.poll() is None
+
+
+# --- real scans (../shared/lidar/): after the restart above, on its fresh backend ---------------------
+
+LIDAR_DIR = Path(__file__).resolve().parents[2] / "shared" / "lidar"
+REAL_SCANS = sorted(p.name for p in LIDAR_DIR.glob("*") if p.suffix != ".md") if LIDAR_DIR.is_dir() else []
+STANDABLE_SCANS = {"octomap_scan.xyz"}  # as tests/test_real_terrain.py
+LOAD_TIMEOUT_MS = 120_000
+
+
+def _upload(page, name: str, data: bytes) -> None:
+    page.locator("input[type=file]").first.set_input_files(
+        files=[{"name": name, "mimeType": "application/octet-stream", "buffer": data}]
+    )
+
+
+def _near(state: dict, x: float, y: float, tol_m: float = 0.08) -> bool:
+    body = state["body"]["pos_m"]
+    return abs(body[0] - x) < tol_m and abs(body[1] - y) < tol_m
+
+
+@pytest.mark.skipif(not REAL_SCANS, reason=f"the real point clouds are not at {LIDAR_DIR}")
+def test_console_every_real_scan_uploads_and_shows_its_world_or_why_not(rig):
+    page = rig.page
+    page.mouse.up()
+    _tab(page, "Terrain")
+    for name in [n for n in REAL_SCANS if n not in STANDABLE_SCANS] + sorted(STANDABLE_SCANS):
+        before = rig.observer.query("map").get("name")
+        _upload(page, name, (LIDAR_DIR / name).read_bytes())
+        if name in STANDABLE_SCANS:
+            page.get_by_text(f"Terrain {name} loaded").first.wait_for(timeout=LOAD_TIMEOUT_MS)
+            page.get_by_text("robot at x").first.wait_for(timeout=UI_TIMEOUT_MS)
+            new_map = rig.observer.query("map")
+            assert new_map["name"] == name and new_map["start_poses"] and new_map["overview"]["points_count"] > 0
+            best = new_map["start_poses"][0]
+            assert rig.observer.wait_for(lambda c, b=best: _near(c.state, b["x_m"], b["y_m"]), 10.0)
+            page.get_by_text("#1 x").first.wait_for(timeout=UI_TIMEOUT_MS)
+        else:
+            page.get_by_text(f"{name} refused:").first.wait_for(timeout=LOAD_TIMEOUT_MS)
+            page.get_by_text("no place to stand").first.wait_for(timeout=UI_TIMEOUT_MS)
+            page.get_by_text("the overview is drawn").first.wait_for(timeout=UI_TIMEOUT_MS)
+            assert rig.observer.query("map").get("name") == before  # the world stays as it was
+
+
+@pytest.mark.skipif(not REAL_SCANS, reason=f"the real point clouds are not at {LIDAR_DIR}")
+def test_console_typed_start_pose_and_region_reload_the_scan(rig):
+    page = rig.page
+    _tab(page, "Terrain")
+    terrain_map = rig.observer.query("map")
+    assert terrain_map.get("name") == "octomap_scan.xyz"  # the previous test's last load
+    second = terrain_map["start_poses"][1]
+    field = page.get_by_label("start x, y [m], yaw [deg]")
+    field.fill(f"{second['x_m']:.2f}, {second['y_m']:.2f}, {math.degrees(second['yaw_rad']):.0f}")
+    field.press("Enter")
+    page.get_by_role("button", name="Stand here").click(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.wait_for(lambda c: _near(c.state, second["x_m"], second["y_m"]), 90.0), rig.observer.state
+    x0, x1, y0, y1 = terrain_map["roi_m"]
+    moved = (x0 + 1.0, x1 + 1.0, y0, y1)
+    roi_field = page.get_by_label("ROI x0, x1, y0, y1 [m]")
+    roi_field.fill(", ".join(f"{v:.1f}" for v in moved))
+    roi_field.press("Enter")
+    page.get_by_role("button", name="Load region").click(timeout=UI_TIMEOUT_MS)
+    wanted = [round(v, 1) for v in moved]
+    assert rig.observer.wait_for(lambda c: [round(v, 1) for v in c.query("map")["roi_m"]] == wanted, 90.0)
+    # garbage typed in: one line, nothing sent
+    field.fill("here please")
+    field.press("Enter")
+    page.get_by_role("button", name="Stand here").click(timeout=UI_TIMEOUT_MS)
+    page.get_by_text("not sent: start x, y, yaw needs 3 numbers").first.wait_for(timeout=UI_TIMEOUT_MS)
+
+
+@pytest.mark.skipif(not REAL_SCANS, reason=f"the real point clouds are not at {LIDAR_DIR}")
+def test_console_a_click_on_the_terrain_picks_the_start(rig):
+    page = rig.page
+    _tab(page, "Terrain")
+    field = page.get_by_label("start x, y [m], yaw [deg]")
+    field.fill("0, 0, 90")
+    field.press("Enter")
+    page.get_by_role("button", name="Pick on terrain").click(timeout=UI_TIMEOUT_MS)
+    page.get_by_text("click on the terrain to place the start").first.wait_for(timeout=UI_TIMEOUT_MS)
+    canvas = page.locator("canvas").first.bounding_box()
+    page.mouse.click(canvas["x"] + 0.5 * canvas["width"], canvas["y"] + 0.6 * canvas["height"])
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and field.input_value() == "0, 0, 90":
+        time.sleep(0.2)
+    value = field.input_value()
+    x, y, yaw = (float(v) for v in value.split(","))
+    assert value != "0, 0, 90" and yaw == 90.0, value
+    assert math.isfinite(x) and math.isfinite(y)

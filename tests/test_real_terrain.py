@@ -259,3 +259,17 @@ def test_real_terrain_copc_reads_like_the_laz():
     b = load_world((LIDAR_DIR / "simple.copc.laz").read_bytes(), "simple.copc.laz")
     assert len(a.cloud.points_m) == len(b.cloud.points_m) == 1065
     np.testing.assert_allclose(np.sort(a.cloud.points_m[:, 0]), np.sort(b.cloud.points_m[:, 0]), atol=0.02)
+
+
+def test_real_terrain_a_filled_cell_is_less_traversable_than_an_observed_one(rng):
+    """Flat ground with a 6 cm hole in the points: the filled cells score below the observed ones around them."""
+    from backend.perception.metrics import terrain_metrics
+
+    pts = _plane_grid(rng, 4.0, 0.01, lambda xy: np.zeros(len(xy)), jitter=0.0)
+    hole = np.hypot(pts[:, 0] - 2.0, pts[:, 1] - 2.0) < 0.06
+    elevation = build_elevation_map(pts[~hole], MapConfig(resolution_m=0.02))
+    score = terrain_metrics(elevation).traversability
+    filled = elevation.interpolated
+    assert filled.any()
+    near = ~filled & (np.abs(np.arange(score.shape[1])[None, :] * 0.02 - 2.0) < 0.3)
+    assert np.nanmax(score[filled]) < np.nanmin(score[near & np.isfinite(score)])

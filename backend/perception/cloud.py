@@ -48,6 +48,7 @@ Array = np.ndarray
 
 RANSAC_VOXEL_M = 0.05
 RANSAC_SAMPLE = 20_000
+REFIT_MAX_POINTS = 1_000_000  # the least-squares refits of a larger cloud use a seeded sample of this size
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -378,11 +379,12 @@ def ground_plane(
         if count > best_count:
             best_count, best = count, (n, float(n @ a[k]))
     n, d = best
+    fit = xyz if len(xyz) <= REFIT_MAX_POINTS else xyz[rng.integers(0, len(xyz), REFIT_MAX_POINTS)]
     for band_m in (threshold_m, threshold_m / 2.0, threshold_m / 3.0):  # refits on tightening bands
-        inliers = np.abs(xyz @ n - d) < band_m
+        inliers = np.abs(fit @ n - d) < band_m
         if inliers.sum() < 3:
             break
-        pts = xyz[inliers]
+        pts = fit[inliers]
         centroid = np.array([pts[:, k].mean() for k in range(3)])
         centred = pts - centroid
         _, vectors = np.linalg.eigh(centred.T @ centred)  # the normal: the smallest principal axis

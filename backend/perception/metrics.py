@@ -129,7 +129,12 @@ def terrain_metrics(elevation: ElevationMap, config: MetricsConfig | None = None
     slope, rough = plane_fit(elevation.heights, res, plane_cells, config.min_known_fraction)
     step = step_height(elevation.heights, _window_cells(config.step_window_m, res))
     step = np.where(np.isfinite(slope), step, np.nan)
-    return TerrainMetrics(elevation, slope, step, rough, traversability(slope, step, rough, config), config)
+    score = traversability(slope, step, rough, config)
+    if elevation.variance_m2 is not None:  # a height no point gave is riskier, the more the less certain
+        filled = elevation.interpolated
+        sigma = np.sqrt(np.where(filled, elevation.variance_m2, 0.0))
+        score = np.where(filled, score * (1.0 - np.clip(sigma / config.critical_step_m, 0.0, 1.0)), score)
+    return TerrainMetrics(elevation, slope, step, rough, score, config)
 
 
 @dataclass(frozen=True)

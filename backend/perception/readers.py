@@ -253,6 +253,8 @@ def _read_las(data: bytes, filename: str, max_points: int):
     xy_unit, z_unit, units = las_units_m(header.vlrs)
     noise = np.isin(np.asarray(las.classification), LAS_NOISE_CLASSES)
     crs, geographic = las_crs(header.vlrs)
+    if crs is not None and units.startswith("metres (no CRS"):
+        units = "metres (the CRS names no linear unit)" if not geographic else "degrees (geographic CRS)"
     if geographic:  # degrees: the cleaning turns them into metres where they are plausible angles
         xy_unit = 1.0
     return xyz, (xy_unit, xy_unit, z_unit), noise, units, crs, geographic
