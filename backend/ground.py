@@ -16,6 +16,7 @@ the flat floor, lowered to the grid's lowest height.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -164,13 +165,15 @@ def ground_from_file(
     filename: str,
     roi_m: tuple[float, float, float, float] | None = None,
     resolution_m: float | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> GroundGrid:
     """The ground a point-cloud file describes (any format perception reads), with its start poses, for the
     ROI asked (default: chosen); NoPlaceToStandError when the robot cannot stand anywhere on it, ValueError
-    (TerrainError) saying why when the file is unusable."""
+    (TerrainError) saying why when the file is unusable. ``progress(stage)`` hears each stage as it starts
+    (``backend.terrain_world.STAGES``)."""
     from backend.terrain_world import WorldRequest, load_world, world_summary
 
-    world = load_world(data, filename, WorldRequest(roi_m=roi_m, resolution_m=resolution_m))
+    world = load_world(data, filename, WorldRequest(roi_m=roi_m, resolution_m=resolution_m), progress=progress)
     info = world_summary(world)
     if world.ground is None or not world.search.poses:
         raise NoPlaceToStandError(f"{filename}: {world.no_start_reason}", info, world.overview.points_m)

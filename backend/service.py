@@ -45,6 +45,13 @@ from backend.terrain_loading import GroundLoader, TerrainJob, TerrainResult, Ter
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 RTF_WINDOW_S = 1.0
+STAGE_TEXT = {  # a terrain load's stages, as its progress events say them
+    "parse": "reading the file",
+    "clean": "cleaning the cloud",
+    "map": "mapping the region of interest",
+    "poses": "looking for places to stand",
+    "world": "building the simulated world",
+}
 MAX_LAG_S = 0.1  # further behind wall-clock than this, the loop gives up catching up (and counts it)
 
 
@@ -153,7 +160,7 @@ class Backend:
 
     def _terrain_stage(self, job: TerrainJob, stage: str) -> None:
         """The terrain worker's thread: a job entered a stage (an event for the uploader's progress)."""
-        what = {"parse": "reading and mapping the cloud", "world": "building the world"}.get(stage, stage)
+        what = STAGE_TEXT.get(stage, stage)
         self._async_events.append(
             self._loop_event("terrain", f"terrain {job.name}: {what}", operator=job.operator, stage=stage)
         )
@@ -177,10 +184,17 @@ class Backend:
         data = query.payload.to_bytes() if query.payload is not None else b""
 
         def reply(accepted: bool, body: dict) -> None:
+            try:
+                payload = protocol.encode(body)
+            except (TypeError, ValueError):  # never leave a query unanswered: the reason alone
+                accepted, payload = (
+                    False,
+                    protocol.encode({"v": 1, "accepted": False, "reason": str(body.get("reason"))}),
+                )
             if accepted:
-                query.reply(query.key_expr, protocol.encode(body))
+                query.reply(query.key_expr, payload)
             else:
-                query.reply_err(protocol.encode(body))
+                query.reply_err(payload)
             query.drop()
 
         start: tuple[float, float, float] | None = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import collections
 import dataclasses
+import functools
 import queue
 import threading
 import time
@@ -37,10 +38,11 @@ from robot_model.rotations import Array
 MAX_UPLOAD_BYTES = protocol.MAX_UPLOAD_BYTES
 PENDING_JOBS = 2
 
-# (file bytes, file name) -> grid, or ValueError saying why (NoPlaceToStandError: with the overview to show)
-GroundLoader = Callable[[bytes, str], GroundGrid]
+# (file bytes, file name, ROI or None, progress=callback(stage)) -> grid, or ValueError saying why
+# (NoPlaceToStandError: with the overview to show); backend.ground.ground_from_file is one
+GroundLoader = Callable[..., GroundGrid]
 Reply = Callable[[bool, dict], None]  # (accepted, message body)
-Stage = Callable[["TerrainJob", str], None]  # a job entering a stage ("parse", "world"): for progress events
+Stage = Callable[["TerrainJob", str], None]  # a job entering a stage (terrain_world.STAGES, then "world")
 
 
 @dataclass(frozen=True)
@@ -110,10 +112,7 @@ class TerrainWorker:
             try:
                 data = job.data if job.data is not None else Path(job.path).read_bytes()  # type: ignore[arg-type]
                 assert self._loader is not None
-                self._stage(job, "parse")
-                grid = (
-                    self._loader(data, job.name, job.roi_m) if job.roi_m is not None else self._loader(data, job.name)
-                )
+                grid = self._loader(data, job.name, job.roi_m, progress=functools.partial(self._stage, job))
                 self._stage(job, "world")
                 start = job.start_xy_yaw or grid.default_start_xy_yaw
                 try:

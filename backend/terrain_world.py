@@ -9,7 +9,8 @@ terrain scenario, in its stages (each reported to ``progress`` as it starts):
 3. **map**: the ROI (the operator's, or the proposals of :func:`backend.perception.roi.roi_centres` in
    turn), its points' statistical outliers dropped, the grid resolution from their density, the
    elevation map with its interpolated and variance layers, the metrics;
-4. **world**: the start-pose search on the surface the simulator will stand on.
+4. **poses**: the start-pose search on the surface the simulator will stand on (the caller then builds the
+   simulated world: stage ``world``).
 
 A cloud too sparse to carry a foot, or a map without a place to stand, is not an error here: the world
 comes back without a ground (``ground`` None) or without poses, and ``no_start_reason`` says why in one
@@ -42,7 +43,7 @@ from backend.perception.roi import (
 from backend.perception.start_poses import StartPoseFinder, StartPoseSearch
 from robot_model.geometry import REFERENCE, RobotGeometry
 
-STAGES = ("parse", "clean", "map", "world")
+STAGES = ("parse", "clean", "map", "poses")
 MIN_MAP_POINTS = 16
 MAX_ROI_TRIES = 3
 
@@ -199,7 +200,7 @@ def _world_in(cloud, overview, box, chosen, request, finder, timing, report) -> 
     except ValueError as err:
         return without_ground(f"no place to stand: {err}")
     t1 = time.perf_counter()
-    report("world")
+    report("poses")
     centre = (0.5 * (x0 + x1), 0.5 * (y0 + y1))
     search = finder.find(elevation, metrics.traversability, ground.height_at, centre)
     timing["map"] += t1 - t0
@@ -233,7 +234,7 @@ def world_summary(world: TerrainWorld) -> dict:
         "points": len(cloud.points_m),
         "points_used": world.points_used,
         "dropped": cloud.dropped,
-        "point_spacing_m": world.spacing_m,
+        "point_spacing_m": world.spacing_m if np.isfinite(world.spacing_m) else None,
         "overview": world.overview.to_dict(),
         "roi_m": [float(v) for v in world.roi_m],
         "roi_chosen": world.roi_chosen,

@@ -46,7 +46,8 @@ def test_ground_heightfield_data_follows_mujoco_layout(step_ground):
     [
         (np.zeros(10), 0.02, "2-D grid"),
         (np.full((4, 4), np.nan), 0.02, "no known height"),
-        (np.full((4, 4), 1e4), 0.02, "100 m"),
+        (np.full((4, 4), 1e5), 0.02, "wrong units"),
+        (np.array([[0.0, 0.0], [0.0, 500.0]]), 0.02, "relief over 300 m"),
         (np.zeros((4, 4)), 0.0, "resolution"),
         (np.zeros((4, 4)), float("nan"), "resolution"),
         (np.zeros((1100, 1000)), 0.02, "cap"),

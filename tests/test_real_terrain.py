@@ -218,6 +218,10 @@ def bundled_grids():
 # --- the real files -------------------------------------------------------------------------------
 
 
+def _no_constants(name: str):
+    raise AssertionError(f"summary.json holds {name}, which is not JSON")
+
+
 def _terrain_cli(path: Path, out: Path, *extra: str):
     return subprocess.run(
         [sys.executable, "-m", "backend.cli", "terrain", str(path), "--out", str(out), *extra],
@@ -232,7 +236,7 @@ def _terrain_cli(path: Path, out: Path, *extra: str):
 def test_real_terrain_every_real_file_loads_through_hexapod_terrain(tmp_path, name):
     result = _terrain_cli(LIDAR_DIR / name, tmp_path)
     assert result.returncode == 0, result.stderr
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    summary = json.loads((tmp_path / "summary.json").read_text(), parse_constant=_no_constants)  # strict JSON
     for key in ("points_used", "resolution_m", "roi_m", "interpolated_fraction", "start_poses", "no_start_reason"):
         assert key in summary
     assert len(summary["roi_m"]) == 4

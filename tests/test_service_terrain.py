@@ -156,3 +156,35 @@ def test_service_backend_walks_a_loaded_terrain_on_its_map():
     assert touchdowns, [e["message"] for e in events]
     early = [float(m.split("touched down ")[1].split(" m")[0]) for m in touchdowns if m.endswith("early")]
     assert max(early, default=0.0) < 0.05, early  # planned on the map, not on the flat floor
+
+
+LIDAR_DIR = Path(__file__).resolve().parents[2] / "shared" / "lidar"
+
+
+@pytest.mark.skipif(not LIDAR_DIR.is_dir(), reason=f"the real point clouds are not at {LIDAR_DIR}")
+def test_service_terrain_real_scans_load_at_their_best_start_or_are_refused_with_the_overview(robot):
+    """octomap_scan.xyz stands the robot at its best start pose (progress events in order, the ROI chosen,
+    then moved by the operator); simple.laz, with no place to stand, is refused in one line with its
+    overview, and the world stays."""
+    since = robot.events_received
+    reply = _upload(robot, LIDAR_DIR / "octomap_scan.xyz", "octomap_scan.xyz")
+    terrain_map = robot.query("map")
+    best = terrain_map["start_poses"][0]
+    assert reply["start_xy_yaw"] == pytest.approx([best["x_m"], best["y_m"], best["yaw_rad"]], abs=1e-3)
+    assert robot.wait_for(lambda c: abs(c.state["body"]["pos_m"][0] - best["x_m"]) < 0.03, 10.0)
+    stages = [e.get("stage") for e in robot.events_after(since) if e["kind"] == "terrain" and e.get("stage")]
+    assert stages == ["parse", "clean", "map", "poses", "world"], stages
+    x0, x1, y0, y1 = terrain_map["roi_m"]
+    moved = ",".join(str(v) for v in (x0 + 2.0, x1 + 2.0, y0, y1))
+    _upload(robot, LIDAR_DIR / "octomap_scan.xyz", "octomap_scan.xyz", roi=moved)
+    assert robot.query("map")["roi_m"] == pytest.approx([x0 + 2.0, x1 + 2.0, y0, y1], abs=1e-3)
+    before = robot.query("map")
+    with pytest.raises(QueryError, match="no place to stand") as info:
+        _upload(robot, LIDAR_DIR / "simple.laz", "simple.laz")
+    body = info.value.body
+    assert "\n" not in body["reason"] and body["overview"]["points_count"] == 1065
+    assert len(base64.b64decode(body["overview"]["points_b64"])) == 1065 * 3 * 4
+    assert robot.query("map")["heights_b64"] == before["heights_b64"]
+    for bad in ("1,2,3", "0,1,a,b", "5,1,0,1"):
+        with pytest.raises(QueryError, match="roi must be"):
+            _upload(robot, LIDAR_DIR / "octomap_scan.xyz", "octomap_scan.xyz", roi=bad)

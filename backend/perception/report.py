@@ -61,7 +61,8 @@ def format_report(summary: dict) -> str:
         f"{summary['file']}: {summary['points']:,} points ({summary['points_read']:,} read; dropped: {dropped})",
         f"cloud: x [{lo[0]:.3f}, {hi[0]:.3f}] y [{lo[1]:.3f}, {hi[1]:.3f}] z [{lo[2]:.3f}, {hi[2]:.3f}] m",
         f"ROI ({'chosen' if summary['roi_chosen'] else 'given'}): x [{roi[0]:.2f}, {roi[1]:.2f}] "
-        f"y [{roi[2]:.2f}, {roi[3]:.2f}] m, {summary['points_used']:,} points {summary['point_spacing_m']:.3g} m apart",
+        f"y [{roi[2]:.2f}, {roi[3]:.2f}] m, {summary['points_used']:,} points"
+        + ("" if summary["point_spacing_m"] is None else f" {summary['point_spacing_m']:.3g} m apart"),
     ]
     lines += [f"note: {note}" for note in summary["notes"]]
     g = summary.get("grid")
