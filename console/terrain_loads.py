@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from console.panels import OperatorPanel
 
 UPLOAD_TIMEOUT_S = 60.0
+REASON_CHARS = 120  # a refusal's reason in the status line and the notification (the whole in the details)
 CAMERA_BACK_M, CAMERA_UP_M = 2.8, 1.8  # the camera after a load: behind and above the start, looking at it
 
 
@@ -140,7 +141,7 @@ class TerrainLoads:
                 if start is not None:
                     _look_at(p.client, start, _ground_z(new_map or {}, start))
         else:
-            short = tv.one_line(reason)
+            short = tv.one_line(reason.removeprefix(f"{name}: "), REASON_CHARS)
             note.title, note.color, note.body = f"Terrain {name} refused", "red", short
             overview = reply.get("overview")
             kept = "; the overview is drawn" if overview else ""

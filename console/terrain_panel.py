@@ -158,8 +158,8 @@ class TerrainTab:
     # ------------------------------------------------------------ from the console loop
 
     def show_outcome(self, line: str, details: str) -> None:
-        """One short line, the rest folded into the details."""
-        self.status.content = tv.one_line(line)
+        """One short line (callers shorten what they quote), the rest folded into the details."""
+        self.status.content = tv.one_line(line, 2 * tv.MESSAGE_CHARS)
         self.details.content = details
 
     def show_world(self, start_poses: list[dict[str, float]], roi: tuple[float, float, float, float] | None,

@@ -336,6 +336,14 @@ def _upload(page, name: str, data: bytes) -> None:
     )
 
 
+def _text_input(page, label: str):
+    """viser's text input beside its label (its <label for> does not name the input, so get_by_label misses)."""
+    return page.locator(
+        f"xpath=//label[normalize-space(text())='{label}']/ancestor::div[contains(@class, 'mantine-Flex-root')][1]"
+        "//input"
+    ).first
+
+
 def _near(state: dict, x: float, y: float, tol_m: float = 0.08) -> bool:
     body = state["body"]["pos_m"]
     return abs(body[0] - x) < tol_m and abs(body[1] - y) < tol_m
@@ -356,7 +364,7 @@ def test_console_every_real_scan_uploads_and_shows_its_world_or_why_not(rig):
             assert new_map["name"] == name and new_map["start_poses"] and new_map["overview"]["points_count"] > 0
             best = new_map["start_poses"][0]
             assert rig.observer.wait_for(lambda c, b=best: _near(c.state, b["x_m"], b["y_m"]), 10.0)
-            page.get_by_text("#1 x").first.wait_for(timeout=UI_TIMEOUT_MS)
+            page.get_by_text("#1 x").first.wait_for(state="attached", timeout=UI_TIMEOUT_MS)  # the pose list
         else:
             page.get_by_text(f"{name} refused:").first.wait_for(timeout=LOAD_TIMEOUT_MS)
             page.get_by_text("no place to stand").first.wait_for(timeout=UI_TIMEOUT_MS)
@@ -371,14 +379,14 @@ def test_console_typed_start_pose_and_region_reload_the_scan(rig):
     terrain_map = rig.observer.query("map")
     assert terrain_map.get("name") == "octomap_scan.xyz"  # the previous test's last load
     second = terrain_map["start_poses"][1]
-    field = page.get_by_label("start x, y [m], yaw [deg]")
+    field = _text_input(page, "start x, y [m], yaw [deg]")
     field.fill(f"{second['x_m']:.2f}, {second['y_m']:.2f}, {math.degrees(second['yaw_rad']):.0f}")
     field.press("Enter")
     page.get_by_role("button", name="Stand here").click(timeout=UI_TIMEOUT_MS)
     assert rig.observer.wait_for(lambda c: _near(c.state, second["x_m"], second["y_m"]), 90.0), rig.observer.state
     x0, x1, y0, y1 = terrain_map["roi_m"]
     moved = (x0 + 1.0, x1 + 1.0, y0, y1)
-    roi_field = page.get_by_label("ROI x0, x1, y0, y1 [m]")
+    roi_field = _text_input(page, "ROI x0, x1, y0, y1 [m]")
     roi_field.fill(", ".join(f"{v:.1f}" for v in moved))
     roi_field.press("Enter")
     page.get_by_role("button", name="Load region").click(timeout=UI_TIMEOUT_MS)
@@ -395,7 +403,7 @@ def test_console_typed_start_pose_and_region_reload_the_scan(rig):
 def test_console_a_click_on_the_terrain_picks_the_start(rig):
     page = rig.page
     _tab(page, "Terrain")
-    field = page.get_by_label("start x, y [m], yaw [deg]")
+    field = _text_input(page, "start x, y [m], yaw [deg]")
     field.fill("0, 0, 90")
     field.press("Enter")
     page.get_by_role("button", name="Pick on terrain").click(timeout=UI_TIMEOUT_MS)

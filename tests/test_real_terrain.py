@@ -277,3 +277,16 @@ def test_real_terrain_a_filled_cell_is_less_traversable_than_an_observed_one(rng
     assert filled.any()
     near = ~filled & (np.abs(np.arange(score.shape[1])[None, :] * 0.02 - 2.0) < 0.3)
     assert np.nanmax(score[filled]) < np.nanmin(score[near & np.isfinite(score)])
+
+
+@needs_lidar
+def test_real_terrain_walks_the_octomap_scan_from_its_best_start():
+    """``hexapod scenario terrain --gait auto --duration 90`` from the best start pose: at least 1.5 m along the
+    start heading without a fall, or stopped where the map ends ahead (an event says so)."""
+    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
+
+    summary = run_terrain_walk(REFERENCE, TerrainWalkSpec(terrain=LIDAR_DIR / "octomap_scan.xyz", duration_s=90.0))
+    assert not summary["fell"]
+    assert summary["distance_m"] >= 1.5 or (summary["reached_far_edge"] and summary["events"]), summary
+    best = ground_from_file((LIDAR_DIR / "octomap_scan.xyz").read_bytes(), "octomap_scan.xyz").start_poses[0]
+    assert summary["start_xy_yaw"] == pytest.approx(list(best.xy_yaw))
