@@ -154,23 +154,13 @@ def _world_in(cloud, overview, box, chosen, request, finder, timing, report) -> 
         notes.append(f"{dropped:,} statistical outliers dropped in the ROI")
     spacing = point_spacing_m(points[:, :2]) if len(points) >= 2 else float("inf")
 
+    def world(ground: GroundGrid | None, metrics: TerrainMetrics | None, search: StartPoseSearch) -> TerrainWorld:
+        return TerrainWorld(cloud.source, cloud, overview, box, chosen, ground, metrics, search, len(points),
+                            spacing, tuple(notes), dict(timing))  # fmt: skip
+
     def without_ground(reason: str) -> TerrainWorld:
         timing["map"] += time.perf_counter() - t0
-        search = StartPoseSearch((), reason, 0)
-        return TerrainWorld(
-            cloud.source,
-            cloud,
-            overview,
-            box,
-            chosen,
-            None,
-            None,
-            search,
-            len(points),
-            spacing,
-            tuple(notes),
-            dict(timing),
-        )
+        return world(None, None, StartPoseSearch((), reason, 0))
 
     if len(points) < MIN_MAP_POINTS:
         return without_ground(
@@ -205,20 +195,7 @@ def _world_in(cloud, overview, box, chosen, request, finder, timing, report) -> 
     search = finder.find(elevation, metrics.traversability, ground.height_at, centre)
     timing["map"] += t1 - t0
     timing["world"] += time.perf_counter() - t1
-    return TerrainWorld(
-        cloud.source,
-        cloud,
-        overview,
-        box,
-        chosen,
-        ground,
-        metrics,
-        search,
-        len(points),
-        spacing,
-        tuple(notes),
-        dict(timing),
-    )
+    return world(ground, metrics, search)
 
 
 def world_summary(world: TerrainWorld) -> dict:

@@ -119,6 +119,11 @@ class Cloud:
 
 def load_cloud(path: str | Path, config: CloudConfig | None = None) -> Cloud:
     """Read and clean a point-cloud file; TerrainError naming the file and the problem."""
+    return load_cloud_bytes(read_file(path), str(path), config)
+
+
+def read_file(path: str | Path) -> bytes:
+    """A cloud file's bytes, its size checked first; TerrainError naming the file when it cannot be read."""
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -127,10 +132,9 @@ def load_cloud(path: str | Path, config: CloudConfig | None = None) -> Cloud:
     if size > MAX_FILE_BYTES:
         raise TerrainError(f"{path}: {size:,} bytes is over the {MAX_FILE_BYTES:,} byte limit")
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except OSError as err:
         raise TerrainError(f"{path}: cannot read ({err.strerror or err})") from None
-    return load_cloud_bytes(data, str(path), config)
 
 
 def load_cloud_bytes(data: bytes, filename: str, config: CloudConfig | None = None) -> Cloud:

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.perception.cloud import read_file
 from backend.perception.elevation import ElevationMap
 from backend.perception.metrics import TerrainMetrics, summarise
-from backend.perception.readers import MAX_FILE_BYTES, TerrainError
 from backend.perception.stairs import detect_stairs
 
 DEG = 180.0 / np.pi
@@ -24,13 +24,7 @@ def terrain_report(
     from backend.terrain_world import WorldRequest, load_world, world_summary
 
     path = Path(path)
-    size = _file_size(path)
-    if size > MAX_FILE_BYTES:
-        raise TerrainError(f"{path}: {size:,} bytes is over the {MAX_FILE_BYTES:,} byte limit")
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise TerrainError(f"{path}: cannot read ({err.strerror or err})") from None
+    data = read_file(path)
     world = load_world(data, str(path), WorldRequest(roi_m=roi_m, resolution_m=resolution_m))
     summary = world_summary(world)
     if world.metrics is None:
@@ -39,13 +33,6 @@ def terrain_report(
     stairs = detect_stairs(world.metrics.elevation)
     summary["stairs"] = None if stairs is None else stairs.to_dict()
     return summary, world.metrics.elevation, world.metrics
-
-
-def _file_size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except OSError as err:
-        raise TerrainError(f"{path}: cannot read ({err.strerror or err})") from None
 
 
 def format_report(summary: dict) -> str:
