@@ -41,6 +41,7 @@ from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
 from backend.publishing import Outgoing, StatePublisher, event_message
 from backend.sim import SimRobot
+from backend.terrain_index import documented_start
 from backend.terrain_loading import GroundLoader, TerrainJob, TerrainResult, TerrainWorker, map_message
 from robot_model.geometry import REFERENCE, RobotGeometry
 
@@ -228,7 +229,9 @@ class Backend:
         self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
 
     def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] | None = None) -> None:
-        """Load a terrain file before the loop starts (``--terrain``); ValueError / OSError saying why."""
+        """Load a terrain file before the loop starts (``--terrain``), at ``start_xy_yaw`` (default: a bundled
+        sample's documented start, else the best start pose found); ValueError / OSError saying why."""
+        start_xy_yaw = start_xy_yaw or documented_start(path)
         outcome: list[tuple[bool, dict]] = []
         self._terrain.submit(
             TerrainJob(path.name, None, path, start_xy_yaw, lambda ok, body: outcome.append((ok, body)))
@@ -446,7 +449,7 @@ class Backend:
             return self._lidar_command(command)
         assert isinstance(command, protocol.TerrainCmd)
         path = Path(command.path)
-        job = TerrainJob(path.name, None, path, None, lambda accepted, body: None, command.operator)
+        job = TerrainJob(path.name, None, path, documented_start(path), lambda accepted, body: None, command.operator)
         reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
         if reason is not None:
             raise ProtocolError(reason)

@@ -25,3 +25,12 @@ def start_pose(entry: dict[str, Any]) -> tuple[float, float, float] | None:
         return None
     x, y, yaw = pose
     return float(x), float(y), float(yaw)
+
+
+def documented_start(path: Path) -> tuple[float, float, float] | None:
+    """The start pose the index beside ``path`` documents for it (a bundled sample), or None."""
+    path = Path(path)
+    for entry in read_index(path.parent / "index.json"):
+        if entry.get("file") == path.name:
+            return start_pose(entry)
+    return None

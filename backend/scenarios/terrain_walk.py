@@ -32,8 +32,7 @@ from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
 from backend.perception import terrain_metrics
 from backend.scenarios.common import has_fallen
 from backend.sim import SimRobot
-from backend.terrain_index import read_index
-from backend.terrain_index import start_pose as documented_start
+from backend.terrain_index import documented_start
 from robot_model.geometry import RobotGeometry
 
 TIME_ALLOWANCE = 3.0  # times the nominal crossing time, plus a margin, before giving up
@@ -63,10 +62,7 @@ class TerrainWalkSpec:
 
 def start_pose(grid: GroundGrid, terrain: Path) -> tuple[float, float, float]:
     """The bundled sample's documented start pose, else the best start pose found (else the -x edge)."""
-    for entry in read_index(terrain.parent / "index.json"):
-        if entry.get("file") == terrain.name:
-            return documented_start(entry) or grid.default_start_xy_yaw
-    return grid.default_start_xy_yaw
+    return documented_start(terrain) or grid.default_start_xy_yaw
 
 
 @dataclass
