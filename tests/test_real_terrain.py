@@ -290,3 +290,29 @@ def test_real_terrain_walks_the_octomap_scan_from_its_best_start():
     assert summary["distance_m"] >= 1.5 or (summary["reached_far_edge"] and summary["events"]), summary
     best = ground_from_file((LIDAR_DIR / "octomap_scan.xyz").read_bytes(), "octomap_scan.xyz").start_poses[0]
     assert summary["start_xy_yaw"] == pytest.approx(list(best.xy_yaw))
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (("terrain", "x.ply", "--roi", "1,2"), "ROI X0,X1,Y0,Y1 needs 4"),
+        (("terrain", "x.ply", "--roi", "5,1,0,1"), "X0 < X1"),
+        (("terrain", "x.ply", "--roi", "0,1,nan,2"), "finite"),
+        (("terrain", "x.ply", "--resolution", "-1"), "positive"),
+        (("scenario", "terrain", "--terrain", "x.ply", "--start", "a,b,c"), "expected a number"),
+        (("scenario", "terrain", "--terrain", "x.ply", "--duration", "0"), "duration"),
+    ],
+)
+def test_real_terrain_cli_refuses_garbage_in_one_line(args, words):
+    result = subprocess.run([sys.executable, "-m", "backend.cli", *args], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and words in result.stderr, result.stderr
+    assert len(result.stderr.strip().splitlines()[-1]) < 200
+
+
+def test_real_terrain_cli_roi_outside_the_cloud_is_one_line(tmp_path, rng):
+    path = tmp_path / "flat.npy"
+    xy = rng.uniform(0, 10, (20_000, 2))
+    path.write_bytes(cloud_bytes(np.column_stack([xy, np.zeros(len(xy))]), "flat.npy"))
+    result = _terrain_cli(path, tmp_path / "out", "--roi", "100,110,0,10")
+    assert result.returncode == 1 and "outside the cloud" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
