@@ -12,6 +12,7 @@ import collections
 import json
 import threading
 import time
+import urllib.parse
 import uuid
 from collections.abc import Callable
 from typing import Any
@@ -36,7 +37,13 @@ class QueryError(RuntimeError):
 
 
 class RobotClient:
-    """``with RobotClient(link, "hexapod") as robot: robot.send("velocity", vx_mps=0.1)``."""
+    """``with RobotClient(link, "hexapod") as robot: robot.send("velocity", vx_mps=0.1)``.
+
+    Commands go out under ``cmd/<sender>/``: the sender is the link's user when it
+    authenticates (the backend and router let it put nowhere else), otherwise
+    ``operator`` (unauthenticated, a name is only a claim). A console passes
+    ``user=`` to send for one of its own logged-in users ("alice via console").
+    """
 
     def __init__(
         self,
@@ -48,7 +55,7 @@ class RobotClient:
         events_kept: int = 200,
     ) -> None:
         self.keys = Keys(robot_id)
-        self.operator = operator or f"client-{uuid.uuid4().hex[:8]}"
+        self.operator = protocol.check_name(link.user or operator or f"client-{uuid.uuid4().hex[:8]}", "sender")
         self._on_state = on_state
         self._state: dict[str, Any] | None = None
         self._state_received_s = 0.0
@@ -68,7 +75,7 @@ class RobotClient:
                 self._session.liveliness().declare_subscriber(self.keys.alive, self._liveliness, history=True),
                 self._session.declare_subscriber(self.keys.lidar, self._lidar_arrived),
             ]
-            self._publishers: dict[str, zenoh.Publisher] = {}
+            self._publishers: dict[tuple[str, str | None], zenoh.Publisher] = {}
         except BaseException:
             self._session.close()
             raise
@@ -181,29 +188,46 @@ class RobotClient:
 
     # ------------------------------------------------------------ commanding
 
-    def send(self, name: str, **fields: Any) -> None:
-        """Put a command (checked locally first: ProtocolError for one the backend would refuse to parse)."""
-        if "operator" not in fields:
-            fields["operator"] = self.operator
+    def send(self, name: str, user: str | None = None, **fields: Any) -> None:
+        """Put a command (checked locally first: ProtocolError for one the backend would refuse to parse).
+        ``user``: a console's logged-in user it sends for."""
         payload = protocol.command_payload(name, **fields)
-        self.send_raw(name, payload)
+        self.send_raw(name, payload, user)
 
-    def send_raw(self, name: str, payload: bytes) -> None:
-        """Put bytes on ``cmd/<name>`` unchecked (tests use it to send garbage)."""
-        publisher = self._publishers.get(name)
+    def send_raw(self, name: str, payload: bytes, user: str | None = None) -> None:
+        """Put bytes on ``cmd/<sender>[/<user>]/<name>`` unchecked (tests use it to send garbage)."""
+        publisher = self._publishers.get((name, user))
         if publisher is None:
             publisher = self._session.declare_publisher(
-                self.keys.cmd(name), congestion_control=zenoh.CongestionControl.BLOCK
+                self.keys.cmd(name, self.operator, user), congestion_control=zenoh.CongestionControl.BLOCK
             )
-            self._publishers[name] = publisher
+            self._publishers[(name, user)] = publisher
         publisher.put(payload)
+
+    def upload_terrain(self, content: bytes, name: str, start: dict[str, float] | None = None, *,
+                       user: str | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:  # fmt: skip
+        """Send a terrain file to ``terrain/<sender>[/<user>]``; the reply, or QueryError with the refusal.
+        ``start``: x_m, y_m, yaw_rad where the robot is stood on it."""
+        params = {"name": name, **(start or {})}
+        selector = ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
+        return self._get(f"{self.keys.terrain(self.operator, user)}?{selector}", "terrain", content, timeout_s)
+
+    def access(self, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any] | None:
+        """This sender's role as the listener that checked its password tells it (``role``, ``may_command``);
+        None when nobody answers (no authentication: anyone may command)."""
+        try:
+            return self._get(self.keys.access_of(self.operator), "access", None, timeout_s)
+        except QueryError:
+            return None
 
     def drive(self, vx_mps: float = 0.0, vy_mps: float = 0.0, yaw_rate_rad_s: float = 0.0) -> None:
         self.send("velocity", vx_mps=vx_mps, vy_mps=vy_mps, yaw_rate_rad_s=yaw_rate_rad_s, stamp_s=time.time())
 
     def query(self, what: str, payload: bytes | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:
-        """Ask a queryable (``config``, ``description``, ``map``, ``terrain``); QueryError if no or an error reply."""
-        key = f"{self.keys.root}/{what}"
+        """Ask a queryable (``config``, ``description``, ``map``); QueryError if no or an error reply."""
+        return self._get(f"{self.keys.root}/{what}", what, payload, timeout_s)
+
+    def _get(self, key: str, what: str, payload: bytes | None, timeout_s: float) -> dict[str, Any]:
         replies = self._session.get(key, payload=payload, timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:

@@ -3,7 +3,8 @@
 One :class:`LinkOptions` per process, built from the command line; :func:`zenoh_config`
 turns it into a ``zenoh.Config``. Defaults are safe: loopback only, multicast
 scouting off. Security options (DESIGN.md 7, docs/protocol.md "Security"):
-user/password authentication, an access-control list by role, TLS.
+user/password authentication, a default-deny access-control list by role and
+name (:mod:`backend.acl`), TLS.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
+
+from backend.acl import ROLES, access_control
+from backend.protocol import check_name, encode
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
@@ -32,7 +36,7 @@ class LinkOptions:
     config_file: Path | None = None
     user: str | None = None  # this process's credentials (client side of usrpwd authentication)
     password: str | None = None
-    users_file: Path | None = None  # listener side: "name:password:role" lines (roles: operator, viewer)
+    users_file: Path | None = None  # listener side: "name:password:role" lines (roles: backend.acl.ROLES)
     tls_ca: Path | None = None  # root certificate that signs the listener's certificate
     tls_cert: Path | None = None  # listener's certificate and key
     tls_key: Path | None = None
@@ -109,13 +113,14 @@ def read_users(path: Path) -> dict[str, tuple[str, str]]:
         name, password, role = parts
         if role not in ROLES:
             raise ValueError(f"{path}:{number}: role must be one of {', '.join(ROLES)}, got {role!r}")
+        try:
+            check_name(name)
+        except ValueError as err:
+            raise ValueError(f"{path}:{number}: {err}") from None
         users[name] = (password, role)
     if not users:
         raise ValueError(f"{path}: no users")
     return users
-
-
-ROLES = ("operator", "viewer")
 
 
 def _json(value: object) -> str:
@@ -160,7 +165,7 @@ def open_session(options: LinkOptions, *, runtime_dir: Path | None = None) -> ze
 
 
 def _require_auth(config: zenoh.Config, options: LinkOptions, runtime_dir: Path | None) -> None:
-    """usrpwd dictionary from the users file, and an ACL: viewers may not command."""
+    """usrpwd dictionary from the users file, and the default-deny ACL of :func:`backend.acl.access_control`."""
     assert options.users_file is not None
     users = read_users(options.users_file)
     folder = Path(runtime_dir) if runtime_dir is not None else options.users_file.parent
@@ -168,25 +173,16 @@ def _require_auth(config: zenoh.Config, options: LinkOptions, runtime_dir: Path 
     dictionary.write_text("".join(f"{name}:{password}\n" for name, (password, _) in users.items()))
     dictionary.chmod(0o600)
     config.insert_json5("transport/auth/usrpwd/dictionary_file", _json(str(dictionary)))
-    viewers = [name for name, (_, role) in users.items() if role == "viewer"]
-    if viewers:
-        config.insert_json5("access_control", _json(viewer_acl(viewers)))
+    config.insert_json5("access_control", _json(access_control({name: role for name, (_, role) in users.items()})))
 
 
-def viewer_acl(viewers: list[str]) -> dict:
-    """Allow everything except, for viewers, putting commands or uploading terrain (dropped silently)."""
-    return {
-        "enabled": True,
-        "default_permission": "allow",
-        "rules": [
-            {
-                "id": "viewers-cannot-command",
-                "permission": "deny",
-                "flows": ["ingress", "egress"],
-                "messages": ["put", "delete", "query"],
-                "key_exprs": ["hexapod/*/cmd/**", "hexapod/*/terrain"],
-            }
-        ],
-        "subjects": [{"id": "viewers", "usernames": viewers}],
-        "policies": [{"rules": ["viewers-cannot-command"], "subjects": ["viewers"]}],
-    }
+def declare_access_queryable(session: zenoh.Session, key_expr: str, users: dict[str, str]) -> zenoh.Queryable:
+    """Answer ``hexapod/<id>/access/<user>`` with that user's role (the ACL lets only ``<user>`` ask)."""
+
+    def answer(query: zenoh.Query) -> None:
+        user = str(query.key_expr).rsplit("/", 1)[-1]
+        role = users.get(user)
+        query.reply(query.key_expr, encode({"v": 1, "user": user, "role": role,
+                                            "may_command": role in ("operator", "console")}))  # fmt: skip
+
+    return session.declare_queryable(key_expr, answer)

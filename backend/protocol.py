@@ -11,13 +11,19 @@ Keys, under ``hexapod/<robot_id>/``:
 - ``state`` (put, backend -> all): the robot's state at the state rate;
 - ``events`` (put, backend -> all): gait changes, refusals, warnings;
 - ``alive`` (liveliness token of the backend);
-- ``cmd/<name>`` (put, operator -> backend): velocity, gait, params, push,
-  estop, reset, lease, terrain, lidar;
+- ``cmd/<sender>/<name>`` (put, operator -> backend): velocity, gait, params,
+  push, estop, reset, lease, terrain, lidar; ``<sender>`` is the user that
+  put it (the access-control list lets each user put only under its own name),
+  and a console that logs its own users in puts ``cmd/<console>/<user>/<name>``;
 - ``lidar`` (put, backend -> all): LIDAR points as a sweep produces them;
 - ``config``, ``description``, ``map`` (queryables): current configuration and
   parameter bounds, the robot's links for drawing, the elevation map;
-- ``terrain`` (queryable with a payload): upload a terrain, the reply says
-  whether it was accepted.
+- ``terrain/<sender>`` (or ``terrain/<console>/<user>``; queryable with a
+  payload): upload a terrain, the reply says whether it was accepted;
+- ``access/<user>`` (queryable of the listener that checks passwords): the
+  user's role, so that a viewer is told it cannot command.
+
+Identity comes from the key, never from a payload: see :func:`sender_identity`.
 """
 
 from __future__ import annotations
@@ -36,7 +42,10 @@ PROTOCOL_VERSION = 1
 KEY_ROOT = "hexapod"
 ROBOT_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 OPERATOR_RE = re.compile(r"^[A-Za-z0-9_.@:-]{1,64}$")
+# a user (or console) name is one key chunk that wildcards match: no '/', '*', '$', '?', '#', and no leading '@'
+NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
 DEFAULT_OPERATOR = "anonymous"
+VIA = " via "  # "alice via console": a console's user, as the backend names it
 MAX_COMMAND_BYTES = 16 * 1024  # a command is a few hundred bytes; anything larger is refused unread
 MAX_UPLOAD_BYTES = 256 * 1024 * 1024  # a terrain upload (the console and the backend both hold to it)
 MAX_STAMP_S = 1e11  # a timestamp beyond year 5000 is garbage
@@ -55,6 +64,19 @@ def check_robot_id(robot_id: str) -> str:
     if not isinstance(robot_id, str) or not ROBOT_ID_RE.match(robot_id):
         raise ValueError(f"robot id must be 1-64 letters, digits, '_' or '-', got {robot_id!r}")
     return robot_id
+
+
+def check_name(name: str, what: str = "user name") -> str:
+    """The name itself, or ValueError: user and console names become key chunks."""
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise ValueError(f"{what} must be 1-64 letters, digits, '_', '.' or '-' (not starting with '.' or '-'), "
+                         f"got {name!r}")  # fmt: skip
+    return name
+
+
+def sender_identity(sender: str, user: str | None = None) -> str:
+    """Who a command is from: the key's ``sender`` chunk, or ``"<user> via <sender>"`` for a console's user."""
+    return sender if user is None else f"{user}{VIA}{sender}"
 
 
 @dataclass(frozen=True)
@@ -99,26 +121,56 @@ class Keys:
         return f"{self.root}/map"
 
     @property
-    def terrain(self) -> str:
-        return f"{self.root}/terrain"
+    def terrain_uploads(self) -> str:
+        """Wildcard over every sender's terrain upload key."""
+        return f"{self.root}/terrain/**"
+
+    def terrain(self, sender: str, user: str | None = None) -> str:
+        """Where ``sender`` (for its ``user``, if a console) uploads terrain."""
+        return f"{self.root}/terrain/{_sender_path(sender, user)}"
+
+    def terrain_sender(self, key: str) -> str:
+        """The identity that uploaded on ``key`` (see :func:`sender_identity`), or ProtocolError."""
+        return sender_identity(*_split_sender(key, f"{self.root}/terrain/", 0, "terrain upload"))
 
     @property
     def commands(self) -> str:
         """Wildcard over every command key."""
         return f"{self.root}/cmd/**"
 
-    def cmd(self, name: str) -> str:
+    def cmd(self, name: str, sender: str, user: str | None = None) -> str:
+        """The key ``sender`` puts command ``name`` on (for its ``user``, if a console)."""
         if name not in COMMAND_NAMES:
             raise ValueError(f"unknown command {name!r}: one of {', '.join(COMMAND_NAMES)}")
-        return f"{self.root}/cmd/{name}"
+        return f"{self.root}/cmd/{_sender_path(sender, user)}/{name}"
 
-    def command_name(self, key: str) -> str:
-        """The command named by a key under ``cmd/``, or ProtocolError."""
-        prefix = f"{self.root}/cmd/"
-        name = key[len(prefix) :] if key.startswith(prefix) else ""
+    def command_source(self, key: str) -> tuple[str, str]:
+        """(command name, sender identity) of a key under ``cmd/``, or ProtocolError."""
+        *chunks, name = _split_sender(key, f"{self.root}/cmd/", 1, "command")
         if name not in COMMAND_NAMES:
             raise ProtocolError(f"unknown command key {key!r}: commands are {', '.join(COMMAND_NAMES)}")
-        return name
+        return name, sender_identity(*chunks)
+
+    @property
+    def access(self) -> str:
+        """Wildcard over the ``access/<user>`` keys (the listener answers with the user's role)."""
+        return f"{self.root}/access/*"
+
+    def access_of(self, user: str) -> str:
+        return f"{self.root}/access/{user}"
+
+
+def _sender_path(sender: str, user: str | None) -> str:
+    check_name(sender, "sender")
+    return sender if user is None else f"{sender}/{check_name(user)}"
+
+
+def _split_sender(key: str, prefix: str, tail: int, what: str) -> list[str]:
+    """The chunks of ``key`` after ``prefix``: sender, optional user, then ``tail`` more; ProtocolError if not."""
+    chunks = key[len(prefix) :].split("/") if key.startswith(prefix) else []
+    if len(chunks) not in (1 + tail, 2 + tail) or not all(NAME_RE.match(c) for c in chunks[: len(chunks) - tail]):
+        raise ProtocolError(f"{what} key {key!r} must be {prefix}<sender>[/<user>]" + "/<name>" * tail)
+    return chunks
 
 
 # --------------------------------------------------------------------------- commands

@@ -36,7 +36,7 @@ from backend.control.posture import PostureConfig
 from backend.ground import GroundGrid
 from backend.lease import ControlLease, LeaseHeldError
 from backend.lidar_sweep import LidarSweeper
-from backend.link import LinkOptions, open_session
+from backend.link import LinkOptions, declare_access_queryable, open_session, read_users
 from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
 from backend.publishing import Outgoing, StatePublisher, event_message
@@ -134,8 +134,11 @@ class Backend:
                     self.keys.description, lambda q: q.reply(q.key_expr, self._description)
                 ),
                 self._session.declare_queryable(self.keys.map, self._on_map_query),
-                self._session.declare_queryable(self.keys.terrain, self._on_terrain_upload),
+                self._session.declare_queryable(self.keys.terrain_uploads, self._on_terrain_upload),
             ]
+            if link.users_file is not None:  # this session checks passwords: it tells each user its role
+                users = {name: role for name, (_, role) in read_users(link.users_file).items()}
+                self._queryables.append(declare_access_queryable(self._session, self.keys.access, users))
             self._token = self._session.liveliness().declare_token(self.keys.alive)
         except BaseException:
             self._session.close()
@@ -218,7 +221,11 @@ class Backend:
                 reply(False, {"v": 1, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
                 return
         name = params.get("name", "upload")
-        operator = params.get("operator", protocol.DEFAULT_OPERATOR)
+        try:
+            operator = self.keys.terrain_sender(str(query.key_expr))  # who, from the key the ACL let them use
+        except ProtocolError as err:
+            reply(False, {"v": 1, "accepted": False, "reason": str(err)})
+            return
         holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
         if holder is not None and holder != operator:
             reply(
@@ -394,14 +401,12 @@ class Backend:
         events: list[dict] = []
         for _ in range(min(len(self._inbox), self.config.commands_per_tick)):
             key, payload, received_s = self._inbox.popleft()
-            name = "?"
-            command = None
+            name, operator = "?", None
             try:
-                name = self.keys.command_name(key)
-                command = protocol.parse_command(name, payload)
+                name, operator = self.keys.command_source(key)  # the sender is the key's, never the payload's
+                command = dataclasses.replace(protocol.parse_command(name, payload), operator=operator)
                 message = self._apply(command, received_s)
             except ProtocolError as err:
-                operator = command.operator if command is not None else None  # docs: when it could be read
                 events.append(self._loop_event("refused", f"{name}: {err}", command=name, operator=operator))
                 continue
             if message is not None:
@@ -508,6 +513,9 @@ class Backend:
 
     def _lease_message(self, command: protocol.LeaseCmd) -> str | None:
         if command.action == "release":
+            holder = self._lease.holder
+            if holder is not None and holder != command.operator:
+                raise ProtocolError(f"control is held by {holder!r}; only they can release it")
             released = self._lease.release(command.operator)
             return f"{command.operator} released control" if released else None
         return f"{command.operator} holds control" if command.action == "acquire" else None

@@ -9,6 +9,9 @@ backend stops the robot within its deadman time).
     1 2 3 4 tripod, quadruped, one-by-one, stairs    x  e-stop   r  reset (clears an e-stop)
     p       push 300 N to the left, 0.3 s  l       release / take the control lease
     Ctrl-C  quit (stops the robot and releases the lease)
+
+With ``--user`` the teleop asks the listener for its role first: a viewer is
+told that it can watch and not command, and sends nothing.
 """
 
 from __future__ import annotations
@@ -95,12 +98,22 @@ def _latest_event_note(client: RobotClient, seen: int) -> tuple[str | None, int]
     return (f"{mine[-1]['kind']}: {mine[-1]['message']}" if mine else None), len(events)
 
 
+def access_note(access: dict[str, Any] | None) -> str | None:
+    """Why this user cannot command (from :meth:`RobotClient.access`), or None when it may."""
+    if access is None or access.get("may_command", True):
+        return None
+    role = access.get("role") or "not in the users file"
+    return f"you are {access.get('user')} ({role}): view only, the access control drops your commands"
+
+
 def run_teleop(link: LinkOptions, robot_id: str, *, stdin: TextIO = sys.stdin, out: TextIO = sys.stdout) -> int:
     """Drive the robot from the keyboard until Ctrl-C / Ctrl-D; returns the exit code."""
     fd = stdin.fileno()
     print(__doc__.split("\n\n", 1)[1].rstrip(), file=out, flush=True)
     with _cbreak(fd), RobotClient(link, robot_id, operator=f"teleop-{os.getpid()}") as client:
         target, note, seen = DriveTarget(), "keys: w a s d q e, space stops", 0
+        view_only = access_note(client.access()) if link.user is not None else None
+        note = view_only or note
         period = 1.0 / SEND_RATE_HZ
         next_send = time.monotonic()
         with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C raises SIGINT in cbreak mode
@@ -109,17 +122,19 @@ def run_teleop(link: LinkOptions, robot_id: str, *, stdin: TextIO = sys.stdin, o
                 if any(k in QUIT_KEYS for k in keys):
                     break
                 for key in keys:
-                    note = _handle_key(client, target, key) or note
+                    note = view_only or _handle_key(client, target, key) or note
                 if time.monotonic() >= next_send:
                     next_send = max(next_send + period, time.monotonic() - period)
-                    if client.online:
+                    if client.online and view_only is None:
                         client.drive(target.vx_mps, target.vy_mps, target.yaw_rate_rad_s)
                     event_note, seen = _latest_event_note(client, seen)
                     note = event_note or note
                     print(f"\r\033[K{status_line(client, target, note)}"[:400], end="", file=out, flush=True)
         with contextlib.suppress(ProtocolError):
-            client.drive(0.0, 0.0, 0.0)
-            client.send("lease", action="release")
+            if view_only is None:
+                client.drive(0.0, 0.0, 0.0)
+            if (client.state or {}).get("lease_holder") == client.operator:
+                client.send("lease", action="release")
     print("\nteleop: stopped", file=out, flush=True)
     return 0
 

@@ -100,7 +100,7 @@ def _terrain(console: Console) -> dict[str, Any]:
     payload = (b"# .PCD v0.7\nFIELDS x y z\n" + b"0.1 0.2 0.3\n" * 80_000)[:1_000_000]
     t0 = time.perf_counter()
     try:
-        reply: Any = console.robot.query("terrain?name=bench.pcd", payload=payload, timeout_s=30.0)
+        reply: Any = console.robot.upload_terrain(payload, "bench.pcd", timeout_s=30.0)
     except Exception as err:  # the refusal comes back as an error reply
         reply = str(err)
     upload_s = time.perf_counter() - t0

@@ -14,12 +14,27 @@ from backend.protocol import COMMAND_NAMES, Keys, ProtocolError, parse_command
 def test_keys_are_under_the_robot_id():
     keys = Keys("rescue-1")
     assert keys.state == "hexapod/rescue-1/state"
-    assert keys.cmd("velocity") == "hexapod/rescue-1/cmd/velocity"
-    assert keys.command_name("hexapod/rescue-1/cmd/estop") == "estop"
+    assert keys.cmd("velocity", "ana") == "hexapod/rescue-1/cmd/ana/velocity"
+    assert keys.cmd("velocity", "console", "bob") == "hexapod/rescue-1/cmd/console/bob/velocity"
+    assert keys.command_source("hexapod/rescue-1/cmd/ana/estop") == ("estop", "ana")
+    assert keys.command_source("hexapod/rescue-1/cmd/console/bob/gait") == ("gait", "bob via console")
+    assert keys.terrain("console", "bob") == "hexapod/rescue-1/terrain/console/bob"
+    assert keys.terrain_sender("hexapod/rescue-1/terrain/ana") == "ana"
+    assert keys.terrain_sender("hexapod/rescue-1/terrain/console/bob") == "bob via console"
     with pytest.raises(ProtocolError, match="unknown command key"):
-        keys.command_name("hexapod/rescue-1/cmd/selfdestruct")
-    with pytest.raises(ProtocolError):
-        keys.command_name("hexapod/other/cmd/estop")
+        keys.command_source("hexapod/rescue-1/cmd/ana/selfdestruct")
+    for bad in ("hexapod/other/cmd/ana/estop", "hexapod/rescue-1/cmd/estop", "hexapod/rescue-1/cmd/a/b/c/estop",
+                "hexapod/rescue-1/cmd/@x/estop", "hexapod/rescue-1/cmd/ana//estop"):  # fmt: skip
+        with pytest.raises(ProtocolError, match="must be hexapod/rescue-1/cmd/<sender>"):
+            keys.command_source(bad)
+    with pytest.raises(ProtocolError, match="terrain upload key"):
+        keys.terrain_sender("hexapod/rescue-1/terrain")
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "*", "@admin", ".hidden", "-x", "a b", "a:b", "x" * 65, None])
+def test_keys_refuse_sender_names_that_are_not_one_plain_key_chunk(bad):
+    with pytest.raises(ValueError, match="must be 1-64 letters"):
+        Keys("hexapod").cmd("velocity", bad)
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "robot$", "x" * 65, "a b", None, 7])

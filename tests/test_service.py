@@ -187,8 +187,8 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
     sent = 0
     for name in ("velocity", "gait", "params", "push", "reset", "lease", "terrain"):
         for payload in [*GARBAGE, rng.integers(0, 256, 64, dtype=np.uint8).tobytes()]:
-            if payload == b"" and name in ("reset", "lease"):
-                continue  # an empty reset / lease is a valid command
+            if payload == b"" and name in ("velocity", "reset", "lease"):
+                continue  # an empty velocity / reset / lease is a valid command (from the lease holder)
             robot.send_raw(name, payload)
             sent += 1
     robot.send_raw("estop", b"{not json")

@@ -27,8 +27,7 @@ def robot():
 
 def _upload(robot, path_or_bytes, name, **params):
     data = path_or_bytes.read_bytes() if isinstance(path_or_bytes, Path) else path_or_bytes
-    selector = ";".join(f"{k}={v}" for k, v in {"name": name, "operator": robot.operator, **params}.items())
-    return robot.query(f"terrain?{selector}", payload=data, timeout_s=UPLOAD_TIMEOUT_S)
+    return robot.upload_terrain(data, name, params, timeout_s=UPLOAD_TIMEOUT_S)
 
 
 def test_service_terrain_upload_replaces_the_ground_and_stands_the_robot_on_it(robot):
