@@ -115,10 +115,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    from backend.link import link_options, open_session
+    from backend.link import declare_access_queryable, link_options, open_session, read_users
 
     link = link_options(args, default_listen=args.default_listen)
-    with _stop_on_signals() as stop, open_session(link):
+    with _stop_on_signals() as stop, open_session(link) as session:
+        if link.users_file is not None:  # it checks the passwords: it tells each user its role
+            users = {name: role for name, (_, role) in read_users(link.users_file).items()}
+            declare_access_queryable(session, "hexapod/*/access/*", users)
         print(f"hexapod router: listening on {list(link.listen)}; Ctrl-C stops", flush=True)
         stop.wait()
     return 0
