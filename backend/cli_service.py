@@ -1,4 +1,4 @@
-"""The service sub-commands of ``hexapod``: backend, teleop, console, demo and router (all over Zenoh)."""
+"""The service sub-commands of ``hexapod``: backend, teleop, console, console-user, demo and router."""
 
 from __future__ import annotations
 
@@ -50,8 +50,21 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     console = commands.add_parser("console", help="the operator console (viser, in a browser) for a running backend")
     console.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
     _add_page_arguments(console)
+    console.add_argument("--users", type=Path, default=None, metavar="FILE",
+                         help="log each browser tab in: name:scrypt-hash:role lines (hexapod console-user); "
+                         "needed to serve beyond loopback")  # fmt: skip
+    console.add_argument("--session-timeout", type=positive, default=8 * 3600.0, metavar="S",
+                         help="a login lasts this long [s] (default 8 h)")  # fmt: skip
+    console.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                         help="another Origin the page may be opened from, e.g. https://robot.lan:8080")  # fmt: skip
     add_link_arguments(console, listener=False)
     console.set_defaults(default_connect=(DEFAULT_ENDPOINT,))
+
+    user = commands.add_parser("console-user", help="add or replace a console login (password from "
+                               "$HEXAPOD_PASSWORD or asked for)")  # fmt: skip
+    user.add_argument("file", type=Path, help="the console's users file (created if missing)")
+    user.add_argument("name", help="user name")
+    user.add_argument("--role", choices=("operator", "viewer"), default="operator", help="default operator")
 
     demo = commands.add_parser("demo", help="backend and console together on loopback; prints the URL to open")
     demo.add_argument("--robot-id", default="hexapod", help="robot id (default hexapod)")
@@ -99,12 +112,33 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 def _cmd_console(args: argparse.Namespace) -> int:
     from backend.link import link_options
-    from console.app import run_console
+    from console.accounts import Accounts
+    from console.app import ConsoleAccess, check_host, run_console
 
     if not args.connect and not args.listen:
         args.connect = list(args.default_connect)
+    accounts = Accounts(args.users, args.session_timeout) if args.users is not None else None
+    access = ConsoleAccess(accounts=accounts, extra_origins=tuple(args.allow_origin))
+    check_host(args.host, access)
     with _stop_on_signals() as stop:
-        return run_console(link_options(args), args.robot_id, args.host, args.port, stop)
+        return run_console(link_options(args), args.robot_id, args.host, args.port, stop, access)
+
+
+def _cmd_console_user(args: argparse.Namespace) -> int:
+    import getpass
+    import os
+
+    from backend.link import PASSWORD_ENV
+    from console.accounts import Role, add_account
+
+    password = os.environ.get(PASSWORD_ENV)
+    if password is None:
+        password = getpass.getpass(f"password for {args.name}: ")
+        if getpass.getpass("again: ") != password:
+            raise ValueError("the two passwords differ")
+    add_account(args.file, args.name, password, Role(args.role))
+    print(f"{args.file}: {args.name} ({args.role}) saved as a salted scrypt hash", flush=True)
+    return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -144,5 +178,6 @@ HANDLERS = {
     "router": _cmd_router,
     "teleop": _cmd_teleop,
     "console": _cmd_console,
+    "console-user": _cmd_console_user,
     "demo": _cmd_demo,
 }

@@ -204,11 +204,11 @@ class RobotClient:
             self._publishers[(name, user)] = publisher
         publisher.put(payload)
 
-    def upload_terrain(self, content: bytes, name: str, start: dict[str, float] | None = None, *,
+    def upload_terrain(self, content: bytes, name: str, params: dict[str, Any] | None = None, *,
                        user: str | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:  # fmt: skip
         """Send a terrain file to ``terrain/<sender>[/<user>]``; the reply, or QueryError with the refusal.
-        ``start``: x_m, y_m, yaw_rad where the robot is stood on it."""
-        params = {"name": name, **(start or {})}
+        ``params``: selector parameters (docs/protocol.md "terrain"), e.g. x_m, y_m, yaw_rad, roi."""
+        params = {"name": name, **(params or {})}
         selector = ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
         return self._get(f"{self.keys.terrain(self.operator, user)}?{selector}", "terrain", content, timeout_s)
 

@@ -7,6 +7,12 @@ blocking queries (config, description, map, terrain upload); one loop thread
 (:meth:`Console.run`) is the single writer of the scene and the panels and the
 only sender of commands. It poses the scene at ``SCENE_HZ`` inside
 ``server.atomic()`` and redraws plots at ``PLOT_HZ``.
+
+The console is a gateway: it sends for each tab under its own Zenoh name,
+``cmd/<console>/<tab user>/<name>``, and the backend names the tab
+"<user> via <console>". With ``access.accounts`` each tab logs in first
+(:mod:`console.login`) and its user is the login; without, tabs are
+``console-<n>`` and the page may be served on loopback only.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,14 +30,17 @@ import viser
 
 from backend.client import QueryError, RobotClient
 from backend.link import LinkOptions
-from backend.protocol import ProtocolError, decode_grid
+from backend.protocol import ProtocolError, decode_grid, sender_identity
+from console.accounts import Accounts, Login, Role
 from console.history import StabilityHistory
+from console.login import LoginForm, add_session_bar, add_viewer_page
 from console.operator import Operator
-from console.panels import OperatorPanel, SharedPanel, status_markdown
+from console.panels import OperatorPanel, SharedPanel, add_view_controls, status_markdown
 from console.scenario import PushSequence
 from console.scene import RobotScene
 from console.terrain_loads import UPLOAD_TIMEOUT_S, TerrainLoads
 from console.terrain_overlay import TerrainOverlay
+from console.web_guard import guarded_server, is_loopback
 
 SCENE_HZ = 30.0
 PLOT_HZ = 10.0
@@ -42,21 +52,43 @@ NOTIFY_KINDS = {"estop": "red", "adapt": "yellow", "reset": "blue"}
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True, kw_only=True)
+class ConsoleAccess:
+    """Who may use the page: ``accounts`` (None: no login, loopback only) and extra allowed WebSocket Origins."""
+
+    accounts: Accounts | None = None
+    extra_origins: tuple[str, ...] = ()
+
+
+def check_host(host: str, access: ConsoleAccess) -> None:
+    """ValueError when the page would be served beyond loopback with no login."""
+    if access.accounts is None and not is_loopback(host):
+        raise ValueError(
+            f"refusing to serve the console on {host} without --users: anyone who reaches the port could drive "
+            "the robot. Give a users file (make one with `hexapod console-user`) or serve on 127.0.0.1"
+        )
+
+
 class Console:
     """``with Console(link, "hexapod", port=8080) as console: console.run(stop_event)``."""
 
     def __init__(self, link: LinkOptions, robot_id: str = "hexapod", *, host: str = "127.0.0.1",
-                 port: int = 8080) -> None:  # fmt: skip
+                 port: int = 8080, access: ConsoleAccess = ConsoleAccess()) -> None:  # fmt: skip
+        check_host(host, access)
+        self.access = access
         self.history = StabilityHistory()
         self.robot = RobotClient(link, robot_id, operator="console", on_state=self.history.append)
         try:
-            self.server = viser.ViserServer(host=host, port=port, label="hexapod console", verbose=False)
+            self.server = guarded_server(host, port, extra_origins=access.extra_origins, label="hexapod console",
+                                         verbose=False)  # fmt: skip
         except BaseException:
             self.robot.close()
             raise
         self.host, self.port = host, self.server.get_port()
         self.scene = RobotScene(self.server)
-        self.shared = SharedPanel(self.server, self.scene.layers, self._layers_changed)
+        self.shared = SharedPanel(self.server, self.scene.layers, self._layers_changed,
+                                  view_controls=access.accounts is None)  # fmt: skip
+        self._logins: dict[int, tuple[viser.ClientHandle, Login]] = {}
         self.config: dict[str, Any] = {}
         self.terrain_map: dict[str, Any] = {"kind": "flat"}
         self._panels: dict[int, OperatorPanel] = {}
@@ -125,10 +157,40 @@ class Console:
 
     # ------------------------------------------------------------ viser callbacks (record only)
 
-    def _client_connected(self, client: viser.ClientHandle) -> None:
-        operator = Operator(f"console-{client.client_id}")
-        panel = OperatorPanel(client, operator, self)
-        self._inbox.put(lambda: self._attach(panel))
+    def _client_connected(self, client: viser.ClientHandle, note: str = "") -> None:
+        if self.access.accounts is None:
+            panel = self._operator_panel(client, f"console-{client.client_id}")
+            self._inbox.put(lambda: self._attach(panel))
+            return
+
+        def logged_in(login: Login) -> None:
+            self._inbox.put(lambda: self._logged_in(client, login))
+
+        LoginForm(client, self.access.accounts, logged_in, note)
+
+    def _operator_panel(self, client: viser.ClientHandle, user: str) -> OperatorPanel:
+        return OperatorPanel(client, Operator(sender_identity(self.robot.operator, user), user=user), self)
+
+    def _logged_in(self, client: viser.ClientHandle, login: Login) -> None:
+        """Loop thread: build the tab's page for its login (an operator's controls, or the viewer's notice)."""
+        self._logins[client.client_id] = (client, login)
+        add_session_bar(client.gui, login, lambda: self._inbox.put(lambda: self.logout(client.client_id, "logged out")))
+        if login.role is Role.VIEWER:
+            add_viewer_page(client.gui, login)
+            return
+        self._attach(self._operator_panel(client, login.name))
+        add_view_controls(client.gui, self.scene.layers, self._layers_changed)
+
+    def logout(self, client_id: int, reason: str) -> None:
+        """Loop thread: end a tab's login (Log out, or the session expired); it is asked to log in again."""
+        entry = self._logins.pop(client_id, None)
+        if entry is None:
+            return
+        client = entry[0]
+        self._detach(client_id)
+        client.gui.reset()
+        client.add_notification("Logged out", reason, color="blue", auto_close_seconds=6.0)
+        self._client_connected(client, f"({reason})")
 
     def _attach(self, panel: OperatorPanel) -> None:
         if self.config:
@@ -139,13 +201,17 @@ class Console:
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         def detach() -> None:
-            panel = self._panels.pop(client.client_id, None)
-            self._sequences.pop(client.client_id, None)
-            if panel is not None:
-                panel.operator.stop()
-                self._departed.append(panel.operator)
+            self._logins.pop(client.client_id, None)
+            self._detach(client.client_id)
 
         self._inbox.put(detach)
+
+    def _detach(self, client_id: int) -> None:
+        panel = self._panels.pop(client_id, None)
+        self._sequences.pop(client_id, None)
+        if panel is not None:
+            panel.operator.stop()
+            self._departed.append(panel.operator)
 
     def _layers_changed(self) -> None:
         self._layers_dirty = True
@@ -298,8 +364,8 @@ class Console:
         holder = state.get("lease_holder") if state else None
         for operator in self._departed:
             if online and holder == operator.operator_id:
-                self._send(None, operator.operator_id, "velocity", {"vx_mps": 0.0})
-                self._send(None, operator.operator_id, "lease", {"action": "release"})
+                self._send(None, operator.user, "velocity", {"vx_mps": 0.0})
+                self._send(None, operator.user, "lease", {"action": "release"})
         self._departed.clear()
         for client_id, panel in list(self._panels.items()):
             sequence = self._sequences.get(client_id)
@@ -313,13 +379,14 @@ class Console:
             if not online:
                 continue
             for command in commands:
-                self._send(panel, panel.operator.operator_id, command.name, dict(command.fields))
+                self._send(panel, panel.operator.user, command.name, dict(command.fields))
 
-    def _send(self, panel: OperatorPanel | None, operator_id: str, name: str, fields: dict[str, Any]) -> None:
+    def _send(self, panel: OperatorPanel | None, user: str, name: str, fields: dict[str, Any]) -> None:
+        """Send for one of the console's users (``cmd/<console>/<user>/<name>``)."""
         if name == "velocity":
             fields["stamp_s"] = time.time()
         try:
-            self.robot.send(name, operator=operator_id, **fields)
+            self.robot.send(name, user=user, **fields)
         except ProtocolError as err:
             if panel is not None:
                 panel.notify(f"{name} not sent", str(err))
@@ -353,6 +420,10 @@ class Console:
         self.shared.events.content = "  \n".join(reversed(self._event_lines))
 
     def _update_status(self, state: dict[str, Any] | None, online: bool) -> None:
+        now = time.monotonic()
+        for client_id, (_, login) in list(self._logins.items()):
+            if login.expired(now):
+                self.logout(client_id, "the session expired")
         text = status_markdown(state, online, self.robot.state_age_s)
         if text != self.shared.status.content:
             self.shared.status.content = text
@@ -388,8 +459,10 @@ def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
     return "  \n".join(lines)
 
 
-def run_console(link: LinkOptions, robot_id: str, host: str, port: int, stop: threading.Event) -> int:
-    with Console(link, robot_id, host=host, port=port) as console:
+def run_console(link: LinkOptions, robot_id: str, host: str, port: int, stop: threading.Event,
+                access: ConsoleAccess = ConsoleAccess()) -> int:  # fmt: skip
+    check_host(host, access)  # before opening anything
+    with Console(link, robot_id, host=host, port=port, access=access) as console:
         print(f"hexapod console for robot {robot_id!r}: open {console.url} (Ctrl-C stops)", flush=True)
         console.run(stop)
     return 0

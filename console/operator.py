@@ -67,8 +67,11 @@ class Command:
 class Operator:
     """Drive intents and the lease of one operator (thread-safe: callbacks write, the loop reads)."""
 
-    def __init__(self, operator_id: str) -> None:
+    def __init__(self, operator_id: str, user: str | None = None) -> None:
+        """``operator_id``: who the backend says this is ("alice via console", in ``lease_holder`` and events);
+        ``user``: the key chunk the console sends under for it (default ``operator_id``)."""
         self.operator_id = operator_id
+        self.user = user or operator_id
         self.settings = DriveSettings()
         self._lock = threading.Lock()
         self._intents: dict[Motion, float] = {}  # motion -> expiry time [s, monotonic]

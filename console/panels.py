@@ -44,7 +44,10 @@ def _plot(gui: viser.GuiApi, title: str, series: tuple, n: int, y_range: tuple[f
 class SharedPanel:
     """Read-outs every browser sees (server GUI): status, event log, stability plots, view toggles."""
 
-    def __init__(self, server: viser.ViserServer, layers: Layers, on_layers: Callable[[], None]) -> None:
+    def __init__(self, server: viser.ViserServer, layers: Layers, on_layers: Callable[[], None], *,
+                 view_controls: bool = True) -> None:  # fmt: skip
+        """``view_controls``: the shared layer toggles for every browser (False: each operator gets them after
+        logging in, see :func:`add_view_controls`)."""
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         self.status = gui.add_markdown("**backend: connecting...**", order=10)
@@ -62,26 +65,8 @@ class SharedPanel:
             ), 6, (0.5, 7.0), 33)  # fmt: skip
         with gui.add_folder("Events", order=40, expand_by_default=False):
             self.events = gui.add_markdown("(none yet)")
-        with gui.add_folder("View (shared)", order=50, expand_by_default=False):
-            toggles = {
-                "terrain": "terrain surface", "point_cloud": "raw point cloud", "support": "support polygon",
-                "zmp": "ZMP (measured red, predicted orange)", "cog": "COG projection", "forces": "foot forces",
-                "swing": "planned swing paths", "lidar": "LIDAR points",
-            }  # fmt: skip
-            for attr, label in toggles.items():
-                box = gui.add_checkbox(label, initial_value=getattr(layers, attr))
-
-                @box.on_update
-                def _(event: viser.GuiEvent, attr: str = attr) -> None:
-                    setattr(layers, attr, event.target.value)
-                    on_layers()
-
-            coloring = gui.add_dropdown("colour terrain by", ("height", "traversability"), initial_value="height")
-
-            @coloring.on_update
-            def _(event: viser.GuiEvent) -> None:
-                layers.terrain_coloring = event.target.value
-                on_layers()
+        if view_controls:
+            add_view_controls(gui, layers, on_layers)
 
     def update_plots(self, history: StabilityHistory, threshold: float) -> None:
         if len(history) < 2:
@@ -89,6 +74,30 @@ class SharedPanel:
         self.margin_plot.data = history.margins(threshold)
         self.force_plot.data = history.foot_forces()
         self.gait_plot.data = history.gait_timeline()
+
+
+def add_view_controls(gui: viser.GuiApi, layers: Layers, on_layers: Callable[[], None]) -> None:
+    """Toggles of the shared scene's layers (they change what every browser sees)."""
+    with gui.add_folder("View (shared)", order=50, expand_by_default=False):
+        toggles = {
+            "terrain": "terrain surface", "point_cloud": "raw point cloud", "support": "support polygon",
+            "zmp": "ZMP (measured red, predicted orange)", "cog": "COG projection", "forces": "foot forces",
+            "swing": "planned swing paths", "lidar": "LIDAR points",
+        }  # fmt: skip
+        for attr, label in toggles.items():
+            box = gui.add_checkbox(label, initial_value=getattr(layers, attr))
+
+            @box.on_update
+            def _(event: viser.GuiEvent, attr: str = attr) -> None:
+                setattr(layers, attr, event.target.value)
+                on_layers()
+
+        coloring = gui.add_dropdown("colour terrain by", ("height", "traversability"), initial_value="height")
+
+        @coloring.on_update
+        def _(event: viser.GuiEvent) -> None:
+            layers.terrain_coloring = event.target.value
+            on_layers()
 
 
 def status_markdown(state: dict[str, Any] | None, online: bool, age_s: float) -> str:

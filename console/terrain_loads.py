@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import time
-import urllib.parse
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -91,13 +90,13 @@ class TerrainLoads:
         new_map: dict[str, Any] | None = None
         if reason is None:
             self.last = (name, content)
-            params: dict[str, Any] = {"name": name, "operator": panel.operator.operator_id, **(start or {})}
+            params: dict[str, Any] = dict(start or {})
             if roi is not None:
                 params["roi"] = ",".join(f"{v:.3f}" for v in roi)
-            selector = "terrain?" + ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
             self._loading[name] = panel
             try:
-                reply = self.console.robot.query(selector, payload=content, timeout_s=UPLOAD_TIMEOUT_S)
+                reply = self.console.robot.upload_terrain(content, name, params, user=panel.operator.user,
+                                                          timeout_s=UPLOAD_TIMEOUT_S)  # fmt: skip
                 new_map = self.console.robot.query("map", timeout_s=UPLOAD_TIMEOUT_S)
             except QueryError as err:
                 reason, reply = str(err).split(": ", 1)[-1], err.body

@@ -94,8 +94,9 @@ def _open_page(r: Rig):
 
 
 def _operator_id(page) -> str:
-    text = page.get_by_text(re.compile(r"you are console-\d+")).first.inner_text(timeout=UI_TIMEOUT_MS)
-    return re.search(r"console-\d+", text).group(0)
+    """The tab's name as the backend gives it: the console sends for it as "console-<n> via console"."""
+    text = page.get_by_text(re.compile(r"you are console-\d+ via console")).first.inner_text(timeout=UI_TIMEOUT_MS)
+    return re.search(r"console-\d+ via console", text).group(0)
 
 
 def _tab(page, name: str) -> None:
