@@ -50,7 +50,7 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     console = commands.add_parser("console", help="the operator console (viser, in a browser) for a running backend")
     console.add_argument("--robot-id", default="hexapod", help="which robot (default hexapod)")
     _add_page_arguments(console)
-    console.add_argument("--users", type=Path, default=None, metavar="FILE",
+    console.add_argument("--users", type=Path, default=None, metavar="FILE", dest="web_users",  # not Zenoh's --users
                          help="log each browser tab in: name:scrypt-hash:role lines (hexapod console-user); "
                          "needed to serve beyond loopback")  # fmt: skip
     console.add_argument("--session-timeout", type=positive, default=8 * 3600.0, metavar="S",
@@ -117,7 +117,7 @@ def _cmd_console(args: argparse.Namespace) -> int:
 
     if not args.connect and not args.listen:
         args.connect = list(args.default_connect)
-    accounts = Accounts(args.users, args.session_timeout) if args.users is not None else None
+    accounts = Accounts(args.web_users, args.session_timeout) if args.web_users is not None else None
     access = ConsoleAccess(accounts=accounts, extra_origins=tuple(args.allow_origin))
     check_host(args.host, access)
     with _stop_on_signals() as stop:

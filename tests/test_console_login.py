@@ -1,0 +1,202 @@
+"""The console with a users file, in a real browser, against a backend that checks Zenoh passwords (over tcp, then
+TLS): no control before login, a wrong password refused, an operator who commands as "alice via console", a
+viewer told it is view only, Log out and session expiry, foreign WebSocket Origins refused (a raw WebSocket and a
+real page on another origin), anti-framing headers, and no console beyond loopback without users."""
+
+from __future__ import annotations
+
+import http.server
+import os
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+import websockets.exceptions
+import websockets.sync.client
+
+from console.accounts import Role, add_account
+from tests.procs import free_port, running, wait_online, wait_until
+from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS, FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, VIEWPORT, _http_ok
+from tests.test_identity import PASSWORDS, _net, _users
+
+WEB_USERS = {"alice": ("alice-web-secret", Role.OPERATOR), "vic": ("vic-web-secret", Role.VIEWER)}
+
+
+class Rig:
+    """Backend (Zenoh users), console (web users, Zenoh user ``console``), an observer, a browser."""
+
+    def __init__(self, transport: str, folder: Path) -> None:
+        self.folder = folder
+        self.net = _net(transport, folder)
+        self.zenoh_users = _users(folder)
+        self.web_users = folder / "web-users.txt"
+        for name, (password, role) in WEB_USERS.items():
+            add_account(self.web_users, name, password, role)
+        self.web_port = free_port()
+        self.url = f"http://127.0.0.1:{self.web_port}"
+
+    def console_args(self, port: int, *extra: str) -> list[str]:
+        args = ["console", "--connect", self.net.endpoint, "--user", "console", "--port", str(port)]
+        args += ["--tls-ca", str(self.net.ca)] if self.net.ca is not None else []
+        return [*args, "--users", str(self.web_users), *extra]
+
+
+@pytest.fixture(scope="module", params=["tcp", "tls"])
+def rig(request, tmp_path_factory):
+    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
+    from playwright.sync_api import sync_playwright
+
+    r = Rig(request.param, tmp_path_factory.mktemp(f"login-{request.param}"))
+    env = {"HEXAPOD_PASSWORD": PASSWORDS["console"]}
+    with (
+        running(["backend", *r.net.listener_args, "--users", str(r.zenoh_users), "--lease-timeout", "3"]) as proc,
+        r.net.client("vic") as observer,
+        running(r.console_args(r.web_port), env=env) as console,
+        sync_playwright() as pw,
+    ):
+        wait_online(observer, proc)
+        assert wait_until(lambda: _http_ok(r.url), 60.0) is not None, console.log()
+        r.observer, r.console, r.env = observer, console, env
+        r.browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        r.page = _open(r.browser, r.url)
+        yield r
+        r.browser.close()
+
+
+def _open(browser, url: str):
+    page = browser.new_context(viewport=VIEWPORT).new_page()
+    page.goto(url)
+    page.get_by_role("button", name="Log in").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
+    return page
+
+
+def _text_inputs(page):
+    return page.locator("input.mantine-TextInput-input")
+
+
+def _log_in(page, name: str, password: str) -> None:
+    _text_inputs(page).nth(1).fill(name, timeout=UI_TIMEOUT_MS)  # 0 is viser's own server-address field
+    _text_inputs(page).nth(2).fill(password, timeout=UI_TIMEOUT_MS)
+    page.get_by_role("button", name="Log in").click(timeout=UI_TIMEOUT_MS)
+
+
+def _no_controls(page) -> None:
+    for name in ("E-STOP", "Take control", "Forward (W)", "Push", "Upload point cloud"):
+        assert page.get_by_role("button", name=name).count() == 0, name
+    assert page.get_by_text("terrain surface").count() == 0  # the shared view toggles are controls too
+
+
+def test_console_login_no_control_before_login_and_a_wrong_password_is_refused(rig):
+    page = rig.page
+    page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)
+    _no_controls(page)
+    masking = _text_inputs(page).nth(2).evaluate("e => getComputedStyle(e).webkitTextSecurity")
+    assert masking == "disc"  # the password shows as dots
+    for name, password in (("alice", "wrong-password"), ("mallory", "alice-web-secret")):
+        _log_in(page, name, password)
+        page.get_by_text("login refused: wrong user name or password").first.wait_for(timeout=UI_TIMEOUT_MS)
+        _no_controls(page)
+    assert rig.observer.state["lease_holder"] is None
+
+
+def test_console_login_operator_commands_as_alice_via_console_and_logs_out(rig):
+    page = rig.page
+    _log_in(page, "alice", "alice-web-secret")
+    page.get_by_text("logged in as alice (operator)").first.wait_for(timeout=UI_TIMEOUT_MS)
+    since = rig.observer.events_received
+    page.get_by_role("button", name="Take control").click(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.wait_for(lambda c: c.state["lease_holder"] == "alice via console", 30.0)
+    events = [e for e in rig.observer.events_after(since) if e["kind"] == "lease"]
+    assert events and events[0]["operator"] == "alice via console", events
+    page.get_by_text("you hold control").first.wait_for(timeout=UI_TIMEOUT_MS)
+    page.get_by_role("button", name="Log out").click(timeout=UI_TIMEOUT_MS)
+    page.get_by_role("button", name="Log in").wait_for(timeout=UI_TIMEOUT_MS)
+    _no_controls(page)
+    assert rig.observer.wait_for(lambda c: c.state["lease_holder"] is None, 10.0)  # released on logout
+
+
+def test_console_login_viewer_gets_a_view_only_page(rig):
+    page = rig.page
+    _log_in(page, "vic", "vic-web-secret")
+    page.get_by_text("view only").first.wait_for(timeout=UI_TIMEOUT_MS)
+    page.get_by_text("logged in as vic (viewer)").first.wait_for(timeout=UI_TIMEOUT_MS)
+    _no_controls(page)
+    page.keyboard.press("x")  # the e-stop hotkey belongs to operators only
+    page.keyboard.down("w")
+    time.sleep(1.5)
+    page.keyboard.up("w")
+    state = rig.observer.state
+    assert not state["estop"] and state["velocity_request"]["vx_mps"] == 0.0 and state["lease_holder"] is None
+    page.get_by_role("button", name="Log out").click(timeout=UI_TIMEOUT_MS)
+    page.get_by_role("button", name="Log in").wait_for(timeout=UI_TIMEOUT_MS)
+
+
+def test_console_login_refuses_a_foreign_websocket_origin_and_forbids_framing(rig):
+    ws_url = rig.url.replace("http://", "ws://")
+    with pytest.raises(websockets.exceptions.InvalidStatus) as refused:
+        websockets.sync.client.connect(ws_url, origin="http://evil.example", proxy=None, open_timeout=10)
+    assert refused.value.response.status_code == 403
+    with pytest.raises(websockets.exceptions.InvalidStatus):
+        websockets.sync.client.connect(ws_url, proxy=None, open_timeout=10)  # no Origin at all
+    with websockets.sync.client.connect(ws_url, origin=rig.url, proxy=None, open_timeout=10) as own:
+        assert own.response.status_code == 101
+    with urllib.request.urlopen(rig.url, timeout=10) as reply:
+        assert reply.headers["X-Frame-Options"] == "DENY"
+        assert reply.headers["Content-Security-Policy"] == "frame-ancestors 'none'"
+
+    # a real page on another origin (another loopback port) tries the console's WebSocket from the browser
+    evil_port = free_port()
+    evil_page = f"""<html><body><script>
+      const ws = new WebSocket("{ws_url}");
+      ws.onopen = () => {{ document.title = "opened"; }};
+      ws.onerror = () => {{ document.title = "refused"; }};
+    </script></body></html>""".encode()
+
+    class Evil(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.end_headers()
+            self.wfile.write(evil_page)
+
+        def log_message(self, *args) -> None:
+            pass
+
+    server = http.server.HTTPServer(("127.0.0.1", evil_port), Evil)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        page = rig.browser.new_context().new_page()
+        page.goto(f"http://127.0.0.1:{evil_port}/")
+        assert wait_until(lambda: page.title() in ("opened", "refused"), 20.0) is not None
+        assert page.title() == "refused"
+        page.context.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join()
+
+
+def test_console_login_session_expires_back_to_the_login_form(rig):
+    port = free_port()
+    with running(rig.console_args(port, "--session-timeout", "4"), env=rig.env) as console:
+        url = f"http://127.0.0.1:{port}"
+        assert wait_until(lambda: _http_ok(url), 60.0) is not None, console.log()
+        page = _open(rig.browser, url)
+        try:
+            _log_in(page, "alice", "alice-web-secret")
+            page.get_by_role("button", name="E-STOP").wait_for(timeout=UI_TIMEOUT_MS)
+            page.get_by_text("the session expired").first.wait_for(timeout=UI_TIMEOUT_MS)
+            page.get_by_role("button", name="Log in").wait_for(timeout=UI_TIMEOUT_MS)
+            _no_controls(page)
+        finally:
+            page.context.close()
+
+
+def test_console_login_refuses_a_public_host_without_users(rig):
+    proc = running(["console", "--connect", rig.net.endpoint, "--host", "0.0.0.0", "--port", str(free_port())])
+    with proc as console:
+        assert console.proc.wait(60.0) == 1
+        assert "refusing to serve the console on 0.0.0.0 without --users" in console.log()
