@@ -36,6 +36,9 @@ def _hexapod(*args, env=None):
         (["backend", "--tls-cert", "/etc/hostname"], 1, "--tls-key"),
         (["backend", "--config", "/no/such.json5"], 1, "no such file"),
         (["teleop", "--user", "ana"], 1, "HEXAPOD_PASSWORD"),
+        (["console", "--host", "0.0.0.0"], 1, "refusing to serve the console on 0.0.0.0 without --users"),
+        (["console", "--host", "192.168.1.7", "--port", "1"], 1, "anyone who reaches the port could drive the robot"),
+        (["console", "--users", "/no/such/file"], 1, "No such file"),
     ],
 )
 def test_cli_service_commands_refuse_bad_arguments(args, status, message):
@@ -118,3 +121,20 @@ def test_backend_that_is_not_stepping_leaves_the_cpu_idle():
         time.sleep(1.0)
         cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
     assert cpu < 0.2, f"{cpu:.0%} of a core while idle"
+
+
+def test_cli_console_refuses_plaintext_passwords_and_console_user_writes_a_salted_hash(tmp_path):
+    users = tmp_path / "web-users.txt"
+    users.write_text("alice:hunter2hunter2:operator\n")
+    result = _hexapod("console", "--users", str(users), "--port", str(free_port()))
+    assert result.returncode == 1 and "web-users.txt:1: the password field must be a scrypt hash" in result.stderr
+    users.unlink()
+    result = _hexapod("console-user", str(users), "alice", env={"HEXAPOD_PASSWORD": "short"})
+    assert result.returncode == 1 and "at least 8 characters" in result.stderr
+    for name, role in (("alice", "operator"), ("vic", "viewer"), ("alice", "viewer")):
+        result = _hexapod("console-user", str(users), name, "--role", role, env={"HEXAPOD_PASSWORD": "correct horse"})
+        assert result.returncode == 0, result.stderr
+    text = users.read_text()
+    assert "correct horse" not in text and text.count("scrypt$") == 2
+    assert [line.split(":")[::2] for line in text.splitlines()] == [["vic", "viewer"], ["alice", "viewer"]]
+    assert users.stat().st_mode & 0o777 == 0o600

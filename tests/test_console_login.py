@@ -1,7 +1,7 @@
 """The console with a users file, in a real browser, against a backend that checks Zenoh passwords (over tcp, then
 TLS): no control before login, a wrong password refused, an operator who commands as "alice via console", a
 viewer told it is view only, Log out and session expiry, foreign WebSocket Origins refused (a raw WebSocket and a
-real page on another origin), anti-framing headers, and no console beyond loopback without users."""
+real page on another origin), anti-framing headers. (No console beyond loopback without users: test_cli_service.)"""
 
 from __future__ import annotations
 
@@ -179,6 +179,7 @@ def test_console_login_refuses_a_foreign_websocket_origin_and_forbids_framing(ri
         thread.join()
 
 
+@pytest.mark.parametrize("rig", ["tcp"], indirect=True)  # the web side only: once is enough
 def test_console_login_session_expires_back_to_the_login_form(rig):
     port = free_port()
     with running(rig.console_args(port, "--session-timeout", "4"), env=rig.env) as console:
@@ -193,10 +194,3 @@ def test_console_login_session_expires_back_to_the_login_form(rig):
             _no_controls(page)
         finally:
             page.context.close()
-
-
-def test_console_login_refuses_a_public_host_without_users(rig):
-    proc = running(["console", "--connect", rig.net.endpoint, "--host", "0.0.0.0", "--port", str(free_port())])
-    with proc as console:
-        assert console.proc.wait(60.0) == 1
-        assert "refusing to serve the console on 0.0.0.0 without --users" in console.log()
