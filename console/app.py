@@ -89,6 +89,7 @@ class Console:
         self.shared = SharedPanel(self.server, self.scene.layers, self._layers_changed,
                                   view_controls=access.accounts is None)  # fmt: skip
         self._logins: dict[int, tuple[viser.ClientHandle, Login]] = {}
+        self._gateway_note: str | None = None  # why the backend will not hear this console's tabs, if it will not
         self.config: dict[str, Any] = {}
         self.terrain_map: dict[str, Any] = {"kind": "flat"}
         self._panels: dict[int, OperatorPanel] = {}
@@ -260,6 +261,7 @@ class Console:
             config = self.robot.query("config")
             description = self.robot.query("description")
             terrain_map = self.robot.query("map")
+            gateway_note = gateway_problem(self.robot.operator, self.robot.access())
         except (QueryError, ProtocolError) as err:
             log.warning("backend queries failed: %s", err)
             self._inbox.put(lambda: setattr(self, "_refresh_pending", False))
@@ -274,6 +276,7 @@ class Console:
             self.terrain_map = terrain_map
             self._have_robot = True
             self._refresh_pending = False
+            self._gateway_note = gateway_note
             for panel in self._panels.values():
                 panel.set_config(config)
                 panel.terrain.metrics.content = terrain_metrics_markdown(terrain_map)
@@ -425,6 +428,8 @@ class Console:
             if login.expired(now):
                 self.logout(client_id, "the session expired")
         text = status_markdown(state, online, self.robot.state_age_s)
+        if self._gateway_note is not None:
+            text += f"  \n**{self._gateway_note}**"
         if text != self.shared.status.content:
             self.shared.status.content = text
         for client_id, panel in self._panels.items():
@@ -432,6 +437,16 @@ class Console:
             sequence = self._sequences.get(client_id)
             if sequence is not None:
                 panel.scenario_status.content = sequence.progress(state)
+
+
+def gateway_problem(sender: str, access: dict[str, Any] | None) -> str | None:
+    """Why commands from this console's tabs will be dropped (its Zenoh user is not of role ``console``), or None.
+    ``access``: :meth:`RobotClient.access` (None: no authentication, nothing is dropped)."""
+    if access is None or access.get("role") == "console":
+        return None
+    role = access.get("role") or "unknown"
+    return (f"this console's Zenoh user {sender!r} has role {role}, not console: the access control drops every "
+            "command from its tabs (docs/protocol.md \"Access control\")")  # fmt: skip
 
 
 def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:

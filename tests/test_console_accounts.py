@@ -11,7 +11,7 @@ import pytest
 from backend.acl import access_control
 from console.accounts import Accounts, LoginRefusedError, Role, add_account, hash_password, read_accounts
 from console.accounts import verify_password as verify
-from console.app import ConsoleAccess, check_host
+from console.app import ConsoleAccess, check_host, gateway_problem
 from console.web_guard import allowed_hosts, origin_allowed
 
 
@@ -110,3 +110,10 @@ def test_acl_denies_by_default_and_allows_by_role_and_name():
     assert not any("vic" in r["id"] and "put" in r["messages"] for r in acl["rules"])
     with pytest.raises(ValueError, match="role must be one of"):
         access_control({"eve": "admin"})
+
+
+def test_console_gateway_problem_names_a_zenoh_user_without_the_console_role():
+    assert gateway_problem("console", None) is None  # no authentication: nothing is dropped
+    assert gateway_problem("console", {"v": 1, "user": "console", "role": "console", "may_command": True}) is None
+    note = gateway_problem("alice", {"v": 1, "user": "alice", "role": "operator", "may_command": True})
+    assert note is not None and "'alice' has role operator, not console" in note

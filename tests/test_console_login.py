@@ -37,8 +37,8 @@ class Rig:
         self.web_port = free_port()
         self.url = f"http://127.0.0.1:{self.web_port}"
 
-    def console_args(self, port: int, *extra: str) -> list[str]:
-        args = ["console", "--connect", self.net.endpoint, "--user", "console", "--port", str(port)]
+    def console_args(self, port: int, *extra: str, zenoh_user: str = "console") -> list[str]:
+        args = ["console", "--connect", self.net.endpoint, "--user", zenoh_user, "--port", str(port)]
         args += ["--tls-ca", str(self.net.ca)] if self.net.ca is not None else []
         return [*args, "--users", str(self.web_users), *extra]
 
@@ -180,13 +180,15 @@ def test_console_login_refuses_a_foreign_websocket_origin_and_forbids_framing(ri
 
 
 @pytest.mark.parametrize("rig", ["tcp"], indirect=True)  # the web side only: once is enough
-def test_console_login_session_expires_back_to_the_login_form(rig):
+def test_console_login_session_expires_and_a_console_without_the_gateway_role_says_so(rig):
     port = free_port()
-    with running(rig.console_args(port, "--session-timeout", "4"), env=rig.env) as console:
+    args = rig.console_args(port, "--session-timeout", "15", zenoh_user="alice")  # an operator, not a gateway
+    with running(args, env={"HEXAPOD_PASSWORD": PASSWORDS["alice"]}) as console:
         url = f"http://127.0.0.1:{port}"
         assert wait_until(lambda: _http_ok(url), 60.0) is not None, console.log()
         page = _open(rig.browser, url)
         try:
+            page.get_by_text("Zenoh user 'alice' has role operator, not console").first.wait_for(timeout=UI_TIMEOUT_MS)
             _log_in(page, "alice", "alice-web-secret")
             page.get_by_role("button", name="E-STOP").wait_for(timeout=UI_TIMEOUT_MS)
             page.get_by_text("the session expired").first.wait_for(timeout=UI_TIMEOUT_MS)
