@@ -74,6 +74,7 @@ def test_identity_comes_from_the_key_so_bob_cannot_act_for_alice(tmp_path, trans
         net.client("alice") as alice,
         net.client("bob") as bob,
         open_session(net.link("bob")) as raw_bob,
+        open_session(net.link("vic")) as raw_vic,
     ):
         wait_online(alice, proc)
         wait_online(bob, proc)
@@ -99,7 +100,10 @@ def test_identity_comes_from_the_key_so_bob_cannot_act_for_alice(tmp_path, trans
 
         # bob puts on alice's own key: the access control drops it before the backend sees it
         since = alice.events_received
+        states_before = alice.states_received
         for _ in range(10):
+            raw_vic.put("hexapod/hexapod/state", b'{"forged": true}')  # not a state: RobotClient would count it
+            raw_vic.put("hexapod/hexapod/events", b'{"kind": "lease", "forged": true}')
             raw_bob.put("hexapod/hexapod/cmd/alice/velocity", b'{"vx_mps": 0.1}')
             raw_bob.put("hexapod/hexapod/cmd/alice/lease", b'{"action": "release"}')
             raw_bob.put("hexapod/hexapod/cmd/console/alice/lease", b'{"action": "release"}')
@@ -108,7 +112,8 @@ def test_identity_comes_from_the_key_so_bob_cannot_act_for_alice(tmp_path, trans
         state = alice.state
         assert state["lease_holder"] == "alice" and state["velocity_request"]["vx_mps"] == 0.0
         assert state["gait"] == "quadruped" and state["body"]["pos_m"][0] < 0.02
-        assert not [e for e in alice.events_after(since) if e["kind"] in ("lease", "refused")]
+        assert not [e for e in alice.events_after(since) if e["kind"] in ("lease", "refused") or "forged" in e]
+        assert alice.states_received > states_before and "forged" not in alice.state
 
         alice.send("lease", action="release")
         assert alice.wait_for(lambda c: c.state["lease_holder"] is None, 5.0)
