@@ -132,7 +132,7 @@ def _real_scan_shown(console: Console, path: Path) -> dict[str, Any]:
     query, and the console's draw of terrain, overview and start poses, sent to the browsers."""
     data = path.read_bytes()
     t0 = time.perf_counter()
-    reply = console.robot.query(f"terrain?name={path.name}", payload=data, timeout_s=60.0)
+    reply = console.robot.upload_terrain(data, path.name, timeout_s=60.0)
     t1 = time.perf_counter()
     new_map = console.robot.query("map", timeout_s=60.0)
     t2 = time.perf_counter()
