@@ -113,7 +113,8 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 def _cmd_console(args: argparse.Namespace) -> int:
     from backend.link import link_options
     from console.accounts import Accounts
-    from console.app import ConsoleAccess, check_host, run_console
+    from console.app import run_console
+    from console.tabs import ConsoleAccess, check_host
 
     if not args.connect and not args.listen:
         args.connect = list(args.default_connect)

@@ -22,7 +22,6 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,16 +30,16 @@ import viser
 from backend.client import QueryError, RobotClient
 from backend.link import LinkOptions
 from backend.protocol import ProtocolError, decode_grid, sender_identity
-from console.accounts import Accounts, Login, Role
+from console.accounts import Login
 from console.history import StabilityHistory
-from console.login import LoginForm, add_session_bar, add_viewer_page
 from console.operator import Operator
 from console.panels import OperatorPanel, SharedPanel, add_view_controls, status_markdown
 from console.scenario import PushSequence
 from console.scene import RobotScene
+from console.tabs import NO_LOGIN, ConsoleAccess, TabLogins, check_host, gateway_problem
 from console.terrain_loads import UPLOAD_TIMEOUT_S, TerrainLoads
 from console.terrain_overlay import TerrainOverlay
-from console.web_guard import guarded_server, is_loopback
+from console.web_guard import guarded_server
 
 SCENE_HZ = 30.0
 PLOT_HZ = 10.0
@@ -52,28 +51,11 @@ NOTIFY_KINDS = {"estop": "red", "adapt": "yellow", "reset": "blue"}
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True, kw_only=True)
-class ConsoleAccess:
-    """Who may use the page: ``accounts`` (None: no login, loopback only) and extra allowed WebSocket Origins."""
-
-    accounts: Accounts | None = None
-    extra_origins: tuple[str, ...] = ()
-
-
-def check_host(host: str, access: ConsoleAccess) -> None:
-    """ValueError when the page would be served beyond loopback with no login."""
-    if access.accounts is None and not is_loopback(host):
-        raise ValueError(
-            f"refusing to serve the console on {host} without --users: anyone who reaches the port could drive "
-            "the robot. Give a users file (make one with `hexapod console-user`) or serve on 127.0.0.1"
-        )
-
-
 class Console:
     """``with Console(link, "hexapod", port=8080) as console: console.run(stop_event)``."""
 
     def __init__(self, link: LinkOptions, robot_id: str = "hexapod", *, host: str = "127.0.0.1",
-                 port: int = 8080, access: ConsoleAccess = ConsoleAccess()) -> None:  # fmt: skip
+                 port: int = 8080, access: ConsoleAccess = NO_LOGIN) -> None:  # fmt: skip
         check_host(host, access)
         self.access = access
         self.history = StabilityHistory()
@@ -88,7 +70,6 @@ class Console:
         self.scene = RobotScene(self.server)
         self.shared = SharedPanel(self.server, self.scene.layers, self._layers_changed,
                                   view_controls=access.accounts is None)  # fmt: skip
-        self._logins: dict[int, tuple[viser.ClientHandle, Login]] = {}
         self._gateway_note: str | None = None  # why the backend will not hear this console's tabs, if it will not
         self.config: dict[str, Any] = {}
         self.terrain_map: dict[str, Any] = {"kind": "flat"}
@@ -112,6 +93,9 @@ class Console:
         self.loads = TerrainLoads(self)
         self.scene_update_cpu_s = 0.0
         self._lidar_seen = 0
+        accounts = access.accounts
+        self.tabs = None if accounts is None else TabLogins(accounts, self._inbox.put, self._open_operator,
+                                                            self._detach)  # fmt: skip
         self.server.on_client_connect(self._client_connected)
         self.server.on_client_disconnect(self._client_disconnected)
 
@@ -158,40 +142,20 @@ class Console:
 
     # ------------------------------------------------------------ viser callbacks (record only)
 
-    def _client_connected(self, client: viser.ClientHandle, note: str = "") -> None:
-        if self.access.accounts is None:
-            panel = self._operator_panel(client, f"console-{client.client_id}")
-            self._inbox.put(lambda: self._attach(panel))
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        if self.tabs is not None:
+            self.tabs.ask(client)  # the tab's controls come once it logs in
             return
-
-        def logged_in(login: Login) -> None:
-            self._inbox.put(lambda: self._logged_in(client, login))
-
-        LoginForm(client, self.access.accounts, logged_in, note)
+        panel = self._operator_panel(client, f"console-{client.client_id}")
+        self._inbox.put(lambda: self._attach(panel))
 
     def _operator_panel(self, client: viser.ClientHandle, user: str) -> OperatorPanel:
         return OperatorPanel(client, Operator(sender_identity(self.robot.operator, user), user=user), self)
 
-    def _logged_in(self, client: viser.ClientHandle, login: Login) -> None:
-        """Loop thread: build the tab's page for its login (an operator's controls, or the viewer's notice)."""
-        self._logins[client.client_id] = (client, login)
-        add_session_bar(client.gui, login, lambda: self._inbox.put(lambda: self.logout(client.client_id, "logged out")))
-        if login.role is Role.VIEWER:
-            add_viewer_page(client.gui, login)
-            return
+    def _open_operator(self, client: viser.ClientHandle, login: Login) -> None:
+        """Loop thread: a tab logged in as an operator gets its controls and the shared view toggles."""
         self._attach(self._operator_panel(client, login.name))
         add_view_controls(client.gui, self.scene.layers, self._layers_changed)
-
-    def logout(self, client_id: int, reason: str) -> None:
-        """Loop thread: end a tab's login (Log out, or the session expired); it is asked to log in again."""
-        entry = self._logins.pop(client_id, None)
-        if entry is None:
-            return
-        client = entry[0]
-        self._detach(client_id)
-        client.gui.reset()
-        client.add_notification("Logged out", reason, color="blue", auto_close_seconds=6.0)
-        self._client_connected(client, f"({reason})")
 
     def _attach(self, panel: OperatorPanel) -> None:
         if self.config:
@@ -202,7 +166,8 @@ class Console:
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         def detach() -> None:
-            self._logins.pop(client.client_id, None)
+            if self.tabs is not None:
+                self.tabs.forget(client.client_id)
             self._detach(client.client_id)
 
         self._inbox.put(detach)
@@ -423,10 +388,8 @@ class Console:
         self.shared.events.content = "  \n".join(reversed(self._event_lines))
 
     def _update_status(self, state: dict[str, Any] | None, online: bool) -> None:
-        now = time.monotonic()
-        for client_id, (_, login) in list(self._logins.items()):
-            if login.expired(now):
-                self.logout(client_id, "the session expired")
+        if self.tabs is not None:
+            self.tabs.expire(time.monotonic())
         text = status_markdown(state, online, self.robot.state_age_s)
         if self._gateway_note is not None:
             text += f"  \n**{self._gateway_note}**"
@@ -437,16 +400,6 @@ class Console:
             sequence = self._sequences.get(client_id)
             if sequence is not None:
                 panel.scenario_status.content = sequence.progress(state)
-
-
-def gateway_problem(sender: str, access: dict[str, Any] | None) -> str | None:
-    """Why commands from this console's tabs will be dropped (its Zenoh user is not of role ``console``), or None.
-    ``access``: :meth:`RobotClient.access` (None: no authentication, nothing is dropped)."""
-    if access is None or access.get("role") == "console":
-        return None
-    role = access.get("role") or "unknown"
-    return (f"this console's Zenoh user {sender!r} has role {role}, not console: the access control drops every "
-            "command from its tabs (docs/protocol.md \"Access control\")")  # fmt: skip
 
 
 def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
@@ -475,7 +428,7 @@ def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
 
 
 def run_console(link: LinkOptions, robot_id: str, host: str, port: int, stop: threading.Event,
-                access: ConsoleAccess = ConsoleAccess()) -> int:  # fmt: skip
+                access: ConsoleAccess = NO_LOGIN) -> int:  # fmt: skip
     check_host(host, access)  # before opening anything
     with Console(link, robot_id, host=host, port=port, access=access) as console:
         print(f"hexapod console for robot {robot_id!r}: open {console.url} (Ctrl-C stops)", flush=True)

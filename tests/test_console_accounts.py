@@ -11,7 +11,7 @@ import pytest
 from backend.acl import access_control
 from console.accounts import Accounts, LoginRefusedError, Role, add_account, hash_password, read_accounts
 from console.accounts import verify_password as verify
-from console.app import ConsoleAccess, check_host, gateway_problem
+from console.tabs import ConsoleAccess, check_host, gateway_problem
 from console.web_guard import allowed_hosts, origin_allowed
 
 

@@ -111,7 +111,7 @@ def test_identity_comes_from_the_key_so_bob_cannot_act_for_alice(tmp_path, trans
         time.sleep(1.0)
         state = alice.state
         assert state["lease_holder"] == "alice" and state["velocity_request"]["vx_mps"] == 0.0
-        assert state["gait"] == "quadruped" and state["body"]["pos_m"][0] < 0.02
+        assert state["operator_gait"] == "quadruped" and state["body"]["pos_m"][0] < 0.02  # no reset, no walk
         assert not [e for e in alice.events_after(since) if e["kind"] in ("lease", "refused") or "forged" in e]
         assert alice.states_received > states_before and "forged" not in alice.state
 
