@@ -39,6 +39,26 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
         help="foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map "
         "(default on; --no-compliance walks stiff on the flat ground it expects)",
     )
+    backend.add_argument(
+        "--terrain-dir",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="the terrain command loads files only from these folders (repeatable; default the bundled samples)",
+    )
+    backend.add_argument(
+        "--max-upload-mb", type=positive, default=256.0, help="largest terrain upload or file [MiB] (default 256)"
+    )
+    backend.add_argument(
+        "--parse-memory-mb",
+        type=positive,
+        default=1024.0,
+        help="memory a terrain parse may use in its sandbox process [MiB] (default 1024)",
+    )
+    backend.add_argument(
+        "--parse-timeout", type=positive, default=90.0, help="a terrain parse is stopped after this long [s]"
+    )
     add_link_arguments(backend, listener=True)
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
 
@@ -67,6 +87,8 @@ def _cmd_backend(args: argparse.Namespace) -> int:
     from backend.ground import ground_from_file
     from backend.link import link_options
     from backend.service import ServiceConfig, run_backend
+    from backend.terrain_files import BUNDLED_TERRAINS
+    from backend.terrain_sandbox import MIB, SandboxedLoader, SandboxLimits
 
     config = ServiceConfig(
         robot_id=args.robot_id,
@@ -75,15 +97,26 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         deadman_s=args.deadman,
         lease_timeout_s=args.lease_timeout,
         compliance=args.compliance,
+        terrain_dirs=tuple(args.terrain_dir) or (BUNDLED_TERRAINS,),
+        max_upload_bytes=round(args.max_upload_mb * MIB),
     )
     link = link_options(args, default_listen=args.default_listen)
+    limits = SandboxLimits(
+        memory_bytes=round(args.parse_memory_mb * MIB),
+        cpu_s=max(1, round(args.parse_timeout)),
+        wall_s=args.parse_timeout,
+    )
+    loader = SandboxedLoader(ground_from_file, limits)  # the backend closes it (TerrainWorker.close)
     with _stop_on_signals() as stop:
         print(
             f"hexapod backend {config.robot_id!r}: {link.mode}, listen {list(link.listen)}, "
             f"connect {list(link.connect)}; Ctrl-C stops",
             flush=True,
         )
-        backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=ground_from_file)
+        try:
+            backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=loader)
+        finally:
+            loader.close()
     print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)
     return 0
 

@@ -26,6 +26,15 @@ QUERY_TIMEOUT_S = 3.0
 MAX_LIDAR_POINTS = 100_000  # a sweep of the bundled terrains returns 25-45 k
 
 
+def publisher_options(name: str) -> dict[str, Any]:
+    """Zenoh options of the publisher of command ``name``: commands block rather than drop under congestion;
+    an e-stop also goes at the top priority and express (not batched), ahead of anything queued on the link."""
+    options: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.BLOCK}
+    if name == "estop":
+        options |= {"priority": zenoh.Priority.REAL_TIME, "express": True}
+    return options
+
+
 class QueryError(RuntimeError):
     """A query that got no reply, or an error reply (the text says which and why)."""
 
@@ -187,9 +196,7 @@ class RobotClient:
         """Put bytes on ``cmd/<name>`` unchecked (tests use it to send garbage)."""
         publisher = self._publishers.get(name)
         if publisher is None:
-            publisher = self._session.declare_publisher(
-                self.keys.cmd(name), congestion_control=zenoh.CongestionControl.BLOCK
-            )
+            publisher = self._session.declare_publisher(self.keys.cmd(name), **publisher_options(name))
             self._publishers[name] = publisher
         publisher.put(payload)
 

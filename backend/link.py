@@ -38,6 +38,7 @@ class LinkOptions:
     tls_key: Path | None = None
     # client mode: how long zenoh.open keeps trying its --connect endpoints (None: zenoh's default, fail at once)
     connect_timeout_s: float | None = None
+    max_message_bytes: int | None = None  # larger messages are dropped while they arrive (None: zenoh's 1 GiB)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -133,6 +134,8 @@ def zenoh_config(options: LinkOptions, *, runtime_dir: Path | None = None) -> ze
     config.insert_json5("connect/endpoints", _json(list(options.connect)))
     if options.connect_timeout_s is not None and options.mode == "client":
         config.insert_json5("connect/timeout_ms", str(round(options.connect_timeout_s * 1000)))
+    if options.max_message_bytes is not None:
+        config.insert_json5("transport/link/rx/max_message_size", str(int(options.max_message_bytes)))
     if options.user is not None:
         config.insert_json5("transport/auth/usrpwd/user", _json(options.user))
         config.insert_json5("transport/auth/usrpwd/password", _json(options.password))

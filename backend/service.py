@@ -34,6 +34,7 @@ from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.posture import PostureConfig
 from backend.ground import GroundGrid
+from backend.intake import Intake, IntakeConfig, Received
 from backend.lease import ControlLease, LeaseHeldError
 from backend.lidar_sweep import LidarSweeper
 from backend.link import LinkOptions, open_session
@@ -41,10 +42,20 @@ from backend.params import bounds_of
 from backend.protocol import Keys, ProtocolError
 from backend.publishing import Outgoing, StatePublisher, event_message
 from backend.sim import SimRobot
-from backend.terrain_loading import GroundLoader, TerrainJob, TerrainResult, TerrainWorker, map_message
+from backend.terrain_files import BUNDLED_TERRAINS, TerrainFileError, resolve_terrain_path
+from backend.terrain_loading import (
+    MAX_UPLOAD_BYTES,
+    GroundLoader,
+    TerrainJob,
+    TerrainResult,
+    TerrainWorker,
+    map_message,
+)
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 RTF_WINDOW_S = 1.0
+ESTOP_SUFFIX = "/estop"  # the last chunk of an e-stop's key, whoever sends it
+UPLOAD_SLACK_BYTES = 64 * 1024  # zenoh's message limit: the upload limit plus the query's own framing
 MAX_LAG_S = 0.1  # further behind wall-clock than this, the loop gives up catching up (and counts it)
 
 
@@ -59,6 +70,10 @@ class ServiceConfig:
     lease_timeout_s: float = 3.0
     inbox_size: int = 1024
     commands_per_tick: int = 64
+    # per-sender rates, staleness and refusal summaries (its inbox_size is replaced by ours)
+    intake: IntakeConfig = dataclasses.field(default_factory=IntakeConfig)
+    terrain_dirs: tuple[Path, ...] = (BUNDLED_TERRAINS,)  # the terrain command reads files only inside these
+    max_upload_bytes: int = MAX_UPLOAD_BYTES  # terrain uploads and files; zenoh refuses larger messages too
     # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
     # for the ground (the terrain scenario's controller); it costs ~0.3 ms of the 2 ms tick
     compliance: bool = True
@@ -93,7 +108,7 @@ class Backend:
         self.geom = geom
         self.sim = SimRobot(geom)
         self.terrain_name: str | None = None
-        self._terrain = TerrainWorker(geom, self.sim.config, ground_loader)
+        self._terrain = TerrainWorker(geom, self.sim.config, ground_loader, max_upload_bytes=config.max_upload_bytes)
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self._lidar = LidarSweeper()
         self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
@@ -109,17 +124,20 @@ class Backend:
         self._velocity_heard_s: float | None = None  # monotonic time of the last velocity command
         self._velocity_stamp_s: float | None = None
         self._lease = ControlLease(config.lease_timeout_s)
-        self._inbox: collections.deque[tuple[str, bytes, float]] = collections.deque(maxlen=config.inbox_size)
+        self._intake = Intake(dataclasses.replace(config.intake, inbox_size=config.inbox_size))
         self._tick_times = collections.deque(maxlen=round(RTF_WINDOW_S / self.controller.control_dt_s))
         self.deadline_misses = 0
         self.ticks = 0
         self._description = protocol.encode(self._describe())
         self._config_bytes = protocol.encode(self._config_message())
         self._map_bytes = protocol.encode(map_message(None, None))
-        self._session = open_session(link)
+        self._session = open_session(
+            dataclasses.replace(link, max_message_bytes=config.max_upload_bytes + UPLOAD_SLACK_BYTES)
+        )
         try:
             self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
             self._subscriber = self._session.declare_subscriber(self.keys.commands, self._on_command)
+            self._estop_subscriber = self._session.declare_subscriber(self.keys.cmd("estop"), self._on_estop)
             self._queryables = [
                 self._session.declare_queryable(self.keys.config, lambda q: q.reply(q.key_expr, self._config_bytes)),
                 self._session.declare_queryable(
@@ -152,8 +170,14 @@ class Backend:
         self._session = None  # type: ignore[assignment]
 
     def _on_command(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback: enqueue only."""
-        self._inbox.append((str(sample.key_expr), sample.payload.to_bytes(), time.monotonic()))
+        """Zenoh callback: enqueue only (e-stops come through their own subscriber)."""
+        key = str(sample.key_expr)
+        if not key.endswith(ESTOP_SUFFIX):
+            self._intake.offer(key, sample.payload.to_bytes(), time.monotonic())
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        """Zenoh callback of the e-stop subscriber: its own queue, never rate-limited."""
+        self._intake.offer_estop(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
 
     def _on_map_query(self, query: zenoh.Query) -> None:
         """Zenoh callback: the loaded ground, or with ``source=lidar`` the map the robot's sweeps built."""
@@ -167,7 +191,8 @@ class Backend:
     def _on_terrain_upload(self, query: zenoh.Query) -> None:
         """Zenoh callback: hand the upload to the terrain worker; the reply comes when it is swapped in or refused."""
         params = _selector_parameters(str(query.parameters))
-        data = query.payload.to_bytes() if query.payload is not None else b""
+        size = len(query.payload) if query.payload is not None else 0
+        data = query.payload.to_bytes() if query.payload is not None and size <= self.config.max_upload_bytes else b""
 
         def reply(accepted: bool, body: dict) -> None:
             if accepted:
@@ -188,6 +213,10 @@ class Backend:
                 return
         name = params.get("name", "upload")
         operator = params.get("operator", protocol.DEFAULT_OPERATOR)
+        if size > self.config.max_upload_bytes:  # not copied out of zenoh's buffer
+            reason = f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
+            reply(False, {"v": 1, "accepted": False, "reason": reason})
+            return
         holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
         if holder is not None and holder != operator:
             reply(
@@ -234,8 +263,10 @@ class Backend:
     def tick(self) -> None:
         """One control tick: apply queued commands, safety timers, controller, simulation, publish."""
         now = time.monotonic()
+        self._intake.tick(now)
+        events = self._apply_estops(now)  # before anything else
         self._apply_terrain_results()
-        events = self._drain_inbox(now)
+        events += self._drain_inbox(now)
         while self._async_events:
             events.append(self._async_events.popleft())
         events += self._check_timers(now)
@@ -311,6 +342,7 @@ class Backend:
             "rtf": None if self.real_time_factor is None else round(self.real_time_factor, 3),
             "deadline_misses": self.deadline_misses,
             "lease_holder": lease.holder,
+            "intake": dict(self._intake.counts),  # commands dropped (inbox full, over the rate) and refused as stale
             "lidar": {"sweeping": self._lidar.active, "progress": round(self._lidar.progress, 3)},
             "velocity_stamp_s": self._velocity_stamp_s,
             "velocity_request": {
@@ -347,23 +379,53 @@ class Backend:
 
     # ---------------------------------------------------------------- commands
 
+    def _apply_estops(self, now: float) -> list[dict]:
+        """Every e-stop waiting: applied at once, one event per operator per tick."""
+        events: list[dict] = []
+        stopped_by: set[str] = set()
+        for item in self._intake.take_estops():
+            try:
+                command = protocol.parse_command("estop", item.payload)
+            except ProtocolError as err:
+                events += self._refusal(item, "estop", str(err), now)
+                continue
+            message = self._apply(command, item.received_s)
+            if command.operator not in stopped_by and message is not None:
+                stopped_by.add(command.operator)
+                events.append(self._loop_event("estop", message, operator=command.operator, command="estop"))
+        return events
+
     def _drain_inbox(self, now: float) -> list[dict]:
         events: list[dict] = []
-        for _ in range(min(len(self._inbox), self.config.commands_per_tick)):
-            key, payload, received_s = self._inbox.popleft()
+        wall_s = time.time()
+        for item in self._intake.take(self.config.commands_per_tick):
             name = "?"
             command = None
             try:
-                name = self.keys.command_name(key)
-                command = protocol.parse_command(name, payload)
-                message = self._apply(command, received_s)
+                name = self.keys.command_name(item.key)
+                command = protocol.parse_command(name, item.payload)
+                stale = self._intake.stale_reason(item, getattr(command, "stamp_s", None), now, wall_s)
+                if stale is not None:
+                    raise ProtocolError(stale)
+                message = self._apply(command, item.received_s)
             except ProtocolError as err:
                 operator = command.operator if command is not None else None  # docs: when it could be read
-                events.append(self._loop_event("refused", f"{name}: {err}", command=name, operator=operator))
+                events += self._refusal(item, name, str(err), now, operator)
                 continue
             if message is not None:
                 events.append(self._loop_event(name, message, operator=command.operator, command=name))
+        for sender, count, summary in self._intake.refusal_summaries(now):
+            events.append(self._loop_event("refused", summary, operator=sender, command="summary", count=count))
+        report = self._intake.drop_report(now)
+        if report is not None:
+            events.append(self._loop_event("dropped", report, counts=dict(self._intake.counts)))
         return events
+
+    def _refusal(self, item: Received, name: str, reason: str, now: float, operator: str | None = None) -> list[dict]:
+        """A ``refused`` event, unless its sender has had its share of them this second (then counted)."""
+        if not self._intake.admit_refusal(item.sender, name, reason, now):
+            return []
+        return [self._loop_event("refused", f"{name}: {reason}", command=name, operator=operator)]
 
     def _apply(self, command: protocol.Cmd, received_s: float) -> str | None:
         """Apply one parsed command; returns an event message, or raises ProtocolError with the refusal."""
@@ -405,7 +467,10 @@ class Backend:
         if isinstance(command, protocol.LidarCmd):
             return self._lidar_command(command)
         assert isinstance(command, protocol.TerrainCmd)
-        path = Path(command.path)
+        try:  # checked here without opening anything; the worker opens it without blocking
+            path = resolve_terrain_path(command.path, self.config.terrain_dirs, self._terrain.max_upload_bytes)
+        except TerrainFileError as err:
+            raise ProtocolError(f"terrain refused: {err}") from None
         job = TerrainJob(path.name, None, path, None, lambda accepted, body: None, command.operator)
         reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
         if reason is not None:

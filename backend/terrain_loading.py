@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import contextlib
 import dataclasses
 import queue
 import threading
@@ -30,6 +31,7 @@ from backend.ground import GroundGrid
 from backend.perception import detect_stairs, terrain_metrics
 from backend.perception.metrics import TerrainMetrics, summarise
 from backend.sim import SimConfig, SimRobot
+from backend.terrain_files import read_terrain_file
 from robot_model.geometry import RobotGeometry
 from robot_model.leg import WorkspaceError
 from robot_model.rotations import Array
@@ -45,7 +47,7 @@ Reply = Callable[[bool, dict], None]  # (accepted, message body)
 class TerrainJob:
     name: str
     data: bytes | None  # None: read ``path`` in the worker
-    path: Path | None
+    path: Path | None  # a resolved path (see backend.terrain_files), read in the worker without blocking
     start_xy_yaw: tuple[float, float, float] | None  # None: the terrain's default start
     reply: Reply
     operator: str = protocol.DEFAULT_OPERATOR
@@ -65,8 +67,17 @@ class TerrainResult:
 class TerrainWorker:
     """One thread that turns terrain jobs into ready-to-use simulated worlds."""
 
-    def __init__(self, geom: RobotGeometry, sim_config: SimConfig, loader: GroundLoader | None) -> None:
+    def __init__(
+        self,
+        geom: RobotGeometry,
+        sim_config: SimConfig,
+        loader: GroundLoader | None,
+        *,
+        max_upload_bytes: int = MAX_UPLOAD_BYTES,
+    ) -> None:
         self._geom, self._sim_config, self._loader = geom, sim_config, loader
+        self.max_upload_bytes = max_upload_bytes  # uploads and files on disk alike
+        self._closed = False
         self._jobs: queue.Queue[TerrainJob | None] = queue.Queue(maxsize=PENDING_JOBS)
         self.results: collections.deque[TerrainResult] = collections.deque()
         self._thread = threading.Thread(target=self._run, name="terrain-loader", daemon=True)
@@ -82,8 +93,10 @@ class TerrainWorker:
         reason = None
         if self._loader is None:
             reason = "terrain loading is not available in this backend"
-        elif job.data is not None and len(job.data) > MAX_UPLOAD_BYTES:
-            reason = f"{job.name}: {len(job.data)} bytes is over the {MAX_UPLOAD_BYTES} byte limit"
+        elif self._closed:
+            reason = "the backend is shutting down"
+        elif job.data is not None and len(job.data) > self.max_upload_bytes:
+            reason = f"{job.name}: {len(job.data):,} bytes is over the {self.max_upload_bytes:,} byte limit"
         else:
             try:
                 self._jobs.put_nowait(job)
@@ -94,14 +107,28 @@ class TerrainWorker:
         return reason
 
     def close(self) -> None:
-        self._jobs.put(None)
+        """Refuse the queued jobs, stop a parse in progress (a loader with ``close()``) and end the thread;
+        never blocks for long, whatever the loader is doing."""
+        self._closed = True
+        while True:
+            try:
+                job = self._jobs.get_nowait()
+            except queue.Empty:
+                break
+            if job is not None:
+                job.reply(False, _refusal("the backend is shutting down"))
+        with contextlib.suppress(queue.Full):
+            self._jobs.put_nowait(None)
+        close_loader = getattr(self._loader, "close", None)
+        if close_loader is not None:
+            close_loader()
         self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
         while (job := self._jobs.get()) is not None:
             t0 = time.monotonic()
             try:
-                data = job.data if job.data is not None else Path(job.path).read_bytes()  # type: ignore[arg-type]
+                data = job.data if job.path is None else read_terrain_file(job.path, self.max_upload_bytes)
                 assert self._loader is not None
                 grid = self._loader(data, job.name)
                 start = job.start_xy_yaw or grid.default_start_xy_yaw

@@ -193,9 +193,10 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
             sent += 1
     robot.send_raw("estop", b"{not json")
     sent += 1
-    assert robot.wait_for(lambda c: len(_new_events(c, since, "refused")) >= sent, 10.0), (
-        f"{len(_new_events(robot, since, 'refused'))} refusals for {sent} bad commands"
-    )
+    # a sender's first refusals in a second are events of their own, the rest come as one summary with a count
+    refused = lambda c: sum(e.get("count", 1) for e in _new_events(c, since, "refused"))  # noqa: E731
+    assert robot.wait_for(lambda c: refused(c) >= sent, 10.0), f"{refused(robot)} refusals for {sent} bad commands"
+    assert len(_new_events(robot, since, "refused")) < 10
     for event in _new_events(robot, since, "refused"):
         assert event["message"] and event["command"]
     time.sleep(1.0)

@@ -136,9 +136,16 @@ _PLY_TYPE_BYTES = {
 }  # fmt: skip
 
 
-def _read_ply(data: bytes, filename: str, max_points: int):
-    import trimesh
+def _ply_element_counts(header: list[str]) -> list[int]:
+    counts = []
+    for line in header:
+        words = line.split()
+        if len(words) >= 3 and words[0] == "element":
+            counts.append(int(words[2]))
+    return counts
 
+
+def _read_ply(data: bytes, filename: str, max_points: int):
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise TerrainError(f"{filename}: not a PLY file (no 'ply ... end_header' header)")
@@ -163,11 +170,18 @@ def _read_ply(data: bytes, filename: str, max_points: int):
     if n_vertex == 0:
         raise TerrainError(f"{filename}: zero points (PLY header declares no vertices)")
     body = len(data) - data.find(b"\n", end) - 1
+    declared = sum(_ply_element_counts(header))  # each element takes at least one byte, ascii or binary
+    if declared > body:
+        raise TerrainError(
+            f"{filename}: truncated PLY: header declares {declared:,} elements, file holds {body:,} bytes"
+        )
     if binary and only_vertices and body < n_vertex * vertex_bytes:
         raise TerrainError(
             f"{filename}: truncated PLY: header declares {n_vertex:,} vertices "
             f"({n_vertex * vertex_bytes:,} bytes), file holds {body:,}"
         )
+    import trimesh  # after the header checks: a refusal costs no import
+
     geometry = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
     vertices = np.asarray(getattr(geometry, "vertices", np.empty((0, 3))), dtype=np.float64)
     if len(vertices) != n_vertex:
@@ -176,6 +190,9 @@ def _read_ply(data: bytes, filename: str, max_points: int):
 
 
 # --- PCD (pypcd4) -------------------------------------------------------------
+
+
+_PCD_MAX_VALUES = 4096  # numbers per point (sum of COUNT): real clouds carry up to a few hundred
 
 
 def _read_pcd(data: bytes, filename: str, max_points: int):
@@ -199,6 +216,15 @@ def _read_pcd(data: bytes, filename: str, max_points: int):
     if meta.points == 0:
         raise TerrainError(f"{filename}: zero points (PCD header POINTS 0)")
     body = len(data) - pos
+    values = sum(meta.count)  # numbers per point
+    if values > _PCD_MAX_VALUES or any(size not in (1, 2, 4, 8) for size in meta.size):
+        raise TerrainError(f"{filename}: corrupt PCD header: COUNT {meta.count} SIZE {meta.size}")
+    # an ascii value takes at least 2 bytes ("0 "); a binary point its item size; compressed data is checked below
+    least = meta.points * (2 * values if meta.data == Encoding.ASCII else 0)
+    if least > body:
+        raise TerrainError(
+            f"{filename}: truncated PCD: header declares {meta.points:,} points, file holds {body:,} bytes"
+        )
     itemsize = meta.build_dtype().itemsize
     if meta.data == Encoding.BINARY and body < meta.points * itemsize:
         raise TerrainError(
@@ -226,11 +252,57 @@ def _read_pcd(data: bytes, filename: str, max_points: int):
 # --- LAS / LAZ (laspy + lazrs) ---------------------------------------------
 
 
+# LAS header fields (ASPRS LAS 1.0-1.4, little-endian): byte offsets.
+_LAS_HEADER_BYTES = 227
+_LAS_OFFSET_TO_POINTS, _LAS_FORMAT, _LAS_LEGACY_COUNT, _LAS_COUNT_14 = 96, 104, 107, 247  # format: u8, then u16 length
+_LAS_14_HEADER_BYTES = 375
+_LAZ_COMPRESSED_BIT = 0x80  # laszip marks compressed point formats by bit 7
+# A LAZ point takes ~1-4 bytes; a cloud of one point repeated compresses to far less, never below this.
+_LAZ_MIN_BYTES_PER_POINT = 0.05
+_LAZ_CHUNK_TABLE_HEAD = 8  # u32 version, u32 number of chunks
+
+
+def _check_las_header(data: bytes, filename: str, max_points: int) -> None:
+    """The header's point count and a LAZ file's chunk table against the file's size, before laspy allocates."""
+    if len(data) < _LAS_HEADER_BYTES:
+        raise TerrainError(f"{filename}: truncated LAS header ({len(data)} bytes)")
+    (start,) = struct.unpack_from("<I", data, _LAS_OFFSET_TO_POINTS)
+    fmt, record = struct.unpack_from("<BH", data, _LAS_FORMAT)
+    (count,) = struct.unpack_from("<I", data, _LAS_LEGACY_COUNT)
+    if data[25] >= 4 and len(data) >= _LAS_14_HEADER_BYTES:
+        count = max(count, struct.unpack_from("<Q", data, _LAS_COUNT_14)[0])
+    _check_count(count, max_points, filename)
+    if not _LAS_HEADER_BYTES <= start <= len(data):
+        raise TerrainError(f"{filename}: corrupt LAS header: points start at byte {start:,} of {len(data):,}")
+    body = len(data) - start
+    if not fmt & _LAZ_COMPRESSED_BIT:
+        if record == 0 or count * record > body:
+            raise TerrainError(
+                f"{filename}: truncated LAS: header declares {count:,} points of {record} bytes, file holds {body:,}"
+            )
+        return
+    if count * _LAZ_MIN_BYTES_PER_POINT > body:
+        raise TerrainError(f"{filename}: corrupt LAZ header: {count:,} points cannot fit in {body:,} bytes")
+    if body < 8:
+        raise TerrainError(f"{filename}: truncated LAZ (no chunk table offset)")
+    (table,) = struct.unpack_from("<q", data, start)
+    if table == -1 and len(data) >= start + 16:  # written while streaming: the offset is in the last 8 bytes
+        (table,) = struct.unpack_from("<q", data, len(data) - 8)
+    if not start + 8 <= table <= len(data) - _LAZ_CHUNK_TABLE_HEAD:
+        raise TerrainError(f"{filename}: corrupt LAZ chunk table offset {table:,} (file is {len(data):,} bytes)")
+    _, chunks = struct.unpack_from("<II", data, table)
+    if chunks == 0 or chunks > max(count, 1) or chunks > table - start:
+        raise TerrainError(
+            f"{filename}: corrupt LAZ chunk table: {chunks:,} chunks for {count:,} points in {table - start:,} bytes"
+        )
+
+
 def _read_las(data: bytes, filename: str, max_points: int):
     import laspy
 
     if not data.startswith(b"LASF"):
         raise TerrainError(f"{filename}: not a LAS/LAZ file (no LASF signature)")
+    _check_las_header(data, filename, max_points)
     with laspy.open(io.BytesIO(data)) as reader:
         header = reader.header
         _check_count(header.point_count, max_points, filename)
@@ -308,6 +380,9 @@ def _read_npy(data: bytes, filename: str, max_points: int):
         _check_count(shape[0], max_points, filename)
         if not np.issubdtype(dtype, np.number):
             raise TerrainError(f"{filename}: NPY dtype {dtype} is not numeric")
+    declared = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if declared > len(data) - stream.tell():
+        raise TerrainError(f"{filename}: truncated NPY: header declares {shape} ({declared:,} bytes), file holds less")
     arr = np.load(io.BytesIO(data), allow_pickle=False)
     if dtype.names is not None:
         return _xyz_from_structured(arr, filename), 1.0, None, "metres (NPY has no units)"
@@ -321,6 +396,10 @@ _DELIMITERS = re.compile(rb"[,;\t|]")
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(nan|inf)$", re.IGNORECASE)
 
 
+_TEXT_MAX_LINE_BYTES = 4096  # a line of numbers and a few extra columns; longer means not a point file
+_WHERE = re.compile(r" at row \d+, column \d+")
+
+
 def _read_text(data: bytes, filename: str, max_points: int):
     if b"\0" in data[:4096]:
         raise TerrainError(f"{filename}: binary data in a text point file")
@@ -328,6 +407,12 @@ def _read_text(data: bytes, filename: str, max_points: int):
         data.decode("utf-8")
     except UnicodeDecodeError as err:
         raise TerrainError(f"{filename}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+    lines = data.count(b"\n") + 1
+    if len(data) > lines * _TEXT_MAX_LINE_BYTES:
+        raise TerrainError(
+            f"{filename}: lines of {len(data) // lines:,} bytes on average; a point line has at most "
+            f"{_TEXT_MAX_LINE_BYTES:,}"
+        )
     body = _DELIMITERS.sub(b" ", _COMMENT.sub(b"", data.replace(b"\r", b"")))
     columns = (0, 1, 2)
     skip = 0  # raw lines before the first numeric one: blank, comment-blanked or header
@@ -348,6 +433,7 @@ def _read_text(data: bytes, filename: str, max_points: int):
         raise TerrainError(f"{filename}: needs at least 3 numeric columns, first data line has {len(first)}")
     try:
         xyz = np.loadtxt(io.BytesIO(rest), usecols=columns, ndmin=2, dtype=np.float64)
-    except ValueError as err:
-        raise TerrainError(f"{filename}: unreadable text point data ({err})") from None
+    except ValueError as err:  # numpy's message quotes the text: name only where it is
+        where = _WHERE.search(str(err))
+        raise TerrainError(f"{filename}: unreadable text point data{where.group(0) if where else ''}") from None
     return xyz, 1.0, None, "metres (text has no units)"
