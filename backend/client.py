@@ -73,6 +73,7 @@ class RobotClient:
                 self._session.declare_subscriber(self.keys.lidar, self._lidar_arrived),
             ]
             self._publishers: dict[str, zenoh.Publisher] = {}
+            self._max_upload_bytes: int | None = None  # the backend's, asked at the first upload
         except BaseException:
             self._session.close()
             raise
@@ -200,12 +201,21 @@ class RobotClient:
             self._publishers[name] = publisher
         publisher.put(payload)
 
+    def _check_upload_size(self, what: str, size: int) -> None:
+        """QueryError for an upload over the backend's limit: zenoh would drop it unanswered as it arrives."""
+        if self._max_upload_bytes is None:
+            self._max_upload_bytes = int(self.query("config").get("max_upload_bytes") or 0)
+        if self._max_upload_bytes and size > self._max_upload_bytes:
+            raise QueryError(f"{what}: {size:,} bytes is over the backend's {self._max_upload_bytes:,} byte limit")
+
     def drive(self, vx_mps: float = 0.0, vy_mps: float = 0.0, yaw_rate_rad_s: float = 0.0) -> None:
         self.send("velocity", vx_mps=vx_mps, vy_mps=vy_mps, yaw_rate_rad_s=yaw_rate_rad_s, stamp_s=time.time())
 
     def query(self, what: str, payload: bytes | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:
         """Ask a queryable (``config``, ``description``, ``map``, ``terrain``); QueryError if no or an error reply."""
         key = f"{self.keys.root}/{what}"
+        if payload is not None and what.startswith("terrain"):
+            self._check_upload_size(what, len(payload))
         replies = self._session.get(key, payload=payload, timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:

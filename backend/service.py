@@ -574,6 +574,7 @@ class Backend:
             "limits": {"max_speed_mps": 1.0, "max_yaw_rate_rad_s": 2.0, "max_push_n": 5000.0},
             "commands": list(protocol.COMMAND_NAMES),
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
+            "max_upload_bytes": cfg.max_upload_bytes,  # larger uploads are dropped by zenoh as they arrive
             "lidar_scan": True,  # cmd/lidar sweeps
             "compliance": cfg.compliance,  # the swings feel for the ground and plan on a loaded terrain's map
         }

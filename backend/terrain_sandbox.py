@@ -33,7 +33,9 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import multiprocessing.connection
+import multiprocessing.reduction
 import os
+import pickle
 import signal
 import threading
 import time
@@ -53,7 +55,7 @@ class SandboxLimits:
     memory_bytes: int = 1024 * MIB  # address space the parse may add to the child's (after its imports)
     cpu_s: int = 60  # CPU seconds per job (RLIMIT_CPU)
     wall_s: float = 90.0  # wall-clock seconds per job, measured by the parent
-    jobs_per_child: int = 32
+    jobs_per_child: int = 256
     warm_modules: tuple[str, ...] = ("laspy", "lazrs", "trimesh", "pypcd4")  # imported before the limits
 
     def __post_init__(self) -> None:
@@ -133,8 +135,8 @@ class SandboxedLoader:
             if self.last_spawn_s is None or child.ready_s is not None:
                 self.last_spawn_s = child.ready_s
             try:
-                child.conn.send((filename, len(data)))
-                child.conn.send_bytes(data)
+                child.conn.send(filename)
+                send_blob(child.conn, data)
             except (OSError, ValueError):
                 raise ValueError(f"{filename}: the terrain parser died ({child.describe_exit()})") from None
             if not child.conn.poll(self.limits.wall_s):
@@ -142,6 +144,8 @@ class SandboxedLoader:
                 raise ValueError(f"{filename}: parsing took longer than {self.limits.wall_s:g} s: stopped")
             try:
                 status, value = child.conn.recv()
+                if status == "ok":
+                    value = pickle.loads(recv_blob(child.conn))
             except (EOFError, OSError):
                 child.kill()
                 raise ValueError(f"{filename}: {child.describe_exit()} while parsing") from None
@@ -199,6 +203,36 @@ class _Child:
         return f"the parser crashed (exit code {code})"
 
 
+# ---------------------------------------------------------------- file and result transfer
+
+
+def send_blob(conn: multiprocessing.connection.Connection, data: bytes | bytearray | memoryview) -> None:
+    """Hand ``data`` to the other end in a memfd: one write and one read, whatever the size. (Through the pipe
+    itself a 200 MB file takes ~3,000 64 KB writes, each waiting for the GIL behind the control loop: ~5 s.)"""
+    fd = os.memfd_create("hexapod-terrain", os.MFD_CLOEXEC)
+    try:
+        view, done = memoryview(data).cast("B"), 0
+        while done < len(view):
+            done += os.write(fd, view[done:])
+        conn.send(len(view))
+        multiprocessing.reduction.send_handle(conn, fd, 0)  # the pid is only used on Windows
+    finally:
+        os.close(fd)
+
+
+def recv_blob(conn: multiprocessing.connection.Connection) -> bytes:
+    """The bytes :func:`send_blob` sent."""
+    size = conn.recv()
+    fd = multiprocessing.reduction.recv_handle(conn)
+    try:
+        data = os.pread(fd, size, 0)
+        if len(data) != size:
+            raise OSError(f"short read of a {size} byte transfer")
+        return data
+    finally:
+        os.close(fd)
+
+
 # ---------------------------------------------------------------- the child
 
 
@@ -231,15 +265,17 @@ def _child_main(conn: multiprocessing.connection.Connection, loader: Loader, lim
     conn.send("ready")
     while True:
         try:
-            filename, size = conn.recv()
-            data = conn.recv_bytes(maxlength=size + 1)
+            filename = conn.recv()
+            data = recv_blob(conn)
         except (EOFError, OSError):
             return
         used_s = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
         _, hard = resource.getrlimit(resource.RLIMIT_CPU)  # the soft limit only: a hard one cannot be raised again
         resource.setrlimit(resource.RLIMIT_CPU, (int(used_s) + limits.cpu_s, hard))
+        result = b""
         try:
-            reply: tuple[str, Any] = ("ok", loader(data, filename))
+            result = pickle.dumps(loader(data, filename), protocol=pickle.HIGHEST_PROTOCOL)
+            reply: tuple[str, Any] = ("ok", None)
         except MemoryError:
             reply = ("error", f"{filename}: needs more than the {limits.memory_bytes // MIB} MiB parse limit")
         except ValueError as err:
@@ -249,6 +285,8 @@ def _child_main(conn: multiprocessing.connection.Connection, loader: Loader, lim
         del data
         try:
             conn.send(reply)
+            if reply[0] == "ok":
+                send_blob(conn, result)
         except MemoryError:
             os._exit(3)
         if reply[0] == "crashed":

@@ -403,16 +403,16 @@ _WHERE = re.compile(r" at row \d+, column \d+")
 def _read_text(data: bytes, filename: str, max_points: int):
     if b"\0" in data[:4096]:
         raise TerrainError(f"{filename}: binary data in a text point file")
-    try:
-        data.decode("utf-8")
-    except UnicodeDecodeError as err:
-        raise TerrainError(f"{filename}: not UTF-8 text ({err.reason} at byte {err.start})") from None
     lines = data.count(b"\n") + 1
     if len(data) > lines * _TEXT_MAX_LINE_BYTES:
         raise TerrainError(
             f"{filename}: lines of {len(data) // lines:,} bytes on average; a point line has at most "
             f"{_TEXT_MAX_LINE_BYTES:,}"
         )
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise TerrainError(f"{filename}: not UTF-8 text ({err.reason} at byte {err.start})") from None
     body = _DELIMITERS.sub(b" ", _COMMENT.sub(b"", data.replace(b"\r", b"")))
     columns = (0, 1, 2)
     skip = 0  # raw lines before the first numeric one: blank, comment-blanked or header

@@ -1,0 +1,209 @@
+"""Hostile terrain files against a real backend process on loopback: crafted uploads, files on disk that are
+not terrain (outside the folders, links out, a directory, a FIFO, /dev/zero, a 2 GB sparse file), a too-big
+upload. Each is refused with a reason within 5 s, a good terrain loads right after, the backend's memory stays
+under 1 GB and its state keeps coming; SIGINT stops it afterwards."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from backend.client import QueryError
+from tests.hostile_files import BOMBS, GOOD, one_line_xyz, sparse_file
+from tests.procs import backend, client, free_port, wait_online
+
+RATE_HZ = 50.0
+REFUSE_WITHIN_S = 5.0
+RSS_LIMIT_KB = 1024 * 1024
+MIN_RATE_SHARE = 0.7  # of the state rate, on a 2-core machine shared with other suites (>= 0.9 when quiet)
+MAX_UPLOAD = 256 * 1024 * 1024  # the backend's default limit
+
+
+def _status_kb(pid: int, field: str) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            for line in status:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class MemoryWatch:
+    """The backend's own peak RSS (VmHWM) and its sandbox children's, sampled every 20 ms."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.children_peak_kb = pid, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            try:
+                children = Path(f"/proc/{self.pid}/task/{self.pid}/children").read_text().split()
+            except OSError:
+                continue
+            for child in children:
+                self.children_peak_kb = max(self.children_peak_kb, _status_kb(int(child), "VmRSS"))
+
+    @property
+    def backend_peak_kb(self) -> int:
+        return _status_kb(self.pid, "VmHWM")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> Path:
+    terrains = tmp_path_factory.mktemp("terrains")
+    (terrains / GOOD.name).write_bytes(GOOD.read_bytes())
+    (terrains / "chunk-count.laz").write_bytes(BOMBS["chunk-count.laz"]())
+    (terrains / "count.pcd").write_bytes(BOMBS["count.pcd"]())
+    (terrains / "sub").mkdir()
+    (terrains / "out-link.laz").symlink_to("/etc/passwd")
+    (terrains / "zero.xyz").symlink_to("/dev/zero")
+    os.mkfifo(terrains / "fifo.xyz")
+    sparse_file(terrains / "sparse.xyz", 2 * 1024**3)
+    return terrains
+
+
+@pytest.fixture(scope="module")
+def robot(folder):
+    port = free_port()
+    args = ("--rate", str(RATE_HZ), "--lease-timeout", "60", "--terrain-dir", str(folder))
+    with backend(port, *args) as proc, client(port, operator="op-h") as r:
+        wait_online(r, proc)
+        r.proc = proc
+        r.memory = MemoryWatch(proc.proc.pid)
+        yield r
+        r.memory.close()
+
+
+def _upload(robot, data: bytes, name: str, timeout_s: float = 30.0):
+    return robot.query(f"terrain?name={name};operator={robot.operator}", payload=data, timeout_s=timeout_s)
+
+
+def _good_upload(robot) -> None:
+    reply = _upload(robot, GOOD.read_bytes(), GOOD.name, timeout_s=60.0)
+    assert reply["accepted"] and robot.query("map")["name"] == GOOD.name
+
+
+def _states_per_s(robot, since_n: int, since_s: float) -> float:
+    return (robot.states_received - since_n) / (time.monotonic() - since_s)
+
+
+@pytest.mark.parametrize("name", list(BOMBS))
+def test_service_hostile_upload_is_refused_with_a_reason_and_a_good_one_loads_next(robot, name):
+    n0, t0 = robot.states_received, time.monotonic()
+    with pytest.raises(QueryError, match=re.escape(name)):
+        _upload(robot, BOMBS[name](), name)
+    refused_s = time.monotonic() - t0
+    time.sleep(1.0)  # a window long enough to count states in
+    rate = _states_per_s(robot, n0, t0)
+    _good_upload(robot)
+    assert refused_s < REFUSE_WITHIN_S
+    assert rate > MIN_RATE_SHARE * RATE_HZ
+    print(f"{name}: refused in {refused_s * 1000:.0f} ms, state {rate:.1f}/s over it and the next second")
+
+
+def test_service_hostile_200_mb_one_line_xyz_is_refused_fast(robot, tmp_path):
+    """The time includes sending 200 MB through zenoh on loopback (1.5-2.5 s here, the same payload to the map
+    query); the backend's own part is ~2.5 s on the loaded 2-core machine (docs/performance.md)."""
+    data = one_line_xyz(tmp_path / "line.xyz", 200 * 1024 * 1024).read_bytes()
+    n0, t0 = robot.states_received, time.monotonic()
+    with pytest.raises(QueryError, match=r"line\.xyz: lines of"):
+        _upload(robot, data, "line.xyz")
+    refused_s = time.monotonic() - t0
+    del data
+    time.sleep(1.0)
+    rate = _states_per_s(robot, n0, t0)
+    _good_upload(robot)
+    assert refused_s < 3 * REFUSE_WITHIN_S
+    assert rate > MIN_RATE_SHARE * RATE_HZ
+    print(f"200 MB one-line XYZ: refused in {refused_s:.2f} s, state {rate:.1f}/s over it and the next second")
+
+
+def test_service_hostile_too_big_upload_is_refused_before_it_is_sent(robot):
+    data = bytes(1024**3)  # 1 GB, four times the limit
+    t0 = time.monotonic()
+    with pytest.raises(QueryError, match="1,073,741,824 bytes is over the backend's 268,435,456 byte limit"):
+        _upload(robot, data, "huge.xyz")
+    assert time.monotonic() - t0 < REFUSE_WITHIN_S
+    assert robot.query("config")["max_upload_bytes"] == MAX_UPLOAD
+
+
+def test_service_hostile_too_big_raw_upload_is_dropped_by_zenoh_as_it_arrives(robot):
+    """A client that does not ask the limit first: zenoh's max message size (the upload limit) drops the
+    message while it arrives, so the backend never holds it whole; the query gets no reply."""
+    data = bytes(MAX_UPLOAD + 32 * 1024 * 1024)
+    replies = list(robot._session.get(f"{robot.keys.terrain}?name=raw.xyz", payload=data, timeout=5.0))
+    del data
+    assert all(r.ok is None for r in replies)
+    assert robot.memory.backend_peak_kb < RSS_LIMIT_KB
+    _good_upload(robot)
+
+
+ON_DISK = [
+    ("/etc/passwd", "passwd: no such terrain in the terrain folders"),
+    ("../../etc/hostname", "hostname: no such terrain in the terrain folders"),
+    ("../" * 12 + "etc/hostname", "hostname: no such terrain in the terrain folders"),
+    ("/etc/shadow", "shadow: no such terrain in the terrain folders"),
+    ("out-link.laz", "out-link.laz: no such terrain in the terrain folders"),
+    ("sub", "sub: not a regular file"),
+    ("fifo.xyz", "fifo.xyz: not a regular file"),
+    ("zero.xyz", "zero.xyz: no such terrain in the terrain folders"),
+    ("/dev/zero", "zero: no such terrain in the terrain folders"),
+    ("sparse.xyz", "sparse.xyz: 2,147,483,648 bytes is over the 268,435,456 byte limit"),
+    ("chunk-count.laz", "chunk-count.laz: corrupt LAZ chunk table"),
+    ("count.pcd", "count.pcd: corrupt PCD header"),
+]
+
+
+def _file_lines(path: str) -> list[str]:
+    try:
+        return [line.strip() for line in Path(path).read_text(errors="replace").splitlines() if len(line.strip()) > 3]
+    except OSError:
+        return []
+
+
+@pytest.mark.parametrize(("path", "reason"), ON_DISK)
+def test_service_hostile_terrain_command_refuses_what_is_not_a_terrain_file(robot, folder, path, reason):
+    since = robot.events_received
+    t0 = time.monotonic()
+    robot.send("terrain", path=path if path.startswith(("/", "..")) else str(folder / path))
+    refused = lambda c: [e for e in c.events_after(since) if e["kind"] == "refused"]  # noqa: E731
+    assert robot.wait_for(lambda c: refused(c), REFUSE_WITHIN_S), robot.events_after(since)
+    refused_s = time.monotonic() - t0
+    message = refused(robot)[0]["message"]
+    assert message.startswith("terrain") and reason in message, message
+    secrets = [*_file_lines("/etc/passwd"), *_file_lines("/etc/hostname")]
+    fields = {f for line in secrets for f in re.split(r"[:,/ ]", line) if len(f) > 3 and not f.isdigit()}
+    for field in fields - {"passwd", "hostname"}:
+        assert field not in message, (field, message)
+    robot.send("terrain", path=str(folder / GOOD.name))
+    loaded = lambda c: any(e["kind"] == "terrain" and "loaded" in e["message"] for e in c.events_after(since))  # noqa: E731
+    assert robot.wait_for(loaded, 60.0)
+    print(f"cmd/terrain {path}: refused in {refused_s * 1000:.0f} ms: {message}")
+
+
+def test_service_hostile_memory_stayed_bounded_and_sigint_stops_the_backend(robot):
+    backend_kb, children_kb = robot.memory.backend_peak_kb, robot.memory.children_peak_kb
+    robot.memory.close()
+    t0 = time.monotonic()
+    robot.proc.proc.send_signal(signal.SIGINT)
+    code = robot.proc.proc.wait(10.0)
+    stopped_s = time.monotonic() - t0
+    print(f"backend peak RSS {backend_kb / 1024:.0f} MB, sandbox child peak {children_kb / 1024:.0f} MB; ", end="")
+    print(f"SIGINT -> exit {code} in {stopped_s:.2f} s")
+    assert backend_kb < RSS_LIMIT_KB and children_kb < RSS_LIMIT_KB + 256 * 1024
+    assert code == 0 and stopped_s < 5.0
