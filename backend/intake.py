@@ -1,8 +1,14 @@
-"""Commands on their way from Zenoh callbacks to the control loop: e-stops first, floods contained, stale
-commands refused, refusals summarised.
+"""Commands on their way from Zenoh to the control loop: e-stops first, floods contained, stale commands
+refused, refusals summarised.
 
-:class:`Intake` is written by Zenoh callback threads and read by the loop, and
-everything is keyed by a *sender* string (today the ``operator`` a payload
+Commands other than e-stops wait in a zenoh ``RingChannel`` (the newest
+``inbox_size``; no Python, no GIL per sample, so a flood of tens of thousands
+per second costs the loop nothing until it looks) and the loop pulls at most
+``pull_per_tick`` of them per tick into an :class:`Intake`
+(:func:`pull_samples`); e-stops arrive by a callback of their own. Each sample
+carries the backend's own arrival timestamp (``timestamping`` on in its
+session), so the wait is known however late the loop pulls it.
+Everything is keyed by a *sender* string (today the ``operator`` a payload
 names, see :func:`sender_of`; with per-user command keys, the user):
 
 - **e-stops** have their own queue (:meth:`offer_estop`, :meth:`take_estops`),
@@ -10,9 +16,12 @@ names, see :func:`sender_of`; with per-user command keys, the user):
   the newest ``estop_queue`` e-stops, so no flood can make the loop miss one
   (a stop is idempotent: ten thousand queued are one stop).
 - **other commands** pass a per-sender token bucket (``rate_per_s``,
-  ``burst``) in the callback, before they are stored: a flooding sender's
-  surplus costs one dictionary look-up each and never pushes other senders'
-  commands out. The inbox is bounded; what it drops (oldest first) is counted.
+  ``burst``) as they are pulled, before they are stored: a flooding sender's
+  surplus costs a few microseconds each and never pushes other senders'
+  commands out of the intake. The intake's inbox is bounded; what it drops
+  (oldest first) is counted. The zenoh ring's own overwrites are not
+  observable; ``pull_per_tick`` is set so that the loop pulls faster than the
+  fastest flood measured (docs/performance.md).
 - **staleness** (:meth:`stale_reason`): a command that waited in the inbox
   longer than ``max_wait_s``, whose ``stamp_s`` (sender's clock, seconds since
   the epoch) is older than ``max_age_s``, or that arrived before the loop had
@@ -32,6 +41,7 @@ import collections
 import re
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 from backend import protocol
 
@@ -45,9 +55,10 @@ class IntakeConfig:
     """Limits of the command intake (see the module docstring)."""
 
     inbox_size: int = 1024
+    pull_per_tick: int = 512  # samples taken from the zenoh ring per 2 ms tick: 256 k/s
     estop_queue: int = 1024
-    rate_per_s: float = 200.0  # commands per second per sender, e-stops excepted (the console sends ~30)
-    burst: int = 200
+    rate_per_s: float = 100.0  # commands per second per sender, e-stops excepted (the console sends ~30)
+    burst: int = 100
     max_wait_s: float = 0.5
     max_age_s: float = 1.0
     stall_s: float = 1.0
@@ -56,7 +67,7 @@ class IntakeConfig:
     refusals_per_window: int = 5
 
     def __post_init__(self) -> None:
-        for name in ("inbox_size", "estop_queue", "burst", "refusals_per_window"):
+        for name in ("inbox_size", "pull_per_tick", "estop_queue", "burst", "refusals_per_window"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         for name in ("rate_per_s", "max_wait_s", "max_age_s", "stall_s", "settle_s", "report_s"):
@@ -113,10 +124,10 @@ class Intake:
         self._settled_s = float("-inf")  # commands received before this were buffered during a stall
         self._windows: dict[str, _Window] = {}
 
-    # ---------------------------------------------------------------- callback threads
+    # ---------------------------------------------------------------- arrivals (loop or callback threads)
 
     def offer(self, key: str, payload: bytes, now_s: float) -> None:
-        """A command other than an e-stop: stored unless its sender is over the rate."""
+        """A command other than an e-stop, received at ``now_s``: stored unless its sender is over the rate."""
         sender = sender_of(payload)
         cfg = self.config
         with self._lock:
@@ -230,3 +241,19 @@ class Intake:
     @property
     def waiting(self) -> int:
         return len(self._inbox)
+
+
+def pull_samples(ring: Any, intake: Intake, now_s: float, wall_s: float, skip_suffix: str) -> int:
+    """Move up to ``pull_per_tick`` samples from a zenoh ring subscriber into ``intake`` (keys ending in
+    ``skip_suffix`` skipped: they have their own subscriber); returns how many were taken. ``now_s`` monotonic,
+    ``wall_s`` epoch seconds of the same moment."""
+    taken = 0
+    while taken < intake.config.pull_per_tick and (sample := ring.try_recv()) is not None:
+        taken += 1
+        key = str(sample.key_expr)
+        if key.endswith(skip_suffix):
+            continue
+        stamp = sample.timestamp
+        waited_s = 0.0 if stamp is None else max(0.0, wall_s - stamp.get_time_as_ntp64().as_secs_f64())
+        intake.offer(key, sample.payload.to_bytes(), now_s - waited_s)
+    return taken

@@ -39,6 +39,9 @@ class LinkOptions:
     # client mode: how long zenoh.open keeps trying its --connect endpoints (None: zenoh's default, fail at once)
     connect_timeout_s: float | None = None
     max_message_bytes: int | None = None  # larger messages are dropped while they arrive (None: zenoh's 1 GiB)
+    stamp_arrivals: bool = False  # zenoh timestamps every sample that arrives without one (its arrival time)
+    # (key expression, Hz): zenoh drops puts on that key arriving faster from one remote session, before Python
+    ingress_rate_limits: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -134,6 +137,11 @@ def zenoh_config(options: LinkOptions, *, runtime_dir: Path | None = None) -> ze
     config.insert_json5("connect/endpoints", _json(list(options.connect)))
     if options.connect_timeout_s is not None and options.mode == "client":
         config.insert_json5("connect/timeout_ms", str(round(options.connect_timeout_s * 1000)))
+    if options.ingress_rate_limits:
+        rules = [{"key_expr": key, "freq": float(hz)} for key, hz in options.ingress_rate_limits]
+        config.insert_json5("downsampling", _json([{"flows": ["ingress"], "messages": ["put"], "rules": rules}]))
+    if options.stamp_arrivals:
+        config.insert_json5("timestamping/enabled", "true")
     if options.max_message_bytes is not None:
         config.insert_json5("transport/link/rx/max_message_size", str(int(options.max_message_bytes)))
     if options.user is not None:

@@ -62,6 +62,7 @@ class StatePublisher:
         self._lidar_t_s = 0.0
         self._latest: Outgoing | None = None
         self._pending_events: list[dict] = []
+        self._urgent = False
         self._wake = threading.Condition()
         self._closed = False
         self.published = 0
@@ -69,10 +70,12 @@ class StatePublisher:
         self._thread = threading.Thread(target=self._run, name="state-publisher", daemon=True)
         self._thread.start()
 
-    def submit(self, events: list[dict], outgoing: Outgoing) -> None:
+    def submit(self, events: list[dict], outgoing: Outgoing, *, urgent: bool = False) -> None:
+        """The tick's events (sent at once) and state (at the state rate; ``urgent``: at once, e.g. an e-stop)."""
         with self._wake:
             self._latest = outgoing
-            if events:
+            self._urgent = self._urgent or urgent
+            if events or urgent:
                 self._pending_events.extend(events)
                 self._wake.notify()
 
@@ -102,6 +105,8 @@ class StatePublisher:
                 lidar, self._lidar_points = self._lidar_points, []
                 lidar_progress, lidar_t_s = self._lidar_progress, self._lidar_t_s
                 now = time.monotonic()
+                if self._urgent:
+                    next_due, self._urgent = now, False
                 latest = self._latest if now >= next_due else None
                 if latest is not None:
                     self._latest = None

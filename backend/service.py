@@ -34,7 +34,7 @@ from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.posture import PostureConfig
 from backend.ground import GroundGrid
-from backend.intake import Intake, IntakeConfig, Received
+from backend.intake import Intake, IntakeConfig, Received, pull_samples
 from backend.lease import ControlLease, LeaseHeldError
 from backend.lidar_sweep import LidarSweeper
 from backend.link import LinkOptions, open_session
@@ -54,6 +54,10 @@ from backend.terrain_loading import (
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 RTF_WINDOW_S = 1.0
+# Puts per second per command key that zenoh passes from one remote session (the rest it drops in Rust, unseen
+# and uncounted): a flood of 50-400 k/s reaches Python at this rate, where the intake's per-sender limit counts it.
+INGRESS_RATE_HZ = 2000.0
+RING_SIZE = 16384  # commands zenoh holds for the loop (newest kept): 8 ticks of the fastest flood
 ESTOP_SUFFIX = "/estop"  # the last chunk of an e-stop's key, whoever sends it
 UPLOAD_SLACK_BYTES = 64 * 1024  # zenoh's message limit: the upload limit plus the query's own framing
 MAX_LAG_S = 0.1  # further behind wall-clock than this, the loop gives up catching up (and counts it)
@@ -132,11 +136,19 @@ class Backend:
         self._config_bytes = protocol.encode(self._config_message())
         self._map_bytes = protocol.encode(map_message(None, None))
         self._session = open_session(
-            dataclasses.replace(link, max_message_bytes=config.max_upload_bytes + UPLOAD_SLACK_BYTES)
+            dataclasses.replace(
+                link,
+                max_message_bytes=config.max_upload_bytes + UPLOAD_SLACK_BYTES,
+                stamp_arrivals=True,
+                ingress_rate_limits=tuple(
+                    (self.keys.cmd(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop"
+                ),
+            )
         )
         try:
             self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
-            self._subscriber = self._session.declare_subscriber(self.keys.commands, self._on_command)
+            ring = zenoh.handlers.RingChannel(RING_SIZE)  # pulled by the loop: no GIL per sample
+            self._subscriber = self._session.declare_subscriber(self.keys.commands, ring)
             self._estop_subscriber = self._session.declare_subscriber(self.keys.cmd("estop"), self._on_estop)
             self._queryables = [
                 self._session.declare_queryable(self.keys.config, lambda q: q.reply(q.key_expr, self._config_bytes)),
@@ -168,12 +180,6 @@ class Backend:
         self._token.undeclare()
         self._session.close()
         self._session = None  # type: ignore[assignment]
-
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback: enqueue only (e-stops come through their own subscriber)."""
-        key = str(sample.key_expr)
-        if not key.endswith(ESTOP_SUFFIX):
-            self._intake.offer(key, sample.payload.to_bytes(), time.monotonic())
 
     def _on_estop(self, sample: zenoh.Sample) -> None:
         """Zenoh callback of the e-stop subscriber: its own queue, never rate-limited."""
@@ -265,6 +271,8 @@ class Backend:
         now = time.monotonic()
         self._intake.tick(now)
         events = self._apply_estops(now)  # before anything else
+        estopped = bool(events)
+        pull_samples(self._subscriber, self._intake, now, time.time(), ESTOP_SUFFIX)
         self._apply_terrain_results()
         events += self._drain_inbox(now)
         while self._async_events:
@@ -286,6 +294,7 @@ class Backend:
                 self.sim.cog_w(),
                 self._status(),
             ),
+            urgent=estopped,  # the state that shows an e-stop goes out at once
         )
 
     def _scan(self) -> list[dict]:

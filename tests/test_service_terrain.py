@@ -96,6 +96,7 @@ def test_service_lidar_sweep_maps_the_loaded_terrain(robot):
     try:
         since = robot.events_received
         robot.send("lidar", action="sweep")
+        time.sleep(0.01)  # zenoh passes one put per key per 0.5 ms from a session (backend.service)
         robot.send("lidar", action="sweep")
         done = lambda c: any(e["kind"] == "lidar" and "done" in e["message"] for e in c.events_after(since))  # noqa: E731
         assert robot.wait_for(done, 60.0)

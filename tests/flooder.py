@@ -1,0 +1,35 @@
+"""A client that puts commands as fast as it can: ``python -m tests.flooder PORT SECONDS OPERATOR [COMMAND]``.
+
+Its own process (so that the test's process keeps its GIL); prints how many it sent and the rate."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import zenoh
+
+from backend import protocol
+from backend.client import publisher_options
+from backend.link import LinkOptions, open_session
+
+
+def flood(port: int, seconds: float, operator: str, name: str = "velocity") -> tuple[int, float]:
+    keys = protocol.Keys("hexapod")
+    payload = protocol.command_payload(name, operator=operator, vx_mps=0.05) if name == "velocity" else b"{}"
+    with open_session(LinkOptions(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as session:
+        publisher: zenoh.Publisher = session.declare_publisher(keys.cmd(name), **publisher_options(name))
+        time.sleep(1.0)  # linked up
+        sent, t0 = 0, time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            for _ in range(100):
+                publisher.put(payload)
+            sent += 100
+        elapsed = time.monotonic() - t0
+        publisher.undeclare()
+    return sent, elapsed
+
+
+if __name__ == "__main__":
+    n, s = flood(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], *sys.argv[4:5])
+    print(f"sent {n} in {s:.2f} s: {n / s:.0f}/s", flush=True)
