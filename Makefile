@@ -29,6 +29,7 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(PY) bench/run.py
 	$(PY) bench/service.py
+	$(PY) bench/flood.py
 
 # every bundled terrain in auto from three starts (~10 min on two cores): bench/crossings.json
 crossings: $(STAMP)
