@@ -1,9 +1,12 @@
 """A client that puts commands as fast as it can: ``python -m tests.flooder PORT SECONDS OPERATOR [COMMAND]``.
 
-Its own process (so that the test's process keeps its GIL); prints how many it sent and the rate."""
+Its own process (so that the test's process keeps its GIL), at nice 10: on the 2-core test machine it stands
+for a client on another machine, whose CPU is not the robot's (at nice 0 it takes a whole core from the backend;
+docs/performance.md has both). Prints how many it sent and the rate."""
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -31,5 +34,6 @@ def flood(port: int, seconds: float, operator: str, name: str = "velocity") -> t
 
 
 if __name__ == "__main__":
+    os.nice(10)
     n, s = flood(int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], *sys.argv[4:5])
     print(f"sent {n} in {s:.2f} s: {n / s:.0f}/s", flush=True)
