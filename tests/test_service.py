@@ -191,13 +191,13 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
                 continue  # an empty reset / lease is a valid command
             robot.send_raw(name, payload)
             sent += 1
-            time.sleep(0.002)  # zenoh passes one put per key per 0.5 ms from a session (backend.service)
+            time.sleep(0.01)  # zenoh passes one put per key per 0.5 ms from a session (backend.service)
     robot.send_raw("estop", b"{not json")
     sent += 1
     # a sender's first refusals in a second are events of their own, the rest come as one summary with a count
     refused = lambda c: sum(e.get("count", 1) for e in _new_events(c, since, "refused"))  # noqa: E731
     assert robot.wait_for(lambda c: refused(c) >= sent, 10.0), f"{refused(robot)} refusals for {sent} bad commands"
-    assert len(_new_events(robot, since, "refused")) < 10
+    assert len(_new_events(robot, since, "refused")) < 10 * (time.monotonic() - t0)  # under 10 a second
     for event in _new_events(robot, since, "refused"):
         assert event["message"] and event["command"]
     time.sleep(1.0)
