@@ -123,6 +123,8 @@ class TerrainWorker:
         if close_loader is not None:
             close_loader()
         self._thread.join(timeout=5.0)
+        while self.results:  # made ready or refused but never swapped in: still answered
+            self.results.popleft().job.reply(False, _refusal("the backend is shutting down"))
 
     def _run(self) -> None:
         while (job := self._jobs.get()) is not None:

@@ -140,3 +140,20 @@ def test_sandbox_keeps_a_warm_child_so_a_load_costs_no_spawn(sandbox):
     assert sandbox.last_spawn_s is not None
     print(f"spawn {sandbox.last_spawn_s:.2f} s; bricks.laz warm {warm_s * 1000:.0f} ms, ", end="")
     print(f"in-process {in_process_s * 1000:.0f} ms")
+
+
+def test_terrain_worker_closes_at_once_with_a_parse_hung_and_a_job_queued_and_answers_both(geom):
+    from backend.sim import SimConfig
+    from backend.terrain_loading import TerrainJob, TerrainWorker
+
+    worker = TerrainWorker(geom, SimConfig(), SandboxedLoader(by_name, SandboxLimits(wall_s=3600.0)))
+    replies: list[tuple[str, bool, str]] = []
+    for name in ("hang.xyz", "queued.xyz"):
+        job = TerrainJob(name, b"1 2 3\n", None, None, lambda ok, body, n=name: replies.append((n, ok, body["reason"])))
+        assert worker.submit(job) is None
+    time.sleep(3.0)  # the first is parsing (hung) by now, the second waits
+    t0 = time.monotonic()
+    worker.close()
+    assert time.monotonic() - t0 < 3.0
+    assert sorted(n for n, ok, _ in replies if not ok) == ["hang.xyz", "queued.xyz"], replies
+    assert all("shutting down" in reason for _, _, reason in replies)
