@@ -31,6 +31,7 @@ refused.
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing
 import multiprocessing.connection
 import multiprocessing.reduction
@@ -271,7 +272,7 @@ def _child_main(conn: multiprocessing.connection.Connection, loader: Loader, lim
             return
         used_s = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
         _, hard = resource.getrlimit(resource.RLIMIT_CPU)  # the soft limit only: a hard one cannot be raised again
-        resource.setrlimit(resource.RLIMIT_CPU, (int(used_s) + limits.cpu_s, hard))
+        resource.setrlimit(resource.RLIMIT_CPU, (math.ceil(used_s) + limits.cpu_s, hard))  # whole seconds
         result = b""
         try:
             result = pickle.dumps(loader(data, filename), protocol=pickle.HIGHEST_PROTOCOL)
