@@ -27,6 +27,15 @@ QUERY_TIMEOUT_S = 3.0
 MAX_LIDAR_POINTS = 100_000  # a sweep of the bundled terrains returns 25-45 k
 
 
+def publisher_options(name: str) -> dict[str, Any]:
+    """Zenoh options of the publisher of command ``name``: commands block rather than drop under congestion;
+    an e-stop also goes at the top priority and express (not batched), ahead of anything queued on the link."""
+    options: dict[str, Any] = {"congestion_control": zenoh.CongestionControl.BLOCK}
+    if name == "estop":
+        options |= {"priority": zenoh.Priority.REAL_TIME, "express": True}
+    return options
+
+
 class QueryError(RuntimeError):
     """A query that got no reply, or an error reply (the text says which and why; ``body`` is the error
     reply's whole message, e.g. a terrain refusal's ``overview``)."""
@@ -76,6 +85,7 @@ class RobotClient:
                 self._session.declare_subscriber(self.keys.lidar, self._lidar_arrived),
             ]
             self._publishers: dict[tuple[str, str | None], zenoh.Publisher] = {}
+            self._max_upload_bytes: int | None = None  # the backend's, asked at the first upload
         except BaseException:
             self._session.close()
             raise
@@ -199,18 +209,27 @@ class RobotClient:
         publisher = self._publishers.get((name, user))
         if publisher is None:
             publisher = self._session.declare_publisher(
-                self.keys.cmd(name, self.operator, user), congestion_control=zenoh.CongestionControl.BLOCK
+                self.keys.cmd(name, self.operator, user), **publisher_options(name)
             )
             self._publishers[(name, user)] = publisher
         publisher.put(payload)
 
     def upload_terrain(self, content: bytes, name: str, params: dict[str, Any] | None = None, *,
                        user: str | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:  # fmt: skip
-        """Send a terrain file to ``terrain/<sender>[/<user>]``; the reply, or QueryError with the refusal.
-        ``params``: selector parameters (docs/protocol.md "terrain"), e.g. x_m, y_m, yaw_rad, roi."""
+        """Send a terrain file to ``terrain/<sender>[/<user>]``; the reply, or QueryError with the refusal
+        (an upload over the backend's limit before it is sent). ``params``: selector parameters
+        (docs/protocol.md "terrain"), e.g. x_m, y_m, yaw_rad, roi."""
         params = {"name": name, **(params or {})}
+        self._check_upload_size(f"terrain upload {name}", len(content))
         selector = ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
         return self._get(f"{self.keys.terrain(self.operator, user)}?{selector}", "terrain", content, timeout_s)
+
+    def _check_upload_size(self, what: str, size: int) -> None:
+        """QueryError for an upload over the backend's limit: zenoh would drop it unanswered as it arrives."""
+        if self._max_upload_bytes is None:
+            self._max_upload_bytes = int(self.query("config").get("max_upload_bytes") or 0)
+        if self._max_upload_bytes and size > self._max_upload_bytes:
+            raise QueryError(f"{what}: {size:,} bytes is over the backend's {self._max_upload_bytes:,} byte limit")
 
     def access(self, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any] | None:
         """This sender's role as the listener that checked its password tells it (``role``, ``may_command``);

@@ -138,6 +138,11 @@ class Keys:
         """Wildcard over every command key."""
         return f"{self.root}/cmd/**"
 
+    @property
+    def estops(self) -> str:
+        """Wildcard over every sender's e-stop key (their own subscriber and queue)."""
+        return f"{self.root}/cmd/**/estop"
+
     def cmd(self, name: str, sender: str, user: str | None = None) -> str:
         """The key ``sender`` puts command ``name`` on (for its ``user``, if a console)."""
         if name not in COMMAND_NAMES:

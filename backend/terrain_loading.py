@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import contextlib
 import dataclasses
 import functools
 import queue
@@ -31,6 +32,7 @@ from backend.ground import GroundGrid, NoPlaceToStandError
 from backend.perception import detect_stairs, terrain_metrics
 from backend.perception.metrics import TerrainMetrics, summarise
 from backend.sim import SimConfig, SimRobot
+from backend.terrain_files import read_terrain_file
 from robot_model.geometry import RobotGeometry
 from robot_model.leg import WorkspaceError
 from robot_model.rotations import Array
@@ -49,7 +51,7 @@ Stage = Callable[["TerrainJob", str], None]  # a job entering a stage (terrain_w
 class TerrainJob:
     name: str
     data: bytes | None  # None: read ``path`` in the worker
-    path: Path | None
+    path: Path | None  # a resolved path (see backend.terrain_files), read in the worker without blocking
     start_xy_yaw: tuple[float, float, float] | None  # None: the terrain's default start
     reply: Reply
     operator: str = protocol.DEFAULT_OPERATOR
@@ -72,10 +74,18 @@ class TerrainWorker:
     """One thread that turns terrain jobs into ready-to-use simulated worlds."""
 
     def __init__(
-        self, geom: RobotGeometry, sim_config: SimConfig, loader: GroundLoader | None, stage: Stage | None = None
+        self,
+        geom: RobotGeometry,
+        sim_config: SimConfig,
+        loader: GroundLoader | None,
+        stage: Stage | None = None,
+        *,
+        max_upload_bytes: int = MAX_UPLOAD_BYTES,
     ) -> None:
         self._geom, self._sim_config, self._loader = geom, sim_config, loader
         self._stage = stage or (lambda job, name: None)
+        self.max_upload_bytes = max_upload_bytes  # uploads and files on disk alike
+        self._closed = False
         self._jobs: queue.Queue[TerrainJob | None] = queue.Queue(maxsize=PENDING_JOBS)
         self.results: collections.deque[TerrainResult] = collections.deque()
         self._thread = threading.Thread(target=self._run, name="terrain-loader", daemon=True)
@@ -91,8 +101,10 @@ class TerrainWorker:
         reason = None
         if self._loader is None:
             reason = "terrain loading is not available in this backend"
-        elif job.data is not None and len(job.data) > MAX_UPLOAD_BYTES:
-            reason = f"{job.name}: {len(job.data)} bytes is over the {MAX_UPLOAD_BYTES} byte limit"
+        elif self._closed:
+            reason = "the backend is shutting down"
+        elif job.data is not None and len(job.data) > self.max_upload_bytes:
+            reason = f"{job.name}: {len(job.data):,} bytes is over the {self.max_upload_bytes:,} byte limit"
         else:
             try:
                 self._jobs.put_nowait(job)
@@ -103,14 +115,30 @@ class TerrainWorker:
         return reason
 
     def close(self) -> None:
-        self._jobs.put(None)
+        """Refuse the queued jobs, stop a parse in progress (a loader with ``close()``) and end the thread;
+        never blocks for long, whatever the loader is doing."""
+        self._closed = True
+        while True:
+            try:
+                job = self._jobs.get_nowait()
+            except queue.Empty:
+                break
+            if job is not None:
+                job.reply(False, _refusal("the backend is shutting down"))
+        with contextlib.suppress(queue.Full):
+            self._jobs.put_nowait(None)
+        close_loader = getattr(self._loader, "close", None)
+        if close_loader is not None:
+            close_loader()
         self._thread.join(timeout=5.0)
+        while self.results:  # made ready or refused but never swapped in: still answered
+            self.results.popleft().job.reply(False, _refusal("the backend is shutting down"))
 
     def _run(self) -> None:
         while (job := self._jobs.get()) is not None:
             t0 = time.monotonic()
             try:
-                data = job.data if job.data is not None else Path(job.path).read_bytes()  # type: ignore[arg-type]
+                data = job.data if job.path is None else read_terrain_file(job.path, self.max_upload_bytes)
                 assert self._loader is not None
                 grid = self._loader(data, job.name, job.roi_m, progress=functools.partial(self._stage, job))
                 self._stage(job, "world")
