@@ -141,7 +141,13 @@ class Keys:
     @property
     def estops(self) -> str:
         """Wildcard over every sender's e-stop key (their own subscriber and queue)."""
-        return f"{self.root}/cmd/**/estop"
+        return self.cmd_any("estop")
+
+    def cmd_any(self, name: str) -> str:
+        """Wildcard over command ``name``'s key of every sender (and console user)."""
+        if name not in COMMAND_NAMES:
+            raise ValueError(f"unknown command {name!r}: one of {', '.join(COMMAND_NAMES)}")
+        return f"{self.root}/cmd/**/{name}"
 
     def cmd(self, name: str, sender: str, user: str | None = None) -> str:
         """The key ``sender`` puts command ``name`` on (for its ``user``, if a console)."""

@@ -151,7 +151,7 @@ class Backend:
                 max_message_bytes=config.max_upload_bytes + UPLOAD_SLACK_BYTES,
                 stamp_arrivals=True,
                 ingress_rate_limits=tuple(
-                    (self.keys.cmd(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop"
+                    (self.keys.cmd_any(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop"
                 ),
             )
         )

@@ -21,7 +21,7 @@ def flood(port: int, seconds: float, operator: str, name: str = "velocity") -> t
     keys = protocol.Keys("hexapod")
     payload = protocol.command_payload(name, operator=operator, vx_mps=0.05) if name == "velocity" else b"{}"
     with open_session(LinkOptions(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))) as session:
-        publisher: zenoh.Publisher = session.declare_publisher(keys.cmd(name), **publisher_options(name))
+        publisher: zenoh.Publisher = session.declare_publisher(keys.cmd(name, operator), **publisher_options(name))
         time.sleep(1.0)  # linked up
         sent, t0 = 0, time.monotonic()
         while time.monotonic() - t0 < seconds:
