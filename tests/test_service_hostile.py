@@ -91,7 +91,7 @@ def robot(folder):
 
 
 def _upload(robot, data: bytes, name: str, timeout_s: float = 30.0):
-    return robot.query(f"terrain?name={name};operator={robot.operator}", payload=data, timeout_s=timeout_s)
+    return robot.upload_terrain(data, name, timeout_s=timeout_s)
 
 
 def _good_upload(robot) -> None:

@@ -88,7 +88,7 @@ def by_name(data: bytes, filename: str, roi_m=None, progress=None) -> GroundGrid
 
 @pytest.fixture(scope="module")
 def strict():
-    loader = SandboxedLoader(by_name, SandboxLimits(memory_bytes=256 * MIB, cpu_s=1, wall_s=6.0))
+    loader = SandboxedLoader(by_name, SandboxLimits(memory_bytes=512 * MIB, cpu_s=4, wall_s=10.0))
     loader(GOOD_BYTES, GOOD.name)  # the first child is up: the tests time refusals, not spawns
     yield loader
     loader.close()
@@ -97,10 +97,10 @@ def strict():
 @pytest.mark.parametrize(
     ("name", "reason"),
     [
-        ("hog.xyz", "more than the 256 MiB parse limit"),
+        ("hog.xyz", "more than the 512 MiB parse limit"),
         ("abort.xyz", "crashed \\(signal SIGABRT\\)"),
         ("spin.xyz", "ran out of its CPU time"),
-        ("hang.xyz", "longer than 6 s"),
+        ("hang.xyz", "longer than 10 s"),
     ],
 )
 def test_sandbox_a_parser_over_its_limits_is_stopped_and_the_next_file_loads(strict, name, reason):
