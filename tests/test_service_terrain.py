@@ -147,7 +147,7 @@ def test_service_backend_walks_a_loaded_terrain_on_its_map():
         robot.send("gait", gait="auto")
         robot.send("velocity", vx_mps=0.08)
         t0 = robot.state["t_s"]
-        assert robot.wait_for(lambda c: c.state["t_s"] > t0 + 45.0, 150.0)
+        assert robot.wait_for(lambda c: c.state["t_s"] > t0 + 45.0, 300.0)  # 45 s of its time, however slow
         state = robot.state
         events = robot.events_after(since)
     assert state["body"]["pos_m"][0] > -1.3 + 1.0, state["body"]  # up the ramp
