@@ -1,10 +1,11 @@
 """Untrusted terrain files parsed in a spawned child process with memory, CPU and wall-clock limits.
 
 :class:`SandboxedLoader` wraps any :data:`~backend.terrain_loading.GroundLoader`
-(``(bytes, filename) -> GroundGrid``, ValueError saying why) and is one itself:
-each call sends the file to a child process (multiprocessing *spawn* context,
-nothing inherited but the loader's import path) and returns the child's
-picklable result. The child sets, after its imports and before it reads a
+(``(bytes, filename, roi_m, progress=callback) -> GroundGrid``, ValueError saying
+why) and is one itself: each call sends the file and the ROI to a child process
+(multiprocessing *spawn* context, nothing inherited but the loader's import path),
+relays the loader's progress stages, and returns the child's picklable result or
+raises its ValueError as raised (a NoPlaceToStandError keeps its overview). The child sets, after its imports and before it reads a
 byte of the file:
 
 - ``RLIMIT_AS``: its address space at that point plus ``memory_bytes``, so a
