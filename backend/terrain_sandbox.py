@@ -5,7 +5,8 @@
 why) and is one itself: each call sends the file and the ROI to a child process
 (multiprocessing *spawn* context, nothing inherited but the loader's import path),
 relays the loader's progress stages, and returns the child's picklable result or
-raises its ValueError as raised (a NoPlaceToStandError keeps its overview). The child sets, after its imports and before it reads a
+raises its ValueError as raised (a NoPlaceToStandError keeps its overview).
+The child sets, after its imports and before it reads a
 byte of the file:
 
 - ``RLIMIT_AS``: its address space at that point plus ``memory_bytes``, so a
