@@ -25,6 +25,8 @@ from backend.control.gait_selector import GaitSelector, SelectorConfig
 from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, GaitParams, LegPhase
 from backend.control.joint_motion import JointMotionCalculator, JointTargets
 from backend.control.mapped_ground import MappedGround
+from backend.control.plan_ahead import PlanAhead, PlanAheadConfig
+from backend.control.plan_worker import Runner, SyncRunner
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
@@ -124,14 +126,20 @@ class Controller:
         selector_config: SelectorConfig | None = None,
         carry_config: CarryConfig | None = None,
         cog_tracking_config: CogTrackingConfig | None = None,
+        planner_runner: Runner | None = None,
+        plan_ahead_config: PlanAheadConfig | None = None,
     ) -> None:
         """``compliance_config`` (None: off) switches on the foot impedances, touch-down sensing and
-        the posture block (``posture_config``, its defaults when None); ``enabled=False`` keeps them off."""
+        the posture block (``posture_config``, its defaults when None); ``enabled=False`` keeps them off.
+        ``planner_runner`` plans the steps ahead (backend.control.plan_worker): by default in-process in
+        simulated time with no latency; the real-time backend passes a ``ProcessRunner``. :meth:`close`
+        stops it."""
         self.geom = geom
         self.control_dt_s = control_dt_s
         self.observer = StabilityObserver(geom, observer_config, dt_s=control_dt_s)
         self.adapter = Adapter(geom.weight_n, adaptation_config)
-        self.planner = GaitPlanner(geom, planner_config, carry_config)
+        runner = planner_runner or SyncRunner()
+        self.planner = PlanAhead(GaitPlanner(geom, planner_config, carry_config), runner, plan_ahead_config)
         self.joint_motion = JointMotionCalculator(geom)
         self.servo = JointServo.for_robot(geom, servo_config)
         self.compliance = ComplianceController(
@@ -189,6 +197,10 @@ class Controller:
         self.adapter.reset(sensors.time_s)
         self.servo.reset()
         self.joint_motion.reset()
+
+    def close(self) -> None:
+        """Stop the planner's runner (a worker process exits). The controller is not used after."""
+        self.planner.close()
 
     @property
     def plan(self) -> PlannedState:

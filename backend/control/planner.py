@@ -656,6 +656,19 @@ class GaitPlanner:
                 self._made_room = False  # a foot moved: the room step has been used
         return self._evaluate(self._step, time_s)
 
+    def hold_at_boundary(self, contact: tuple[bool, ...] | None) -> None:
+        """The next step's plan is not ready at the current step's end (backend.control.plan_ahead): finish
+        the step with ``contact`` and hold the stance for HOLD_STEP_S (no foot moves, the body comes to rest);
+        the step after is planned from the hold. Late feet stand where their swings ended meanwhile."""
+        step = self._step
+        if step is None:
+            raise RuntimeError("GaitPlanner.hold_at_boundary before reset")
+        self._contact = contact
+        self._finish_step(step)
+        if self._map is not None:
+            self._map_calibrated = self._map.calibrate(self.footholds_w_m)
+        self._step = self._hold_step(step, step.index + 1, step.gait, step.params)
+
     # --- planning ----------------------------------------------------------------------
     def _finish_step(self, step: _Step) -> tuple[frozenset[int], frozenset[int]]:
         """Commit the step's footholds; returns the feet that should have touched down but did not and, on a

@@ -1,0 +1,319 @@
+"""Plan-ahead: the servo tick evaluates ready steps; planning happens beforehand, elsewhere.
+
+The paper's rolling planner plans the next step while the current one runs.
+:class:`PlanAhead` is the tick's side of that: it holds a replica of the gait
+planner (``view``) whose current step it evaluates, forwards every change to
+the planner replica of a runner (backend.control.plan_worker: in-process in
+simulated time, or a worker process), and takes finished plans back:
+
+* at a step boundary it adopts the boundary plan if one is ready and still
+  holds (planned on the same basis, with the contacts the boundary now
+  shows); it never plans and never waits;
+* a plan not ready at the boundary: the body coasts on at its planned
+  velocity for up to ``grace_s`` (the next step starts with that state, so
+  a plan arriving in time joins smoothly); after that the step ends with a
+  hold of the stance (``GaitPlanner.hold_at_boundary``: no foot moves, the
+  body comes to rest) and a ``plan`` event, and the planner plans on from
+  the hold;
+* a touch-down re-plan (``touch_down``) is asked for the instant
+  ``interrupt_lead_s`` ahead and adopted from then on when ready; one that
+  comes later than ``grace_s`` after its instant is dropped with an event
+  (the swing runs on, as it would have without the request).
+
+Per tick the cost is a non-blocking poll of the runner, a few hundred bytes
+of messages, and at most one unpickling of a planned replica (~0.1-0.3 ms,
+once per step). Same contract as ``GaitPlanner`` for the calls the
+controller makes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from backend.control.carry import CarryPlanner
+from backend.control.feasibility import yaw_rotation
+from backend.control.gaits import Gait, GaitParams
+from backend.control.mapped_ground import MappedGround
+from backend.control.plan_worker import (
+    CHANGES_BASIS,
+    Adopt,
+    Call,
+    Contact,
+    Held,
+    Init,
+    Interrupt,
+    Message,
+    PlanResult,
+    ResultKind,
+    Runner,
+    Share,
+)
+from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
+from backend.control.stairs import StairProfile, StairsConfig
+from backend.control.trajectory import SwingTrajectory, Trajectory
+from backend.params import tunable, validate
+from robot_model.rotations import Array
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanAheadConfig:
+    """How long the tick waits, in planned motion, for a plan that is not ready."""
+
+    grace_s: float = tunable(0.01, 0.0, 0.05, 0.002, "s")  # the body coasts this long at a late boundary
+    interrupt_lead_s: float = tunable(0.0, 0.0, 0.02, 0.002, "s")  # a touch-down re-plan starts this far ahead
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class _Pending:
+    request_id: int
+    start_s: float
+    step_index: int
+    step_out: bool
+
+
+def coast(state: PlannedState, dt_s: float) -> PlannedState:
+    """``state`` carried on ``dt_s`` at its body's planned velocity and yaw rate, the feet where they are."""
+    wz = float(state.body_angvel_w_rad_s[2])
+    turn = yaw_rotation(wz * dt_s)
+    return replace(
+        state,
+        time_s=state.time_s + dt_s,
+        body_pos_w_m=state.body_pos_w_m + state.body_vel_w_mps * dt_s,
+        body_yaw_rad=state.body_yaw_rad + wz * dt_s,
+        body_rot_w=turn @ state.body_rot_w,
+        feet_vel_w_mps=np.zeros_like(state.feet_vel_w_mps),
+    )
+
+
+class PlanAhead:
+    """The tick's side of the rolling planner (see module docstring): ``update(t, contact)`` once per tick."""
+
+    def __init__(self, planner: GaitPlanner, runner: Runner, config: PlanAheadConfig | None = None) -> None:
+        self.view = planner
+        self.ahead = config or PlanAheadConfig()
+        self._runner = runner
+        self._shared = runner.shared
+        self._seq = self._basis = 0
+        self._maps = 0
+        self._events: list[PlannerEvent] = []
+        self._last: dict[str, tuple[Any, ...]] = {}
+        self._contact: tuple[bool, ...] | None | str = "unset"
+        self._boundary: PlanResult | None = None
+        self._interrupts: dict[int, PlanResult] = {}
+        self._pending: _Pending | None = None
+        self._next_request = 0
+        self._waiting_contact: tuple[bool, ...] | None | str = "unset"  # frozen at a boundary without a plan
+        self._send(Share("geom", planner.geom))
+        self._shared.register("geom", planner.geom)
+        self._send(Init(self._shared.dumps(planner)))
+
+    # --- messages ------------------------------------------------------------------------
+    def _send(self, message: Message) -> None:
+        self._seq += 1
+        if isinstance(message, CHANGES_BASIS):
+            self._basis = self._seq
+        self._runner.send(message)
+
+    def _call(self, method: str, *args: Any, dedupe: bool = False) -> Any:
+        """``method`` on the tick's replica now and on the planner's in order; with ``dedupe`` a repeat of
+        the last arguments is not sent (the controller asks for its request every tick)."""
+        if dedupe:
+            if method in self._last and _same(self._last[method], args):
+                return None
+            self._last[method] = args
+        result = getattr(self.view, method)(*args)
+        self._send(Call(method, args))
+        return result
+
+    def request(self, command: BodyVelocity, gait: Gait | None = None, params: GaitParams | None = None) -> None:
+        self._call("request", command, gait, params, dedupe=True)
+
+    def hold_swings(self, hold: bool) -> None:
+        self._call("hold_swings", hold, dedupe=True)
+
+    def sense_touch_down(self, landing_depth_m: float | None) -> None:
+        self._call("sense_touch_down", landing_depth_m)
+
+    def move_supports(self, dz_w_m: Array) -> None:
+        self._call("move_supports", np.asarray(dz_w_m, dtype=float).copy())
+
+    def set_stairs(self, profile: StairProfile | None, config: StairsConfig | None = None) -> None:
+        self._call("set_stairs", profile, config)
+
+    def set_ground_map(self, ground: MappedGround | None) -> None:
+        if ground is not None:  # the map's grid goes over once, by value; from then on by reference
+            self._maps += 1
+            key = f"map{self._maps}"
+            self._send(Share(key, ground.elevation))
+            self._shared.register(key, ground.elevation)
+        self._call("set_ground_map", ground)
+
+    def shift_ground_map(self, shift_xy_m: Array) -> None:
+        self._call("shift_ground_map", np.asarray(shift_xy_m, dtype=float)[:2].copy())
+
+    def reset(self, time_s: float, body_pos_w_m: Array, body_yaw_rad: float, feet_w_m: Array) -> None:
+        self._boundary, self._pending, self._waiting_contact = None, None, "unset"
+        self._interrupts.clear()
+        self._call("reset", time_s, np.asarray(body_pos_w_m, dtype=float).copy(), body_yaw_rad, np.array(feet_w_m))
+
+    def land(self, time_s: float, leg: int, foot_w_m: Array) -> bool:
+        """A swing foot touched down (``GaitPlanner.land``): on both replicas; False if it was not swinging."""
+        foot = np.array(foot_w_m, dtype=float)
+        if not self.view.land(time_s, leg, foot):
+            return False
+        self._send(Call("land", (time_s, leg, foot)))
+        return True
+
+    def touch_down(
+        self, time_s: float, reason: str, body_height_m: float | None = None, step_out_w_m: Array | None = None
+    ) -> bool:
+        """Ask for ``GaitPlanner.touch_down`` from ``interrupt_lead_s`` ahead; False when there is nothing to
+        put down (the same test the planner makes) or the same is asked already."""
+        step = self.view._step
+        if step is None or not step.swings or step.held:
+            return False
+        landing = not any(isinstance(s, SwingTrajectory) for s in step.swings.values())
+        if landing and (step_out_w_m is None or step.stepped_out):
+            return False
+        pending = self._pending
+        if pending is not None and pending.step_index == step.index and (pending.step_out or step_out_w_m is None):
+            return False
+        self._next_request += 1
+        start = time_s + self.ahead.interrupt_lead_s
+        out = None if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float).copy()
+        self._pending = _Pending(self._next_request, start, step.index, out is not None)
+        self._send(Interrupt(self._next_request, start, reason, body_height_m, out))
+        return True
+
+    # --- the tick ------------------------------------------------------------------------
+    def update(self, time_s: float, contact: tuple[bool, ...] | None = None) -> PlannedState:
+        """The plan at ``time_s``: the current step evaluated, after adopting what is due and ready."""
+        step = self.view._step
+        if step is None:
+            raise RuntimeError("PlanAhead.update before reset")
+        if self._waiting_contact == "unset" and contact != self._contact:
+            self._contact = contact
+            self._send(Contact(contact))
+        for result in self._runner.poll():
+            if result.kind is ResultKind.BOUNDARY:
+                self._boundary = result
+            else:
+                self._interrupts[result.request_id] = result
+        self._take_interrupt(time_s)
+        while time_s >= self.view._step.t_end_s - 1e-9:
+            step = self.view._step
+            if self._waiting_contact == "unset":
+                self._waiting_contact = contact
+            if self._boundary_ready(step.index):
+                assert self._boundary is not None
+                self._adopt(self._boundary)
+                continue
+            late_s = time_s - step.t_end_s
+            if late_s < self.ahead.grace_s - 1e-9:
+                return coast(self.view._evaluate(step, step.t_end_s), late_s)
+            message = f"step {step.index + 1} not planned {late_s * 1e3:.0f} ms after its start: holding the stance"
+            self._events.append(PlannerEvent(time_s, "plan", message))
+            held = self._waiting_contact
+            assert not isinstance(held, str)
+            self.view.hold_at_boundary(held)
+            self._send(Held(held))
+            self._waiting_contact, self._boundary = "unset", None
+        return self.view._evaluate(self.view._step, time_s)
+
+    def _boundary_ready(self, step_index: int) -> bool:
+        result, contact = self._boundary, self._waiting_contact
+        if result is None or result.basis != self._basis or result.step_index != step_index:
+            return False
+        assert not isinstance(contact, str)
+        return all(a is None or (contact is not None and a == contact[leg]) for leg, a in enumerate(result.assumed_contact))
+
+    def _take_interrupt(self, time_s: float) -> None:
+        pending = self._pending
+        if pending is None or time_s < pending.start_s - 1e-9:
+            return
+        result = self._interrupts.pop(pending.request_id, None)
+        late_s = time_s - pending.start_s
+        if result is None:
+            if late_s > self.ahead.grace_s + 1e-9:
+                self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan late: the step runs on"))
+                self._pending = None
+            return
+        self._pending = None
+        step = self.view._step
+        assert step is not None
+        if not result.accepted:
+            return
+        if result.basis != self._basis or result.step_index != step.index:
+            self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan overtaken: the step runs on"))
+            return
+        self._adopt(result)
+
+    def _adopt(self, result: PlanResult) -> None:
+        self._events += self.view.drain_events()
+        self.view = self._shared.loads(result.planner)
+        self._events += result.events
+        self._send(Adopt(result.result_id))
+        self._boundary, self._waiting_contact = None, "unset"
+        self._interrupts.clear()
+        if result.kind is ResultKind.BOUNDARY:
+            self._pending = None
+
+    def drain_events(self) -> list[PlannerEvent]:
+        events = self._events + self.view.drain_events()
+        self._events = []
+        return events
+
+    def close(self) -> None:
+        """Stop the runner (a worker process exits)."""
+        self._runner.close()
+
+    # --- read-only, from the tick's replica ------------------------------------------------
+    @property
+    def carry(self) -> CarryPlanner:
+        return self.view.carry
+
+    @property
+    def config(self) -> PlannerConfig:
+        return self.view.config
+
+    @property
+    def footholds_w_m(self) -> Array:
+        return self.view.footholds_w_m
+
+    @property
+    def on_stairs(self) -> bool:
+        return self.view.on_stairs
+
+    @property
+    def body_pitch_rad(self) -> float:
+        return self.view.body_pitch_rad
+
+    @property
+    def blind(self) -> bool:
+        return self.view.blind
+
+    @property
+    def gait(self) -> Gait:
+        return self.view.gait
+
+    def swing_plan(self, leg: int) -> tuple[float, Trajectory] | None:
+        return self.view.swing_plan(leg)
+
+
+def _same(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b, strict=True):
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and np.array_equal(x, y)):
+                return False
+        elif x != y:
+            return False
+    return True
+
