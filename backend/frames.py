@@ -1,6 +1,6 @@
 """Typed frames that cross the boundary between the simulated robot and the controller.
 
-Only :mod:`backend.sim` knows how MuJoCo lays these out; everything else reads
+Only :mod:`backend.world.sim` knows how MuJoCo lays these out; everything else reads
 these frames. Leg arrays are indexed by leg 0..5 (legs 1..6), then actuator
 1..3 of that leg.
 """

@@ -23,7 +23,7 @@ import viser
 import websockets.sync.client
 import zstandard
 
-from backend.link import LinkOptions
+from backend.wire.link import LinkOptions
 from console.app import Console
 
 WARMUP_S = 3.0

@@ -16,8 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parents[1]))  # the repo root: tests.procs and tests.flooder
 
-from backend.client import RobotClient
-from backend.link import LinkOptions
+from backend.wire.client import RobotClient
+from backend.wire.link import LinkOptions
 from tests.procs import backend, free_port, wait_online
 
 RESULTS = Path(__file__).with_name("flood_results.json")

@@ -34,8 +34,8 @@ from backend.control.stability import StabilityObserver
 from backend.frames import ActuatorCommand, SensorFrame
 from backend.scenarios.rough import RoughSpec
 from backend.scenarios.terrain_walk import set_up_on_terrain
-from backend.sim import SimRobot
-from backend.terrain import scatter_bricks
+from backend.world.sim import SimRobot
+from backend.world.terrain import scatter_bricks
 from robot_model import REFERENCE
 from robot_model.kinematics import (
     body_fk,
@@ -230,12 +230,12 @@ def airborne_tile(n: int, rng: np.random.Generator) -> np.ndarray:
 def terrain_worlds(rng: np.random.Generator) -> dict:
     """A 10M-point airborne tile to its ROI map and start poses (peak memory of the pipeline, the points'
     own array included), and the start-pose search alone on a 500 x 500 map."""
-    from backend.ground import GroundGrid
+    from backend.loading.pipeline import WorldRequest, build_world
     from backend.perception import build_elevation_map, terrain_metrics
     from backend.perception.cloud import CloudConfig, prepare_cloud
     from backend.perception.readers import RawPoints
     from backend.perception.start_poses import StartPoseFinder
-    from backend.terrain_world import WorldRequest, build_world
+    from backend.world.ground import GroundGrid
 
     points = airborne_tile(10_000_000, rng)
     offset = np.floor(points.min(axis=0))

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from backend.client import RobotClient
-from backend.link import LinkOptions, open_session
+from backend.wire.client import RobotClient
+from backend.wire.link import LinkOptions, open_session
 
 RESULTS = Path(__file__).with_name("service_results.json")
 STATE_BYTES = 4800
@@ -167,8 +167,8 @@ def loop_overhead(ticks: int = 1500) -> dict[str, float]:
     """Backend.tick (inbox, timers, controller, simulation, hand-off to the publisher at 50 Hz) against
     the bare controller + simulation tick, interleaved in this process."""
     from backend.control.controller import Command, Controller
-    from backend.service import Backend, ServiceConfig
-    from backend.sim import SimRobot
+    from backend.service.backend import Backend, ServiceConfig
+    from backend.world.sim import SimRobot
     from robot_model import REFERENCE
 
     sim, controller = SimRobot(REFERENCE), Controller(REFERENCE)

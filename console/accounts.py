@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
-from backend.protocol import check_name
+from backend.wire.protocol import check_name
 
 SCRYPT_LOG2_N = 14  # n = 16384, r = 8: 16 MiB and ~50 ms a check here, the cost a guess has to pay
 SCRYPT_R = 8

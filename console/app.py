@@ -1,6 +1,6 @@
 """The operator console: a viser server, one Zenoh link to the robot, and the loop between them.
 
-Threads: Zenoh callbacks (inside :class:`~backend.client.RobotClient`) store the newest
+Threads: Zenoh callbacks (inside :class:`~backend.wire.client.RobotClient`) store the newest
 state and events; viser callbacks record intents in each tab's
 :class:`~console.operator.Operator` or enqueue jobs; one worker thread runs the
 blocking queries (config, description, map, terrain upload); one loop thread
@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from backend.client import QueryError, RobotClient
-from backend.link import LinkOptions
-from backend.protocol import ProtocolError, decode_grid, sender_identity
+from backend.wire.client import QueryError, RobotClient
+from backend.wire.link import LinkOptions
+from backend.wire.protocol import ProtocolError, decode_grid, sender_identity
 from console.accounts import Login
 from console.history import StabilityHistory
 from console.operator import Operator

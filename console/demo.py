@@ -7,7 +7,7 @@ import subprocess
 import sys
 import threading
 
-from backend.link import LinkOptions
+from backend.wire.link import LinkOptions
 from console.app import run_console
 
 BACKEND_STOP_TIMEOUT_S = 15.0

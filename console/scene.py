@@ -16,7 +16,7 @@ import numpy as np
 import trimesh
 import viser
 
-from backend.protocol import decode_grid
+from backend.wire.protocol import decode_grid
 from console import geometry as g
 
 SUPPORT_SLOTS = 6

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
-from backend.client import QueryError
-from backend.protocol import MAX_UPLOAD_BYTES, ProtocolError, decode_grid
+from backend.wire.client import QueryError
+from backend.wire.protocol import MAX_UPLOAD_BYTES, ProtocolError, decode_grid
 from console import terrain_view as tv
 
 if TYPE_CHECKING:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from backend.protocol import decode_floats
+from backend.wire.protocol import decode_floats
 from console import terrain_view as tv
 
 COLORS = {"overview": (150, 150, 160), "roi": (230, 40, 40), "pose": (40, 200, 90), "best": (20, 140, 255)}

@@ -15,7 +15,7 @@ from typing import Any
 
 import viser
 
-from backend.terrain_index import SAMPLES_INDEX, read_index, start_pose
+from backend.loading.index import SAMPLES_INDEX, read_index, start_pose
 from console import terrain_view as tv
 
 NO_LIDAR = "LIDAR scans are not available in this backend yet"

@@ -12,9 +12,9 @@ import time
 
 import zenoh
 
-from backend import protocol
-from backend.client import publisher_options
-from backend.link import LinkOptions, open_session
+from backend.wire import protocol
+from backend.wire.client import publisher_options
+from backend.wire.link import LinkOptions, open_session
 
 
 def flood(port: int, seconds: float, operator: str, name: str = "velocity") -> tuple[int, float]:

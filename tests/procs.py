@@ -13,8 +13,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from backend.client import RobotClient
-from backend.link import LinkOptions
+from backend.wire.client import RobotClient
+from backend.wire.link import LinkOptions
 
 START_TIMEOUT_S = 60.0  # importing MuJoCo and building the model on a loaded 2-core machine
 

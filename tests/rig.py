@@ -1,7 +1,7 @@
 """Test helper: a simulated robot and its controller, stepped together in real MuJoCo."""
 
 from backend.control.controller import Command, Controller
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 
 
 class Rig:

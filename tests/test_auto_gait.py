@@ -6,9 +6,9 @@ from pathlib import Path
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait
 from backend.control.stairs import StairProfile, stairs_near
-from backend.ground import ground_from_file
 from backend.perception import terrain_metrics
-from backend.sim import SimRobot
+from backend.world.ground import ground_from_file
+from backend.world.sim import SimRobot
 
 TERRAINS = Path(__file__).parents[1] / "static" / "terrains"
 

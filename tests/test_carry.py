@@ -22,9 +22,9 @@ from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait, PhaseTable, carry_one_table
 from backend.control.stability import convex_hull, edge_distances, inradius_m, reference_margin_m
 from backend.control.trajectory import Quintic
-from backend.protocol import GaitCmd, parse_command
 from backend.scenarios.carry import CarrySpec, run_carry
-from backend.sim import SimRobot
+from backend.wire.protocol import GaitCmd, parse_command
+from backend.world.sim import SimRobot
 from robot_model.kinematics import body_fk, body_ik, nominal_feet_in_leg_frames
 from robot_model.rotations import exp_so3
 
@@ -273,7 +273,7 @@ def test_carry_protocol_gait_names():
 
 @pytest.mark.parametrize("args", [["--distance", "-1"], ["--vx", "nan"], ["--max-duration", "0"]])
 def test_carry_cli_rejects_bad_arguments(args, capsys):
-    from backend.cli import main
+    from backend.cli.main import main
 
     with pytest.raises(SystemExit) as exc:
         main(["scenario", "carry-two", *args])

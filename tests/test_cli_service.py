@@ -95,9 +95,9 @@ def test_cli_scenario_terrain_refuses_bad_arguments(args, status, message, tmp_p
 def test_backend_walks_compliant_unless_asked_not_to():
     """`hexapod backend` walks with the foot impedances, touch-down sensing and posture on, so the swings land
     on a loaded terrain's map; `--no-compliance` walks stiff."""
-    from backend.cli import _parser as build_parser
-    from backend.link import LinkOptions
-    from backend.service import Backend, ServiceConfig
+    from backend.cli.main import _parser as build_parser
+    from backend.service.backend import Backend, ServiceConfig
+    from backend.wire.link import LinkOptions
 
     for compliance in (True, False):
         with Backend(ServiceConfig(compliance=compliance), LinkOptions()) as backend:  # closes its session
@@ -112,8 +112,8 @@ def test_backend_that_is_not_stepping_leaves_the_cpu_idle():
     """A backend whose loop does not step (paused, or built and not yet run) publishes nothing and sleeps: its
     publisher thread spun at full speed when a state was due and none had come, and two backends left open
     by a test slowed the rest of that test worker several-fold (the rough-terrain walks took 10x)."""
-    from backend.link import LinkOptions
-    from backend.service import Backend, ServiceConfig
+    from backend.service.backend import Backend, ServiceConfig
+    from backend.wire.link import LinkOptions
 
     with Backend(ServiceConfig(), LinkOptions()):
         time.sleep(0.2)

@@ -8,7 +8,7 @@ import hashlib
 
 import pytest
 
-from backend.acl import access_control
+from backend.service.acl import access_control
 from console.accounts import Accounts, LoginRefusedError, Role, add_account, hash_password, read_accounts
 from console.accounts import verify_password as verify
 from console.tabs import ConsoleAccess, check_host, gateway_problem

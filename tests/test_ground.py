@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from backend.control.controller import Command, Controller
-from backend.ground import GroundGrid
-from backend.sim import SimRobot
+from backend.world.ground import GroundGrid
+from backend.world.sim import SimRobot
 
 STEP_M = 0.05
 
@@ -109,8 +109,8 @@ def test_ground_robot_starts_at_rest_on_a_scanned_terrain(geom, name):
     not on the ground under its centre: the robot does not bounce off its start, and all six feet carry."""
     from pathlib import Path
 
-    from backend.ground import ground_from_file
     from backend.scenarios.terrain_walk import start_pose
+    from backend.world.ground import ground_from_file
 
     path = Path(__file__).parents[1] / "static" / "terrains" / name
     grid = ground_from_file(path.read_bytes(), path.name)

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from backend.client import QueryError, RobotClient
-from backend.link import LinkOptions, open_session
+from backend.wire.client import QueryError, RobotClient
+from backend.wire.link import LinkOptions, open_session
 from tests.procs import START_TIMEOUT_S, Proc, free_port, running, wait_online
 from tests.test_security import _certificates
 

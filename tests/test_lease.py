@@ -2,7 +2,7 @@
 
 import pytest
 
-from backend.lease import ControlLease, LeaseHeldError
+from backend.service.lease import ControlLease, LeaseHeldError
 
 
 def test_lease_first_commander_holds_and_others_are_refused_by_name():

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from backend import protocol
 from backend.control.gaits import Gait
-from backend.protocol import COMMAND_NAMES, Keys, ProtocolError, parse_command
+from backend.wire import protocol
+from backend.wire.protocol import COMMAND_NAMES, Keys, ProtocolError, parse_command
 
 
 def test_keys_are_under_the_robot_id():

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.ground import GroundGrid, NoPlaceToStandError, ground_from_file
+from backend.loading.pipeline import WorldRequest, load_world
 from backend.perception.elevation import MapConfig, build_elevation_map, resolution_for
 from backend.perception.readers import TerrainError
 from backend.perception.start_poses import StartPoseFinder, energy_stability_margin
 from backend.perception.writers import cloud_bytes
-from backend.sim import SimRobot
-from backend.terrain_world import WorldRequest, load_world
+from backend.world.ground import GroundGrid, NoPlaceToStandError, ground_from_file
+from backend.world.sim import SimRobot
 from robot_model import REFERENCE
 
 LIDAR_DIR = Path(__file__).resolve().parents[2] / "shared" / "lidar"

@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from backend.client import RobotClient
-from backend.link import LinkOptions
+from backend.wire.client import RobotClient
+from backend.wire.link import LinkOptions
 from tests.procs import Proc, backend, client, free_port, running, wait_online
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")

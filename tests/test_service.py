@@ -191,7 +191,7 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
                 continue  # an empty velocity / reset / lease is a valid command (from the lease holder)
             robot.send_raw(name, payload)
             sent += 1
-            time.sleep(0.01)  # zenoh passes one put per key per 0.5 ms from a session (backend.service)
+            time.sleep(0.01)  # zenoh passes one put per key per 0.5 ms from a session (backend.service.backend)
     robot.send_raw("estop", b"{not json")
     sent += 1
     # a sender's first refusals in a second are events of their own, the rest come as one summary with a count;

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from backend.client import QueryError
+from backend.wire.client import QueryError
 from tests.hostile_files import BOMBS, GOOD, one_line_xyz, sparse_file
 from tests.procs import backend, client, free_port, wait_online
 

@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from backend.client import RobotClient
-from backend.link import LinkOptions
+from backend.wire.client import RobotClient
+from backend.wire.link import LinkOptions
 from tests.procs import backend, free_port, wait_online
 
 RATE_HZ = 50.0

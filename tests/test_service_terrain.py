@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend import protocol
-from backend.client import QueryError
-from backend.ground import GroundGrid
+from backend.wire import protocol
+from backend.wire.client import QueryError
+from backend.world.ground import GroundGrid
 from tests.procs import backend, client, free_port, wait_online
 
 TERRAINS = Path(__file__).parents[1] / "static" / "terrains"
@@ -95,7 +95,7 @@ def test_service_lidar_sweep_maps_the_loaded_terrain(robot):
     try:
         since = robot.events_received
         robot.send("lidar", action="sweep")
-        time.sleep(0.01)  # zenoh passes one put per key per 0.5 ms from a session (backend.service)
+        time.sleep(0.01)  # zenoh passes one put per key per 0.5 ms from a session (backend.service.backend)
         robot.send("lidar", action="sweep")
         done = lambda c: any(e["kind"] == "lidar" and "done" in e["message"] for e in c.events_after(since))  # noqa: E731
         assert robot.wait_for(done, 60.0)

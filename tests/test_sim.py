@@ -6,7 +6,7 @@ import pytest
 from backend.control.servo import JointServo
 from backend.frames import ActuatorCommand
 from backend.scenarios.stand import run_stand
-from backend.sim import SimConfig, SimRobot
+from backend.world.sim import SimConfig, SimRobot
 from robot_model.geometry import GRAVITY_MPS2
 from robot_model.kinematics import nominal_stance_q
 from robot_model.leg import WorkspaceError

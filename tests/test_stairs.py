@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from backend.cli import main
+from backend.cli.main import main
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, LegPhase
 from backend.control.planner import BodyVelocity, GaitPlanner
 from backend.control.stability import convex_hull, edge_distances
@@ -22,7 +22,7 @@ from backend.control.stairs import (
     swing_legs_for,
 )
 from backend.perception.elevation import ElevationMap
-from backend.staircase import MAX_RISE_M, MIN_RUN_M, StaircaseSpec
+from backend.world.staircase import MAX_RISE_M, MIN_RUN_M, StaircaseSpec
 from robot_model.geometry import REFERENCE
 from robot_model.kinematics import body_ik
 from robot_model.leg import limit_margins

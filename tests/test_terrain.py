@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from backend.sim import SimRobot
-from backend.terrain import Brick, BrickField, ground_height_m, scatter_bricks
+from backend.world.sim import SimRobot
+from backend.world.terrain import Brick, BrickField, ground_height_m, scatter_bricks
 
 
 def test_terrain_same_seed_same_bricks() -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from backend.terrain_files import TerrainFileError, read_terrain_file, resolve_terrain_path
+from backend.loading.files import TerrainFileError, read_terrain_file, resolve_terrain_path
 from tests.hostile_files import GOOD, sparse_file
 
 LIMIT = 256 * 1024 * 1024

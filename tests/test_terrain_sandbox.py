@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from backend.ground import GroundGrid, ground_from_file
+from backend.loading.sandbox import MIB, SandboxedLoader, SandboxLimits
 from backend.perception.readers import TerrainError, read_points
-from backend.terrain_sandbox import MIB, SandboxedLoader, SandboxLimits
+from backend.world.ground import GroundGrid, ground_from_file
 from tests.hostile_files import BOMBS, GOOD
 
 GOOD_BYTES = GOOD.read_bytes()
@@ -148,8 +148,8 @@ def test_sandbox_keeps_a_warm_child_so_a_load_costs_no_spawn(sandbox):
 
 
 def test_terrain_worker_closes_at_once_with_a_parse_hung_and_a_job_queued_and_answers_both(geom):
-    from backend.sim import SimConfig
-    from backend.terrain_loading import TerrainJob, TerrainWorker
+    from backend.loading.worker import TerrainJob, TerrainWorker
+    from backend.world.sim import SimConfig
 
     worker = TerrainWorker(geom, SimConfig(), SandboxedLoader(by_name, SandboxLimits(wall_s=3600.0)))
     replies: list[tuple[str, bool, str]] = []

@@ -10,7 +10,7 @@ from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait, GaitParams, LegPhase
 from backend.control.posture import PostureConfig
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 
 BIAS_M = 0.03  # the controller believes the body 3 cm lower than it is: the real floor is lower than planned
 

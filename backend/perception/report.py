@@ -1,4 +1,4 @@
-"""The ``hexapod terrain FILE`` report: the world a cloud becomes (:mod:`backend.terrain_world`), metrics,
+"""The ``hexapod terrain FILE`` report: the world a cloud becomes (:mod:`backend.loading.pipeline`), metrics,
 stairs, start poses -> figures, summary.json, elevation.png."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ def terrain_report(
 ) -> tuple[dict, ElevationMap | None, TerrainMetrics | None]:
     """Everything ``hexapod terrain`` prints and writes, as a JSON-ready dict, with the map and metrics
     (None when the ROI gave no map). TerrainError when the file is unusable."""
-    from backend.terrain_world import WorldRequest, load_world, world_summary
+    from backend.loading.pipeline import WorldRequest, load_world, world_summary
 
     path = Path(path)
     data = read_file(path)

@@ -1,6 +1,6 @@
 """Where the robot can stand on a map: a search over poses (x, y, yaw), ranked.
 
-A pose stands the robot as the simulator does (:meth:`backend.sim.SimRobot.standing_pose`): a level body
+A pose stands the robot as the simulator does (:meth:`backend.world.sim.SimRobot.standing_pose`): a level body
 at (x, y, yaw), the six feet at the nominal footholds turned with the heading, each foot sphere resting on
 the surface (:func:`foot_rest_heights`), the hip plane the standing height above the feet's mean ground.
 It is **feasible** when

@@ -47,7 +47,7 @@ from backend.control.controller import Command, Controller
 from backend.control.gaits import CARRY_GAITS, PHASE_TABLES, Gait, LegPhase
 from backend.control.stability import convex_hull, edge_distances, margin, zmp_from_forces
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.mjcf import HeldObject
 

@@ -23,7 +23,7 @@ from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait, LegPhase
 from backend.frames import PushRequest
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 from robot_model.geometry import RobotGeometry
 
 PUSH_POINT_BODY_M = (0.0, 0.0, 0.09)  # top centre of the body

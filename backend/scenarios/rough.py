@@ -25,8 +25,8 @@ from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait, GaitParams, LegPhase
 from backend.control.posture import PostureConfig
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
-from backend.terrain import MAX_BRICK_HEIGHT_M, BrickField, ground_height_m, scatter_bricks
+from backend.world.sim import SimRobot
+from backend.world.terrain import MAX_BRICK_HEIGHT_M, BrickField, ground_height_m, scatter_bricks
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.rotations import quat_to_mat
 

@@ -1,7 +1,7 @@
 """Scenario ``stairs`` (paper 4.1.1): climb a staircase of boxes with the climbing-stairs gait, cross the
 landing and climb down the other side.
 
-The staircase (``backend.staircase``) stands in the MuJoCo world; the
+The staircase (``backend.world.staircase``) stands in the MuJoCo world; the
 controller knows it from the map (an elevation map of the world, read by
 ``perception.stairs``: count, rise, run and where the risers are), or, with
 ``use_map=False``, from the given dimensions. The plan is trusted (no
@@ -42,8 +42,8 @@ from backend.control.stairs import (
     profile_from_map,
 )
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
-from backend.staircase import FOOT_SPAN_M, StaircaseSpec
+from backend.world.sim import SimRobot
+from backend.world.staircase import FOOT_SPAN_M, StaircaseSpec
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.rotations import quat_to_rpy
 

@@ -10,7 +10,7 @@ import numpy as np
 from backend.control.servo import JointServo, ServoConfig
 from backend.frames import ActuatorCommand
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 from robot_model.geometry import GRAVITY_MPS2, RobotGeometry
 from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames, nominal_stance_q
 

@@ -28,11 +28,11 @@ from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, max_speed_
 from backend.control.posture import PostureConfig
 from backend.control.stairs import STAIRS_STEP_PERIOD_S, StairProfile, stairs_in_map, stairs_params
 from backend.frames import SensorFrame
-from backend.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
+from backend.loading.index import documented_start
 from backend.perception import terrain_metrics
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
-from backend.terrain_index import documented_start
+from backend.world.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
+from backend.world.sim import SimRobot
 from robot_model.geometry import RobotGeometry
 
 TIME_ALLOWANCE = 3.0  # times the nominal crossing time, plus a margin, before giving up

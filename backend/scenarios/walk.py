@@ -14,7 +14,7 @@ import numpy as np
 from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait
 from backend.scenarios.common import has_fallen
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 from robot_model.geometry import LEG_NAMES, N_LEGS, RobotGeometry
 
 LOG_EVERY_TICKS = 5  # CSV rows every 10 ms

@@ -28,23 +28,13 @@ from typing import Any
 
 import zenoh
 
-from backend import protocol
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.posture import PostureConfig
-from backend.ground import GroundGrid
-from backend.intake import Intake, IntakeConfig, Received, pull_samples
-from backend.lease import ControlLease, LeaseHeldError
-from backend.lidar_sweep import LidarSweeper
-from backend.link import LinkOptions, declare_access_queryable, open_session, read_users
-from backend.params import bounds_of
-from backend.protocol import Keys, ProtocolError
-from backend.publishing import Outgoing, StatePublisher, event_message
-from backend.sim import SimRobot
-from backend.terrain_files import BUNDLED_TERRAINS, TerrainFileError, resolve_terrain_path
-from backend.terrain_index import documented_start
-from backend.terrain_loading import (
+from backend.loading.files import BUNDLED_TERRAINS, TerrainFileError, resolve_terrain_path
+from backend.loading.index import documented_start
+from backend.loading.worker import (
     MAX_UPLOAD_BYTES,
     GroundLoader,
     TerrainJob,
@@ -52,6 +42,16 @@ from backend.terrain_loading import (
     TerrainWorker,
     map_message,
 )
+from backend.params import bounds_of
+from backend.service.intake import Intake, IntakeConfig, Received, pull_samples
+from backend.service.lease import ControlLease, LeaseHeldError
+from backend.service.publishing import Outgoing, StatePublisher, event_message
+from backend.wire import protocol
+from backend.wire.link import LinkOptions, declare_access_queryable, open_session, read_users
+from backend.wire.protocol import Keys, ProtocolError
+from backend.world.ground import GroundGrid
+from backend.world.lidar_sweep import LidarSweeper
+from backend.world.sim import SimRobot
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 RTF_WINDOW_S = 1.0

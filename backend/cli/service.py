@@ -8,7 +8,7 @@ import signal
 import threading
 from pathlib import Path
 
-from backend.cli_args import duration, positive, speed
+from backend.cli.args import duration, positive, speed
 
 
 def _add_page_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +18,7 @@ def _add_page_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_service_parsers(commands: argparse._SubParsersAction) -> None:
-    from backend.link import DEFAULT_ENDPOINT, add_link_arguments
+    from backend.wire.link import DEFAULT_ENDPOINT, add_link_arguments
 
     backend = commands.add_parser("backend", help="run the robot (sim + controller) as a Zenoh service")
     backend.add_argument("--robot-id", default="hexapod", help="key prefix hexapod/<id>/ (default hexapod)")
@@ -97,11 +97,11 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
 
 
 def _cmd_backend(args: argparse.Namespace) -> int:
-    from backend.ground import ground_from_file
-    from backend.link import link_options
-    from backend.service import ServiceConfig, run_backend
-    from backend.terrain_files import BUNDLED_TERRAINS
-    from backend.terrain_sandbox import MIB, SandboxedLoader, SandboxLimits
+    from backend.loading.files import BUNDLED_TERRAINS
+    from backend.loading.sandbox import MIB, SandboxedLoader, SandboxLimits
+    from backend.service.backend import ServiceConfig, run_backend
+    from backend.wire.link import link_options
+    from backend.world.ground import ground_from_file
 
     config = ServiceConfig(
         robot_id=args.robot_id,
@@ -135,8 +135,8 @@ def _cmd_backend(args: argparse.Namespace) -> int:
 
 
 def _cmd_teleop(args: argparse.Namespace) -> int:
-    from backend.link import link_options
-    from backend.teleop import run_teleop
+    from backend.wire.link import link_options
+    from backend.wire.teleop import run_teleop
 
     if not args.connect and not args.listen:
         args.connect = list(args.default_connect)
@@ -144,7 +144,7 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
 
 
 def _cmd_console(args: argparse.Namespace) -> int:
-    from backend.link import link_options
+    from backend.wire.link import link_options
     from console.accounts import Accounts
     from console.app import run_console
     from console.tabs import ConsoleAccess, check_host
@@ -162,7 +162,7 @@ def _cmd_console_user(args: argparse.Namespace) -> int:
     import getpass
     import os
 
-    from backend.link import PASSWORD_ENV
+    from backend.wire.link import PASSWORD_ENV
     from console.accounts import Role, add_account
 
     password = os.environ.get(PASSWORD_ENV)
@@ -183,7 +183,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    from backend.link import declare_access_queryable, link_options, open_session, read_users
+    from backend.wire.link import declare_access_queryable, link_options, open_session, read_users
 
     link = link_options(args, default_listen=args.default_listen)
     with _stop_on_signals() as stop, open_session(link) as session:

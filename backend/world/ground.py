@@ -170,8 +170,8 @@ def ground_from_file(
     """The ground a point-cloud file describes (any format perception reads), with its start poses, for the
     ROI asked (default: chosen); NoPlaceToStandError when the robot cannot stand anywhere on it, ValueError
     (TerrainError) saying why when the file is unusable. ``progress(stage)`` hears each stage as it starts
-    (``backend.terrain_world.STAGES``)."""
-    from backend.terrain_world import WorldRequest, load_world, world_summary
+    (``backend.loading.pipeline.STAGES``)."""
+    from backend.loading.pipeline import WorldRequest, load_world, world_summary
 
     world = load_world(data, filename, WorldRequest(roi_m=roi_m, resolution_m=resolution_m), progress=progress)
     info = world_summary(world)

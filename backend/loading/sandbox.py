@@ -1,6 +1,6 @@
 """Untrusted terrain files parsed in a spawned child process with memory, CPU and wall-clock limits.
 
-:class:`SandboxedLoader` wraps any :data:`~backend.terrain_loading.GroundLoader`
+:class:`SandboxedLoader` wraps any :data:`~backend.loading.worker.GroundLoader`
 (``(bytes, filename, roi_m, progress=callback) -> GroundGrid``, ValueError saying
 why) and is one itself: each call sends the file and the ROI to a child process
 (multiprocessing *spawn* context, nothing inherited but the loader's import path),

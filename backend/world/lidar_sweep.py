@@ -20,7 +20,7 @@ import numpy as np
 from backend.frames import SensorFrame
 from backend.perception import Binning, ElevationMap, LidarConfig, MapConfig, empty_map, fuse_points
 from backend.perception.lidar import scan_rays, simulate_rays
-from backend.sim import SimRobot
+from backend.world.sim import SimRobot
 from robot_model.rotations import Array, quat_to_mat
 
 MAPPED_HALF_EXTENT_M = 5.0  # the robot's own map covers this far around where the first sweep started

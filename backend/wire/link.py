@@ -4,7 +4,7 @@ One :class:`LinkOptions` per process, built from the command line; :func:`zenoh_
 turns it into a ``zenoh.Config``. Defaults are safe: loopback only, multicast
 scouting off. Security options (DESIGN.md 7, docs/protocol.md "Security"):
 user/password authentication, a default-deny access-control list by role and
-name (:mod:`backend.acl`), TLS.
+name (:mod:`backend.service.acl`), TLS.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import zenoh
 
-from backend.acl import ROLES, access_control
-from backend.protocol import check_name, encode
+from backend.service.acl import ROLES, access_control
+from backend.wire.protocol import check_name, encode
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
@@ -36,7 +36,7 @@ class LinkOptions:
     config_file: Path | None = None
     user: str | None = None  # this process's credentials (client side of usrpwd authentication)
     password: str | None = None
-    users_file: Path | None = None  # listener side: "name:password:role" lines (roles: backend.acl.ROLES)
+    users_file: Path | None = None  # listener side: "name:password:role" lines (roles: backend.service.acl.ROLES)
     tls_ca: Path | None = None  # root certificate that signs the listener's certificate
     tls_cert: Path | None = None  # listener's certificate and key
     tls_key: Path | None = None
@@ -176,7 +176,7 @@ def open_session(options: LinkOptions, *, runtime_dir: Path | None = None) -> ze
 
 
 def _require_auth(config: zenoh.Config, options: LinkOptions, runtime_dir: Path | None) -> None:
-    """usrpwd dictionary from the users file, and the default-deny ACL of :func:`backend.acl.access_control`."""
+    """usrpwd dictionary from the users file, and the default-deny ACL of :func:`backend.service.acl.access_control`."""
     assert options.users_file is not None
     users = read_users(options.users_file)
     folder = Path(runtime_dir) if runtime_dir is not None else options.users_file.parent

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from backend import protocol
 from backend.control.controller import Telemetry
 from backend.frames import SensorFrame
-from backend.protocol import Keys
+from backend.wire import protocol
+from backend.wire.protocol import Keys
 from robot_model.rotations import Array
 
 

@@ -14,9 +14,9 @@ import mujoco
 import numpy as np
 
 from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
-from backend.ground import GroundGrid, flat_ground
 from backend.perception.start_poses import EXACT_ANGLES, EXACT_RINGS, foot_rest_heights
-from backend.terrain import Brick
+from backend.world.ground import GroundGrid, flat_ground
+from backend.world.terrain import Brick
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
 from robot_model.mjcf import (

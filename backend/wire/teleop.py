@@ -26,9 +26,9 @@ import tty
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-from backend.client import RobotClient
-from backend.link import LinkOptions
-from backend.protocol import ProtocolError
+from backend.wire.client import RobotClient
+from backend.wire.link import LinkOptions
+from backend.wire.protocol import ProtocolError
 
 SEND_RATE_HZ = 10.0
 VX_STEP_MPS, VY_STEP_MPS, YAW_STEP_RAD_S = 0.02, 0.02, 0.05

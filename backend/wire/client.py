@@ -19,9 +19,9 @@ from typing import Any
 
 import zenoh
 
-from backend import protocol
-from backend.link import LinkOptions, open_session
-from backend.protocol import Keys, ProtocolError
+from backend.wire import protocol
+from backend.wire.link import LinkOptions, open_session
+from backend.wire.protocol import Keys, ProtocolError
 
 QUERY_TIMEOUT_S = 3.0
 MAX_LIDAR_POINTS = 100_000  # a sweep of the bundled terrains returns 25-45 k

@@ -26,13 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from backend import protocol
 from backend.control.stairs import StairProfile, stairs_in_map
-from backend.ground import GroundGrid, NoPlaceToStandError
+from backend.loading.files import read_terrain_file
 from backend.perception import detect_stairs, terrain_metrics
 from backend.perception.metrics import TerrainMetrics, summarise
-from backend.sim import SimConfig, SimRobot
-from backend.terrain_files import read_terrain_file
+from backend.wire import protocol
+from backend.world.ground import GroundGrid, NoPlaceToStandError
+from backend.world.sim import SimConfig, SimRobot
 from robot_model.geometry import RobotGeometry
 from robot_model.leg import WorkspaceError
 from robot_model.rotations import Array
@@ -41,7 +41,7 @@ MAX_UPLOAD_BYTES = protocol.MAX_UPLOAD_BYTES
 PENDING_JOBS = 2
 
 # (file bytes, file name, ROI or None, progress=callback(stage)) -> grid, or ValueError saying why
-# (NoPlaceToStandError: with the overview to show); backend.ground.ground_from_file is one
+# (NoPlaceToStandError: with the overview to show); backend.world.ground.ground_from_file is one
 GroundLoader = Callable[..., GroundGrid]
 Reply = Callable[[bool, dict], None]  # (accepted, message body)
 Stage = Callable[["TerrainJob", str], None]  # a job entering a stage (terrain_world.STAGES, then "world")
@@ -51,7 +51,7 @@ Stage = Callable[["TerrainJob", str], None]  # a job entering a stage (terrain_w
 class TerrainJob:
     name: str
     data: bytes | None  # None: read ``path`` in the worker
-    path: Path | None  # a resolved path (see backend.terrain_files), read in the worker without blocking
+    path: Path | None  # a resolved path (see backend.loading.files), read in the worker without blocking
     start_xy_yaw: tuple[float, float, float] | None  # None: the terrain's default start
     reply: Reply
     operator: str = protocol.DEFAULT_OPERATOR

@@ -42,7 +42,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from backend import protocol
+from backend.wire import protocol
 
 MAX_SENDERS = 4096  # rate buckets kept; beyond, all are forgotten (a sender naming itself anew is #25's to stop)
 
@@ -85,7 +85,7 @@ class Received:
 def sender_of(key: str) -> str:
     """Who sent a command: its key's chunks between ``cmd/`` and the command name (``alice``, or
     ``console/alice`` for a console's user; the ACL lets each user put only under its own), else the
-    default operator. The payload's ``operator`` never counts (backend.protocol.Keys.command_source)."""
+    default operator. The payload's ``operator`` never counts (backend.wire.protocol.Keys.command_source)."""
     _, found, rest = key.partition("/cmd/")
     sender = rest.rpartition("/")[0] if found else ""
     return sender or protocol.DEFAULT_OPERATOR

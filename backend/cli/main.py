@@ -14,9 +14,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from backend.cli_args import duration, finite, positive, roi_box, start_pose
-from backend.cli_service import HANDLERS as SERVICE_HANDLERS
-from backend.cli_service import add_service_parsers
+from backend.cli.args import duration, finite, positive, roi_box, start_pose
+from backend.cli.service import HANDLERS as SERVICE_HANDLERS
+from backend.cli.service import add_service_parsers
 from backend.control.gaits import Gait
 
 GAIT_CHOICES = " | ".join(g.value for g in Gait)
@@ -148,7 +148,7 @@ def _count(text: str) -> int:
 
 
 def _brick_height(text: str) -> float:
-    from backend.terrain import MAX_BRICK_HEIGHT_M
+    from backend.world.terrain import MAX_BRICK_HEIGHT_M
 
     value = finite(text)
     if not 0.0 < value <= MAX_BRICK_HEIGHT_M:
@@ -339,7 +339,7 @@ def _cmd_carry(args: argparse.Namespace) -> int:
 def _cmd_stairs(args: argparse.Namespace) -> int:
     from backend.scenarios.common import write_summary
     from backend.scenarios.stairs import StairsSpec, plot_stairs, run_stairs
-    from backend.staircase import StaircaseSpec
+    from backend.world.staircase import StaircaseSpec
     from robot_model import REFERENCE
 
     staircase = StaircaseSpec(

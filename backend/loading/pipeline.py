@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from backend.ground import MAX_DRAWN_POINTS, GroundGrid
 from backend.perception.cloud import Cloud, CloudConfig, in_box, prepare_cloud, statistical_outliers
 from backend.perception.elevation import MapConfig, build_elevation_map, point_spacing_m, resolution_for
 from backend.perception.metrics import TerrainMetrics, terrain_metrics
@@ -41,6 +40,7 @@ from backend.perception.roi import (
     roi_centres,
 )
 from backend.perception.start_poses import StartPoseFinder, StartPoseSearch
+from backend.world.ground import MAX_DRAWN_POINTS, GroundGrid
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 STAGES = ("parse", "clean", "map", "poses")

@@ -1,0 +1,1 @@
+"""The ``hexapod`` command line: scenarios and tools (``main``), the service commands (``service``)."""
