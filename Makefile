@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(PY) bench/run.py
 	$(PY) bench/service.py
 	$(PY) bench/flood.py
+	$(PY) bench/loop.py
 
 # every bundled terrain in auto from three starts (~10 min on two cores): bench/crossings.json
 crossings: $(STAMP)

@@ -100,6 +100,16 @@ def add_view_controls(gui: viser.GuiApi, layers: Layers, on_layers: Callable[[],
             on_layers()
 
 
+def _clock_line(state: dict[str, Any], rtf: float | None) -> str:
+    """Simulated time and the real-time factor, with a warning while the backend runs slower than real time."""
+    if rtf is None:
+        return f"sim time {state['t_s']:.1f}"
+    line = f"sim time **{state['t_s']:.1f} s** | RTF **{rtf:.2f}**"
+    if state.get("slow"):
+        line += f" | **SLOW: {state.get('late_ticks', 0.0) * 100:.0f} % of ticks late**"
+    return line
+
+
 def status_markdown(state: dict[str, Any] | None, online: bool, age_s: float) -> str:
     if not online:
         return "**backend: OFFLINE** (no liveliness token; the console reconnects when it is back)"
@@ -113,7 +123,7 @@ def status_markdown(state: dict[str, Any] | None, online: bool, age_s: float) ->
     x, y, zb = state["body"]["pos_m"]
     lines = [
         f"**backend: online**{stale} | **E-STOP ENGAGED**" if state["estop"] else f"**backend: online**{stale}",
-        f"sim time **{state['t_s']:.1f} s** | RTF **{rtf:.2f}**" if rtf is not None else f"sim time {state['t_s']:.1f}",
+        _clock_line(state, rtf),
         f"gait **{gait}** | speed {state['speed_mps']:.2f} m/s",
         f"margin **{s['margin']:.2f}** (predicted {s['margin_predicted']:.2f})",
         f"body x {x:.2f} y {y:.2f} z {zb:.2f} m",

@@ -45,6 +45,7 @@ from backend.loading.worker import (
 from backend.params import bounds_of
 from backend.service.intake import Intake, IntakeConfig, Received, pull_samples
 from backend.service.lease import ControlLease, LeaseHeldError
+from backend.service.pacing import Pacer
 from backend.service.publishing import Outgoing, StatePublisher, event_message
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, declare_access_queryable, open_session, read_users
@@ -54,7 +55,6 @@ from backend.world.lidar_sweep import LidarSweeper
 from backend.world.sim import SimRobot
 from robot_model.geometry import REFERENCE, RobotGeometry
 
-RTF_WINDOW_S = 1.0
 STAGE_TEXT = {  # a terrain load's stages, as its progress events say them
     "parse": "reading the file",
     "clean": "cleaning the cloud",
@@ -68,7 +68,6 @@ INGRESS_RATE_HZ = 2000.0
 RING_SIZE = 16384  # commands zenoh holds for the loop (newest kept): 8 ticks of the fastest flood
 ESTOP_SUFFIX = "/estop"  # the last chunk of an e-stop's key, whoever sends it
 UPLOAD_SLACK_BYTES = 64 * 1024  # zenoh's message limit: the upload limit plus the query's own framing
-MAX_LAG_S = 0.1  # further behind wall-clock than this, the loop gives up catching up (and counts it)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -139,8 +138,7 @@ class Backend:
         self._velocity_stamp_s: float | None = None
         self._lease = ControlLease(config.lease_timeout_s)
         self._intake = Intake(dataclasses.replace(config.intake, inbox_size=config.inbox_size))
-        self._tick_times = collections.deque(maxlen=round(RTF_WINDOW_S / self.controller.control_dt_s))
-        self.deadline_misses = 0
+        self._pacer = Pacer(self.controller.control_dt_s, config.speed)
         self.ticks = 0
         self._description = protocol.encode(self._describe())
         self._config_bytes = protocol.encode(self._config_message())
@@ -290,23 +288,19 @@ class Backend:
     # ---------------------------------------------------------------- the loop
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
-        """Tick until ``stop`` is set (or ``duration_s`` of simulated time has passed)."""
-        dt = self.controller.control_dt_s
-        speed = self.config.speed
+        """Tick until ``stop`` is set (or ``duration_s`` of simulated time has passed), paced to wall time by
+        the pacer (``backend.service.pacing``): time lost to a stall is dropped and reported, never caught up."""
         t_end = None if duration_s is None else self.frame.time_s + duration_s
-        anchor_wall, anchor_sim = time.monotonic(), self.frame.time_s
+        self._pacer.start(self.frame.time_s)
         while not stop.is_set() and (t_end is None or self.frame.time_s < t_end - 1e-9):
             self.tick()
-            if speed is None:
-                continue
-            due = anchor_wall + (self.frame.time_s - anchor_sim) / speed
-            lag = time.monotonic() - due
-            if lag < 0.0:
-                time.sleep(-lag)
-            elif lag > dt / speed:
-                self.deadline_misses += 1
-                if lag > MAX_LAG_S:  # overloaded: stop trying to catch up, run late from now on
-                    anchor_wall, anchor_sim = time.monotonic(), self.frame.time_s
+            for event in self._pacer.after_tick(self.frame.time_s):
+                self._async_events.append(self._loop_event(event.kind, event.message))
+
+    @property
+    def deadline_misses(self) -> int:
+        """Ticks that ended more than one tick period late, since start."""
+        return self._pacer.deadline_misses
 
     def tick(self) -> None:
         """One control tick: apply queued commands, safety timers, controller, simulation, publish."""
@@ -324,7 +318,6 @@ class Backend:
         self.frame = self.sim.step(actuators)
         events += self._scan()
         self.ticks += 1
-        self._tick_times.append(now)
         events += [event_message(telemetry.time_s, e.kind, e.message) for e in telemetry.events]
         self._publisher.submit(
             events,
@@ -402,6 +395,9 @@ class Backend:
         return {
             "rtf": None if self.real_time_factor is None else round(self.real_time_factor, 3),
             "deadline_misses": self.deadline_misses,
+            "late_ticks": round(self._pacer.late_fraction, 4),  # share of the last second's ticks
+            "slow": self._pacer.slow,
+            "dropped_s": round(self._pacer.dropped_s, 3),
             "lease_holder": lease.holder,
             "intake": dict(self._intake.counts),  # commands dropped (inbox full, over the rate) and refused as stale
             "lidar": {"sweeping": self._lidar.active, "progress": round(self._lidar.progress, 3)},
@@ -416,10 +412,7 @@ class Backend:
     @property
     def real_time_factor(self) -> float | None:
         """Simulated seconds per wall second over the last second of ticks."""
-        times = self._tick_times
-        if len(times) < 2 or times[-1] <= times[0]:
-            return None
-        return (len(times) - 1) * self.controller.control_dt_s / (times[-1] - times[0])
+        return self._pacer.real_time_factor
 
     def _check_timers(self, now: float) -> list[dict]:
         events = []
