@@ -6,10 +6,12 @@ foot left far behind."""
 import numpy as np
 import pytest
 
+from backend.control import footholds, step_checks
+from backend.control.footholds import EDGE_OFFSETS as _EDGE_OFFSETS
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait
 from backend.control.mapped_ground import MAX_CALIBRATION_M, MappedGround
-from backend.control.planner import (
-    _EDGE_OFFSETS,
+from backend.control.planner import GaitPlanner
+from backend.control.step import (
     EDGE_MARGIN_M,
     EDGE_STEP_M,
     HOLD_STEP_S,
@@ -19,7 +21,6 @@ from backend.control.planner import (
     RAISE_STEPS_M,
     SWING_CLEARANCE_M,
     BodyVelocity,
-    GaitPlanner,
 )
 from backend.perception.elevation import ElevationMap
 from robot_model.geometry import REFERENCE
@@ -84,14 +85,14 @@ def test_mapped_ground_footholds_and_apexes_follow_the_map(geom) -> None:
         p.sense_touch_down(depth)
     mapped.set_ground_map(MappedGround.of(_map(), R))
     on_box, floor = np.array([0.55, 0.3]), np.array([0.2, 0.3])
-    assert mapped._expected_ground_z(on_box) == pytest.approx(BOX_TOP_M + R, abs=1e-12)
-    assert mapped._expected_ground_z(floor) == pytest.approx(R, abs=1e-12)
-    assert blind._expected_ground_z(on_box) == pytest.approx(R)
+    assert footholds.expected_ground_z(mapped, on_box) == pytest.approx(BOX_TOP_M + R, abs=1e-12)
+    assert footholds.expected_ground_z(mapped, floor) == pytest.approx(R, abs=1e-12)
+    assert footholds.expected_ground_z(blind, on_box) == pytest.approx(R)
     start = _feet_on_floor(geom)[0]
     beyond = np.array([0.9, start[1]])  # a swing across the box onto the floor behind it
-    apex = mapped._swing_apex_z(start, beyond, R, 0.05)
+    apex = footholds.swing_apex_z(mapped, start, beyond, R, 0.05)
     assert apex == pytest.approx(BOX_TOP_M + R + SWING_CLEARANCE_M, abs=1e-12)
-    assert blind._swing_apex_z(start, beyond, R, 0.05) == pytest.approx(R + 0.05)
+    assert footholds.swing_apex_z(blind, start, beyond, R, 0.05) == pytest.approx(R + 0.05)
 
 
 def test_mapped_ground_footholds_step_off_a_trench_the_map_shows(geom) -> None:
@@ -108,15 +109,15 @@ def test_mapped_ground_footholds_step_off_a_trench_the_map_shows(geom) -> None:
     mapped.set_ground_map(MappedGround.of(trench, R))
     heading = np.array([1.0, 0.0])
     for inside, rim in ((0.95, 0.9), (1.1, 1.15)):
-        moved = mapped._off_holes(np.array([inside, 0.2]), heading)
+        moved = footholds.off_holes(mapped, np.array([inside, 0.2]), heading)
         assert moved[1] == pytest.approx(0.2)
         clear = R + HOLE_MARGIN_M
         assert abs(moved[0] - rim) >= clear - RES  # the map's cells: within one of the exact clearance
         assert abs(moved[0] - rim) <= clear + 2 * RES  # the nearer rim, not the far one
-        assert not mapped._over_hole(moved)
+        assert not footholds.over_hole(mapped, moved)
     solid = np.array([0.5, 0.2])
-    assert mapped._off_holes(solid, heading) is solid
-    assert blind._off_holes(np.array([1.0, 0.2]), heading)[0] == 1.0
+    assert footholds.off_holes(mapped, solid, heading) is solid
+    assert footholds.off_holes(blind, np.array([1.0, 0.2]), heading)[0] == 1.0
 
 
 def test_mapped_ground_a_support_that_bears_no_load_reaches_down_once(geom) -> None:
@@ -169,7 +170,7 @@ def test_mapped_ground_footholds_step_off_a_box_edge(geom) -> None:
     for edge_x in BOX_X_M:
         planned = np.array([edge_x + 0.005, 0.2])
         assert ground.height_range(planned, radius)[0] == pytest.approx(BOX_TOP_M)
-        moved = mapped._off_edges(planned)
+        moved = footholds.off_edges(mapped, planned)
         shift = float(np.hypot(*(moved - planned)))
         assert 0.0 < shift <= MAX_EDGE_SHIFT_M + 1e-12
         assert ground.height_range(moved, radius)[0] <= EDGE_STEP_M
@@ -177,10 +178,10 @@ def test_mapped_ground_footholds_step_off_a_box_edge(geom) -> None:
         assert (ground.height_range(nearer, radius) > EDGE_STEP_M).all()  # none nearer is even
     planned = np.array([BOX_X_M[0] + 0.005, 0.2])
     swing = mapped._swing_to(0, planned, np.array([1.0, 0.0]), DEFAULT_PARAMS[Gait.ONE_BY_ONE], 1.0)
-    assert swing.end_w_m[:2] == pytest.approx(mapped._off_edges(planned))  # the swings land there
+    assert swing.end_w_m[:2] == pytest.approx(footholds.off_edges(mapped, planned))  # the swings land there
     for even in (np.array([0.575, 0.2]), np.array([0.0, 0.2])):  # the box top's middle; the floor
-        assert mapped._off_edges(even) is even
-    assert blind._off_edges(np.array([BOX_X_M[0], 0.2]))[0] == BOX_X_M[0]
+        assert footholds.off_edges(mapped, even) is even
+    assert footholds.off_edges(blind, np.array([BOX_X_M[0], 0.2]))[0] == BOX_X_M[0]
 
 
 def test_mapped_ground_the_body_rises_before_a_swing_that_cannot_lift_over_its_way(geom) -> None:
@@ -219,7 +220,7 @@ def test_mapped_ground_the_body_rises_before_a_swing_that_cannot_lift_over_its_w
     assert f"step 1: body up {rise * 100:.0f} cm to lift leg 1 over its way" in events
     assert set(after.swings) == {0}  # then leg 1 steps, from the raised height, onto the box
     assert after.swings[0].end_w_m[2] > top
-    assert mapped._check_walk(after)[0] is None
+    assert step_checks.check_walk(mapped, after)[0] is None
     assert mapped._feet_w[0, 0] > feet[0, 0] + 0.2
     assert not any("body up" in e.message for e in blind.drain_events())  # blind, it sees no box to lift over
 
@@ -245,11 +246,13 @@ def test_mapped_ground_no_step_leaves_a_standing_foot_far_behind(geom) -> None:
         return end[0] + geom.nominal_feet_in_body[0, 0] - feet[0, 0]
 
     full = mapped._make_step(prev, 1, Gait.ONE_BY_ONE, params, swing, BodyVelocity(0.1), 1.4)
-    assert behind_at_end(full) > MAX_BEHIND_M and mapped._check(full)[0] is None  # in reach: only this limits it
-    assert mapped._behind_violation(full) == f"leg 1 {behind_at_end(full):.2f} m behind its place"
+    assert (
+        behind_at_end(full) > MAX_BEHIND_M and step_checks.check(mapped, full)[0] is None
+    )  # in reach: only this limits it
+    assert step_checks.behind_violation(mapped, full) == f"leg 1 {behind_at_end(full):.2f} m behind its place"
     still = mapped._make_step(prev, 1, Gait.ONE_BY_ONE, params, swing, BodyVelocity(), 1.4)
-    assert mapped._behind_violation(still) is None
-    assert blind._behind_violation(full) is None
+    assert step_checks.behind_violation(mapped, still) is None
+    assert step_checks.behind_violation(blind, full) is None
     step = mapped._feasible_step(prev, 1, Gait.ONE_BY_ONE, params, swing, BodyVelocity(0.1))
     assert 0.25 < behind_at_end(step) and behind_at_end(step) <= MAX_BEHIND_M + 1e-9
     assert any("leg 1" in e.message and "behind its place" in e.message for e in mapped.drain_events())

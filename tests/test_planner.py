@@ -5,10 +5,12 @@ import math
 import numpy as np
 import pytest
 
+from backend.control import footholds, recovery, step_checks
 from backend.control.gaits import PHASE_TABLES, Gait, LegPhase
 from backend.control.joint_motion import JointMotionCalculator
-from backend.control.planner import SUPPORT_MARGIN_M, BodyVelocity, GaitPlanner, advance_pose
+from backend.control.planner import GaitPlanner
 from backend.control.stability import convex_hull, edge_distances
+from backend.control.step import SUPPORT_MARGIN_M, BodyVelocity, advance_pose
 from robot_model.kinematics import body_ik
 from robot_model.leg import limit_margins
 
@@ -166,7 +168,7 @@ def test_planner_lifts_no_foot_with_the_body_outside_the_feet_left(geom):
     the five feet left, and the robot tipped over it."""
     from dataclasses import replace
 
-    from backend.control.planner import LIFT_SUPPORT_MIN_M
+    from backend.control.step import LIFT_SUPPORT_MIN_M
     from backend.control.trajectory import HoldTrajectory
 
     feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
@@ -187,10 +189,10 @@ def test_planner_lifts_no_foot_with_the_body_outside_the_feet_left(geom):
     lift = replace(hold, swings={0: HoldTrajectory(feet[0] + [0.0, 0.0, 0.05])})
     for refused in (-0.004, 0.5 * LIFT_SUPPORT_MIN_M):
         inside_by(refused)
-        assert "as a foot lifts" in p._support_violation(lift)
+        assert "as a foot lifts" in step_checks.support_violation(p, lift)
     inside_by(1.5 * LIFT_SUPPORT_MIN_M)
-    assert p._support_violation(lift) is None
-    assert p._support_violation(hold) is None
+    assert step_checks.support_violation(p, lift) is None
+    assert step_checks.support_violation(p, hold) is None
 
 
 def test_planner_does_not_walk_the_body_over_feet_left_behind(geom):
@@ -272,11 +274,11 @@ def test_planner_room_step_moves_the_body_toward_a_leg_at_its_stroke_end(geom):
     feet = geom.nominal_feet_in_body + p0
     p = GaitPlanner(geom)
     p.reset(0.0, p0, 0.0, feet)
-    assert p._room_step(p._step, 1, Gait.TRIPOD, p._request.params) is None
+    assert recovery.room_step(p, p._step, 1, Gait.TRIPOD, p._request.params) is None
     feet[3, 2] -= 0.18
     p.reset(0.0, p0, 0.0, feet)
     before = limit_margins(body_ik(geom, p0, np.eye(3), feet))
-    step = p._room_step(p._step, 1, Gait.TRIPOD, p._request.params)
+    step = recovery.room_step(p, p._step, 1, Gait.TRIPOD, p._request.params)
     end = step.body(step.duration_s)[0]
     np.testing.assert_allclose(end[:3] - p0, [-0.03, -0.03, -0.03], atol=1e-12)
     after = limit_margins(body_ik(geom, end[:3], np.eye(3), feet))
@@ -298,17 +300,19 @@ def test_planner_a_skip_after_a_room_step_keeps_the_room(geom, monkeypatch):
     p.reset(0.0, p0, 0.0, feet)
     params = p._request.params
     tripod = PHASE_TABLES[Gait.TRIPOD].steps[0]
-    check = p._check_walk  # no foot's step fits; a body move may
+    check = step_checks.check_walk  # no foot's step fits; a body move may
     stuck = ("leg 4 actuator 1 stroke", math.inf)
-    monkeypatch.setattr(p, "_check_walk", lambda step: stuck if step.swings else check(step))
-    room = p._fallback_step(p._step, 1, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
+    monkeypatch.setattr(step_checks, "check_walk", lambda q, step: stuck if step.swings else check(q, step))
+    room = recovery.fallback_step(p, p._step, 1, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
     assert room.body(room.duration_s)[0][2] == pytest.approx(p0[2] - 0.03)
-    monkeypatch.setattr(p, "_room_step", lambda *args: None)  # and no more room to make
-    kept = p._fallback_step(room, 2, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
+    monkeypatch.setattr(recovery, "room_step", lambda *args: None)  # and no more room to make
+    kept = recovery.fallback_step(p, room, 2, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
     assert kept.body(kept.duration_s)[0][2] == pytest.approx(p0[2] - 0.03) and not kept.swings
     p._made_room = False
-    back = p._fallback_step(room, 2, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
-    assert back.body(back.duration_s)[0][2] == pytest.approx(p._body_z(geom.body.standing_height_m, np.zeros(2)))
+    back = recovery.fallback_step(p, room, 2, Gait.TRIPOD, params, tripod, 1.7, "leg 4 actuator 1 stroke")
+    assert back.body(back.duration_s)[0][2] == pytest.approx(
+        footholds.body_z(p, geom.body.standing_height_m, np.zeros(2))
+    )
     messages = [e.message for e in p.drain_events()]
     assert "step 2 skipped: leg 4 actuator 1 stroke" in messages
     assert "step 2 skipped: leg 4 actuator 1 stroke; body back to standing height" in messages

@@ -5,7 +5,8 @@ import pytest
 
 from backend.control.gaits import Gait, GaitParams, LegPhase
 from backend.control.mapped_ground import MappedGround
-from backend.control.planner import MAX_SEEK_DEPTH_M, BodyVelocity, GaitPlanner
+from backend.control.planner import GaitPlanner
+from backend.control.step import MAX_SEEK_DEPTH_M, BodyVelocity
 from backend.perception.elevation import ElevationMap
 
 DT = 0.002

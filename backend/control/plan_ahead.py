@@ -103,12 +103,12 @@ class PlanAhead:
         self._maps = 0
         self._events: list[PlannerEvent] = []
         self._last: dict[str, tuple[Any, ...]] = {}
-        self._contact: tuple[bool, ...] | None | str = "unset"
+        self._contact: tuple[bool, ...] | str | None = "unset"
         self._boundary: PlanResult | None = None
         self._interrupts: dict[int, PlanResult] = {}
         self._pending: _Pending | None = None
         self._next_request = 0
-        self._waiting_contact: tuple[bool, ...] | None | str = "unset"  # frozen at a boundary without a plan
+        self._waiting_contact: tuple[bool, ...] | str | None = "unset"  # frozen at a boundary without a plan
         self._send(Share("geom", planner.geom))
         self._shared.register("geom", planner.geom)
         self._send(Init(self._shared.dumps(planner)))
@@ -231,7 +231,9 @@ class PlanAhead:
         if result is None or result.basis != self._basis or result.step_index != step_index:
             return False
         assert not isinstance(contact, str)
-        return all(a is None or (contact is not None and a == contact[leg]) for leg, a in enumerate(result.assumed_contact))
+        return all(
+            a is None or (contact is not None and a == contact[leg]) for leg, a in enumerate(result.assumed_contact)
+        )
 
     def _take_interrupt(self, time_s: float) -> None:
         pending = self._pending
@@ -316,4 +318,3 @@ def _same(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
         elif x != y:
             return False
     return True
-

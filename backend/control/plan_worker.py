@@ -167,9 +167,7 @@ def deciding_legs(planner: GaitPlanner) -> frozenset[int]:
     if step is None or planner._landing_depth_m is None:
         return frozenset()
     legs = set(planner._ungrounded)
-    legs |= {
-        leg for leg, s in step.swings.items() if not isinstance(s, HoldTrajectory) and leg not in step.held
-    }
+    legs |= {leg for leg, s in step.swings.items() if not isinstance(s, HoldTrajectory) and leg not in step.held}
     if planner._mapped and len(step.swing_legs) <= 2 and not step.held:
         legs |= {leg for leg in range(N_LEGS) if leg not in step.swings}
     return frozenset(legs)
@@ -235,9 +233,7 @@ class PlanWorker:
         self._interrupts.clear()
         legs = deciding_legs(self.planner)
         contact = self._contact
-        assumed = tuple(
-            (None if contact is None or leg not in legs else bool(contact[leg])) for leg in range(N_LEGS)
-        )
+        assumed = tuple((None if contact is None or leg not in legs else bool(contact[leg])) for leg in range(N_LEGS))
         if self._planned != (self._basis, assumed):
             self._planned = (self._basis, assumed)
             results.append(self._boundary(assumed))
@@ -246,7 +242,9 @@ class PlanWorker:
     def _copy(self) -> GaitPlanner:
         return self.shared.loads(self.shared.dumps(self.planner))
 
-    def _finish(self, copy: GaitPlanner, kind: ResultKind, assumed: tuple[bool | None, ...], t0: float, **kw: Any) -> PlanResult:
+    def _finish(
+        self, copy: GaitPlanner, kind: ResultKind, assumed: tuple[bool | None, ...], t0: float, **kw: Any
+    ) -> PlanResult:
         if self.delay_s > 0.0:
             _busy_wait(self.delay_s)
         self._next_id += 1
@@ -278,9 +276,7 @@ class PlanWorker:
         copy = self._copy()
         accepted = copy.touch_down(request.start_s, request.reason, request.body_height_m, request.step_out_w_m)
         none = (None,) * N_LEGS
-        return self._finish(
-            copy, ResultKind.INTERRUPT, none, t0, request_id=request.request_id, accepted=accepted
-        )
+        return self._finish(copy, ResultKind.INTERRUPT, none, t0, request_id=request.request_id, accepted=accepted)
 
 
 def _encode(shared: SharedObjects, message: Message) -> bytes:

@@ -25,6 +25,7 @@ import numpy as np
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import OBSERVER_WARMUP_S, Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, max_speed_mps
+from backend.control.plan_worker import Runner
 from backend.control.posture import PostureConfig
 from backend.control.stairs import STAIRS_STEP_PERIOD_S, StairProfile, stairs_in_map, stairs_params
 from backend.frames import SensorFrame
@@ -82,14 +83,18 @@ def set_up_on_terrain(
     terrain: Path,
     start_dy_m: float = 0.0,
     start_xy_yaw: tuple[float, float, float] | None = None,
+    runner: Runner | None = None,
 ) -> TerrainSetup:
     """The terrain as the simulated ground and the controller's map, the robot at ``start_xy_yaw`` (default
-    :func:`start_pose`) moved ``start_dy_m`` sideways, compliance on."""
+    :func:`start_pose`) moved ``start_dy_m`` sideways, compliance on; ``runner`` plans the steps (default:
+    in-process in simulated time, backend.control.plan_worker)."""
     grid = ground_from_file(terrain.read_bytes(), terrain.name)
     x0, y0, yaw0 = start_xy_yaw or start_pose(grid, terrain)
     start = (x0, y0 + start_dy_m, yaw0)
     sim = SimRobot(geom, ground=grid, start_xy_yaw=start)
-    controller = Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+    controller = Controller(
+        geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig(), planner_runner=runner
+    )
     frame = sim.read()
     controller.reset(frame)
     controller.set_terrain(terrain_metrics(grid.elevation))
