@@ -2,6 +2,9 @@
 
 Two cases, each run twice in the same process (same machine load):
 
+Wall time (``*_us``) and the tick thread's CPU time (``*_cpu_us``: what the tick itself costs, without
+the time other processes on a loaded machine take from it).
+
 * ``bricks``: bricks.laz in auto from its documented start (touch-down sensing, a map), the ticks
   that cross a step boundary (a new step index, a touch-down re-plan or a held stance);
 * ``carry-two``: take up the 15 kg box, walk; the ticks that start a carry step (COG shifts).
@@ -61,18 +64,22 @@ def _run(case: str, mode: str, seconds: float) -> dict[str, Any]:
 
     boundary: list[float] = []
     every: list[float] = []
+    cpu: list[float] = []
+    boundary_cpu: list[float] = []
     late = 0
     last_index = -1
     try:
         for _ in range(round(seconds / controller.control_dt_s)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             actuators, tel = controller.step(frame, command(frame.time_s))
             dt_us = (time.perf_counter() - t0) * 1e6
+            cpu.append((time.thread_time() - c0) * 1e6)
             frame = sim.step(actuators)
             every.append(dt_us)
             replanned = tel.step_index != last_index or any(e.kind in ("touchdown", "plan") for e in tel.events)
             if replanned:
                 boundary.append(dt_us)
+                boundary_cpu.append(cpu[-1])
             late += sum(e.kind == "plan" for e in tel.events)
             last_index = tel.step_index
     finally:
@@ -83,6 +90,8 @@ def _run(case: str, mode: str, seconds: float) -> dict[str, Any]:
         "sim_s": seconds,
         "boundary_tick_us": _figures(boundary[1:]),
         "tick_us": _figures(every[10:]),
+        "boundary_tick_cpu_us": _figures(boundary_cpu[1:]),
+        "tick_cpu_us": _figures(cpu[10:]),
         "late_plans": late,
         "body_xy_m": [float(v) for v in frame.body_pos_w_m[:2]],
     }
@@ -99,13 +108,12 @@ def main(argv: list[str] | None = None) -> int:
         for mode in ("in-tick", "process"):
             run = _run(case, mode, args.seconds)
             runs.append(run)
-            b, a = run["boundary_tick_us"], run["tick_us"]
-            print(
-                f"{case:9s} {mode:8s} boundary ticks n={b['n']} median {b['median']:.0f} p99 {b['p99']:.0f} "
-                f"max {b['max']:.0f} us; all ticks median {a['median']:.0f} p99 {a['p99']:.0f} max {a['max']:.0f} us;"
-                f" late plans {run['late_plans']}; body at {run['body_xy_m']}",
-                flush=True,
-            )
+            parts = [f"{case:9s} {mode:8s}"]
+            for key in ("boundary_tick_us", "tick_us", "boundary_tick_cpu_us", "tick_cpu_us"):
+                f = run[key]
+                parts.append(f"{key} n={f['n']} median {f['median']:.0f} p99 {f['p99']:.0f} max {f['max']:.0f}")
+            parts.append(f"late plans {run['late_plans']}; body at {run['body_xy_m']}")
+            print("; ".join(parts), flush=True)
     args.out.write_text(json.dumps(runs, indent=2) + "\n", encoding="utf-8")
     return 0
 

@@ -217,8 +217,11 @@ class PlanAhead:
             late_s = time_s - step.t_end_s
             if late_s < self.ahead.grace_s - 1e-9:
                 return coast(self.view._evaluate(step, step.t_end_s), late_s)
-            message = f"step {step.index + 1} not planned {late_s * 1e3:.0f} ms after its start: holding the stance"
-            self._events.append(PlannerEvent(time_s, "plan", message))
+            if not self._late_reported:  # once until a plan is adopted again
+                self._late_reported = True
+                why = "the planner stopped" if self._runner.failed else "not planned yet"
+                message = f"step {step.index + 1} {why} {late_s * 1e3:.0f} ms after its start: holding the stance"
+                self._events.append(PlannerEvent(time_s, "plan", message))
             held = self._waiting_contact
             assert not isinstance(held, str)
             self.view.hold_at_boundary(held)
@@ -261,6 +264,7 @@ class PlanAhead:
         self.view = self._shared.loads(result.planner)
         self._events += result.events
         self._send(Adopt(result.result_id))
+        self._late_reported = False
         self._boundary, self._waiting_contact = None, "unset"
         self._interrupts.clear()
         if result.kind is ResultKind.BOUNDARY:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import io
 import multiprocessing
+import os
 import pickle
 import time
 from collections.abc import Callable
@@ -45,7 +46,10 @@ from backend.control.trajectory import HoldTrajectory
 from robot_model.geometry import N_LEGS
 
 WORKER_START_S = 60.0  # the planner process imports numpy, scipy and the planner before its first plan
-WORKER_JOIN_S = 2.0  # a worker process that has not exited this long after its stop message is terminated
+WORKER_JOIN_S = 2.0
+# On a loaded machine the tick's process gets the CPU before the planner's: a plan a little later only
+# makes the tick coast or hold, a tick late misses the servo deadline.
+WORKER_NICENESS = 10  # a worker process that has not exited this long after its stop message is terminated
 
 
 class SharedObjects:
@@ -325,12 +329,18 @@ class SyncRunner:
         self._tick += 1
         return out
 
+    @property
+    def failed(self) -> bool:
+        """Never: it plans in the caller's process."""
+        return False
+
     def close(self) -> None:
         self._inbox.clear()
 
 
 def _worker_main(conn: Connection, delay_s: float) -> None:
     """The worker process: apply every message waiting, plan, send the results; until ``None``."""
+    os.nice(WORKER_NICENESS)
     worker = PlanWorker(SharedObjects(), delay_s=delay_s)
     conn.send_bytes(b"ready")  # imported: plans from now on come within their planning time
     while True:
@@ -384,6 +394,11 @@ class ProcessRunner:
     @property
     def alive(self) -> bool:
         return self._process.is_alive()
+
+    @property
+    def failed(self) -> bool:
+        """The worker is gone (died or closed): no plan will come."""
+        return self._closed or not self._process.is_alive()
 
     def close(self) -> None:
         """Stop the worker (it finishes the plan it is on) and wait for it."""

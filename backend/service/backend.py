@@ -31,6 +31,7 @@ import zenoh
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
+from backend.control.plan_worker import ProcessRunner
 from backend.control.posture import PostureConfig
 from backend.loading.files import BUNDLED_TERRAINS, TerrainFileError, resolve_terrain_path
 from backend.loading.index import documented_start
@@ -130,6 +131,7 @@ class Backend:
             control_dt_s=self.sim.config.control_dt_s,
             compliance_config=ComplianceConfig(enabled=config.compliance),
             posture_config=PostureConfig(),
+            planner_runner=ProcessRunner(),  # steps planned ahead in a worker process, off the tick
         )
         self.frame = self.sim.read()
         self.controller.reset(self.frame)
@@ -143,16 +145,16 @@ class Backend:
         self._description = protocol.encode(self._describe())
         self._config_bytes = protocol.encode(self._config_message())
         self._map_bytes = protocol.encode(map_message(None, None))
-        self._session = open_session(
-            dataclasses.replace(
-                link,
-                max_message_bytes=config.max_upload_bytes + UPLOAD_SLACK_BYTES,
-                stamp_arrivals=True,
-                ingress_rate_limits=tuple(
-                    (self.keys.cmd_any(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop"
-                ),
-            )
+        limits = tuple((self.keys.cmd_any(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop")
+        max_bytes = config.max_upload_bytes + UPLOAD_SLACK_BYTES
+        options = dataclasses.replace(
+            link, max_message_bytes=max_bytes, stamp_arrivals=True, ingress_rate_limits=limits
         )
+        try:
+            self._session = open_session(options)
+        except BaseException:
+            self.controller.close()  # its planner process
+            raise
         try:
             self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
             ring = zenoh.handlers.RingChannel(RING_SIZE)  # pulled by the loop: no GIL per sample
@@ -172,6 +174,7 @@ class Backend:
             self._token = self._session.liveliness().declare_token(self.keys.alive)
         except BaseException:
             self._session.close()
+            self.controller.close()
             raise
 
     # ---------------------------------------------------------------- lifecycle
@@ -191,6 +194,7 @@ class Backend:
         self._token.undeclare()
         self._session.close()
         self._session = None  # type: ignore[assignment]
+        self.controller.close()
 
     def _terrain_stage(self, job: TerrainJob, stage: str) -> None:
         """The terrain worker's thread: a job entered a stage (an event for the uploader's progress)."""

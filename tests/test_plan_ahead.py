@@ -1,0 +1,158 @@
+"""Plan-ahead in real MuJoCo: the tick evaluates steps planned beforehand and never plans or waits."""
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from backend.control.compliance import ComplianceConfig
+from backend.control.controller import Command, Controller
+from backend.control.gaits import Gait, GaitParams, LegPhase
+from backend.control.plan_ahead import PlanAheadConfig
+from backend.control.plan_worker import ProcessRunner, SyncRunner
+from backend.control.planner import GaitPlanner
+from backend.control.posture import PostureConfig
+from backend.scenarios.common import has_fallen
+from backend.world.sim import SimRobot
+
+SLOW_PLAN_S = 0.05  # the injected planner's time per plan, in the worker process
+
+
+def _walk(geom, controller: Controller, seconds: float, command: Command, bias_m: float = 0.0):
+    """Walk ``seconds`` (simulated); the body positions and events of every tick."""
+    sim = SimRobot(geom)
+    frame = sim.read()
+    controller.reset(replace(frame, body_pos_w_m=frame.body_pos_w_m - [0.0, 0.0, bias_m]))
+    bodies, events = [], []
+    for _ in range(round(seconds / controller.control_dt_s)):
+        actuators, tel = controller.step(frame, command)
+        frame = sim.step(actuators)
+        bodies.append(frame.body_pos_w_m.copy())
+        events += [(e.kind, e.message) for e in tel.events]
+    controller.close()
+    return np.array(bodies), events
+
+
+def _sensing(geom, **options) -> Controller:
+    return Controller(geom, compliance_config=ComplianceConfig(), posture_config=PostureConfig(), **options)
+
+
+def test_plan_ahead_without_latency_walks_exactly_as_planning_in_the_tick(geom) -> None:
+    """With touch-down sensing and a floor 3 cm lower than the controller believes (every first swing ends
+    in the air and seeks): plan-ahead with no latency gives the very walk of the planner run inside the
+    tick (the controller given the bare GaitPlanner), to the last bit."""
+    command = Command(0.1, gait=Gait.TRIPOD, params=GaitParams(step_period_s=2.0))
+    ahead = _sensing(geom)
+    in_tick = _sensing(geom)
+    in_tick.planner = GaitPlanner(geom)  # type: ignore[assignment]  # the old path: plans inside update()
+    in_tick.close = lambda: None  # type: ignore[method-assign]
+    a, events_a = _walk(geom, ahead, 6.0, command, bias_m=0.03)
+    b, events_b = _walk(geom, in_tick, 6.0, command, bias_m=0.03)
+    assert any(kind == "seek" for kind, _ in events_a)  # the seek steps were planned ahead too
+    assert a[-1, 0] > 0.1
+    np.testing.assert_array_equal(a, b)
+    assert events_a == events_b
+
+
+def test_plan_ahead_with_latency_is_reproducible(geom) -> None:
+    """Planning latency accounted in simulated time (plans used 5 ticks after they are asked for): the same
+    run twice gives the same figures, and the robot walks."""
+    command = Command(0.1, gait=Gait.TRIPOD)
+    runs = [_walk(geom, _sensing(geom, planner_runner=SyncRunner(latency_ticks=5)), 2.0, command) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    assert runs[0][0][-1, 0] > 0.05
+
+
+def test_plan_ahead_a_slow_planner_never_slows_the_tick_and_the_robot_holds_its_stance(geom, monkeypatch) -> None:
+    """A planner process taking 50 ms per plan (busy in Python, injected): no plan runs inside
+    ``Controller.step`` (the tick's replica of the planner is never asked to plan), each tick's own CPU time
+    stays far below one plan's, and a step whose plan is late (the command changed 10 ms before the step's end) holds
+    the stance: no foot moves, the body comes to rest over its feet, and walking resumes once the plan
+    arrives. Wall time per tick is recorded too (on a loaded 2-core machine it carries the scheduler's
+    preemptions, which no design of the tick removes)."""
+    planned_in_tick = []
+    for name in ("update", "_plan_step", "touch_down"):
+        original = getattr(GaitPlanner, name)
+
+        def spy(self, *args, _original=original, _name=name, **kwargs):
+            planned_in_tick.append(_name)
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(GaitPlanner, name, spy)  # in this process only: the worker plans unwatched
+    sim = SimRobot(geom)
+    controller = Controller(geom, planner_runner=ProcessRunner(delay_s=SLOW_PLAN_S))
+    frame = sim.read()
+    controller.reset(frame)
+    planned_in_tick.clear()
+    walk, faster = Command(0.1), Command(0.12)
+    command, changed_at, hold_index, resumed = walk, None, None, False
+    cpu_s, wall_s, hold, fell = [], [], [], False
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and not resumed:
+            step = controller.planner.view._step
+            ending = step.swings and step.t_end_s - controller.time_s < 0.01
+            if changed_at is None and controller.time_s > 1.5 and ending:
+                command, changed_at = faster, controller.time_s
+            c0, w0 = time.thread_time(), time.perf_counter()
+            actuators, tel = controller.step(frame, command)
+            cpu_s.append(time.thread_time() - c0)
+            wall_s.append(time.perf_counter() - w0)
+            frame = sim.step(actuators)
+            fell = fell or has_fallen(frame, geom)
+            if hold_index is None and any(e.kind == "plan" and "holding the stance" in e.message for e in tel.events):
+                hold_index = tel.step_index
+            if hold_index is not None and tel.step_index == hold_index:
+                hold.append((controller.plan.feet_w_m.copy(), tel))
+            elif hold_index is not None:
+                resumed = LegPhase.SWING in tel.leg_phase
+            time.sleep(0.001)  # pace the loop near real time, so that 50 ms of planning is ~25 ticks
+    finally:
+        controller.close()
+    assert not planned_in_tick
+    assert not fell
+    assert changed_at is not None and len(hold) > 10, "the changed command's plan should have been late"
+    feet = np.array([f for f, _ in hold])
+    assert np.ptp(feet, axis=0).max() == 0.0  # no foot moves while it holds
+    assert all(phase is LegPhase.STANCE for _, tel in hold for phase in tel.leg_phase)
+    assert all(all(tel.contact) and tel.stability.margin > 0.0 for _, tel in hold)
+    body = np.array([tel.planned_body_pos_w_m for _, tel in hold])
+    assert np.linalg.norm(body[-1] - body[-2]) < 1e-4  # at rest by the hold's end
+    assert resumed  # and the plan came: walking goes on
+    # A plan inside a tick would cost that tick at least SLOW_PLAN_S of CPU; the ticks' own CPU time (which the
+    # scheduler's preemptions on a loaded machine do not inflate, unlike wall time) stays far below it.
+    assert max(cpu_s[1:]) < SLOW_PLAN_S / 5, f"tick CPU time max {max(cpu_s[1:]) * 1e3:.2f} ms"
+
+
+def test_plan_ahead_a_dead_planner_process_leaves_the_robot_standing(geom) -> None:
+    """The planner process dies mid-walk: the tick goes on, every boundary after holds the stance and says
+    so, and the robot stays up."""
+    sim = SimRobot(geom)
+    runner = ProcessRunner()
+    controller = Controller(geom, planner_runner=runner)
+    frame = sim.read()
+    controller.reset(frame)
+    events, fell = [], False
+    try:
+        for k in range(round(6.0 / controller.control_dt_s)):
+            if k == round(1.0 / controller.control_dt_s):
+                runner._process.kill()
+            actuators, tel = controller.step(frame, Command(0.1))
+            frame = sim.step(actuators)
+            events += [e.message for e in tel.events if e.kind == "plan"]
+            fell = fell or has_fallen(frame, geom)
+    finally:
+        controller.close()
+    assert not fell
+    assert not runner.alive
+    assert any("the planner stopped" in m and "holding the stance" in m for m in events)
+    assert len(events) == 1  # said once, not at every hold
+
+
+def test_plan_ahead_refuses_bad_settings() -> None:
+    with pytest.raises(ValueError, match="latency_ticks"):
+        SyncRunner(latency_ticks=-1)
+    with pytest.raises(ValueError, match="grace_s"):
+        PlanAheadConfig(grace_s=1.0)
