@@ -46,6 +46,8 @@ def _run(case: str, mode: str, seconds: float) -> dict[str, Any]:
     from robot_model import REFERENCE
 
     runner = ProcessRunner() if mode == "process" else SyncRunner()
+    if isinstance(runner, ProcessRunner) and not runner.wait_ready():
+        raise RuntimeError("the planner process did not start")
     if case == "bricks":
         setup = set_up_on_terrain(REFERENCE, ROOT / "static" / "terrains" / "bricks.laz", runner=runner)
         sim, controller, frame = setup.sim, setup.controller, setup.frame

@@ -82,7 +82,9 @@ def test_plan_ahead_a_slow_planner_never_slows_the_tick_and_the_robot_holds_its_
 
         monkeypatch.setattr(GaitPlanner, name, spy)  # in this process only: the worker plans unwatched
     sim = SimRobot(geom)
-    controller = Controller(geom, planner_runner=ProcessRunner(delay_s=SLOW_PLAN_S))
+    runner = ProcessRunner(delay_s=SLOW_PLAN_S)
+    assert runner.wait_ready()
+    controller = Controller(geom, planner_runner=runner)
     frame = sim.read()
     controller.reset(frame)
     planned_in_tick.clear()
@@ -131,6 +133,7 @@ def test_plan_ahead_a_dead_planner_process_leaves_the_robot_standing(geom) -> No
     so, and the robot stays up."""
     sim = SimRobot(geom)
     runner = ProcessRunner()
+    assert runner.wait_ready()
     controller = Controller(geom, planner_runner=runner)
     frame = sim.read()
     controller.reset(frame)

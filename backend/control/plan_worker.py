@@ -32,6 +32,8 @@ import io
 import multiprocessing
 import os
 import pickle
+import queue
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -46,6 +48,7 @@ from backend.control.trajectory import HoldTrajectory
 from robot_model.geometry import N_LEGS
 
 WORKER_START_S = 60.0  # the planner process imports numpy, scipy and the planner before its first plan
+READY, STOP = b"ready", b""  # from the worker once imported; to the worker: exit
 WORKER_JOIN_S = 2.0
 # On a loaded machine the tick's process gets the CPU before the planner's: a plan a little later only
 # makes the tick coast or hold, a tick late misses the servo deadline.
@@ -339,30 +342,37 @@ class SyncRunner:
 
 
 def _worker_main(conn: Connection, delay_s: float) -> None:
-    """The worker process: apply every message waiting, plan, send the results; until ``None``."""
+    """The worker process: apply every message waiting, plan, send the results; until the stop message
+    (``b""``) or the tick's end of the pipe closes (the backend died)."""
     os.nice(WORKER_NICENESS)
     worker = PlanWorker(SharedObjects(), delay_s=delay_s)
-    conn.send_bytes(b"ready")  # imported: plans from now on come within their planning time
-    while True:
-        batch = [conn.recv_bytes()]
-        while conn.poll():
-            batch.append(conn.recv_bytes())
-        for data in batch:
-            if data == b"":
-                conn.close()
-                return
-            worker.apply(worker.shared.loads(data))
-        for result in worker.plan():  # (stale by the time it arrives, perhaps: the tick decides)
-            conn.send_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+    try:
+        conn.send_bytes(READY)  # imported: plans from now on come within their planning time
+        while True:
+            batch = [conn.recv_bytes()]
+            while conn.poll():
+                batch.append(conn.recv_bytes())
+            for data in batch:
+                if data == STOP:
+                    return
+                worker.apply(worker.shared.loads(data))
+            for result in worker.plan():  # (stale by the time it arrives, perhaps: the tick decides)
+                conn.send_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+    except (EOFError, OSError):
+        return
+    finally:
+        conn.close()
 
 
 class ProcessRunner:
     """Plans in a spawned worker process, concurrently with the tick (the real-time backend).
 
-    ``send`` and ``poll`` never block on planning: a message is a few hundred bytes through a pipe."""
+    Neither ``send`` nor ``poll`` blocks: messages (pickled by the caller, a few hundred bytes; a terrain
+    map's grid once) go to the pipe from a sender thread, so a worker that is busy, or still importing
+    after the start (seconds on a loaded machine), never holds up the tick; until its first plans the
+    tick holds the stance."""
 
-    def __init__(self, delay_s: float = 0.0, start_timeout_s: float = WORKER_START_S) -> None:
-        """Start the worker and wait until it has imported the planner (~2 s on a busy machine)."""
+    def __init__(self, delay_s: float = 0.0) -> None:
         self.shared = SharedObjects()
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
@@ -370,25 +380,50 @@ class ProcessRunner:
         self._process.start()
         child.close()
         self._closed = False
-        if not self._conn.poll(start_timeout_s) or self._conn.recv_bytes() != b"ready":
-            self.close()
-            raise RuntimeError(f"the planner process did not start within {start_timeout_s:.0f} s")
+        self._results: list[PlanResult] = []
+        self._ready = threading.Event()
+        self._outbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._sender = threading.Thread(target=self._send_loop, name="planner-sender", daemon=True)
+        self._sender.start()
+
+    def _send_loop(self) -> None:
+        while True:
+            data = self._outbox.get()
+            try:
+                self._conn.send_bytes(data)
+            except OSError:  # the worker died (poll says so too)
+                return
+            if data == STOP:
+                return
+
+    def wait_ready(self, timeout_s: float = WORKER_START_S) -> bool:
+        """Wait until the worker has imported the planner (benchmarks and tests: plans are not late for
+        the start); the backend does not wait."""
+        deadline = time.monotonic() + timeout_s
+        while not self._ready.is_set() and not self.failed and time.monotonic() < deadline:
+            self._results.extend(self._receive(0.05))
+        return self._ready.is_set()
 
     def send(self, message: Message) -> None:
-        if self._closed:
-            return
-        try:
-            self._conn.send_bytes(_encode(self.shared, message))
-        except OSError:  # the worker died (poll says so too)
-            self._closed = True
+        if not self._closed:
+            self._outbox.put(_encode(self.shared, message))
 
-    def poll(self) -> list[PlanResult]:
+    def _receive(self, timeout_s: float = 0.0) -> list[PlanResult]:
         out: list[PlanResult] = []
         try:
-            while not self._closed and self._conn.poll():
-                out.append(pickle.loads(self._conn.recv_bytes()))
+            while not self._closed and self._conn.poll(timeout_s):
+                timeout_s = 0.0
+                data = self._conn.recv_bytes()
+                if data == READY:
+                    self._ready.set()
+                else:
+                    out.append(pickle.loads(data))
         except (EOFError, OSError):  # the worker died: no plan comes, the tick holds the stance
             self._closed = True
+        return out
+
+    def poll(self) -> list[PlanResult]:
+        out, self._results = self._results + self._receive(), []
         return out
 
     @property
@@ -403,11 +438,9 @@ class ProcessRunner:
     def close(self) -> None:
         """Stop the worker (it finishes the plan it is on) and wait for it."""
         if not self._closed:
-            try:
-                self._conn.send_bytes(b"")
-            except OSError:
-                pass
+            self._outbox.put(STOP)
         self._closed = True
+        self._sender.join(WORKER_JOIN_S)
         self._process.join(WORKER_JOIN_S)
         if self._process.is_alive():
             self._process.terminate()

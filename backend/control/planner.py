@@ -24,22 +24,29 @@ planned); the body comes to rest meanwhile.
 
 World frame = the controller's odometry frame, initialised from the measured
 body pose at reset; the ground is flat at z = 0 until terrain lands.
+
+Layout: the step value and constants are in backend.control.step; this module
+keeps the planner's state and the walking step; foothold queries
+(footholds), step checks (step_checks), the recovery ladder (recovery),
+touch-down handling (touchdown), stairs and carrying steps (stairs_steps,
+carry_steps) and gait transitions (gait_transition) are functions of the
+planner that take and return steps. ``update`` plans at a step boundary when
+called; the controller's tick never calls it: backend.control.plan_ahead runs
+it ahead, on a replica (backend.control.plan_worker).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
 
-from backend.control import carry_steps, footholds, recovery, stairs_steps, step_checks, touchdown
+from backend.control import carry_steps, footholds, gait_transition, recovery, stairs_steps, step_checks, touchdown
 from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
 from backend.control.local_ground import GroundPlane
 from backend.control.mapped_ground import MappedGround
-from backend.control.stability import convex_hull, edge_distances
 from backend.control.stairs import (
     StairProfile,
     StairsConfig,
@@ -49,7 +56,6 @@ from backend.control.stairs import (
 from backend.control.step import (
     HOLD_STEP_S,
     SETTLE_SPEED_MPS,
-    TRANSITION_MARGIN_M,
     BodyVelocity,
     PlannedState,
     PlannerConfig,
@@ -250,67 +256,6 @@ class GaitPlanner:
     def _body_end_state(self, step: Step) -> tuple[Array, Array, Array]:
         return step.body(step.duration_s)
 
-    def _limit_command(self, command: BodyVelocity, gait: Gait, params: GaitParams, time_s: float) -> BodyVelocity:
-        """Scale the command so that no foot's stance travel exceeds the stride limit."""
-        stance_s = PHASE_TABLES[gait].stance_steps * params.step_period_s
-        v = np.array([command.vx_mps, command.vy_mps])
-        w = command.yaw_rate_rad_s
-        travel = v + w * np.column_stack([-self._nominal_xy[:, 1], self._nominal_xy[:, 0]])  # v + w x r
-        worst = float(np.linalg.norm(travel, axis=1).max()) * stance_s
-        if worst <= params.stride_limit_m:
-            self._last_message.pop("clamped", None)
-            return command
-        k = params.stride_limit_m / worst
-        self._emit(
-            time_s,
-            "clamped",
-            f"command limited to {k:.0%} ({gait.value}: stride {worst:.2f} m exceeds {params.stride_limit_m:.2f} m)",
-        )
-        return command.scaled(k)
-
-    def _transition_order(
-        self, gait: Gait, params: GaitParams, body_xy: Array, command: BodyVelocity, yaw: float
-    ) -> list[int]:
-        """The order of the new gait's first steps after a gait change (each once), chosen for the widest
-        worst-case margin: the body's ground projection to the edges of the support polygon, at the
-        start and end of every step (the edge distance is concave along a straight path, so the ends
-        bound it), the feet standing where the old gait left them until they step, then landing where
-        :meth:`_make_step` puts them. Orders tried: every permutation for up to three steps, else the
-        table's rotations. Ties go to the table's order from the step whose legs swung longest ago."""
-        table = PHASE_TABLES[gait]
-        n, T = table.n_steps, params.step_period_s
-        v = yaw_rotation(yaw)[:2, :2] @ np.array([command.vx_mps, command.vy_mps])
-        stance_s = table.stance_steps * T
-        rot = yaw_rotation(yaw)[:2, :2]
-        if n <= 3:
-            orders = [list(p) for p in itertools.permutations(range(n))]
-        else:
-            orders = [[(k + j) % n for j in range(n)] for k in range(n)]
-        stale = self._choose_table_index(gait, 0)
-        best, best_key = orders[0], (-math.inf, -math.inf)
-        for order in orders:
-            feet = self._feet_w[:, :2].copy()
-            xy, worst = np.asarray(body_xy, dtype=float), math.inf
-            for k in order:
-                legs = table.steps[k]
-                support = [leg for leg in range(N_LEGS) if leg not in legs]
-                hull = convex_hull(feet[support])
-                end = xy + v * T
-                worst = min(worst, *(float(edge_distances(p, hull).min()) for p in (xy, end)))
-                for leg in legs:
-                    feet[leg] = end + v * 0.5 * stance_s + rot @ self._nominal_xy[leg]
-                xy = end
-            key = (min(worst, TRANSITION_MARGIN_M), 1.0 if order[0] == stale else 0.0)
-            if key > best_key:
-                best, best_key = order, key
-        return best
-
-    def _choose_table_index(self, gait: Gait, index: int) -> int:
-        """Start a new gait with the step whose legs swung longest ago."""
-        steps = PHASE_TABLES[gait].steps
-        scores = [min(index - self._last_swing[leg] for leg in legs) for legs in steps]
-        return int(np.argmax(scores))
-
     def _nominal_places(self, body_xy: Array, yaw: float) -> Array:
         """The feet's nominal places (6, 2) under a body at ``body_xy`` with heading ``yaw``."""
         return body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
@@ -327,10 +272,10 @@ class GaitPlanner:
         if self.carry.wants(req.gait):
             return carry_steps.carry_step(self, prev, index)
         gait, params = req.gait, req.params
-        command = self._limit_command(req.command, gait, params, t0)
+        command = step_checks.limit_command(self, req.command, gait, params, t0)
         pos, vel, _ = self._body_end_state(prev)
         if req.gait != prev.gait:
-            self._transition = self._transition_order(gait, params, pos[:2], command, float(pos[3]))
+            self._transition = gait_transition.transition_order(self, gait, params, pos[:2], command, float(pos[3]))
             self._emit(t0, "gait", f"gait {prev.gait.value} -> {req.gait.value}")
             self._tidying = stairs_steps.stairs_active(gait)
         if self._hold_swings:
@@ -454,8 +399,8 @@ class GaitPlanner:
         reach: float = 1.0,
         apex: bool = False,
     ) -> tuple[Step, str | None, float]:
-        """A walking step and its :meth:`_check_walk`. On a map the swings lift over their lines
-        (:meth:`_swing_over_line_m`), or with ``apex`` each to a fixed apex (:meth:`_swing_apex_z`)."""
+        """A walking step and its ``step_checks.check_walk``. On a map the swings lift over their lines
+        (``footholds.swing_over_line_m``), or with ``apex`` each to a fixed apex (``footholds.swing_apex_z``)."""
         step = self._make_step(prev, index, gait, params, swing_legs, command, duration_s, reach=reach, apex=apex)
         return (step, *step_checks.check_walk(self, step))
 
@@ -494,7 +439,7 @@ class GaitPlanner:
     ) -> Trajectory:
         """A walking swing from where the foot stands to ``target_xy`` (moved off the map's holes along the
         heading, then off its edges) on the expected ground; with touch-down sensing it ends below it, to feel
-        for it. With a map it lifts over its line (:meth:`_swing_over_line_m`), or with ``apex`` to a fixed
+        for it. With a map it lifts over its line (``footholds.swing_over_line_m``), or with ``apex`` to a fixed
         apex."""
         start = self._feet_w[leg].copy()
         target_xy = footholds.off_edges(self, footholds.off_holes(self, target_xy, heading))

@@ -60,8 +60,8 @@ def fallback_step(
     (PARTIAL_REACHES); a low step from the standing height (on a map also with its swings to a fixed apex);
     on a map, the body raised first (:func:`raise_step`); one foot far from its place steps alone
     (:func:`mend_step`); the body moves to give a leg room (:func:`room_step`); else skip the step and
-    bring the body to its standing height. (Bringing the body back over the middle of its feet before a low
-    step was tried: rubble.pcd 1.36 -> 0.51 m, gap.pcd 1.65 -> 1.30 m in auto.)"""
+    bring the body to its standing height (after a room step: keep the room). The runs behind each rung:
+    docs/performance.md, "Planner rules and the runs behind them"."""
 
     t0, stairs = prev.t_end_s, stairs_steps.stairs_active(gait)
     best, bad, _ = p._walk_step(prev, index, gait, params, swing_legs, BodyVelocity(), duration_s)
@@ -115,10 +115,7 @@ def mend_step(p: GaitPlanner, prev: Step, index: int, gait: Gait, params: GaitPa
     """No step of the cycle fits (a foot left far behind at a stroke end or cone limit makes every step
     infeasible): the body holds, and the foot furthest (at least MEND_MIN_M) from its place under the
     body steps there alone; None when no single foot's step fits. On the stairs its place is the
-    stairs gait's aim, on the tread's safe part, and never back onto another tread. (Without it
-    stairs.ply stalled to the time limit under three unrelated changes to the approach, "step N
-    skipped: leg 1 U2 cone" every 3 s, and ramp.laz with its front feet 0.2-0.4 m behind,
-    "leg 4 actuator 1 stroke"; docs/performance.md.)"""
+    stairs gait's aim, on the tread's safe part, and never back onto another tread."""
     stairs = stairs_steps.stairs_active(gait)
     hold = p._hold_step(prev, index, gait, params, duration_s)
     pos = hold.body(duration_s)[0]
@@ -159,9 +156,7 @@ def raise_step(
     """With a map, a step whose swings cannot lift over their way (a tall brick just ahead of a foot, the
     leg near its shortest on a low body): the body first rises by the least of RAISE_STEPS_M after which
     the step fits from there at that height, and that step comes next (``_raised``). None when no rise
-    makes it fit. (Without it, on bricks.laz a front foot before a 10 cm brick, the body 5 cm low after a
-    margin alarm, failed on "actuator 1 stroke" at the swing's start, while the other legs walked the body on
-    until that foot was 0.6 m behind at its U2 cone: stalled for 140 s, docs/performance.md.)"""
+    makes it fit."""
     if not p._mapped or p._landing_depth_m is None:
         return None
     for dz in RAISE_STEPS_M:

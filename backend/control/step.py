@@ -22,10 +22,7 @@ from backend.control.trajectory import Quintic, Trajectory
 from backend.params import tunable, validate
 from robot_model.rotations import Array
 
-# A step that cannot reach its footholds even at zero stride tries to move its swing feet part of the way:
-# on the ramp a front foot left 20 cm behind could not swing to its foothold, every one of its steps was
-# skipped, and it fell 54 cm behind while the others walked on.
-PARTIAL_REACHES = (0.6, 0.3)
+PARTIAL_REACHES = (0.6, 0.3)  # no stride fits: the swing feet move this fraction of the way to their footholds
 MEND_MIN_M = 0.1  # a foot this far from its place under the body may step there alone
 ROOM_MOVE_M = 0.03  # no foot can step: the body moves this far (per axis) to give a leg at a limit room
 ROOM_NEEDED = 2.0  # ... when the stance's worst limit is within this many times its safety margin

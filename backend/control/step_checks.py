@@ -15,11 +15,13 @@ import numpy as np
 
 from backend.control import stairs_steps
 from backend.control.feasibility import check_motion
+from backend.control.gaits import PHASE_TABLES, Gait, GaitParams
 from backend.control.stability import convex_hull, edge_distances
 from backend.control.step import (
     LIFT_SUPPORT_MIN_M,
     MAX_BEHIND_M,
     SUPPORT_MARGIN_M,
+    BodyVelocity,
     Step,
 )
 from robot_model.geometry import N_LEGS
@@ -54,11 +56,8 @@ def check_walk(p: GaitPlanner, step: Step) -> tuple[str | None, float]:
 def behind_violation(p: GaitPlanner, step: Step) -> str | None:
     """With a map: why a walking step would carry the body so far that a standing foot ends more than
     MAX_BEHIND_M behind its place under the body (along the heading), further behind than it started; or
-    None. (On bricks.laz feet that could not step fell behind while the others walked the body on, until
-    all six stood 0.3-0.6 m behind their places, the front ones under the body's centre, and the robot
-    stood 80 s on them and tipped forward.) Not near stairs the map shows: the stairs gait brings every
-    foot to its place first, and held back on the approach in one-by-one, the robot fell at 1.62 m on
-    stairs.ply (docs/performance.md)."""
+    None. Not near stairs the map shows (the stairs gait brings every foot to its place first). Why both
+    rules: docs/performance.md, "Planner rules and the runs behind them"."""
     if not p._mapped or p._stairs is not None:
         return None
     stance = [leg for leg in range(N_LEGS) if leg not in step.swings]
@@ -79,10 +78,7 @@ def support_violation(p: GaitPlanner, step: Step) -> str | None:
     """Why a walking step would carry the body too near the edge of the feet that stand through it, or
     None: its ground projection must keep SUPPORT_MARGIN_M from every edge at the step's middle and end,
     or where it starts nearer, get no nearer; and no foot lifts with it nearer than LIFT_SUPPORT_MIN_M at
-    the start. (Workspace and screw speed alone let the body walk on over feet that could not step: with
-    the front pair 35 cm behind, the first step ended 3 cm outside its support, tested. Without the
-    floor, a front foot among the bricks lifted with the body 4 mm outside the five feet left, "no
-    nearer" at the middle and end, and the robot tipped over it.)"""
+    the start (docs/performance.md, "Planner rules and the runs behind them")."""
     stance = [leg for leg in range(N_LEGS) if leg not in step.swings]
     if len(stance) < 3 or stairs_steps.stairs_active(step.gait):
         return None
@@ -97,3 +93,22 @@ def support_violation(p: GaitPlanner, step: Step) -> str | None:
     if min(mid, end) >= min(SUPPORT_MARGIN_M, start) - 1e-9:
         return None
     return f"body {min(mid, end):.2f} m from the support's edge"
+
+
+def limit_command(p: GaitPlanner, command: BodyVelocity, gait: Gait, params: GaitParams, time_s: float) -> BodyVelocity:
+    """Scale the command so that no foot's stance travel exceeds the stride limit."""
+    stance_s = PHASE_TABLES[gait].stance_steps * params.step_period_s
+    v = np.array([command.vx_mps, command.vy_mps])
+    w = command.yaw_rate_rad_s
+    travel = v + w * np.column_stack([-p._nominal_xy[:, 1], p._nominal_xy[:, 0]])  # v + w x r
+    worst = float(np.linalg.norm(travel, axis=1).max()) * stance_s
+    if worst <= params.stride_limit_m:
+        p._last_message.pop("clamped", None)
+        return command
+    k = params.stride_limit_m / worst
+    p._emit(
+        time_s,
+        "clamped",
+        f"command limited to {k:.0%} ({gait.value}: stride {worst:.2f} m exceeds {params.stride_limit_m:.2f} m)",
+    )
+    return command.scaled(k)
