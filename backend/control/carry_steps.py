@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from backend.control import step_checks
+from backend.control.carry import CarrySegment
+from backend.control.gaits import GaitParams
 from backend.control.step import (
     CARRY_RETRY_S,
     BodyVelocity,
@@ -33,19 +35,7 @@ def carry_step(p: GaitPlanner, prev: Step, index: int) -> Step:
         if scale < 1.0 and (seg.kind not in ("swing", "shift") or not seg.held):
             break  # only a crawl's swing (its travel) or shift (its COG margin) can be shortened
         command = req.command if seg.kind in ("shift", "swing") else BodyVelocity()
-        feet = dict(seg.feet)
-        step = Step(
-            index,
-            prev.t_end_s,
-            seg.duration_s,
-            seg.gait,
-            req.params,
-            seg.swing_legs,
-            seg.body,
-            feet,
-            command,
-            held=seg.held,
-        )
+        step = _segment_step(seg, index, prev.t_end_s, req.params, seg.swing_legs, command)
         bad, ratio = step_checks.check(p, step)
         if bad is None and ratio <= 1.0 + 1e-9:
             if scale < 1.0:
@@ -56,21 +46,19 @@ def carry_step(p: GaitPlanner, prev: Step, index: int) -> Step:
     if bad is not None or ratio > 1.0 + 1e-9:
         p._emit(prev.t_end_s, "carry", f"carry {seg.kind} not feasible ({bad or 'screw speed'}): holding still")
         seg = p.carry.rest(pos, CARRY_RETRY_S, p.carry.carrying or req.gait)
-        step = Step(
-            index,
-            prev.t_end_s,
-            seg.duration_s,
-            seg.gait,
-            req.params,
-            frozenset(),
-            seg.body,
-            dict(seg.feet),
-            BodyVelocity(),
-            held=seg.held,
-        )
+        step = _segment_step(seg, index, prev.t_end_s, req.params, frozenset(), BodyVelocity())
     if seg.gait != prev.gait:
         p._emit(prev.t_end_s, "gait", f"gait {prev.gait.value} -> {seg.gait.value}")
     if seg.message is not None:
         p._emit(prev.t_end_s, "carry", seg.message)
     p.carry.commit(seg, prev.t_end_s, step.body(step.duration_s)[0], p._feet_w)
     return step
+
+
+def _segment_step(
+    seg: CarrySegment, index: int, t0_s: float, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
+) -> Step:
+    """The carrying planner's segment as a planner step from ``t0_s``."""
+    return Step(
+        index, t0_s, seg.duration_s, seg.gait, params, swing_legs, seg.body, dict(seg.feet), command, held=seg.held
+    )
