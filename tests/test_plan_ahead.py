@@ -13,6 +13,7 @@ from backend.control.plan_ahead import PlanAheadConfig
 from backend.control.plan_worker import ProcessRunner, SyncRunner
 from backend.control.planner import GaitPlanner
 from backend.control.posture import PostureConfig
+from backend.control.step import BodyVelocity
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 
@@ -159,3 +160,32 @@ def test_plan_ahead_refuses_bad_settings() -> None:
         SyncRunner(latency_ticks=-1)
     with pytest.raises(ValueError, match="grace_s"):
         PlanAheadConfig(grace_s=1.0)
+
+
+def test_plan_ahead_a_late_plan_while_carrying_keeps_the_load_held(geom) -> None:
+    """The hold a late plan brings keeps a carried load held: the held feet stay fixed in the body (not
+    put down as supports), the walking feet stand, and the carrying planner plans on from the hold."""
+    p = GaitPlanner(geom)
+    body = np.array([0.0, 0.0, geom.body.standing_height_m])
+    p.reset(0.0, body, 0.0, geom.nominal_feet_in_body + body)
+    p.request(BodyVelocity(), Gait.CARRY_TWO)
+    t = 0.0
+    while p.carry.carrying is None and t < 30.0:
+        t += 0.002
+        p.update(t)
+    assert p.carry.carrying is Gait.CARRY_TWO
+    step, held = p._step, p.carry.held_legs
+    p.hold_at_boundary(None)
+    hold = p._step
+    assert hold.index == step.index + 1 and hold.t_start_s == step.t_end_s and hold.held == held
+    start, end = p._evaluate(hold, hold.t_start_s), p._evaluate(hold, hold.t_end_s)
+    assert all(start.phases[leg] is LegPhase.HELD for leg in held)
+    for leg in held:  # fixed in the body
+        np.testing.assert_allclose(
+            end.feet_w_m[leg] - end.body_pos_w_m, start.feet_w_m[leg] - start.body_pos_w_m, atol=1e-9
+        )
+    walking = [leg for leg in range(6) if leg not in held]
+    np.testing.assert_array_equal(start.feet_w_m[walking], end.feet_w_m[walking])
+    p.request(BodyVelocity(0.05), Gait.CARRY_TWO)
+    p.update(hold.t_end_s)
+    assert p._step.index == hold.index + 1 and p.carry.carrying is Gait.CARRY_TWO

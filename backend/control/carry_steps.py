@@ -35,7 +35,7 @@ def carry_step(p: GaitPlanner, prev: Step, index: int) -> Step:
         if scale < 1.0 and (seg.kind not in ("swing", "shift") or not seg.held):
             break  # only a crawl's swing (its travel) or shift (its COG margin) can be shortened
         command = req.command if seg.kind in ("shift", "swing") else BodyVelocity()
-        step = _segment_step(seg, index, prev.t_end_s, req.params, seg.swing_legs, command)
+        step = segment_step(seg, index, prev.t_end_s, req.params, seg.swing_legs, command)
         bad, ratio = step_checks.check(p, step)
         if bad is None and ratio <= 1.0 + 1e-9:
             if scale < 1.0:
@@ -46,7 +46,7 @@ def carry_step(p: GaitPlanner, prev: Step, index: int) -> Step:
     if bad is not None or ratio > 1.0 + 1e-9:
         p._emit(prev.t_end_s, "carry", f"carry {seg.kind} not feasible ({bad or 'screw speed'}): holding still")
         seg = p.carry.rest(pos, CARRY_RETRY_S, p.carry.carrying or req.gait)
-        step = _segment_step(seg, index, prev.t_end_s, req.params, frozenset(), BodyVelocity())
+        step = segment_step(seg, index, prev.t_end_s, req.params, frozenset(), BodyVelocity())
     if seg.gait != prev.gait:
         p._emit(prev.t_end_s, "gait", f"gait {prev.gait.value} -> {seg.gait.value}")
     if seg.message is not None:
@@ -55,7 +55,7 @@ def carry_step(p: GaitPlanner, prev: Step, index: int) -> Step:
     return step
 
 
-def _segment_step(
+def segment_step(
     seg: CarrySegment, index: int, t0_s: float, params: GaitParams, swing_legs: frozenset[int], command: BodyVelocity
 ) -> Step:
     """The carrying planner's segment as a planner step from ``t0_s``."""

@@ -100,7 +100,6 @@ class PlanAhead:
         self._runner = runner
         self._shared = runner.shared
         self._seq = self._basis = 0
-        self._maps = 0
         self._events: list[PlannerEvent] = []
         self._last: dict[str, tuple[Any, ...]] = {}
         self._contact: tuple[bool, ...] | str | None = "unset"
@@ -147,11 +146,10 @@ class PlanAhead:
         self._call("set_stairs", profile, config)
 
     def set_ground_map(self, ground: MappedGround | None) -> None:
-        if ground is not None:  # the map's grid goes over once, by value; from then on by reference
-            self._maps += 1
-            key = f"map{self._maps}"
-            self._send(Share(key, ground.elevation))
-            self._shared.register(key, ground.elevation)
+        if ground is not None:  # the map's grid goes over once, by value; from then on by reference (one
+            # key: the previous map is let go; a plan made on it is stale anyway, planned on an older basis)
+            self._send(Share("map", ground.elevation))
+            self._shared.register("map", ground.elevation)
         self._call("set_ground_map", ground)
 
     def shift_ground_map(self, shift_xy_m: Array) -> None:

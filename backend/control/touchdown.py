@@ -14,13 +14,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from backend.control import footholds, stairs_steps, step_checks
+from backend.control import carry_steps, footholds, stairs_steps, step_checks
 from backend.control.stairs import (
     FLAT,
     foothold_on_stairs,
 )
 from backend.control.step import (
     EARLY_TOLERANCE_M,
+    HOLD_STEP_S,
     SEEK_DEPTHS_M,
     SEEK_PEAK_SPEED_MPS,
     TOUCH_DOWN_S,
@@ -134,7 +135,8 @@ def touch_down(
 def hold_at_boundary(p: GaitPlanner, contact: tuple[bool, ...] | None) -> None:
     """The next step's plan is not ready at the current step's end (backend.control.plan_ahead): finish
     the step with ``contact`` and hold the stance for HOLD_STEP_S (no foot moves, the body comes to rest);
-    the step after is planned from the hold. Late feet stand where their swings ended meanwhile."""
+    the step after is planned from the hold. Late feet stand where their swings ended meanwhile. Carrying,
+    the held feet stay fixed in the body (the carrying planner's rest, committed to it)."""
     step = p._step
     if step is None:
         raise RuntimeError("GaitPlanner.hold_at_boundary before reset")
@@ -142,7 +144,15 @@ def hold_at_boundary(p: GaitPlanner, contact: tuple[bool, ...] | None) -> None:
     finish_step(p, step)
     if p._map is not None:
         p._map_calibrated = p._map.calibrate(p.footholds_w_m)
-    p._step = p._hold_step(step, step.index + 1, step.gait, step.params)
+    carrying = p.carry.carrying
+    if carrying is None:
+        p._step = p._hold_step(step, step.index + 1, step.gait, step.params)
+        return
+    pos, vel, _ = step.body(step.duration_s)
+    end = pos + 0.5 * vel * HOLD_STEP_S  # a quintic stop covers v T / 2
+    seg = p.carry.rest(end, HOLD_STEP_S, carrying, from_vel=vel, from_pos=pos)
+    p._step = carry_steps.segment_step(seg, step.index + 1, step.t_end_s, step.params, frozenset(), BodyVelocity())
+    p.carry.commit(seg, step.t_end_s, end, p._feet_w)
 
 
 def finish_step(p: GaitPlanner, step: Step) -> tuple[frozenset[int], frozenset[int]]:
