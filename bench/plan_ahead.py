@@ -14,7 +14,7 @@ plan-ahead) and ``process`` (``ProcessRunner()``: the backend's planner process)
 to wall time (it runs as fast as it can, slower than real time here), so a worker has more wall time per
 step than in the real-time backend; late plans are counted. Writes bench/plan_ahead.json.
 
-    python bench/plan_ahead.py [--seconds 20] [--case bricks carry-two]
+    python bench/plan_ahead.py [--seconds 20] [--case bricks carry-two] [--mode in-tick process]
 """
 
 from __future__ import annotations
@@ -103,11 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
     parser.add_argument("--case", nargs="+", default=["bricks", "carry-two"], choices=["bricks", "carry-two"])
+    parser.add_argument("--mode", nargs="+", default=["in-tick", "process"], choices=["in-tick", "process"])
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "plan_ahead.json")
     args = parser.parse_args(argv)
     runs = []
     for case in args.case:
-        for mode in ("in-tick", "process"):
+        for mode in args.mode:
             run = _run(case, mode, args.seconds)
             runs.append(run)
             parts = [f"{case:9s} {mode:8s}"]
