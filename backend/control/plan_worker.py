@@ -436,9 +436,13 @@ class ProcessRunner:
         return self._closed or not self._process.is_alive()
 
     def close(self) -> None:
-        """Stop the worker (it finishes the plan it is on) and wait for it."""
-        if not self._closed:
-            self._outbox.put(STOP)
+        """Stop the worker (it finishes the plan it is on) and wait for it; one still importing is
+        terminated at once (it holds nothing)."""
+        if not self._closed and not self._ready.is_set():
+            self._receive()  # perhaps it is ready by now
+        if not self._ready.is_set():
+            self._process.terminate()
+        self._outbox.put(STOP)  # (also ends the sender thread)
         self._closed = True
         self._sender.join(WORKER_JOIN_S)
         self._process.join(WORKER_JOIN_S)
