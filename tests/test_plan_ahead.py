@@ -155,6 +155,24 @@ def test_plan_ahead_a_dead_planner_process_leaves_the_robot_standing(geom) -> No
     assert len(events) == 1  # said once, not at every hold
 
 
+def test_plan_ahead_no_plan_yet_holds_the_stance_from_the_start(geom) -> None:
+    """No plan ever arrives in time (a planner 10 s behind, in simulated time): from the very first
+    boundary the robot holds its stance, says so once, and stands."""
+    sim = SimRobot(geom)
+    controller = Controller(geom, planner_runner=SyncRunner(latency_ticks=5000))
+    frame = sim.read()
+    controller.reset(frame)
+    events = []
+    for _ in range(round(1.0 / controller.control_dt_s)):
+        actuators, tel = controller.step(frame, Command(0.1))
+        frame = sim.step(actuators)
+        events += [e.message for e in tel.events if e.kind == "plan"]
+        assert all(phase is LegPhase.STANCE for phase in tel.leg_phase)
+    controller.close()
+    assert len(events) == 1 and "not planned yet" in events[0] and "holding the stance" in events[0]
+    assert not has_fallen(frame, geom) and abs(frame.body_pos_w_m[0]) < 0.01
+
+
 def test_plan_ahead_refuses_bad_settings() -> None:
     with pytest.raises(ValueError, match="latency_ticks"):
         SyncRunner(latency_ticks=-1)

@@ -108,6 +108,7 @@ class PlanAhead:
         self._pending: _Pending | None = None
         self._next_request = 0
         self._waiting_contact: tuple[bool, ...] | str | None = "unset"  # frozen at a boundary without a plan
+        self._late_reported = False  # a late boundary was reported; cleared by the next adoption
         self._send(Share("geom", planner.geom))
         self._shared.register("geom", planner.geom)
         self._send(Init(self._shared.dumps(planner)))
