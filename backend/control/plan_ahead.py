@@ -21,7 +21,7 @@ simulated time, or a worker process), and takes finished plans back:
   (the swing runs on, as it would have without the request).
 
 Per tick the cost is a non-blocking poll of the runner, a few hundred bytes
-of messages, and at most one unpickling of a planned replica (~0.1-0.3 ms,
+of messages, and at most one unpickling of a planned replica (~4 KB, ~0.1 ms,
 once per step). Same contract as ``GaitPlanner`` for the calls the
 controller makes.
 """
