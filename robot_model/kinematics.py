@@ -16,16 +16,19 @@ from __future__ import annotations
 import numpy as np
 
 from robot_model.geometry import LEG_NAMES, N_LEGS, RobotGeometry
+from robot_model.kernels import constants_of, fk_feet_leg, raise_for_status
 from robot_model.leg import (
     LegPose,
     WorkspaceError,
-    leg_fk,
     leg_ik,
     leg_jacobian,
     leg_jacobian_inverse,
     workspace_violations,
 )
 from robot_model.rotations import Array, skew
+
+FK_TOL_M = 1e-12  # as robot_model.leg.leg_fk
+FK_MAX_ITER = 30
 
 
 def feet_in_leg_frames(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array) -> Array:
@@ -50,10 +53,18 @@ def body_ik(geom: RobotGeometry, p0: Array, R0: Array, feet_w: Array) -> LegPose
 
 
 def body_fk(geom: RobotGeometry, p0: Array, R0: Array, q_m: Array, initial_feet_leg: Array | None = None) -> Array:
-    """Eq (1) with the leg FK: actuator extensions (6, 3) -> world foot positions (6, 3)."""
-    if initial_feet_leg is None:
-        initial_feet_leg = nominal_feet_in_leg_frames(geom)
-    feet_leg = leg_fk(q_m, geom.leg, initial_feet_leg)
+    """Eq (1) with the leg FK: actuator extensions (6, 3) -> world foot positions (6, 3).
+
+    The leg FK is :func:`robot_model.leg.leg_fk`'s Newton iteration, compiled
+    (:func:`robot_model.kernels.fk_feet_leg`); raises like it.
+    """
+    q = np.asarray(q_m, dtype=float)
+    if q.shape != (N_LEGS, 3):
+        raise ValueError(f"actuator extensions need shape ({N_LEGS}, 3), got {q.shape}")
+    guess = nominal_feet_in_leg_frames(geom) if initial_feet_leg is None else np.asarray(initial_feet_leg, float)
+    feet_leg = np.empty((N_LEGS, 3))
+    status = fk_feet_leg(q, np.broadcast_to(guess, q.shape), constants_of(geom.leg), FK_TOL_M, FK_MAX_ITER, feet_leg)
+    raise_for_status(status, "actuator extensions")
     return feet_from_leg_frames(geom, p0, R0, feet_leg)
 
 

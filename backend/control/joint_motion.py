@@ -3,7 +3,8 @@
 Position level: q = IK(body pose, feet) for every leg, support or swing
 (eq 1 inverted). Rate level: eq (3) solved for the actuator rates,
 q_i' = Jbar_i^-1 (p_i' - v0 - w0 x (p_i - p0)); a support foot has p_i' = 0,
-which is eq (7).
+which is eq (7). Both in one compiled kernel (robot_model.kernels.ik_rates, the
+numpy definitions being robot_model.kinematics.body_ik and actuator_rates).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from backend.control.planner import PlannedState
 from robot_model.geometry import RobotGeometry
-from robot_model.kinematics import actuator_rates, body_ik
+from robot_model.kernels import constants_of, ik_rates, raise_for_status
 from robot_model.rotations import Array
 
 
@@ -30,19 +31,36 @@ class JointMotionCalculator:
 
     def __init__(self, geom: RobotGeometry) -> None:
         self.geom = geom
+        self._constants = constants_of(geom.leg)
 
     def reset(self) -> None:
         """No state to clear."""
 
     def update(self, plan: PlannedState) -> JointTargets:
-        p0, R0 = plan.body_pos_w_m, plan.body_rot_w
-        pose = body_ik(self.geom, p0, R0, plan.feet_w_m)
-        rates = actuator_rates(
-            self.geom, p0, R0, pose, plan.body_vel_w_mps, plan.body_angvel_w_rad_s, plan.feet_w_m, plan.feet_vel_w_mps
+        """Set-points of the plan's body pose and feet; raises WorkspaceError for feet no leg reaches."""
+        geom = self.geom
+        q, rates = np.empty((6, 3)), np.empty((6, 3))
+        status = ik_rates(
+            _f64(plan.body_pos_w_m),
+            _f64(plan.body_rot_w),
+            _f64(plan.feet_w_m),
+            _f64(plan.body_vel_w_mps),
+            _f64(plan.body_angvel_w_rad_s),
+            _f64(plan.feet_vel_w_mps),
+            geom.R_leg_body,
+            geom.hip_in_leg,
+            self._constants,
+            q,
+            rates,
         )
-        stroke = self.geom.leg.stroke_m
-        q = pose.q_m
+        raise_for_status(status, "planned foot position")
+        stroke = geom.leg.stroke_m
         clipped = not (q.min() >= 0.0 and q.max() <= stroke)
         if clipped:
             q = np.clip(q, 0.0, stroke)
         return JointTargets(q_ref_m=q, qd_ref_mps=rates, clipped=clipped)
+
+
+def _f64(values: Array) -> Array:
+    """The array as float64 (the kernel's type), without a copy when it already is."""
+    return values if isinstance(values, np.ndarray) and values.dtype == np.float64 else np.asarray(values, float)

@@ -44,6 +44,12 @@ from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from scipy.optimize import linprog
 
+from backend.control.stability_kernels import (
+    ZMP_PREDICTED_PRESENT,
+    ZMP_PRESENT,
+    filter_forces,
+    support_margin,
+)
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik
@@ -212,23 +218,21 @@ class StabilityObserver:
         self._contact = np.zeros(N_LEGS, dtype=bool)
         self._started = False
         self._reference: dict[frozenset[int], float] = {}
-        self._hulls: dict[tuple[frozenset[int], bytes], Array] = {}
-
-    def _hull(self, feet_xy: Array, legs: frozenset[int]) -> Array:
-        """Hull of the feet ``legs``; the last few are kept, since feet rarely move while they support."""
-        key = (legs, feet_xy[sorted(legs)].tobytes())
-        hull = self._hulls.get(key)
-        if hull is None:
-            if len(self._hulls) > 16:
-                self._hulls.clear()
-            hull = self._hulls[key] = convex_hull(feet_xy[sorted(legs)])
-        return hull
+        self._reference_by_mask: list[float | None] = [None] * (1 << N_LEGS)
+        self.maneuver_threshold_n = cfg.maneuver_sigma * self.innovation_std_n
 
     def reference(self, legs: frozenset[int]) -> float:
         """H of a support pattern, computed once per pattern."""
         if legs not in self._reference:
             self._reference[legs] = reference_margin_m(self.geom, legs)
         return self._reference[legs]
+
+    def _reference_of_mask(self, mask: int) -> float:
+        """:meth:`reference` of the legs in a bit mask (bit i: leg i)."""
+        value = self._reference_by_mask[mask]
+        if value is None:
+            value = self._reference_by_mask[mask] = self.reference(_LEGS_OF_MASK[mask])
+        return value
 
     def reset(self, force_z_n: Array | None = None) -> None:
         self._x = np.zeros((2, N_LEGS))
@@ -239,50 +243,57 @@ class StabilityObserver:
         self._started = force_z_n is not None
 
     def update(self, force_z_n: Array, feet_w_m: Array) -> StabilityEstimate:
-        """One tick: measured vertical foot forces (6,) and foot positions (6, 3) -> estimate."""
+        """One tick: measured vertical foot forces (6,) and foot positions (6, 3) -> estimate.
+
+        Eq (26) predict, then the steady-state correction (the agile gain during a manoeuvre); the horizon
+        prediction extrapolates the quiet model's trend (a rate caught mid-manoeuvre, carried 20 ms ahead,
+        would send the predicted ZMP across the polygon at every touch-down). The predicted ZMP weighs the
+        feet in contact by their predicted forces over the current polygon (a linear extrapolation through
+        a touch-down would otherwise "lift" the other feet). Compiled: backend.control.stability_kernels.
+        """
         z = np.asarray(force_z_n, dtype=float)
         if not self._started:
             self.reset(z)
-        dt = self.dt_s
-        # eq (26) predict, then correct with the steady-state gain (the agile one during a manoeuvre)
-        force, rate = self._x[0] + dt * self._x[1], self._x[1]
-        innovation = z - force
-        agile = np.abs(innovation) > self.config.maneuver_sigma * self.innovation_std_n
-        k_force = np.where(agile, self.maneuver_gain[0], self.gain[0])
-        k_rate = np.where(agile, self.maneuver_gain[1], self.gain[1])
-        force, rate = force + k_force * innovation, rate + k_rate * innovation
-        self._x[0], self._x[1] = force, rate
-        # The horizon prediction extrapolates the quiet model's trend: a rate caught mid-manoeuvre,
-        # carried 20 ms ahead, would send the predicted ZMP across the polygon at every touch-down.
-        quiet_force = self._quiet[0] + dt * self._quiet[1]
-        quiet_innovation = z - quiet_force
-        self._quiet[0] = quiet_force + self.gain[0] * quiet_innovation
-        self._quiet[1] = self._quiet[1] + self.gain[1] * quiet_innovation
         cfg = self.config
-        self._contact = np.where(self._contact, force > cfg.contact_off_n, force > cfg.contact_on_n)
-        next_force = np.maximum(force + dt * rate, 0.0)
-        predicted = np.maximum(force + self.horizon_ticks * dt * self._quiet[1], 0.0)
-        feet_xy = np.asarray(feet_w_m, dtype=float)[:, :2]
-        contact_legs = frozenset(np.flatnonzero(self._contact).tolist())
-        hull = self._hull(feet_xy, contact_legs)
-        zmp = zmp_from_forces(feet_xy, np.where(self._contact, force, 0.0))
-        # The predicted ZMP weighs the feet in contact by their predicted forces; the polygon stays the
-        # current one: a linear extrapolation through a touch-down would otherwise "lift" the other feet.
-        zmp_pred = zmp_from_forces(feet_xy, np.where(self._contact, predicted, 0.0))
-        reference = self.reference(contact_legs)
-        eta = margin(zmp, hull, reference)
-        eta_pred = margin(zmp_pred, hull, reference)
+        force, rate, next_force, predicted = (np.empty(N_LEGS) for _ in range(4))
+        mask = filter_forces(
+            self._x,
+            self._quiet,
+            self._contact,
+            z,
+            self.gain,
+            self.maneuver_gain,
+            self.dt_s,
+            self.maneuver_threshold_n,
+            cfg.contact_on_n,
+            cfg.contact_off_n,
+            self.horizon_ticks,
+            force,
+            rate,
+            next_force,
+            predicted,
+        )
+        reference = self._reference_of_mask(mask)
+        hull, zmps = np.empty((N_LEGS, 2)), np.empty((2, 2))
+        n_hull, flags, eta, eta_pred = support_margin(
+            np.asarray(feet_w_m, dtype=float), self._contact, force, predicted, reference, hull, zmps
+        )
         return StabilityEstimate(
-            force_filtered_n=force.copy(),
-            force_rate_n_per_s=rate.copy(),
+            force_filtered_n=force,
+            force_rate_n_per_s=rate,
             force_next_n=next_force,
             force_predicted_n=predicted,
-            contact=tuple(bool(c) for c in self._contact),
-            support_polygon_w_m=hull,
-            zmp_w_m=zmp,
-            zmp_predicted_w_m=zmp_pred,
+            contact=_CONTACT_OF_MASK[mask],
+            support_polygon_w_m=hull[:n_hull],
+            zmp_w_m=zmps[0] if flags & ZMP_PRESENT else None,
+            zmp_predicted_w_m=zmps[1] if flags & ZMP_PREDICTED_PRESENT else None,
             margin=eta,
             margin_predicted=eta_pred,
             reference_margin_m=reference,
             total_force_n=float(force.sum()),
         )
+
+
+# per contact bit mask (bit i: leg i), the legs in contact and the contact tuple
+_LEGS_OF_MASK = tuple(frozenset(leg for leg in range(N_LEGS) if mask >> leg & 1) for mask in range(1 << N_LEGS))
+_CONTACT_OF_MASK = tuple(tuple(bool(mask >> leg & 1) for leg in range(N_LEGS)) for mask in range(1 << N_LEGS))
