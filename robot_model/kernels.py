@@ -6,7 +6,8 @@ same quantities for the six legs in one call with no temporary arrays, for the
 2 ms tick (tests/test_kernels.py checks them against the numpy functions):
 
 - :func:`ik_rates` = ``body_ik(...).q_m`` and ``actuator_rates`` (eqs 1, 3, 7);
-- :func:`fk_feet_leg` = ``leg_fk`` for six legs (Newton on the closed-form IK).
+- :func:`fk_feet_leg` = ``leg_fk`` for six legs (Newton on the closed-form IK);
+- :func:`place_feet`: feet relative to one body pose carried to another (a quaternion).
 
 Geometry goes in as :func:`leg_constants` (one float array) plus the robot's
 R_leg_body (6, 3, 3) and hip_in_leg (6, 3). Status codes: OK, NOT_FINITE (a
@@ -147,7 +148,9 @@ def ik_rates(
     for i in range(feet_w.shape[0]):
         for a in range(3):  # R_leg_world = R_leg_body R0^T
             for b in range(3):
-                rlw[a, b] = R_leg_body[i, a, 0] * R0[b, 0] + R_leg_body[i, a, 1] * R0[b, 1] + R_leg_body[i, a, 2] * R0[b, 2]
+                rlw[a, b] = (
+                    R_leg_body[i, a, 0] * R0[b, 0] + R_leg_body[i, a, 1] * R0[b, 1] + R_leg_body[i, a, 2] * R0[b, 2]
+                )
         rx, ry, rz = feet_w[i, 0] - p0[0], feet_w[i, 1] - p0[1], feet_w[i, 2] - p0[2]
         fx = rlw[0, 0] * rx + rlw[0, 1] * ry + rlw[0, 2] * rz - hip_in_leg[i, 0]
         fy = rlw[1, 0] * rx + rlw[1, 1] * ry + rlw[1, 2] * rz - hip_in_leg[i, 1]
@@ -192,6 +195,28 @@ def fk_feet_leg(q_m: Array, initial_feet_leg: Array, k: Array, tol_m: float, max
             return OUT_OF_WORKSPACE
         feet_out[i, 0], feet_out[i, 1], feet_out[i, 2] = fx, fy, fz
     return OK
+
+
+@njit(nt.void(IN1, IN1, IN2, IN1, IN2, OUT2), cache=True)
+def place_feet(
+    body_pos_w_m: Array, body_quat_wxyz: Array, feet_w_m: Array, ref_pos_w_m: Array, ref_rot_w: Array, out: Array
+) -> None:
+    """Feet (n, 3) given relative to a reference body pose (ref_pos, ref_rot), placed at another body pose
+    (position, unit quaternion w x y z, normalised here): out_i = p + R(q) ref_rot^T (f_i - ref_pos)."""
+    w, x, y, z = body_quat_wxyz[0], body_quat_wxyz[1], body_quat_wxyz[2], body_quat_wxyz[3]
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    R[1, 0], R[1, 1], R[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    R[2, 0], R[2, 1], R[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    for i in range(feet_w_m.shape[0]):
+        dx, dy, dz = feet_w_m[i, 0] - ref_pos_w_m[0], feet_w_m[i, 1] - ref_pos_w_m[1], feet_w_m[i, 2] - ref_pos_w_m[2]
+        bx = ref_rot_w[0, 0] * dx + ref_rot_w[1, 0] * dy + ref_rot_w[2, 0] * dz
+        by = ref_rot_w[0, 1] * dx + ref_rot_w[1, 1] * dy + ref_rot_w[2, 1] * dz
+        bz = ref_rot_w[0, 2] * dx + ref_rot_w[1, 2] * dy + ref_rot_w[2, 2] * dz
+        for a in range(3):
+            out[i, a] = body_pos_w_m[a] + R[a, 0] * bx + R[a, 1] * by + R[a, 2] * bz
 
 
 def constants_of(geom: LegGeometry) -> Array:

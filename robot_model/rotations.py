@@ -63,8 +63,10 @@ def skew(v: Array) -> Array:
 
 
 def quat_to_mat(quat_wxyz: Array) -> Array:
-    """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3)."""
-    w, x, y, z = np.asarray(quat_wxyz, dtype=float) / np.linalg.norm(quat_wxyz)
+    """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3), normalised first."""
+    w, x, y, z = np.asarray(quat_wxyz, dtype=float).tolist()
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -120,7 +122,7 @@ def exp_so3(omega: Array) -> Array:
 
 def quat_to_rpy(quat_wxyz: Array) -> Array:
     """Unit quaternion (w, x, y, z) -> (roll, pitch, yaw) of :func:`rpy_to_mat`, in scalar math."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
+    w, x, y, z = np.asarray(quat_wxyz, dtype=float).tolist()
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

@@ -97,7 +97,8 @@ class CogTracker:
 
     @property
     def active(self) -> bool:
-        return bool(self.offset_w_m.any())
+        offset = self.offset_w_m
+        return bool(offset[0] != 0.0 or offset[1] != 0.0)
 
     def update(
         self,

@@ -33,6 +33,7 @@ from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stai
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
+from robot_model.kernels import place_feet
 from robot_model.kinematics import body_fk, body_ik, nominal_feet_in_leg_frames
 from robot_model.mass import cog_world
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
@@ -471,9 +472,10 @@ class Controller:
         """Feet in the world as the robot senses them: the planned feet relative to the planned body
         (the legs track them to ~1 mm), placed at the measured body pose. The planner's own frame
         drifts from the world as the ball feet roll; the ZMP and the polygon must share the world's."""
-        R_meas = quat_to_mat(sensors.body_quat_wxyz)
-        relative = (plan.feet_w_m - plan.body_pos_w_m) @ plan.body_rot_w  # body frame
-        return sensors.body_pos_w_m + relative @ R_meas.T
+        feet = np.empty((len(plan.feet_w_m), 3))
+        body_pos, body_quat = sensors.body_pos_w_m, sensors.body_quat_wxyz
+        place_feet(body_pos, body_quat, plan.feet_w_m, plan.body_pos_w_m, plan.body_rot_w, feet)
+        return feet
 
     def _apply_command(self, command: Command) -> tuple[list[PlannerEvent], PushRequest | None]:
         """Validate a changed command; a refusal keeps the last good one. Returns events and a new push."""

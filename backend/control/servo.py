@@ -15,10 +15,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+from numba import types as nt
 
 from backend.frames import ACTUATOR_SHAPE
 from backend.params import tunable, validate
 from robot_model.geometry import RobotGeometry
+from robot_model.kernels import IN2, OUT2
 from robot_model.rotations import Array
 
 
@@ -56,6 +59,38 @@ def servo_force(q: Array, qd: Array, q_ref: Array, qd_ref: Array, gains: ServoGa
     return np.clip(force, -gains.force_limit_n, gains.force_limit_n)
 
 
+@njit(nt.int64(IN2, IN2, IN2, IN2, nt.float64, nt.float64, nt.float64, OUT2, OUT2, nt.boolean[:, ::1]), cache=True)
+def servo_kernel(
+    q: Array,
+    qd: Array,
+    q_ref: Array,
+    qd_ref: Array,
+    kp: float,
+    kv: float,
+    force_limit_n: float,
+    force_out: Array,
+    error_out: Array,
+    saturated_out: Array,
+) -> int:
+    """:func:`servo_force` compiled, with the tracking error q_ref - q and the saturation flags, all (n, 3),
+    written in place. Returns 0, or 1 (2) when a position (velocity) set-point is not finite."""
+    for i in range(q.shape[0]):
+        for j in range(q.shape[1]):
+            if not np.isfinite(q_ref[i, j]):
+                return 1
+            if not np.isfinite(qd_ref[i, j]):
+                return 2
+            error = q_ref[i, j] - q[i, j]
+            force = min(max(kp * error + kv * (qd_ref[i, j] - qd[i, j]), -force_limit_n), force_limit_n)
+            force_out[i, j], error_out[i, j] = force, error
+            saturated_out[i, j] = abs(force) >= force_limit_n
+    return 0
+
+
+_ZERO_RATES = np.zeros(ACTUATOR_SHAPE)
+_ZERO_RATES.setflags(write=False)
+
+
 @dataclass(frozen=True)
 class ServoOutput:
     force_n: Array  # (6, 3) [N]
@@ -83,22 +118,29 @@ class JointServo:
     def update(self, q_m: Array, qd_mps: Array, q_ref_m: Array, qd_ref_mps: Array | None = None) -> ServoOutput:
         """One tick: measured extensions/rates and set-points (6, 3) -> forces (6, 3)."""
         q_ref = np.asarray(q_ref_m, dtype=float)
-        qd_ref = np.zeros(ACTUATOR_SHAPE) if qd_ref_mps is None else np.asarray(qd_ref_mps, dtype=float)
-        if (
-            q_ref.shape != ACTUATOR_SHAPE
-            or qd_ref.shape != ACTUATOR_SHAPE
-            or not np.isfinite(q_ref.sum() + qd_ref.sum())
-        ):
-            name = (
-                "position set-point"
-                if q_ref.shape != ACTUATOR_SHAPE or not np.isfinite(q_ref.sum())
-                else "velocity set-point"
-            )
-            shape = q_ref.shape if name.startswith("position") else qd_ref.shape
-            raise ValueError(f"servo {name} must be finite with shape {ACTUATOR_SHAPE}, got {shape}")
-        force = servo_force(q_m, qd_mps, q_ref, qd_ref, self.gains)
-        return ServoOutput(
-            force_n=force,
-            tracking_error_m=q_ref - q_m,
-            saturated=np.abs(force) >= self.gains.force_limit_n,
+        qd_ref = _ZERO_RATES if qd_ref_mps is None else np.asarray(qd_ref_mps, dtype=float)
+        for name, value in (("position", q_ref), ("velocity", qd_ref)):
+            if value.shape != ACTUATOR_SHAPE:
+                raise ValueError(_bad_setpoint(name, value.shape))
+        g = self.gains
+        force, error = np.empty(ACTUATOR_SHAPE), np.empty(ACTUATOR_SHAPE)
+        saturated = np.empty(ACTUATOR_SHAPE, dtype=bool)
+        status = servo_kernel(
+            np.asarray(q_m, dtype=float),
+            np.asarray(qd_mps, dtype=float),
+            q_ref,
+            qd_ref,
+            g.kp_n_per_m,
+            g.kv_n_s_per_m,
+            g.force_limit_n,
+            force,
+            error,
+            saturated,
         )
+        if status:
+            raise ValueError(_bad_setpoint("position" if status == 1 else "velocity", q_ref.shape))
+        return ServoOutput(force_n=force, tracking_error_m=error, saturated=saturated)
+
+
+def _bad_setpoint(name: str, shape: tuple[int, ...]) -> str:
+    return f"servo {name} set-point must be finite with shape {ACTUATOR_SHAPE}, got {shape}"

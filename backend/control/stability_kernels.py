@@ -30,8 +30,21 @@ ZMP_PRESENT, ZMP_PREDICTED_PRESENT = 1, 2  # bits of support_margin's flags
 
 @njit(
     nt.int64(
-        OUT2, OUT2, BOOL_INOUT, IN1, IN1, IN1, nt.float64, nt.float64, nt.float64, nt.float64, nt.int64,
-        OUT1, OUT1, OUT1, OUT1,
+        OUT2,
+        OUT2,
+        BOOL_INOUT,
+        IN1,
+        IN1,
+        IN1,
+        nt.float64,
+        nt.float64,
+        nt.float64,
+        nt.float64,
+        nt.int64,
+        OUT1,
+        OUT1,
+        OUT1,
+        OUT1,
     ),
     cache=True,
 )
@@ -111,10 +124,18 @@ def hull_of(points: Array, hull_out: Array) -> int:
     m = 0
     for i in range(n):  # lower chain
         p = order[i]
-        while m >= 2 and _turn(
-            points[chain[m - 2], 0], points[chain[m - 2], 1], points[chain[m - 1], 0], points[chain[m - 1], 1],
-            points[p, 0], points[p, 1],
-        ) <= 0.0:
+        while (
+            m >= 2
+            and _turn(
+                points[chain[m - 2], 0],
+                points[chain[m - 2], 1],
+                points[chain[m - 1], 0],
+                points[chain[m - 1], 1],
+                points[p, 0],
+                points[p, 1],
+            )
+            <= 0.0
+        ):
             m -= 1
         chain[m] = p
         m += 1
@@ -122,10 +143,18 @@ def hull_of(points: Array, hull_out: Array) -> int:
     base = m
     for i in range(n - 1, -1, -1):  # upper chain
         p = order[i]
-        while m - base >= 2 and _turn(
-            points[chain[m - 2], 0], points[chain[m - 2], 1], points[chain[m - 1], 0], points[chain[m - 1], 1],
-            points[p, 0], points[p, 1],
-        ) <= 0.0:
+        while (
+            m - base >= 2
+            and _turn(
+                points[chain[m - 2], 0],
+                points[chain[m - 2], 1],
+                points[chain[m - 1], 0],
+                points[chain[m - 1], 1],
+                points[p, 0],
+                points[p, 1],
+            )
+            <= 0.0
+        ):
             m -= 1
         chain[m] = p
         m += 1
@@ -160,7 +189,12 @@ def margin_of(px: float, py: float, hull: Array, n_hull: int, reference_m: float
     cache=True,
 )
 def support_margin(
-    feet_w_m: Array, contact: Array, force_n: Array, predicted_n: Array, reference_m: float, hull_out: Array,
+    feet_w_m: Array,
+    contact: Array,
+    force_n: Array,
+    predicted_n: Array,
+    reference_m: float,
+    hull_out: Array,
     zmp_out: Array,
 ) -> tuple[int, int, float, float]:
     """Support polygon, ZMPs and margins of one tick.
