@@ -34,12 +34,22 @@ def sample_motion(
     body: Quintic, swings: Mapping[int, Trajectory], feet_w_m: Array, t_s: float
 ) -> tuple[Array, Array, Array, Array]:
     """Body (x, y, z, yaw) position and rate, feet (6, 3) and their velocities at ``t_s`` into a step;
-    feet without a trajectory stay at ``feet_w_m``."""
-    pos, vel, _ = body(t_s)
+    feet without a trajectory stay at ``feet_w_m``. Through the trajectories' compiled ``write`` where
+    they have one (any other callable of the same contract is called)."""
+    if isinstance(body, Quintic):
+        state = np.empty((3, body.coeffs.shape[1]))
+        body.write(t_s, state)
+        pos, vel = state[0], state[1]
+    else:
+        pos, vel, _ = body(t_s)
     feet = np.array(feet_w_m, dtype=float)
     feet_vel = np.zeros((N_LEGS, 3))
     for leg, swing in swings.items():
-        feet[leg], feet_vel[leg] = swing(t_s)
+        write = getattr(swing, "write", None)
+        if write is None:
+            feet[leg], feet_vel[leg] = swing(t_s)
+        else:
+            write(t_s, feet[leg], feet_vel[leg])
     return pos, vel, feet, feet_vel
 
 

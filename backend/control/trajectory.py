@@ -9,10 +9,12 @@ case with zero end rates).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from backend.control.trajectory_kernels import quintic_eval, swing_eval
 from robot_model.rotations import Array
 
 
@@ -70,6 +72,10 @@ class Quintic:
         pos, vel, acc = powers @ self.coeffs
         return pos, vel, acc
 
+    def write(self, t_s: float, out: Array) -> None:
+        """:meth:`__call__` compiled: position, velocity, acceleration into rows of ``out`` (3, n_axes)."""
+        quintic_eval(self.coeffs, self.duration_s, t_s, out)
+
 
 SWING_LIFT_FRACTION = 0.3  # of the swing spent rising to the apex (and lowering at the end)
 SWING_TRAVEL_LAG = 0.08  # of the swing spent lifting before any travel (and landing after it)
@@ -114,6 +120,9 @@ class SwingTrajectory:
         object.__setattr__(self, "_z_end", z1)
         apex = max(z0, z1) + self.step_height_m if self.apex_z_m is None else float(self.apex_z_m)
         object.__setattr__(self, "_apex", apex)
+        over_line = math.nan if self.over_line_m is None else float(self.over_line_m)
+        params = (x0, y0, z0, x1 - x0, y1 - y0, z1, apex, over_line, float(self.duration_s))
+        object.__setattr__(self, "_params", np.array([*params, SWING_TRAVEL_LAG, SWING_LIFT_FRACTION]))
 
     def __call__(self, t_s: float) -> tuple[Array, Array]:
         """Foot position and velocity (world, (3,)) at time t into the swing."""
@@ -141,6 +150,10 @@ class SwingTrajectory:
             z, vz = z_end + (apex - z_end) * bz, -(apex - z_end) * dbz / lift
         return np.array([x0 + dx * b, y0 + dy * b, z]), np.array([dx * rate, dy * rate, vz])
 
+    def write(self, t_s: float, pos_out: Array, vel_out: Array) -> None:
+        """:meth:`__call__` compiled, into ``pos_out`` and ``vel_out`` (3,)."""
+        swing_eval(self._params, t_s, pos_out, vel_out)
+
 
 @dataclass(frozen=True)
 class LandingTrajectory:
@@ -161,6 +174,12 @@ class LandingTrajectory:
         pos, vel, _ = self._segment(t_s)
         return pos, vel
 
+    def write(self, t_s: float, pos_out: Array, vel_out: Array) -> None:
+        """:meth:`__call__` into ``pos_out`` and ``vel_out`` (3,)."""
+        state = np.empty((3, 3))
+        self._segment.write(t_s, state)
+        pos_out[:], vel_out[:] = state[0], state[1]
+
 
 @dataclass(frozen=True)
 class HoldTrajectory:
@@ -170,6 +189,10 @@ class HoldTrajectory:
 
     def __call__(self, t_s: float) -> tuple[Array, Array]:
         return self.end_w_m.copy(), np.zeros(3)
+
+    def write(self, t_s: float, pos_out: Array, vel_out: Array) -> None:
+        """:meth:`__call__` into ``pos_out`` and ``vel_out`` (3,)."""
+        pos_out[:], vel_out[:] = self.end_w_m, 0.0
 
 
 Trajectory = SwingTrajectory | LandingTrajectory | HoldTrajectory  # what a foot in a step follows
