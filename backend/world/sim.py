@@ -13,9 +13,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from backend.frames import ACTUATOR_SHAPE, ActuatorCommand, PushRequest, SensorFrame
+from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.start_poses import EXACT_ANGLES, EXACT_RINGS, foot_rest_heights
+from backend.world import sim_kernels as rows
 from backend.world.ground import GroundGrid, flat_ground
+from backend.world.sim_kernels import VECTOR_ROWS, multibody_zmp, read_sensors, touches
 from backend.world.terrain import Brick
 from robot_model.geometry import GRAVITY_MPS2, N_LEGS, RobotGeometry
 from robot_model.kinematics import body_ik, check_reachable
@@ -34,6 +36,8 @@ from robot_model.mjcf import (
 from robot_model.rotations import Array, mat_to_quat, quat_to_mat
 
 CONTROL_DT_S = 0.002  # the embedded controller's servo cycle
+NOISE_BLOCK = 256  # foot force noise is drawn for this many reads at once
+_NO_NOISE = np.zeros((N_LEGS, 3))
 FOOT_FORCE_NOISE_N = 8.0
 _GEOM_TYPES = {  # MuJoCo geom types -> names in the robot description (docs/protocol.md)
     mujoco.mjtGeom.mjGEOM_SPHERE: "sphere",
@@ -130,6 +134,13 @@ class SimRobot:
             body = m.body(PAYLOAD_BODY).id
             self._payload = (body, m.jnt_qposadr[m.body_jntadr[body]], m.geom("payload_geom").id, grips)
         self._com_history: tuple[Array | None, Array | None, Array] = (None, None, np.zeros((m.nbody - 1, 3)))
+        # MjData's arrays live as long as it does: views taken once spare the bindings' per-access cost
+        d = self.data
+        self._views = (d.site_xmat, d.sensordata, d.actuator_length, d.actuator_velocity, d.qpos, d.qvel)
+        self._torso_xmat = d.xmat[self._torso]
+        self._xipos = d.xipos[1:]
+        self._imu_adr = np.array([self._imu_acc[0], self._imu_gyro[0], self._imu_quat[0]])
+        self._noise = np.zeros((0, N_LEGS, 3))  # foot force noise, drawn NOISE_BLOCK ticks at a time
         if start_xy_yaw is None:
             start_xy_yaw = (0.0, 0.0, 0.0) if ground is None else ground.default_start_xy_yaw
         self.reset(*self.standing_pose(*start_xy_yaw))
@@ -285,64 +296,73 @@ class SimRobot:
         for _ in range(self.config.substeps):
             self._update_push()
             mujoco.mj_step(self.model, self.data)
-        self._com_history = (self._com_history[1], self._com_history[2], self.data.xipos[1:].copy())
+        self._com_history = (self._com_history[1], self._com_history[2], self._xipos.copy())
         return self.read()
 
     def _multibody_zmp(self) -> Array | None:
-        """Eq (23) from the bodies' centres of mass, accelerations by central differences over ticks.
-
-        x_zmp = sum m_k ((z''_k + g) x_k - x''_k z_k) / sum m_k (z''_k + g); valid one tick ago.
-        """
+        """Eq (23) from the bodies' centres of mass, accelerations by central differences over ticks
+        (sim_kernels.multibody_zmp); valid one tick ago."""
         older, previous, now = self._com_history
-        if older is None:
+        if older is None or previous is None:
             return None
-        dt = self.config.control_dt_s
-        acc = (now - 2.0 * previous + older) / (dt * dt)
-        weight = self._body_masses * (acc[:, 2] + GRAVITY_MPS2)
-        total = float(weight.sum())
-        if total <= 1e-9:
-            return None
-        x = (weight @ previous[:, 0] - self._body_masses @ (acc[:, 0] * previous[:, 2])) / total
-        y = (weight @ previous[:, 1] - self._body_masses @ (acc[:, 1] * previous[:, 2])) / total
-        return np.array([x, y])
+        zmp = np.empty(2)
+        found = multibody_zmp(older, previous, now, self._body_masses, self.config.control_dt_s, GRAVITY_MPS2, zmp)
+        return zmp if found else None
+
+    def _foot_force_noise(self) -> Array:
+        """This read's foot force noise (6, 3) [N]: the same stream as one draw per read, drawn in blocks."""
+        if len(self._noise) == 0:
+            self._noise = self._rng.normal(0.0, self.config.foot_force_noise_n, (NOISE_BLOCK, N_LEGS, 3))
+        noise, self._noise = self._noise[0], self._noise[1:]
+        return noise
 
     def read(self) -> SensorFrame:
-        """The sensors and ground truth at the current instant."""
+        """The sensors and ground truth at the current instant (sim_kernels.read_sensors)."""
         d = self.data
-        site_rot = d.site_xmat[self._foot_sites].reshape(N_LEGS, 3, 3)
-        # The force sensor reports the foot body's pull on the thigh; the ground's push on
-        # the foot is its negative, less the foot's own weight (foot inertia neglected).
-        force_local = d.sensordata[self._force_adr]
-        torque_local = d.sensordata[self._torque_adr]
-        foot_force = -np.einsum("nij,nj->ni", site_rot, force_local) + self._foot_weight_w
-        if self.config.foot_force_noise_n > 0.0:
-            foot_force += self._rng.normal(0.0, self.config.foot_force_noise_n, foot_force.shape)
-        foot_torque = -np.einsum("nij,nj->ni", site_rot, torque_local)
-        r, v = self._root_qpos, self._root_dof
-        R = d.xmat[self._torso].reshape(3, 3)
+        site_xmat, sensordata, act_length, act_velocity, qpos, qvel = self._views
+        noise = self._foot_force_noise() if self.config.foot_force_noise_n > 0.0 else _NO_NOISE
+        vectors, quats = np.empty((VECTOR_ROWS, 3)), np.empty((2, 4))
+        read_sensors(
+            site_xmat,
+            sensordata,
+            self._force_adr,
+            self._torque_adr,
+            self._foot_sites,
+            float(self._foot_weight_w[2]),
+            noise,
+            act_length,
+            act_velocity,
+            self._act_ids,
+            qpos,
+            qvel,
+            self._root_qpos,
+            self._root_dof,
+            self._torso_xmat,
+            self._imu_adr,
+            vectors,
+            quats,
+        )
         return SensorFrame(
             time_s=float(d.time),
-            actuator_pos_m=d.actuator_length[self._act_ids].reshape(ACTUATOR_SHAPE).copy(),
-            actuator_vel_mps=d.actuator_velocity[self._act_ids].reshape(ACTUATOR_SHAPE).copy(),
-            foot_force_w_n=foot_force,
-            foot_torque_w_nm=foot_torque,
-            imu_acc_mps2=d.sensordata[self._imu_acc].copy(),
-            imu_gyro_rad_s=d.sensordata[self._imu_gyro].copy(),
-            imu_quat_wxyz=d.sensordata[self._imu_quat].copy(),
-            body_pos_w_m=d.qpos[r : r + 3].copy(),
-            body_quat_wxyz=d.qpos[r + 3 : r + 7].copy(),
-            body_vel_w_mps=d.qvel[v : v + 3].copy(),
-            body_angvel_w_rad_s=R @ d.qvel[v + 3 : v + 6],
-            lidar_spindle_rad=float(d.qpos[self._spindle_qpos]),
+            actuator_pos_m=vectors[rows.ACTUATOR_POS : rows.ACTUATOR_POS + N_LEGS],
+            actuator_vel_mps=vectors[rows.ACTUATOR_VEL : rows.ACTUATOR_VEL + N_LEGS],
+            foot_force_w_n=vectors[rows.FOOT_FORCE : rows.FOOT_FORCE + N_LEGS],
+            foot_torque_w_nm=vectors[rows.FOOT_TORQUE : rows.FOOT_TORQUE + N_LEGS],
+            imu_acc_mps2=vectors[rows.IMU_ACC],
+            imu_gyro_rad_s=vectors[rows.IMU_GYRO],
+            imu_quat_wxyz=quats[rows.IMU_QUAT],
+            body_pos_w_m=vectors[rows.BODY_POS],
+            body_quat_wxyz=quats[rows.BODY_QUAT],
+            body_vel_w_mps=vectors[rows.BODY_VEL],
+            body_angvel_w_rad_s=vectors[rows.BODY_ANGVEL],
+            lidar_spindle_rad=float(qpos[self._spindle_qpos]),
             zmp_multibody_w_m=self._multibody_zmp(),
             body_on_ground=self._torso_touches(),
         )
 
     def _torso_touches(self) -> bool:
-        contacts = self.data.contact
-        if self.data.ncon == 0:
-            return False
-        return bool(np.any(contacts.geom[: self.data.ncon] == self._torso_geom))
+        ncon = self.data.ncon
+        return ncon > 0 and touches(self.data.contact.geom, ncon, self._torso_geom)
 
     def foot_positions_w(self) -> Array:
         """Ground-truth foot-sphere centres (6, 3) [m]."""
