@@ -60,7 +60,7 @@ def leg_constants(geom: LegGeometry) -> Array:
     )
 
 
-@njit(nt.int64(nt.float64, nt.float64, nt.float64, IN1, OUT1, OUT2, OUT2), cache=True)
+@njit(nt.int64(nt.float64, nt.float64, nt.float64, IN1, OUT1, OUT2, OUT2), cache=True, error_model="numpy")
 def leg_solve(fx: float, fy: float, fz: float, k: Array, q: Array, jinv: Array, jac: Array) -> int:
     """One leg, foot (fx, fy, fz) in its leg frame -> q (3,), J^-1 (3, 3) and J (3, 3), written in place.
 
@@ -123,7 +123,7 @@ def leg_solve(fx: float, fy: float, fz: float, k: Array, q: Array, jinv: Array, 
     return OK
 
 
-@njit(nt.int64(IN1, IN2, IN2, IN1, IN1, IN2, IN3, IN2, IN1, OUT2, OUT2), cache=True)
+@njit(nt.int64(IN1, IN2, IN2, IN1, IN1, IN2, IN3, IN2, IN1, OUT2, OUT2), cache=True, error_model="numpy")
 def ik_rates(
     p0: Array,
     R0: Array,
@@ -169,7 +169,7 @@ def ik_rates(
     return OK
 
 
-@njit(nt.int64(IN2, IN2, IN1, nt.float64, nt.int64, OUT2), cache=True)
+@njit(nt.int64(IN2, IN2, IN1, nt.float64, nt.int64, OUT2), cache=True, error_model="numpy")
 def fk_feet_leg(q_m: Array, initial_feet_leg: Array, k: Array, tol_m: float, max_iter: int, feet_out: Array) -> int:
     """Leg FK for n legs: extensions q (n, 3) -> feet (n, 3) in the leg frames, Newton from ``initial_feet_leg``:
     foot <- foot - J(foot) (q(foot) - q) until every |residual| < tol_m. Returns a status code."""
@@ -197,7 +197,7 @@ def fk_feet_leg(q_m: Array, initial_feet_leg: Array, k: Array, tol_m: float, max
     return OK
 
 
-@njit(nt.void(IN1, IN1, IN2, IN1, IN2, OUT2), cache=True)
+@njit(nt.void(IN1, IN1, IN2, IN1, IN2, OUT2), cache=True, error_model="numpy")
 def place_feet(
     body_pos_w_m: Array, body_quat_wxyz: Array, feet_w_m: Array, ref_pos_w_m: Array, ref_rot_w: Array, out: Array
 ) -> None:

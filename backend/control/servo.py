@@ -59,7 +59,11 @@ def servo_force(q: Array, qd: Array, q_ref: Array, qd_ref: Array, gains: ServoGa
     return np.clip(force, -gains.force_limit_n, gains.force_limit_n)
 
 
-@njit(nt.int64(IN2, IN2, IN2, IN2, nt.float64, nt.float64, nt.float64, OUT2, OUT2, nt.boolean[:, ::1]), cache=True)
+@njit(
+    nt.int64(IN2, IN2, IN2, IN2, nt.float64, nt.float64, nt.float64, OUT2, OUT2, nt.boolean[:, ::1]),
+    cache=True,
+    error_model="numpy",
+)
 def servo_kernel(
     q: Array,
     qd: Array,

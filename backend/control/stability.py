@@ -95,6 +95,39 @@ def steady_state_gain(dt_s: float, noise_n: float, accel_psd: float, max_iter: i
     raise RuntimeError("Kalman gain did not converge")
 
 
+def filter_step(
+    x: Array,
+    quiet: Array,
+    contact: Array,
+    z: Array,
+    gain: Array,
+    maneuver_gain: Array,
+    dt_s: float,
+    maneuver_threshold_n: float,
+    contact_on_n: float,
+    contact_off_n: float,
+    horizon_ticks: int,
+) -> tuple[Array, Array, Array, Array, Array]:
+    """One tick of the force filter (module docstring), the definition the observer's compiled kernel
+    (stability_kernels.filter_forces) follows: state x, quiet (2, n) and contact (n,), measured forces
+    z (n,) -> new (x, quiet, contact) and the forces one tick and ``horizon_ticks`` ahead (n,), >= 0.
+
+    Prior F- = F + dt F', innovation e = z - F-; gain K (the agile one where |e| > threshold);
+    F = F- + K_0 e, F' = F' + K_1 e; the quiet model runs beside it with K alone."""
+    force, rate = x[0] + dt_s * x[1], x[1]
+    innovation = z - force
+    agile = np.abs(innovation) > maneuver_threshold_n
+    force = force + np.where(agile, maneuver_gain[0], gain[0]) * innovation
+    rate = rate + np.where(agile, maneuver_gain[1], gain[1]) * innovation
+    quiet_force = quiet[0] + dt_s * quiet[1]
+    quiet_innovation = z - quiet_force
+    new_quiet = np.array([quiet_force + gain[0] * quiet_innovation, quiet[1] + gain[1] * quiet_innovation])
+    new_contact = np.where(contact, force > contact_off_n, force > contact_on_n)
+    next_force = np.maximum(force + dt_s * rate, 0.0)
+    predicted = np.maximum(force + horizon_ticks * dt_s * new_quiet[1], 0.0)
+    return np.array([force, rate]), new_quiet, new_contact, next_force, predicted
+
+
 def convex_hull(points: Array) -> Array:
     """Counter-clockwise convex hull (m, 2) of a few 2-D points (n, 2), monotone chain."""
     pts = sorted(map(tuple, np.asarray(points, dtype=float).tolist()))

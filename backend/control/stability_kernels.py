@@ -2,7 +2,8 @@
 
 - :func:`filter_forces`: the steady-state Kalman filter of the six vertical foot
   forces (quiet and agile gains, the quiet model's horizon prediction, eq 26) and
-  the contact hysteresis, in place on the observer's state.
+  the contact hysteresis (:func:`backend.control.stability.filter_step`), in place
+  on the observer's state.
 - :func:`support_margin`: the support polygon of the feet in contact
   (:func:`backend.control.stability.convex_hull`), the ZMP from the filtered and the
   predicted forces (eq 24, :func:`zmp_from_forces`) and both margins (eq 25,
@@ -47,6 +48,7 @@ ZMP_PRESENT, ZMP_PREDICTED_PRESENT = 1, 2  # bits of support_margin's flags
         OUT1,
     ),
     cache=True,
+    error_model="numpy",
 )
 def filter_forces(
     x: Array,
@@ -96,12 +98,12 @@ def filter_forces(
     return mask
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _turn(ox: float, oy: float, ax: float, ay: float, bx: float, by: float) -> float:
     return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
 
 
-@njit(nt.int64(IN2, OUT2), cache=True)
+@njit(nt.int64(IN2, OUT2), cache=True, error_model="numpy")
 def hull_of(points: Array, hull_out: Array) -> int:
     """Counter-clockwise convex hull of n 2-D points (n, 2) (the monotone chain of ``convex_hull``) into
     ``hull_out`` (>= n, 2). Returns the vertex count."""
@@ -168,7 +170,7 @@ def hull_of(points: Array, hull_out: Array) -> int:
     return count
 
 
-@njit(nt.float64(nt.float64, nt.float64, IN2, nt.int64, nt.float64), cache=True)
+@njit(nt.float64(nt.float64, nt.float64, IN2, nt.int64, nt.float64), cache=True, error_model="numpy")
 def margin_of(px: float, py: float, hull: Array, n_hull: int, reference_m: float) -> float:
     """Eq (25) of a point over the first ``n_hull`` vertices of a counter-clockwise hull: min edge distance
     over H clipped to [0, 1]; 0 for fewer than three vertices or no reference."""
@@ -187,6 +189,7 @@ def margin_of(px: float, py: float, hull: Array, n_hull: int, reference_m: float
 @njit(
     nt.Tuple((nt.int64, nt.int64, nt.float64, nt.float64))(IN2, BOOL_IN, IN1, IN1, nt.float64, OUT2, OUT2),
     cache=True,
+    error_model="numpy",
 )
 def support_margin(
     feet_w_m: Array,

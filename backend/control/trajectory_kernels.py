@@ -20,7 +20,7 @@ from robot_model.rotations import Array
 SWING_PARAMS = 11
 
 
-@njit(nt.void(IN2, nt.float64, nt.float64, OUT2), cache=True)
+@njit(nt.void(IN2, nt.float64, nt.float64, OUT2), cache=True, error_model="numpy")
 def quintic_eval(coeffs: Array, duration_s: float, t_s: float, out: Array) -> None:
     """Quintic c0..c5 (6, n) at t clamped to [0, T]: position, velocity, acceleration into out (3, n)."""
     t = min(max(t_s, 0.0), duration_s)
@@ -31,7 +31,7 @@ def quintic_eval(coeffs: Array, duration_s: float, t_s: float, out: Array) -> No
         out[2, a] = 2.0 * c2 + t * (6.0 * c3 + t * (12.0 * c4 + t * 20.0 * c5))
 
 
-@njit(nt.UniTuple(nt.float64, 2)(nt.float64), cache=True)
+@njit(nt.UniTuple(nt.float64, 2)(nt.float64), cache=True, error_model="numpy")
 def _blend(s: float) -> tuple[float, float]:
     """Eq (17) blend and its derivative (trajectory.quintic_blend), s clipped to [0, 1]."""
     s = min(max(s, 0.0), 1.0)
@@ -39,7 +39,7 @@ def _blend(s: float) -> tuple[float, float]:
     return s2 * s * (10.0 - 15.0 * s + 6.0 * s2), 30.0 * s2 * (1.0 - s) ** 2
 
 
-@njit(nt.void(IN1, nt.float64, OUT1, OUT1), cache=True)
+@njit(nt.void(IN1, nt.float64, OUT1, OUT1), cache=True, error_model="numpy")
 def swing_eval(params: Array, t_s: float, pos_out: Array, vel_out: Array) -> None:
     """SwingTrajectory.__call__: foot position and velocity (3,) at t into the swing."""
     x0, y0, z_start, dx, dy, z_end, apex, over_line = (

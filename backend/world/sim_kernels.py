@@ -48,6 +48,7 @@ IMU_QUAT, BODY_QUAT = 0, 1
         OUT2,
     ),
     cache=True,
+    error_model="numpy",
 )
 def read_sensors(
     site_xmat: Array,
@@ -103,7 +104,7 @@ def read_sensors(
         quats[BODY_QUAT, a] = qpos[root_qpos + 3 + a]
 
 
-@njit(nt.boolean(INT32_IN2, nt.int64, nt.int64), cache=True)
+@njit(nt.boolean(INT32_IN2, nt.int64, nt.int64), cache=True, error_model="numpy")
 def touches(contact_geoms: Array, ncon: int, geom: int) -> bool:
     """Whether ``geom`` is one of the two geoms of any of the first ``ncon`` contacts (ncon, 2)."""
     for c in range(ncon):
@@ -112,7 +113,7 @@ def touches(contact_geoms: Array, ncon: int, geom: int) -> bool:
     return False
 
 
-@njit(nt.boolean(IN2, IN2, IN2, IN1, nt.float64, nt.float64, OUT1), cache=True)
+@njit(nt.boolean(IN2, IN2, IN2, IN1, nt.float64, nt.float64, OUT1), cache=True, error_model="numpy")
 def multibody_zmp(
     older: Array, previous: Array, now: Array, masses_kg: Array, dt_s: float, gravity_mps2: float, out: Array
 ) -> bool:

@@ -1,0 +1,223 @@
+"""The compiled per-tick kernels against the numpy (or plain Python) functions that define them, on random inputs."""
+
+import numpy as np
+import pytest
+
+from backend.control.servo import ServoConfig, servo_force, servo_gains, servo_kernel
+from backend.control.stability import (
+    ObserverConfig,
+    StabilityObserver,
+    convex_hull,
+    filter_step,
+    margin,
+    zmp_from_forces,
+)
+from backend.control.stability_kernels import (
+    ZMP_PREDICTED_PRESENT,
+    ZMP_PRESENT,
+    filter_forces,
+    hull_of,
+    support_margin,
+)
+from backend.control.trajectory import HoldTrajectory, LandingTrajectory, Quintic, SwingTrajectory
+from backend.frames import ActuatorCommand
+from backend.world.sim import SimConfig, SimRobot
+from backend.world.sim_kernels import multibody_zmp
+from robot_model import kernels
+from robot_model.kinematics import actuator_rates, body_ik, nominal_feet_in_leg_frames
+from robot_model.leg import WorkspaceError, leg_fk
+from robot_model.rotations import quat_to_mat, rpy_to_mat
+
+
+def _random_motion(geom, rng):
+    p0 = np.array([0.0, 0.0, geom.body.standing_height_m]) + rng.uniform(-0.05, 0.05, 3)
+    R0 = rpy_to_mat(*rng.uniform(-0.15, 0.15, 2), rng.uniform(-np.pi, np.pi))
+    feet = p0 + (geom.nominal_feet_in_body + rng.uniform(-0.06, 0.06, (6, 3))) @ R0.T
+    return p0, R0, feet, rng.normal(0.0, 0.2, 3), rng.normal(0.0, 0.5, 3), rng.normal(0.0, 0.3, (6, 3))
+
+
+def test_kernels_ik_rates_equal_body_ik_and_actuator_rates(geom, rng):
+    constants = kernels.constants_of(geom.leg)
+    for _ in range(200):
+        p0, R0, feet, v0, w0, feet_vel = _random_motion(geom, rng)
+        q, qd = np.empty((6, 3)), np.empty((6, 3))
+        status = kernels.ik_rates(p0, R0, feet, v0, w0, feet_vel, geom.R_leg_body, geom.hip_in_leg, constants, q, qd)
+        assert status == kernels.OK
+        pose = body_ik(geom, p0, R0, feet)
+        np.testing.assert_allclose(q, pose.q_m, rtol=0.0, atol=1e-14)
+        np.testing.assert_allclose(qd, actuator_rates(geom, p0, R0, pose, v0, w0, feet, feet_vel), atol=1e-12)
+
+
+def test_kernels_ik_rates_report_what_leg_ik_raises(geom):
+    constants = kernels.constants_of(geom.leg)
+    p0, R0, v0 = np.array([0.0, 0.0, geom.body.standing_height_m]), np.eye(3), np.zeros(3)
+    on_axis = p0 + geom.hip_in_body  # every foot at its U1: inside the foot offset
+    for feet, status, error in (
+        (on_axis, kernels.OUT_OF_WORKSPACE, WorkspaceError),
+        (np.full((6, 3), np.nan), kernels.NOT_FINITE, ValueError),
+    ):
+        with pytest.raises(error):
+            body_ik(geom, p0, R0, feet)
+        q, qd = np.empty((6, 3)), np.empty((6, 3))
+        got = kernels.ik_rates(
+            p0, R0, feet, v0, v0, np.zeros((6, 3)), geom.R_leg_body, geom.hip_in_leg, constants, q, qd
+        )
+        assert got == status
+        with pytest.raises(error):
+            kernels.raise_for_status(got, "foot")
+
+
+def test_kernels_fk_equals_leg_fk(geom, rng):
+    constants, guess = kernels.constants_of(geom.leg), nominal_feet_in_leg_frames(geom)
+    for _ in range(100):
+        p0, R0, feet, *_ = _random_motion(geom, rng)
+        q = body_ik(geom, p0, R0, feet).q_m
+        assert kernels.fk_feet_leg(q, guess, constants, 1e-12, 30, feet) == kernels.OK
+        np.testing.assert_allclose(feet, leg_fk(q, geom.leg, guess), atol=1e-11)
+    impossible = np.tile([3.0, 0.0, 0.0], (6, 1))  # a long UP limb the short UPS limbs cannot reach
+    with pytest.raises(WorkspaceError):
+        leg_fk(impossible, geom.leg, guess)
+    assert kernels.fk_feet_leg(impossible, guess, constants, 1e-12, 30, feet) == kernels.OUT_OF_WORKSPACE
+
+
+def test_kernels_place_feet_equals_rotation_formula(rng):
+    for _ in range(50):
+        quat = rng.normal(size=4) * 3.0  # not normalised: the kernel normalises like quat_to_mat
+        ref_rot = rpy_to_mat(*rng.uniform(-1.0, 1.0, 3))
+        body, ref, feet = rng.normal(size=3), rng.normal(size=3), rng.normal(size=(6, 3))
+        out = np.empty((6, 3))
+        kernels.place_feet(body, quat, feet, ref, ref_rot, out)
+        np.testing.assert_allclose(out, body + ((feet - ref) @ ref_rot) @ quat_to_mat(quat).T, atol=1e-14)
+
+
+def test_kernels_force_filter_equals_filter_step(geom, rng):
+    observer = StabilityObserver(geom, ObserverConfig())
+    cfg = observer.config
+    x, quiet = rng.uniform(0.0, 300.0, (2, 6)), rng.uniform(0.0, 300.0, (2, 6))
+    contact = rng.random(6) > 0.5
+    for _ in range(300):
+        z = rng.choice([0.0, 30.0, 200.0], 6) + rng.normal(0.0, 8.0, 6)  # touch-downs and lift-offs
+        args = (observer.gain, observer.maneuver_gain, 0.002, observer.maneuver_threshold_n, cfg.contact_on_n)
+        args += (cfg.contact_off_n, observer.horizon_ticks)
+        want_x, want_quiet, want_contact, want_next, want_predicted = filter_step(x, quiet, contact, z, *args)
+        out = [np.empty(6) for _ in range(4)]
+        mask = filter_forces(x, quiet, contact, z, *args, *out)
+        np.testing.assert_array_equal(x, want_x)
+        np.testing.assert_array_equal(quiet, want_quiet)
+        np.testing.assert_array_equal(contact, want_contact)
+        np.testing.assert_array_equal(out[0], want_x[0])
+        np.testing.assert_array_equal(out[2], want_next)
+        np.testing.assert_array_equal(out[3], want_predicted)
+        assert mask == sum(1 << leg for leg in range(6) if want_contact[leg])
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 4, 5, 6])
+def test_kernels_hull_equals_convex_hull(rng, n):
+    for trial in range(100):
+        points = rng.uniform(-1.0, 1.0, (n, 2))
+        if trial % 3 == 0 and n >= 3:  # duplicates and collinear points
+            points[1] = points[0]
+            points[2] = 0.5 * (points[0] + points[-1])
+        hull = np.empty((max(n, 1), 2))
+        count = hull_of(points, hull)
+        np.testing.assert_array_equal(hull[:count], convex_hull(points))
+
+
+def test_kernels_support_margin_equals_numpy_margins(rng):
+    for _ in range(300):
+        feet = rng.uniform(-0.8, 0.8, (6, 3))
+        contact = rng.random(6) > 0.3
+        force, predicted = rng.uniform(-20.0, 300.0, 6), rng.uniform(-20.0, 300.0, 6)
+        reference = float(rng.uniform(0.0, 0.3))
+        hull, zmps = np.empty((6, 2)), np.empty((2, 2))
+        n, flags, eta, eta_predicted = support_margin(feet, contact, force, predicted, reference, hull, zmps)
+        want_hull = convex_hull(feet[contact, :2])
+        np.testing.assert_array_equal(hull[:n], want_hull)
+        for row, forces, flag, got in (
+            (0, force, ZMP_PRESENT, eta),
+            (1, predicted, ZMP_PREDICTED_PRESENT, eta_predicted),
+        ):
+            zmp = zmp_from_forces(feet[:, :2], np.where(contact, forces, 0.0))
+            assert (zmp is not None) == bool(flags & flag)
+            if zmp is not None:
+                np.testing.assert_allclose(zmps[row], zmp, atol=1e-14)
+            assert got == pytest.approx(margin(zmp, want_hull, reference), abs=1e-12)
+
+
+def test_kernels_servo_equals_servo_force(rng):
+    gains = servo_gains(ServoConfig(), 40.0, 3300.0)
+    for _ in range(50):
+        q, qd, q_ref, qd_ref = (rng.normal(0.0, 0.05, (6, 3)) for _ in range(4))
+        force, error, saturated = np.empty((6, 3)), np.empty((6, 3)), np.empty((6, 3), dtype=bool)
+        assert (
+            servo_kernel(q, qd, q_ref, qd_ref, gains.kp_n_per_m, gains.kv_n_s_per_m, 3300.0, force, error, saturated)
+            == 0
+        )
+        want = servo_force(q, qd, q_ref, qd_ref, gains)
+        np.testing.assert_allclose(force, want, atol=1e-9)
+        np.testing.assert_array_equal(saturated, np.abs(want) >= 3300.0)
+        np.testing.assert_array_equal(error, q_ref - q)
+
+
+def test_kernels_trajectories_write_what_they_return(rng):
+    for _ in range(30):
+        start, end = rng.uniform(-0.5, 0.5, 3), rng.uniform(-0.5, 0.5, 3)
+        duration = float(rng.uniform(0.2, 2.0))
+        body = Quintic.through(*rng.normal(size=(6, 4)), duration)
+        swings = [
+            SwingTrajectory(start, end, 0.05, duration),
+            SwingTrajectory(start, end, 0.05, duration, apex_z_m=max(start[2], end[2]) + 0.1),
+            SwingTrajectory(start, end, 0.05, duration, over_line_m=0.04),
+            LandingTrajectory(start, rng.normal(size=3), end, duration),
+            HoldTrajectory(end),
+        ]
+        for t in np.linspace(-0.1, duration + 0.1, 23):
+            state = np.empty((3, 4))
+            body.write(float(t), state)
+            np.testing.assert_allclose(state, np.array(body(float(t))), atol=1e-12)
+            for swing in swings:
+                pos, vel = np.empty(3), np.empty(3)
+                swing.write(float(t), pos, vel)
+                want_pos, want_vel = swing(float(t))
+                np.testing.assert_allclose(pos, want_pos, atol=1e-12)
+                np.testing.assert_allclose(vel, want_vel, atol=1e-12)
+
+
+def test_kernels_sensor_read_equals_mujoco_arrays(geom):
+    """The frame from SimRobot.read against MuJoCo's arrays read by name, with numpy."""
+    sim = SimRobot(geom, SimConfig(foot_force_noise_n=0.0))
+    for _ in range(20):
+        frame = sim.step(ActuatorCommand(np.full((6, 3), 200.0)))
+    m, d = sim.model, sim.data
+    names = [f"leg{i + 1}_" for i in range(6)]
+    site_rot = np.array([d.site(f"{n}foot").xmat.reshape(3, 3) for n in names])
+    force_local = np.array([d.sensor(f"{n}foot_force").data for n in names])
+    torque_local = np.array([d.sensor(f"{n}foot_torque").data for n in names])
+    weight = np.array([0.0, 0.0, m.body_mass[m.body("leg1_foot").id] * 9.81])
+    np.testing.assert_allclose(
+        frame.foot_force_w_n, -np.einsum("nij,nj->ni", site_rot, force_local) + weight, atol=1e-9
+    )
+    np.testing.assert_allclose(frame.foot_torque_w_nm, -np.einsum("nij,nj->ni", site_rot, torque_local), atol=1e-9)
+    lengths = [[d.actuator(f"leg{i + 1}_q{k + 1}").length[0] for k in range(3)] for i in range(6)]
+    np.testing.assert_array_equal(frame.actuator_pos_m, lengths)
+    np.testing.assert_array_equal(frame.body_pos_w_m, d.joint("root").qpos[:3])
+    np.testing.assert_array_equal(frame.body_quat_wxyz, d.joint("root").qpos[3:])
+    np.testing.assert_allclose(frame.body_angvel_w_rad_s, d.body("torso").xmat.reshape(3, 3) @ d.joint("root").qvel[3:])
+    np.testing.assert_array_equal(frame.imu_quat_wxyz, d.sensor("imu_quat").data)
+    torso = m.geom("torso_geom").id
+    assert frame.body_on_ground == bool(np.any(d.contact.geom[: d.ncon] == torso))
+
+
+def test_kernels_multibody_zmp_equals_eq23(rng):
+    masses = rng.uniform(0.1, 10.0, 8)
+    base = rng.normal(0.0, 0.2, (8, 3)) + np.array([0.0, 0.0, 0.5])
+    older, previous, now = (base + rng.normal(0.0, 1e-6, (8, 3)) for _ in range(3))
+    dt = 0.002
+    acc = (now - 2.0 * previous + older) / dt**2
+    weight = masses * (acc[:, 2] + 9.81)
+    want = (weight @ previous[:, :2] - masses @ (acc[:, :2] * previous[:, 2:3])) / weight.sum()
+    out = np.empty(2)
+    assert multibody_zmp(older, previous, now, masses, dt, 9.81, out)
+    np.testing.assert_allclose(out, want, atol=1e-9)
+    drop = np.array([0.0, 0.0, 9.81 * dt**2])  # pulled down at 2 g: no ZMP
+    assert not multibody_zmp(base, base - drop, base - 4.0 * drop, masses, dt, 9.81, out)
