@@ -7,7 +7,8 @@ same quantities for the six legs in one call with no temporary arrays, for the
 
 - :func:`ik_rates` = ``body_ik(...).q_m`` and ``actuator_rates`` (eqs 1, 3, 7);
 - :func:`fk_feet_leg` = ``leg_fk`` for six legs (Newton on the closed-form IK);
-- :func:`place_feet`: feet relative to one body pose carried to another (a quaternion).
+- :func:`place_feet`: feet relative to one body pose carried to another (a quaternion);
+- :func:`cog_of_feet` = ``mass.cog_world(body_ik(...))`` (eq 10).
 
 Geometry goes in as :func:`leg_constants` (one float array) plus the robot's
 R_leg_body (6, 3, 3) and hip_in_leg (6, 3). Status codes: OK, NOT_FINITE (a
@@ -26,8 +27,9 @@ import numpy as np
 from numba import njit
 from numba import types as nt
 
-from robot_model.geometry import LegGeometry
+from robot_model.geometry import LegGeometry, RobotGeometry
 from robot_model.leg import WorkspaceError
+from robot_model.mass import body_fixed_coms
 from robot_model.rotations import Array
 
 OK, NOT_FINITE, OUT_OF_WORKSPACE = 0, 1, 2
@@ -60,36 +62,53 @@ def leg_constants(geom: LegGeometry) -> Array:
     )
 
 
+@njit(cache=True, error_model="numpy")
+def _thigh(fx: float, fy: float, fz: float, k: Array) -> tuple[int, float, float, float, float, float]:
+    """leg_ik's closed form up to the thigh: (status, cos/sin alpha, cos/sin beta, l1)."""
+    if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
+        return NOT_FINITE, 0.0, 0.0, 0.0, 0.0, 0.0
+    sx, sy = k[_SX], k[_SY]
+    xz = math.hypot(fx, fz)
+    r_sq = xz * xz + fy * fy
+    radial_sq = r_sq - sy * sy
+    if not (radial_sq > 0.0 and xz > 0.0):
+        return OUT_OF_WORKSPACE, 0.0, 0.0, 0.0, 0.0, 0.0
+    reach = math.sqrt(radial_sq)
+    cb, sb = (xz * reach + fy * sy) / r_sq, (fy * reach - xz * sy) / r_sq
+    return OK, fx / xz, -fz / xz, cb, sb, reach - sx
+
+
+@njit(cache=True, error_model="numpy")
+def _limb(
+    k: Array, limb: int, ca: float, sa: float, cb: float, sb: float, l1: float
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """UPS limb ``limb`` (0, 1) of a leg pose: S in the leg frame, the unit vector U -> S, the limb's length,
+    and w0, w1 (R_t's first rotation of the S point)."""
+    ky, kz = k[_KY + limb], k[_KZ + limb]
+    w0, w1 = cb * l1 - sb * ky, sb * l1 + cb * ky
+    s_x, s_y, s_z = ca * w0 + sa * kz, w1, ca * kz - sa * w0
+    d_x, d_y, d_z = s_x - k[_UX + limb], s_y - k[_UY + limb], s_z - k[_UZ + limb]
+    length = math.sqrt(d_x * d_x + d_y * d_y + d_z * d_z)
+    return s_x, s_y, s_z, d_x / length, d_y / length, d_z / length, length, w0, w1
+
+
 @njit(nt.int64(nt.float64, nt.float64, nt.float64, IN1, OUT1, OUT2, OUT2), cache=True, error_model="numpy")
 def leg_solve(fx: float, fy: float, fz: float, k: Array, q: Array, jinv: Array, jac: Array) -> int:
     """One leg, foot (fx, fy, fz) in its leg frame -> q (3,), J^-1 (3, 3) and J (3, 3), written in place.
 
     The closed form of robot_model.leg.leg_ik, leg_jacobian_inverse and leg_jacobian. Returns a status code.
     """
-    if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):
-        return NOT_FINITE
-    sx, sy = k[_SX], k[_SY]
-    xz = math.hypot(fx, fz)
-    r_sq = xz * xz + fy * fy
-    radial_sq = r_sq - sy * sy
-    if not (radial_sq > 0.0 and xz > 0.0):
-        return OUT_OF_WORKSPACE
-    reach = math.sqrt(radial_sq)
-    l1 = reach - sx
-    ca, sa = fx / xz, -fz / xz
-    cb, sb = (xz * reach + fy * sy) / r_sq, (fy * reach - xz * sy) / r_sq
-    big_l = l1 + sx
+    status, ca, sa, cb, sb, l1 = _thigh(fx, fy, fz, k)
+    if status != OK:
+        return status
+    sy = k[_SY]
+    big_l = l1 + k[_SX]
     c = sb * sy - cb * big_l
     q[0] = l1 - k[_UP_HOME]
     b_alpha0 = b_beta0 = b_l10 = 0.0
     b_alpha1 = b_beta1 = b_l11 = 0.0
     for limb in range(2):
-        ky, kz = k[_KY + limb], k[_KZ + limb]
-        w0, w1 = cb * l1 - sb * ky, sb * l1 + cb * ky
-        s_x, s_y, s_z = ca * w0 + sa * kz, w1, ca * kz - sa * w0
-        d_x, d_y, d_z = s_x - k[_UX + limb], s_y - k[_UY + limb], s_z - k[_UZ + limb]
-        length = math.sqrt(d_x * d_x + d_y * d_y + d_z * d_z)
-        u_x, u_y, u_z = d_x / length, d_y / length, d_z / length
+        s_x, _, s_z, u_x, u_y, u_z, length, w0, w1 = _limb(k, limb, ca, sa, cb, sb, l1)
         b_alpha = u_x * s_z - u_z * s_x
         b_beta = (u_z * sa - u_x * ca) * w1 + u_y * w0
         b_l1 = (u_x * ca - u_z * sa) * cb + u_y * sb
@@ -217,6 +236,120 @@ def place_feet(
         bz = ref_rot_w[0, 2] * dx + ref_rot_w[1, 2] * dy + ref_rot_w[2, 2] * dz
         for a in range(3):
             out[i, a] = body_pos_w_m[a] + R[a, 0] * bx + R[a, 1] * by + R[a, 2] * bz
+
+
+@njit(nt.int64(IN1, IN2, IN2, IN3, IN2, IN3, IN2, IN1, IN1, OUT1), cache=True, error_model="numpy")
+def cog_of_feet(
+    p0: Array,
+    R0: Array,
+    feet_w: Array,
+    R_leg_body: Array,
+    hip_in_leg: Array,
+    R_body_leg: Array,
+    hip_in_body: Array,
+    k: Array,
+    mc: Array,
+    out: Array,
+) -> int:
+    """Eq (10) with the legs by IK to world feet (6, 3): the whole robot's COG (3,) [m] into ``out``, as
+    robot_model.mass.cog_world(body_ik(...)). ``mc``: :func:`mass_constants`. Returns a status code."""
+    m_up, m_thigh, m_cyl, m_rod = mc[0], mc[1], mc[2], mc[3]
+    d_up, tx, ty, tz, d_cyl, d_rod = mc[4], mc[5], mc[6], mc[7], mc[8], mc[9]
+    leg_mass = m_up + m_thigh + 2.0 * (m_cyl + m_rod)
+    bx, by, bz = mc[10], mc[11], mc[12]  # first moment about the body origin, body frame [kg m]
+    for i in range(feet_w.shape[0]):
+        rx, ry, rz = feet_w[i, 0] - p0[0], feet_w[i, 1] - p0[1], feet_w[i, 2] - p0[2]
+        f = np.empty(3)
+        for a in range(3):  # R_Ci^T (R0^T r - b_i)
+            acc = 0.0
+            for b in range(3):
+                acc += R_leg_body[i, a, b] * (R0[0, b] * rx + R0[1, b] * ry + R0[2, b] * rz)
+            f[a] = acc - hip_in_leg[i, a]
+        status, ca, sa, cb, sb, l1 = _thigh(f[0], f[1], f[2], k)
+        if status != OK:
+            return status
+        # R_t v = Ry(alpha) Rz(beta) v for the UP cylinder's COM (d_up e_x) and the thigh's (l1 e_x + t)
+        mx = m_up * ca * cb * d_up
+        my = m_up * sb * d_up
+        mz = -m_up * sa * cb * d_up
+        vx, vy, vz = l1 + tx, ty, tz
+        w0 = cb * vx - sb * vy
+        mx += m_thigh * (ca * w0 + sa * vz)
+        my += m_thigh * (sb * vx + cb * vy)
+        mz += m_thigh * (ca * vz - sa * w0)
+        for limb in range(2):
+            s_x, s_y, s_z, u_x, u_y, u_z, _, _, _ = _limb(k, limb, ca, sa, cb, sb, l1)
+            mx += m_cyl * (k[_UX + limb] + d_cyl * u_x) + m_rod * (s_x - d_rod * u_x)
+            my += m_cyl * (k[_UY + limb] + d_cyl * u_y) + m_rod * (s_y - d_rod * u_y)
+            mz += m_cyl * (k[_UZ + limb] + d_cyl * u_z) + m_rod * (s_z - d_rod * u_z)
+        bx += (
+            leg_mass * hip_in_body[i, 0]
+            + R_body_leg[i, 0, 0] * mx
+            + R_body_leg[i, 0, 1] * my
+            + R_body_leg[i, 0, 2] * mz
+        )
+        by += (
+            leg_mass * hip_in_body[i, 1]
+            + R_body_leg[i, 1, 0] * mx
+            + R_body_leg[i, 1, 1] * my
+            + R_body_leg[i, 1, 2] * mz
+        )
+        bz += (
+            leg_mass * hip_in_body[i, 2]
+            + R_body_leg[i, 2, 0] * mx
+            + R_body_leg[i, 2, 1] * my
+            + R_body_leg[i, 2, 2] * mz
+        )
+    total = mc[13]
+    for a in range(3):
+        out[a] = p0[a] + (R0[a, 0] * bx + R0[a, 1] * by + R0[a, 2] * bz) / total
+    return OK
+
+
+def mass_constants(geom: RobotGeometry) -> Array:
+    """The mass model as :func:`cog_of_feet` takes it (14,): part masses of a leg (UP cylinder, thigh, UPS
+    cylinder, UPS rod) [kg]; the UP cylinder's COM from U1, the thigh's in the thigh frame (3,), the UPS
+    cylinder's from U, the rod's from S [m]; the body-fixed parts' first moment in the body frame (3,)
+    [kg m]; the total mass [kg]."""
+    m = geom.leg_masses
+    fixed_m, fixed_c = body_fixed_coms(geom)
+    return np.array(
+        [
+            m.up_cylinder_kg,
+            m.thigh_kg,
+            m.ups_cylinder_kg,
+            m.ups_rod_kg,
+            m.up_cylinder_com_from_u_m,
+            *m.thigh_com_in_thigh_m,
+            m.ups_cylinder_com_from_u_m,
+            m.ups_rod_com_from_s_m,
+            *(fixed_m @ fixed_c),
+            geom.total_mass_kg,
+        ]
+    )
+
+
+def cog_world_of_feet(geom: RobotGeometry, p0: Array, R0: Array, feet_w_m: Array) -> Array:
+    """Whole-robot COG (3,) [m] with the legs by IK to world feet (6, 3): :func:`cog_of_feet`, raising like
+    body_ik."""
+    cache = geom.__dict__
+    if "_mass_constants" not in cache:
+        cache["_mass_constants"] = mass_constants(geom)
+    out = np.empty(3)
+    status = cog_of_feet(
+        np.asarray(p0, dtype=float),
+        np.asarray(R0, dtype=float),
+        np.asarray(feet_w_m, dtype=float),
+        geom.R_leg_body,
+        geom.hip_in_leg,
+        geom.R_body_leg,
+        geom.hip_in_body,
+        constants_of(geom.leg),
+        cache["_mass_constants"],
+        out,
+    )
+    raise_for_status(status, "foot position")
+    return out
 
 
 def constants_of(geom: LegGeometry) -> Array:

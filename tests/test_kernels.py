@@ -26,6 +26,7 @@ from backend.world.sim_kernels import multibody_zmp
 from robot_model import kernels
 from robot_model.kinematics import actuator_rates, body_ik, nominal_feet_in_leg_frames
 from robot_model.leg import WorkspaceError, leg_fk
+from robot_model.mass import cog_world
 from robot_model.rotations import quat_to_mat, rpy_to_mat
 
 
@@ -78,6 +79,15 @@ def test_kernels_fk_equals_leg_fk(geom, rng):
     with pytest.raises(WorkspaceError):
         leg_fk(impossible, geom.leg, guess)
     assert kernels.fk_feet_leg(impossible, guess, constants, 1e-12, 30, feet) == kernels.OUT_OF_WORKSPACE
+
+
+def test_kernels_cog_equals_cog_world(geom, rng):
+    for _ in range(100):
+        p0, R0, feet, *_ = _random_motion(geom, rng)
+        want = cog_world(geom, p0, R0, body_ik(geom, p0, R0, feet))
+        np.testing.assert_allclose(kernels.cog_world_of_feet(geom, p0, R0, feet), want, atol=1e-14)
+    with pytest.raises(WorkspaceError):
+        kernels.cog_world_of_feet(geom, p0, R0, np.tile(p0, (6, 1)) + geom.hip_in_body @ R0.T)
 
 
 def test_kernels_place_feet_equals_rotation_formula(rng):

@@ -16,8 +16,9 @@ import numpy as np
 
 from backend.control.stability import convex_hull, edge_distances
 from robot_model.geometry import N_LEGS, RobotGeometry
+from robot_model.kernels import cog_world_of_feet
 from robot_model.kinematics import body_ik, jbar
-from robot_model.mass import cog_jacobian, cog_world
+from robot_model.mass import cog_jacobian
 from robot_model.rotations import Array, skew
 
 TWO_LEGS = (0, 1)  # carrying with two legs: the front pair, legs 1 and 2 (paper Fig. 9)
@@ -57,7 +58,7 @@ class Payload:
 
 def cog_with_payload(geom: RobotGeometry, p0: Array, R0: Array, feet_w_m: Array, payload: Payload | None) -> Array:
     """COG of robot and payload (3,) [m]: (M c + m_p g) / (M + m_p), the legs by IK to ``feet_w_m``."""
-    c = cog_world(geom, p0, R0, body_ik(geom, p0, R0, feet_w_m))
+    c = cog_world_of_feet(geom, p0, R0, feet_w_m)  # compiled cog_world(body_ik(...))
     if payload is None or payload.mass_kg == 0.0:
         return c
     m_r, m_p = geom.total_mass_kg, payload.mass_kg
