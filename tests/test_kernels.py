@@ -3,6 +3,17 @@
 import numpy as np
 import pytest
 
+from backend.control.compliance import (
+    ComplianceConfig,
+    ComplianceController,
+    FootImpedance,
+    desired_forces_n,
+    largest_shares_n,
+)
+from backend.control.compliance_kernels import desired_forces, largest_shares
+from backend.control.gaits import Gait, LegPhase
+from backend.control.planner import BodyVelocity, PlannedState
+from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import ServoConfig, servo_force, servo_gains, servo_kernel
 from backend.control.stability import (
     ObserverConfig,
@@ -27,7 +38,7 @@ from robot_model import kernels
 from robot_model.kinematics import actuator_rates, body_ik, nominal_feet_in_leg_frames
 from robot_model.leg import WorkspaceError, leg_fk
 from robot_model.mass import cog_world
-from robot_model.rotations import quat_to_mat, rpy_to_mat
+from robot_model.rotations import mat_to_rpy, quat_to_mat, rpy_to_mat
 
 
 def _random_motion(geom, rng):
@@ -231,3 +242,76 @@ def test_kernels_multibody_zmp_equals_eq23(rng):
     np.testing.assert_allclose(out, want, atol=1e-9)
     drop = np.array([0.0, 0.0, 9.81 * dt**2])  # pulled down at 2 g: no ZMP
     assert not multibody_zmp(base, base - drop, base - 4.0 * drop, masses, dt, 9.81, out)
+
+
+def _random_plan(geom, rng) -> PlannedState:
+    p0, R0, feet, v0, w0, feet_vel = _random_motion(geom, rng)
+    phases = tuple(rng.choice([LegPhase.STANCE, LegPhase.SWING], 6, p=[0.7, 0.3]))
+    return PlannedState(
+        time_s=0.0,
+        body_pos_w_m=p0,
+        body_yaw_rad=float(mat_to_rpy(R0)[2]),
+        body_rot_w=R0,
+        body_vel_w_mps=v0,
+        body_angvel_w_rad_s=w0,
+        feet_w_m=feet,
+        feet_vel_w_mps=feet_vel,
+        phases=phases,
+        gait=Gait.TRIPOD,
+        step_index=1,
+        step_fraction=0.5,
+        command=BodyVelocity(),
+        landing=tuple(bool(b) for b in rng.random(6) > 0.7),
+    )
+
+
+def test_kernels_largest_shares_equal_largest_shares_n(geom, rng):
+    for _ in range(200):
+        feet = rng.uniform(-0.8, 0.8, (6, 2))
+        sets = rng.random((int(rng.integers(1, 8)), 6)) > 0.4
+        cog, total = rng.uniform(-0.2, 0.2, 2), float(rng.uniform(100.0, 2000.0))
+        out = np.empty(6)
+        largest_shares(feet, sets, float(cog[0]), float(cog[1]), total, out)
+        np.testing.assert_allclose(out, largest_shares_n(feet, cog, total, sets), rtol=1e-9, atol=1e-9)
+
+
+def test_kernels_impedance_and_desired_forces_equal_numpy(rng):
+    config = ComplianceConfig()
+    numpy_block, kernel_block = FootImpedance(config, 0.002), FootImpedance(config, 0.002)
+    for _ in range(300):
+        error = rng.normal(0.0, 400.0, (6, 3))  # large enough to hit the offset limits
+        want_offset, want_rate = numpy_block.update(error)
+        offset, rate = kernel_block.step(error)
+        np.testing.assert_allclose(offset, want_offset, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(rate, want_rate, rtol=1e-12, atol=1e-15)
+    for _ in range(50):
+        phases = tuple(rng.choice([LegPhase.STANCE, LegPhase.SWING, LegPhase.HELD], 6))
+        measured, limit = rng.normal(0.0, 300.0, (6, 3)), rng.uniform(0.0, 300.0, 6)
+        out = np.empty((6, 3))
+        desired_forces(np.array([p is LegPhase.STANCE for p in phases]), measured, limit, out)
+        np.testing.assert_array_equal(out, desired_forces_n(phases, measured, limit))
+        desired_forces(np.array([p is LegPhase.STANCE for p in phases]), measured, np.full(6, np.nan), out)
+        np.testing.assert_array_equal(out, desired_forces_n(phases, measured))
+
+
+def test_kernels_load_sharing_equals_share_load(geom, rng):
+    numpy_block, kernel_block = (ComplianceController(geom, ComplianceConfig(load_settle_s=0.004)) for _ in range(2))
+    for _ in range(400):
+        plan = _random_plan(geom, rng)
+        force_z = rng.uniform(-20.0, 600.0, 6)
+        contact = tuple(bool(b) for b in rng.random(6) > 0.2)
+        want_load, want_rate = numpy_block.share_load(plan, force_z, contact)
+        load, rate = kernel_block._share_load_compiled(plan, force_z, contact)
+        np.testing.assert_allclose(load, want_load, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(rate, want_rate, rtol=1e-9, atol=1e-12)
+    assert np.abs(kernel_block.load_offset_z_m).max() > 0.0  # the sharing ran
+
+
+def test_kernels_posture_equals_its_numpy_definition(geom, rng):
+    numpy_block, kernel_block = PostureController(PostureConfig()), PostureController(PostureConfig())
+    for _ in range(300):
+        plan = _random_plan(geom, rng)
+        rpy = rng.normal(0.0, 0.1, 3)
+        want = numpy_block.update_reference(plan, rpy).body_rot_w
+        np.testing.assert_allclose(kernel_block.update(plan, rpy).body_rot_w, want, atol=1e-14)
+        np.testing.assert_allclose(kernel_block.tilt_rad, numpy_block.tilt_rad, atol=1e-15)

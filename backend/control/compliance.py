@@ -98,6 +98,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
+from backend.control.compliance_kernels import desired_forces, impedance_step, largest_shares, share_load_step
 from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import PHASE_TABLES, LegPhase
 from backend.control.planner import PlannedState
@@ -281,6 +282,14 @@ SUPPORT_SETS = {
 }
 
 
+_NO_LOAD_LIMIT = np.full(N_LEGS, np.nan)
+
+
+def _mask(phases: tuple[LegPhase, ...], phase: LegPhase) -> Array:
+    """Per leg (6,): whether it is in ``phase``."""
+    return np.array([p is phase for p in phases])
+
+
 def desired_forces_n(phases: tuple[LegPhase, ...], measured_n: Array, limit_z_n: Array | None = None) -> Array:
     """Desired ground force per foot (6, 3): zero in swing; in stance the measured force (tracked), its
     vertical part capped at ``limit_z_n`` (6,) when given (the stance load limit)."""
@@ -304,6 +313,7 @@ class FootImpedance:
         # plain per-axis coefficients (3,): the update is a handful of elementwise operations
         self._a = np.array([a for a, _ in parts]).transpose(1, 2, 0)  # (2, 2, 3)
         self._b = np.array([b for _, b in parts]).T  # (2, 3)
+        self._a, self._b = np.ascontiguousarray(self._a), np.ascontiguousarray(self._b)
         self._limit = config.max_offset_m
         self.offset_m = np.zeros((N_LEGS, 3))
         self.rate_mps = np.zeros((N_LEGS, 3))
@@ -322,6 +332,11 @@ class FootImpedance:
         hit = clamped != x_new  # at a limit: stop there (no wind-up)
         self.offset_m = clamped
         self.rate_mps = np.where(hit, 0.0, v_new)
+        return self.offset_m, self.rate_mps
+
+    def step(self, force_error_n: Array) -> tuple[Array, Array]:
+        """:meth:`update` compiled (compliance_kernels.impedance_step), in place on the offsets and rates."""
+        impedance_step(self._a, self._b, self._limit, self.offset_m, self.rate_mps, force_error_n)
         return self.offset_m, self.rate_mps
 
     def rebase(self, leg: int, shift_m: Array) -> None:
@@ -352,6 +367,7 @@ class ComplianceController:
         self._fk_guess = nominal_feet_in_leg_frames(geom)
         self._steady_load_z_n = np.zeros(N_LEGS)  # each foot's vertical load, low-passed (load_limit_follow_s)
         self._follow = 1.0 - math.exp(-dt_s / self.config.load_limit_follow_s)
+        self._weight_n = geom.weight_n
 
     @property
     def enabled(self) -> bool:
@@ -391,6 +407,33 @@ class ComplianceController:
         self.load_offset_z_m = new
         return new, rate
 
+    def _share_load_compiled(
+        self, plan: PlannedState, force_z_n: Array, contact: tuple[bool, ...]
+    ) -> tuple[Array, Array]:
+        """:meth:`share_load` compiled (compliance_kernels.share_load_step)."""
+        cfg = self.config
+        support = _mask(plan.phases, LegPhase.STANCE)
+        if plan.landing:
+            support &= ~np.asarray(plan.landing, dtype=bool)
+        load, rate = self.load_offset_z_m.copy(), np.empty(N_LEGS)
+        share_load_step(
+            support,
+            np.asarray(contact, dtype=bool),
+            force_z_n,
+            plan.feet_w_m,
+            self._held_s,
+            self._held_contact,
+            load,
+            rate,
+            self.dt_s,
+            cfg.load_settle_s,
+            cfg.load_release_s,
+            cfg.load_share_rate_m_per_n_s,
+            cfg.max_load_offset_m,
+        )
+        self.load_offset_z_m = load
+        return load, rate
+
     def update(
         self,
         plan: PlannedState,
@@ -407,12 +450,12 @@ class ComplianceController:
         forces = np.asarray(foot_force_w_n, dtype=float)
         self._steady_load_z_n += self._follow * (forces[:, 2] - self._steady_load_z_n)
         limits = self.load_limits_n(plan, contact) if limit_loads else None
-        if limits is not None:
-            limits = np.maximum(limits, self._steady_load_z_n)
-        desired = desired_forces_n(plan.phases, forces, limits)
-        offset, rate = self.impedance.update(forces - desired)
+        limits = _NO_LOAD_LIMIT if limits is None else np.maximum(limits, self._steady_load_z_n)
+        desired = np.empty((N_LEGS, 3))
+        desired_forces(_mask(plan.phases, LegPhase.STANCE), forces, limits, desired)
+        offset, rate = self.impedance.step(forces - desired)
         offset, rate = offset.copy(), rate.copy()
-        load, load_rate = self.share_load(plan, forces[:, 2], contact)
+        load, load_rate = self._share_load_compiled(plan, forces[:, 2], contact)
         offset[:, 2] += load
         rate[:, 2] += load_rate
         feet = plan.feet_w_m + offset
@@ -441,12 +484,13 @@ class ComplianceController:
         table = PHASE_TABLES[plan.gait]
         if not cfg.load_limit or table.held:
             return None
-        standing = np.fromiter((p is LegPhase.STANCE for p in plan.phases), dtype=bool, count=N_LEGS)
-        standing &= np.asarray(contact, dtype=bool)
+        standing = _mask(plan.phases, LegPhase.STANCE) & np.asarray(contact, dtype=bool)
         sets = SUPPORT_SETS[plan.gait]
         if np.count_nonzero(standing) == 3:
             sets = np.vstack([sets, standing])
-        shares = largest_shares_n(plan.feet_w_m[:, :2], plan.body_pos_w_m[:2], self.geom.weight_n, sets)
+        shares = np.empty(N_LEGS)  # largest_shares_n, compiled
+        body = plan.body_pos_w_m
+        largest_shares(plan.feet_w_m, sets, float(body[0]), float(body[1]), self._weight_n, shares)
         return cfg.load_limit_ratio * shares
 
     def actual_foot_w(self, plan: PlannedState, actuator_pos_m: Array, leg: int) -> Array:

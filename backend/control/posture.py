@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from backend.control.compliance_kernels import level_rotation
 from backend.control.planner import PlannedState
 from backend.params import tunable, validate
 from robot_model.rotations import Array, mat_to_rpy, rot_x, rot_y
@@ -51,6 +52,18 @@ class PostureController:
 
     def update(self, plan: PlannedState, measured_rpy_rad: Array) -> PlannedState:
         """The plan with the body trimmed level, from the measured roll and pitch (3,) [rad]."""
+        cfg = self.config
+        if not cfg.enabled:
+            return plan
+        rot = np.empty((3, 3))  # compiled: backend.control.compliance_kernels.level_rotation
+        gain_dt, max_tilt = cfg.tilt_gain_per_s * self.dt_s, math.radians(cfg.max_tilt_deg)
+        level_rotation(
+            plan.body_rot_w, np.asarray(measured_rpy_rad, dtype=float), self.tilt_rad, gain_dt, max_tilt, rot
+        )
+        return replace(plan, body_rot_w=rot)
+
+    def update_reference(self, plan: PlannedState, measured_rpy_rad: Array) -> PlannedState:
+        """:meth:`update` in numpy, its definition."""
         cfg = self.config
         if not cfg.enabled:
             return plan
