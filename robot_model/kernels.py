@@ -306,6 +306,18 @@ def cog_of_feet(
     return OK
 
 
+@njit(nt.boolean(OUT2, nt.float64), cache=True, error_model="numpy")
+def clip_to_stroke(q_m: Array, stroke_m: float) -> bool:
+    """Clip extensions (n, 3) to [0, stroke] in place; whether any had to be."""
+    clipped = False
+    for i in range(q_m.shape[0]):
+        for j in range(q_m.shape[1]):
+            if not (0.0 <= q_m[i, j] <= stroke_m):
+                q_m[i, j] = min(max(q_m[i, j], 0.0), stroke_m)
+                clipped = True
+    return clipped
+
+
 def mass_constants(geom: RobotGeometry) -> Array:
     """The mass model as :func:`cog_of_feet` takes it (14,): part masses of a leg (UP cylinder, thigh, UPS
     cylinder, UPS rod) [kg]; the UP cylinder's COM from U1, the thigh's in the thigh frame (3,), the UPS

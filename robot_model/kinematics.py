@@ -112,9 +112,15 @@ def skew_matrix(w: Array) -> Array:
 
 
 def cross(a: Array, b: Array) -> Array:
-    """a x b over the last axis, broadcasting (np.cross costs ~10x more on small arrays)."""
-    a_yzx, a_zxy = a[..., [1, 2, 0]], a[..., [2, 0, 1]]
-    return a_yzx * b[..., [2, 0, 1]] - a_zxy * b[..., [1, 2, 0]]
+    """a x b over the last axis, broadcasting (np.cross costs ~10x more on small arrays); two vectors (3,)
+    on plain floats."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.ndim == 1 and b.ndim == 1:
+        (ax, ay, az), (bx, by, bz) = a.tolist(), b.tolist()
+        return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
 def foot_velocities(

@@ -35,7 +35,7 @@ from backend.frames import ActuatorCommand
 from backend.world.sim import SimConfig, SimRobot
 from backend.world.sim_kernels import multibody_zmp
 from robot_model import kernels
-from robot_model.kinematics import actuator_rates, body_ik, nominal_feet_in_leg_frames
+from robot_model.kinematics import actuator_rates, body_ik, cross, nominal_feet_in_leg_frames
 from robot_model.leg import WorkspaceError, leg_fk
 from robot_model.mass import cog_world
 from robot_model.rotations import mat_to_rpy, quat_to_mat, rpy_to_mat
@@ -315,3 +315,17 @@ def test_kernels_posture_equals_its_numpy_definition(geom, rng):
         want = numpy_block.update_reference(plan, rpy).body_rot_w
         np.testing.assert_allclose(kernel_block.update(plan, rpy).body_rot_w, want, atol=1e-14)
         np.testing.assert_allclose(kernel_block.tilt_rad, numpy_block.tilt_rad, atol=1e-15)
+
+
+def test_kernels_cross_equals_np_cross(rng):
+    for shape_a, shape_b in [((3,), (3,)), ((6, 3), (6, 3)), ((3,), (6, 3)), ((4, 1, 3), (6, 3))]:
+        a, b = rng.normal(size=shape_a), rng.normal(size=shape_b)
+        np.testing.assert_allclose(cross(a, b), np.cross(a, b), atol=1e-15)
+
+
+def test_kernels_clip_to_stroke(rng):
+    q = rng.uniform(-0.1, 0.5, (6, 3))
+    want = np.clip(q, 0.0, 0.354)
+    assert kernels.clip_to_stroke(q, 0.354)
+    np.testing.assert_array_equal(q, want)
+    assert not kernels.clip_to_stroke(q, 0.354)

@@ -15,7 +15,7 @@ import numpy as np
 
 from backend.control.planner import PlannedState
 from robot_model.geometry import RobotGeometry
-from robot_model.kernels import constants_of, ik_rates, raise_for_status
+from robot_model.kernels import clip_to_stroke, constants_of, ik_rates, raise_for_status
 from robot_model.rotations import Array
 
 
@@ -54,10 +54,7 @@ class JointMotionCalculator:
             rates,
         )
         raise_for_status(status, "planned foot position")
-        stroke = geom.leg.stroke_m
-        clipped = not (q.min() >= 0.0 and q.max() <= stroke)
-        if clipped:
-            q = np.clip(q, 0.0, stroke)
+        clipped = clip_to_stroke(q, geom.leg.stroke_m)
         return JointTargets(q_ref_m=q, qd_ref_mps=rates, clipped=clipped)
 
 

@@ -288,7 +288,7 @@ class StabilityObserver:
         if not self._started:
             self.reset(z)
         cfg = self.config
-        force, rate, next_force, predicted = (np.empty(N_LEGS) for _ in range(4))
+        force, rate, next_force, predicted = np.empty((4, N_LEGS))
         mask = filter_forces(
             self._x,
             self._quiet,
