@@ -4,8 +4,10 @@ These machines are noisy, so every figure comes with a ratio to a baseline
 measured in the same process: kinematics against one numpy ufunc call on six
 elements (the unit cost of vectorised code on tiny arrays), physics against
 one MuJoCo step of a lone sphere resting on a plane, perception against one
-``np.sort`` of 1M float64 (the unit cost of one pass over a million points).
-``--perception`` runs the perception figures alone.
+``np.sort`` of 1M float64 (the unit cost of one pass over a million points),
+the controller tick in every gait and terrain case (bench/ticks.py) against the
+ufunc and against the physics it drives. ``--perception`` runs the perception
+figures alone (``python bench/ticks.py`` the tick figures).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from console_bench import console_markdown, run_console_bench  # bench/ is on sys.path: run as bench/run.py
+from ticks import tick_figures, tick_markdown
 
 from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.controller import Command, Controller
@@ -31,12 +34,9 @@ from backend.control.gaits import Gait, LegPhase
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo
 from backend.control.stability import StabilityObserver
-from backend.frames import ActuatorCommand, SensorFrame
-from backend.scenarios.rough import RoughSpec
-from backend.scenarios.terrain_walk import set_up_on_terrain
+from backend.frames import ActuatorCommand
 from backend.world.sim import SimRobot
-from backend.world.terrain import scatter_bricks
-from robot_model import REFERENCE
+from robot_model import REFERENCE, kernels
 from robot_model.kinematics import (
     body_fk,
     body_ik,
@@ -86,49 +86,6 @@ def standing_robot() -> tuple[SimRobot, JointServo]:
     for _ in range(500):  # settle contacts, then freeze the servo forces
         frame = sim.step(ActuatorCommand(servo.update(frame.actuator_pos_m, frame.actuator_vel_mps, q_ref).force_n))
     return sim, servo
-
-
-WALK_SPEED_MPS = {Gait.TRIPOD: 0.17, Gait.QUADRUPED: 0.10, Gait.ONE_BY_ONE: 0.05}
-
-
-def warm_up(sim: SimRobot, controller: Controller, frame: SensorFrame, command: Command, seconds: float) -> SensorFrame:
-    """Run the stack ``seconds`` of simulated time before measuring; returns the latest frame."""
-    for _ in range(round(seconds / sim.config.control_dt_s)):
-        actuators, _ = controller.step(frame, command)
-        frame = sim.step(actuators)
-    return frame
-
-
-def walking(gait: Gait, warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, float]:
-    """Controller tick cost while walking, and the full stack against the bare physics of the same run."""
-    sim = SimRobot(REFERENCE)
-    controller = Controller(REFERENCE)
-    frame = sim.read()
-    controller.reset(frame)
-    command = Command(WALK_SPEED_MPS[gait], gait=gait)
-    frame = warm_up(sim, controller, frame, command, warmup_s)
-    ctl_s, sim_s, adapt_events = [], [], 0
-    for _ in range(round(measure_s / sim.config.control_dt_s)):
-        t0 = time.perf_counter()
-        actuators, tel = controller.step(frame, command)
-        t1 = time.perf_counter()
-        adapt_events += sum(e.kind == "adapt" for e in tel.events)
-        frame = sim.step(actuators)
-        ctl_s.append(t1 - t0)
-        sim_s.append(time.perf_counter() - t1)
-    ctl_us, sim_total = np.array(ctl_s) * 1e6, float(np.sum(sim_s))
-    full_rtf = measure_s / (sim_total + float(np.sum(ctl_s)))
-    bare_rtf = measure_s / sim_total
-    return {
-        "controller_tick_median_us": float(np.median(ctl_us)),
-        "controller_tick_p99_us": float(np.percentile(ctl_us, 99)),
-        "controller_tick_max_us": float(ctl_us.max()),
-        "physics_tick_median_us": float(np.median(np.array(sim_s) * 1e6)),
-        "full_stack_rtf": full_rtf,
-        "bare_physics_rtf": bare_rtf,
-        "ratio_full_to_bare": full_rtf / bare_rtf,
-        "adaptation_events": adapt_events,  # false alarms: nothing pushes the robot here
-    }
 
 
 def synthetic_cloud(n: int, side_m: float, rng: np.random.Generator) -> np.ndarray:
@@ -347,72 +304,14 @@ def compliance_tick_us(geom, six_supports: bool = False) -> float:
     return per_call_us(tick, 2000)
 
 
-def rough_terrain(warmup_s: float = 2.0, measure_s: float = 6.0) -> dict[str, float]:
-    """The rough-terrain scenario's stack (20 mm bricks, tripod, 2.5 s swings, compliance on):
-    controller tick and real-time factor, against the bare physics of the same run."""
-    spec = RoughSpec(brick_height_m=0.02, seed=0)
-    sim = SimRobot(REFERENCE, bricks=scatter_bricks(spec.bricks()))
-    controller = Controller(REFERENCE, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
-    frame = sim.read()
-    controller.reset(frame)
-    command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
-    frame = warm_up(sim, controller, frame, command, warmup_s)
-    ctl_s, sim_s = [], []
-    for _ in range(round(measure_s / sim.config.control_dt_s)):
-        t0 = time.perf_counter()
-        actuators, _ = controller.step(frame, command)
-        t1 = time.perf_counter()
-        frame = sim.step(actuators)
-        ctl_s.append(t1 - t0)
-        sim_s.append(time.perf_counter() - t1)
-    full_rtf = measure_s / (float(np.sum(sim_s)) + float(np.sum(ctl_s)))
-    bare_rtf = measure_s / float(np.sum(sim_s))
-    return {
-        "controller_tick_median_us": float(np.median(ctl_s) * 1e6),
-        "controller_tick_p99_us": float(np.percentile(ctl_s, 99) * 1e6),
-        "physics_tick_median_us": float(np.median(sim_s) * 1e6),
-        "full_stack_rtf": full_rtf,
-        "bare_physics_rtf": bare_rtf,
-        "ratio_full_to_bare": full_rtf / bare_rtf,
-    }
-
-
-def mapped_walk(warmup_s: float = 2.0, measure_s: float = 30.0) -> dict[str, float]:
-    """bricks.laz in ``auto`` from its start, on its map (compliance on): the controller tick, and the ticks at a
-    step boundary, where the planner plans the next step (stride bisection, partial steps, footholds off holes
-    and edges), against the median tick of the same run."""
-    setup = set_up_on_terrain(REFERENCE, TERRAINS / "bricks.laz")
-    sim, controller, frame = setup.sim, setup.controller, setup.frame
-    command = Command(0.08, auto_gait=True)
-    frame = warm_up(sim, controller, frame, command, warmup_s)
-    ticks, boundary, index = [], [], None
-    for _ in range(round(measure_s / sim.config.control_dt_s)):
-        t0 = time.perf_counter()
-        actuators, tel = controller.step(frame, command)
-        ticks.append(time.perf_counter() - t0)
-        if index is not None and tel.step_index != index:  # this tick planned the next step
-            boundary.append(ticks[-1])
-        index = tel.step_index
-        frame = sim.step(actuators)
-    ctl_us, boundary_us = np.array(ticks) * 1e6, np.array(boundary) * 1e6
-    median = float(np.median(ctl_us))
-    return {
-        "controller_tick_median_us": median,
-        "controller_tick_p99_us": float(np.percentile(ctl_us, 99)),
-        "step_boundary_ticks": len(boundary),
-        "step_boundary_tick_median_us": float(np.median(boundary_us)),
-        "step_boundary_tick_max_us": float(boundary_us.max()),
-        "ratio_boundary_max_to_median": float(boundary_us.max()) / median,
-    }
-
-
 def markdown(results: dict) -> str:
     """The figures as Markdown tables, for docs/performance.md."""
     lines = ["| benchmark | value | ratio |", "|---|---|---|"]
     names = {
         "six_leg_ik_us": "six-leg IK",
         "six_leg_ik_jacobians_us": "six-leg IK + Jbar + Jbar^-1",
-        "six_leg_fk_newton_us": "six-leg FK (Newton)",
+        "six_leg_fk_newton_us": "six-leg FK (Newton, compiled)",
+        "six_leg_ik_rates_kernel_us": "six-leg IK + actuator rates, compiled (the joint motion's kernel)",
         "cog_jacobian_us": "COG Jacobian (3 x 24)",
         "stability_observer_tick_us": "stability observer, one tick",
         "compliance_tick_us": "compliance (posture + 6 impedances + touch-downs), one tick",
@@ -428,41 +327,11 @@ def markdown(results: dict) -> str:
     )
     lines.append(f"| baseline: numpy ufunc, 6 elements | {base['numpy_ufunc_6_elements_us']:.2f} us | 1 |")
     lines.append(f"| baseline: lone sphere | {base['sphere_steps_per_s']:,.0f} steps/s | 1 |")
-    lines += [
-        "",
-        "| gait | controller tick median | p99 | physics tick median | RTF full stack | RTF bare physics | ratio |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for gait, w in results["walking"].items():
-        lines.append(
-            f"| {gait} | {w['controller_tick_median_us']:.0f} us | {w['controller_tick_p99_us']:.0f} us | "
-            f"{w['physics_tick_median_us']:.0f} us | {w['full_stack_rtf']:.2f} | {w['bare_physics_rtf']:.2f} | "
-            f"{w['ratio_full_to_bare']:.2f} |"
-        )
+    lines += ["", tick_markdown(results["tick_us"])]
     if "perception" in results:
         lines += ["", perception_markdown(results["perception"])]
     if "console" in results:
         lines += console_markdown(results["console"])
-    r = results["rough_terrain"]
-    lines += [
-        "",
-        "| rough terrain (20 mm bricks, tripod 2.5 s) | controller tick median | p99 | physics tick median "
-        "| RTF full stack | RTF bare physics | ratio |",
-        "|---|---|---|---|---|---|---|",
-        f"| compliance on | {r['controller_tick_median_us']:.0f} us | {r['controller_tick_p99_us']:.0f} us | "
-        f"{r['physics_tick_median_us']:.0f} us | {r['full_stack_rtf']:.2f} | {r['bare_physics_rtf']:.2f} | "
-        f"{r['ratio_full_to_bare']:.2f} |",
-    ]
-    m = results["mapped_walk"]
-    lines += [
-        "",
-        "| bricks.laz in auto, on its map (30 s) | controller tick median | p99 | step-boundary ticks "
-        "| their median | their max | max / median tick |",
-        "|---|---|---|---|---|---|---|",
-        f"| compliance on | {m['controller_tick_median_us']:.0f} us | {m['controller_tick_p99_us']:.0f} us | "
-        f"{m['step_boundary_ticks']} | {m['step_boundary_tick_median_us']:.0f} us | "
-        f"{m['step_boundary_tick_max_us']:.0f} us | {m['ratio_boundary_max_to_median']:.1f}x |",
-    ]
     return "\n".join(lines)
 
 
@@ -486,6 +355,14 @@ def main() -> int:
         jbar(geom, R0, p)
         jbar_inverse(geom, R0, p)
 
+    constants, zero, still = kernels.constants_of(geom.leg), np.zeros(3), np.zeros((6, 3))
+    q_out, qd_out = np.empty((6, 3)), np.empty((6, 3))
+
+    def ik_rates_kernel() -> None:
+        kernels.ik_rates(
+            p0, R0, feet, zero, zero, feet * 0.0, geom.R_leg_body, geom.hip_in_leg, constants, q_out, qd_out
+        )
+
     observer = StabilityObserver(geom)
     rng = np.random.default_rng(1)
     stance_forces = np.array([174.0, 174.0, 290.0, 172.0, 172.0, 290.0])
@@ -499,6 +376,7 @@ def main() -> int:
         "six_leg_ik_us": per_call_us(lambda: body_ik(geom, p0, R0, feet), 3000),
         "six_leg_ik_jacobians_us": per_call_us(ik_and_jacobians, 2000),
         "six_leg_fk_newton_us": per_call_us(lambda: body_fk(geom, p0, R0, pose.q_m, guess), 500),
+        "six_leg_ik_rates_kernel_us": per_call_us(ik_rates_kernel, 5000),
         "cog_jacobian_us": per_call_us(lambda: cog_jacobian(geom, p0, R0, pose), 500),
         "stability_observer_tick_us": per_call_us(observer_tick, 2000),
         "compliance_tick_us": compliance_tick_us(geom),
@@ -519,9 +397,7 @@ def main() -> int:
 
     tick_us = per_call_us(control_tick, 300)
 
-    walk = {gait.value: walking(gait) for gait in WALK_SPEED_MPS}  # the walking gaits, not carrying or stairs
-    rough = rough_terrain()
-    mapped = mapped_walk()
+    ticks = tick_figures()
 
     results = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "mujoco": mujoco.__version__},
@@ -537,11 +413,9 @@ def main() -> int:
             "realtime_factor": sim.config.control_dt_s / (tick_us * 1e-6),
             "ticks_per_physics_ms": sim.config.substeps,
         },
-        "walking": walk,
+        "tick_us": ticks,
         "perception": perception(),
         "console": run_console_bench(),
-        "rough_terrain": rough,
-        "mapped_walk": mapped,
     }
     RESULTS.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
     print(f"baseline: numpy ufunc on 6 elements {unit_us:.2f} us; lone sphere {sphere_rate:,.0f} steps/s")
@@ -552,31 +426,13 @@ def main() -> int:
     print(
         f"{'control tick (servo + 2 steps)':34s} {tick_us:11.1f} us   RTF {results['control']['realtime_factor']:.1f}"
     )
-    header = ("walking", "ctl median", "ctl p99", "physics", "RTF full", "RTF bare", "ratio")
-    print("{:12s} {:>11s} {:>9s} {:>9s} {:>9s} {:>9s} {:>6s}".format(*header))
-    for name, w in walk.items():
-        print(
-            f"{name:12s} {w['controller_tick_median_us']:8.0f} us {w['controller_tick_p99_us']:6.0f} us "
-            f"{w['physics_tick_median_us']:6.0f} us {w['full_stack_rtf']:9.2f} {w['bare_physics_rtf']:9.2f} "
-            f"{w['ratio_full_to_bare']:6.2f}"
-        )
+    print(tick_markdown(ticks))
     print(perception_markdown(results["perception"]))
     for d in results["console"]["deliver"]:
         print(
             f"console, {d['clients']:2d} clients: {d['pose_updates_per_s_per_client_mean']:5.1f} pose updates/s each "
             f"(min {d['pose_updates_per_s_per_client_min']:.1f}), {d['console_cpu_per_update_ms']:.2f} ms CPU/update"
         )
-    print(
-        f"{'rough terrain':12s} {rough['controller_tick_median_us']:8.0f} us {rough['controller_tick_p99_us']:6.0f} us "
-        f"{rough['physics_tick_median_us']:6.0f} us {rough['full_stack_rtf']:9.2f} {rough['bare_physics_rtf']:9.2f} "
-        f"{rough['ratio_full_to_bare']:6.2f}"
-    )
-    print(
-        f"{'bricks.laz, auto':12s} {mapped['controller_tick_median_us']:8.0f} us "
-        f"{mapped['controller_tick_p99_us']:6.0f} us; {mapped['step_boundary_ticks']} step boundaries: median "
-        f"{mapped['step_boundary_tick_median_us']:.0f} us, max {mapped['step_boundary_tick_max_us']:.0f} us "
-        f"({mapped['ratio_boundary_max_to_median']:.1f}x the median tick)"
-    )
     print(f"wrote {RESULTS}")
     if "--markdown" in sys.argv:
         print(markdown(results))
