@@ -360,7 +360,7 @@ def main() -> int:
 
     def ik_rates_kernel() -> None:
         kernels.ik_rates(
-            p0, R0, feet, zero, zero, feet * 0.0, geom.R_leg_body, geom.hip_in_leg, constants, q_out, qd_out
+            p0, R0, feet, zero, zero, still, geom.R_leg_body, geom.hip_in_leg, constants, q_out, qd_out
         )
 
     observer = StabilityObserver(geom)
