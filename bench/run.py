@@ -359,9 +359,7 @@ def main() -> int:
     q_out, qd_out = np.empty((6, 3)), np.empty((6, 3))
 
     def ik_rates_kernel() -> None:
-        kernels.ik_rates(
-            p0, R0, feet, zero, zero, still, geom.R_leg_body, geom.hip_in_leg, constants, q_out, qd_out
-        )
+        kernels.ik_rates(p0, R0, feet, zero, zero, still, geom.R_leg_body, geom.hip_in_leg, constants, q_out, qd_out)
 
     observer = StabilityObserver(geom)
     rng = np.random.default_rng(1)
