@@ -10,7 +10,7 @@ from backend.control.compliance import (
     desired_forces_n,
     largest_shares_n,
 )
-from backend.control.compliance_kernels import desired_forces, largest_shares
+from backend.control.compliance_kernels import compliant_feet, desired_forces, largest_shares
 from backend.control.gaits import Gait, LegPhase
 from backend.control.planner import BodyVelocity, PlannedState
 from backend.control.posture import PostureConfig, PostureController
@@ -271,8 +271,12 @@ def test_kernels_largest_shares_equal_largest_shares_n(geom, rng):
         sets = rng.random((int(rng.integers(1, 8)), 6)) > 0.4
         cog, total = rng.uniform(-0.2, 0.2, 2), float(rng.uniform(100.0, 2000.0))
         out = np.empty(6)
-        largest_shares(feet, sets, float(cog[0]), float(cog[1]), total, out)
+        largest_shares(feet, sets, sets[0], False, float(cog[0]), float(cog[1]), total, out)
         np.testing.assert_allclose(out, largest_shares_n(feet, cog, total, sets), rtol=1e-9, atol=1e-9)
+        extra = rng.random(6) > 0.5
+        largest_shares(feet, sets, extra, True, float(cog[0]), float(cog[1]), total, out)
+        want = largest_shares_n(feet, cog, total, np.vstack([sets, extra]))
+        np.testing.assert_allclose(out, want, rtol=1e-9, atol=1e-9)
 
 
 def test_kernels_impedance_and_desired_forces_equal_numpy(rng):
@@ -329,3 +333,16 @@ def test_kernels_clip_to_stroke(rng):
     assert kernels.clip_to_stroke(q, 0.354)
     np.testing.assert_array_equal(q, want)
     assert not kernels.clip_to_stroke(q, 0.354)
+
+
+def test_kernels_compliant_feet_add_offsets_and_loads(rng):
+    feet, feet_vel, offset, rate = (rng.normal(size=(6, 3)) for _ in range(4))
+    load, load_rate = rng.normal(size=6), rng.normal(size=6)
+    want_offset, want_rate = offset.copy(), rate.copy()
+    want_offset[:, 2] += load
+    want_rate[:, 2] += load_rate
+    out, out_vel = np.empty((6, 3)), np.empty((6, 3))
+    compliant_feet(feet, feet_vel, offset, rate, load, load_rate, out, out_vel)
+    np.testing.assert_array_equal(offset, want_offset)
+    np.testing.assert_array_equal(out, feet + want_offset)
+    np.testing.assert_array_equal(out_vel, feet_vel + want_rate)

@@ -98,15 +98,21 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.linalg import expm
 
-from backend.control.compliance_kernels import desired_forces, impedance_step, largest_shares, share_load_step
+from backend.control.compliance_kernels import (
+    compliant_feet,
+    desired_forces,
+    impedance_step,
+    largest_shares,
+    share_load_step,
+)
 from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import PHASE_TABLES, LegPhase
 from backend.control.planner import PlannedState
 from backend.control.posture import leveled_rotation
 from backend.params import tunable, validate
 from robot_model.geometry import N_LEGS, RobotGeometry
-from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
-from robot_model.leg import leg_fk
+from robot_model.kernels import constants_of, fk_feet_leg, raise_for_status
+from robot_model.kinematics import FK_MAX_ITER, FK_TOL_M, body_fk, nominal_feet_in_leg_frames
 from robot_model.rotations import Array
 
 
@@ -408,11 +414,12 @@ class ComplianceController:
         return new, rate
 
     def _share_load_compiled(
-        self, plan: PlannedState, force_z_n: Array, contact: tuple[bool, ...]
+        self, plan: PlannedState, force_z_n: Array, contact: tuple[bool, ...], stance: Array | None = None
     ) -> tuple[Array, Array]:
-        """:meth:`share_load` compiled (compliance_kernels.share_load_step)."""
+        """:meth:`share_load` compiled (compliance_kernels.share_load_step); ``stance``: the legs in stance
+        (6,), when known."""
         cfg = self.config
-        support = _mask(plan.phases, LegPhase.STANCE)
+        support = _mask(plan.phases, LegPhase.STANCE) if stance is None else stance.copy()
         if plan.landing:
             support &= ~np.asarray(plan.landing, dtype=bool)
         load, rate = self.load_offset_z_m.copy(), np.empty(N_LEGS)
@@ -448,18 +455,18 @@ class ComplianceController:
         feet at the commanded body pose, no odometry) -> compliant plan and touch-downs. ``limit_loads``
         False: no stance load limit this tick (the controller walks on a map without it)."""
         forces = np.asarray(foot_force_w_n, dtype=float)
+        stance = _mask(plan.phases, LegPhase.STANCE)
         self._steady_load_z_n += self._follow * (forces[:, 2] - self._steady_load_z_n)
-        limits = self.load_limits_n(plan, contact) if limit_loads else None
+        limits = self._load_limits(plan, contact, stance) if limit_loads else None
         limits = _NO_LOAD_LIMIT if limits is None else np.maximum(limits, self._steady_load_z_n)
         desired = np.empty((N_LEGS, 3))
-        desired_forces(_mask(plan.phases, LegPhase.STANCE), forces, limits, desired)
+        desired_forces(stance, forces, limits, desired)
         offset, rate = self.impedance.step(forces - desired)
         offset, rate = offset.copy(), rate.copy()
-        load, load_rate = self._share_load_compiled(plan, forces[:, 2], contact)
-        offset[:, 2] += load
-        rate[:, 2] += load_rate
-        feet = plan.feet_w_m + offset
-        compliant = replace(plan, feet_w_m=feet, feet_vel_w_mps=plan.feet_vel_w_mps + rate)
+        load, load_rate = self._share_load_compiled(plan, forces[:, 2], contact, stance)
+        feet, feet_vel = np.empty((N_LEGS, 3)), np.empty((N_LEGS, 3))
+        compliant_feet(plan.feet_w_m, plan.feet_vel_w_mps, offset, rate, load, load_rate, feet, feet_vel)
+        compliant = replace(plan, feet_w_m=feet, feet_vel_w_mps=feet_vel)
         landed = [leg for leg in range(N_LEGS) if plan.landing and plan.landing[leg] and contact[leg]]
         if landed and body_rpy_rad is not None:
             supports = plan.feet_w_m.copy()
@@ -480,22 +487,31 @@ class ComplianceController:
         and over the feet standing now (stance, in contact) when they are three (a determinate load: a gait
         standing on four feet with one hanging carries its weight on the three), with the COG over the
         planned body centre (the nominal COG is 1.5 mm ahead of it)."""
+        return self._load_limits(plan, contact, _mask(plan.phases, LegPhase.STANCE))
+
+    def _load_limits(self, plan: PlannedState, contact: tuple[bool, ...], stance: Array) -> Array | None:
+        """:meth:`load_limits_n` with the legs in stance (6,) given; largest_shares_n compiled."""
         cfg = self.config
-        table = PHASE_TABLES[plan.gait]
-        if not cfg.load_limit or table.held:
+        if not cfg.load_limit or PHASE_TABLES[plan.gait].held:
             return None
-        standing = _mask(plan.phases, LegPhase.STANCE) & np.asarray(contact, dtype=bool)
+        standing = stance & np.asarray(contact, dtype=bool)
+        shares, body = np.empty(N_LEGS), plan.body_pos_w_m
+        use_standing = int(np.count_nonzero(standing)) == 3
         sets = SUPPORT_SETS[plan.gait]
-        if np.count_nonzero(standing) == 3:
-            sets = np.vstack([sets, standing])
-        shares = np.empty(N_LEGS)  # largest_shares_n, compiled
-        body = plan.body_pos_w_m
-        largest_shares(plan.feet_w_m, sets, float(body[0]), float(body[1]), self._weight_n, shares)
+        largest_shares(
+            plan.feet_w_m, sets, standing, use_standing, float(body[0]), float(body[1]), self._weight_n, shares
+        )
         return cfg.load_limit_ratio * shares
 
     def actual_foot_w(self, plan: PlannedState, actuator_pos_m: Array, leg: int) -> Array:
         """Eq (1) with the leg FK of the measured extensions, at the commanded body pose (planner frame)."""
-        foot_leg = leg_fk(np.asarray(actuator_pos_m, dtype=float)[leg], self.geom.leg, self._fk_guess[leg])
+        q = np.asarray(actuator_pos_m, dtype=float)[leg : leg + 1]
+        foot_leg = np.empty((1, 3))  # leg_fk, compiled
+        status = fk_feet_leg(
+            q, self._fk_guess[leg : leg + 1], constants_of(self.geom.leg), FK_TOL_M, FK_MAX_ITER, foot_leg
+        )
+        raise_for_status(status, f"leg {leg + 1} actuator extensions")
+        foot_leg = foot_leg[0]
         R0 = plan.body_rot_w
         return plan.body_pos_w_m + R0 @ (self.geom.hip_in_body[leg] + self.geom.R_body_leg[leg] @ foot_leg)
 

@@ -26,37 +26,52 @@ from robot_model.rotations import Array
 BOOL_IN2 = nt.Array(nt.boolean, 2, "A", readonly=True)
 
 
-@njit(nt.void(IN2, BOOL_IN2, nt.float64, nt.float64, nt.float64, OUT1), cache=True, error_model="numpy")
-def largest_shares(feet_xy_m: Array, support: Array, cog_x: float, cog_y: float, total_n: float, out: Array) -> None:
+@njit(
+    nt.void(IN2, BOOL_IN2, BOOL_IN, nt.boolean, nt.float64, nt.float64, nt.float64, OUT1),
+    cache=True,
+    error_model="numpy",
+)
+def largest_shares(
+    feet_xy_m: Array,
+    support: Array,
+    extra: Array,
+    use_extra: bool,
+    cog_x: float,
+    cog_y: float,
+    total_n: float,
+    out: Array,
+) -> None:
     """Each foot's largest static share (n,) [N] of ``total_n`` centred at the COG over the support sets
-    (rows of ``support`` (k, n); sets of fewer than three feet or on a line skipped), at least total / n."""
+    (rows of ``support`` (k, n), and ``extra`` (n,) when ``use_extra``; sets of fewer than three feet or
+    on a line skipped), at least total / n."""
     n = feet_xy_m.shape[0]
     for i in range(n):
         out[i] = total_n / n
-    for s in range(support.shape[0]):
+    for s in range(support.shape[0] + (1 if use_extra else 0)):
+        members = support[s] if s < support.shape[0] else extra
         count = cx = cy = 0.0
         for i in range(n):
-            if support[s, i]:
+            if members[i]:
                 count += 1.0
                 cx += feet_xy_m[i, 0]
                 cy += feet_xy_m[i, 1]
-        members = count
+        size = count
         count = max(count, 1.0)
         cx, cy = cx / count, cy / count
         sxx = syy = sxy = 0.0
         for i in range(n):
-            if support[s, i]:
+            if members[i]:
                 dx, dy = feet_xy_m[i, 0] - cx, feet_xy_m[i, 1] - cy
                 sxx += dx * dx
                 syy += dy * dy
                 sxy += dx * dy
         det = sxx * syy - sxy * sxy
-        if not (members >= 3 and det > 1e-9 * (sxx + syy) ** 2):
+        if not (size >= 3 and det > 1e-9 * (sxx + syy) ** 2):
             continue
         mx, my = total_n * (cog_x - cx), total_n * (cog_y - cy)
         lx, ly = (syy * mx - sxy * my) / det, (sxx * my - sxy * mx) / det
         for i in range(n):
-            if support[s, i]:
+            if members[i]:
                 share = total_n / count + (feet_xy_m[i, 0] - cx) * lx + (feet_xy_m[i, 1] - cy) * ly
                 out[i] = max(out[i], share)
 
@@ -166,6 +181,27 @@ def share_load_step(
         new = min(max(load_offset_z_m[i] + rate_out[i] * dt_s, -max_offset_m), max_offset_m)
         rate_out[i] = (new - load_offset_z_m[i]) / dt_s
         load_offset_z_m[i] = new
+
+
+@njit(nt.void(IN2, IN2, OUT2, OUT2, IN1, IN1, OUT2, OUT2), cache=True, error_model="numpy")
+def compliant_feet(
+    feet_w_m: Array,
+    feet_vel_w_mps: Array,
+    offset_m: Array,
+    rate_mps: Array,
+    load_z_m: Array,
+    load_rate_z_mps: Array,
+    feet_out: Array,
+    feet_vel_out: Array,
+) -> None:
+    """Eq (20) with the load sharing: offset += (0, 0, load) and rate likewise, in place (n, 3); the
+    compliant feet = planned + offset and their velocities = planned + rate into the outputs (n, 3)."""
+    for i in range(feet_w_m.shape[0]):
+        offset_m[i, 2] += load_z_m[i]
+        rate_mps[i, 2] += load_rate_z_mps[i]
+        for j in range(3):
+            feet_out[i, j] = feet_w_m[i, j] + offset_m[i, j]
+            feet_vel_out[i, j] = feet_vel_w_mps[i, j] + rate_mps[i, j]
 
 
 @njit(nt.void(IN2, IN1, OUT1, nt.float64, nt.float64, OUT2), cache=True, error_model="numpy")
