@@ -26,6 +26,8 @@ from backend.control.stability import (
 from backend.control.stability_kernels import (
     ZMP_PREDICTED_PRESENT,
     ZMP_PRESENT,
+    compiled_hull,
+    compiled_margin,
     filter_forces,
     hull_of,
     support_margin,
@@ -142,6 +144,9 @@ def test_kernels_hull_equals_convex_hull(rng, n):
         hull = np.empty((max(n, 1), 2))
         count = hull_of(points, hull)
         np.testing.assert_array_equal(hull[:count], convex_hull(points))
+        np.testing.assert_array_equal(compiled_hull(points), convex_hull(points))
+        point, reference = rng.uniform(-1.0, 1.0, 2), float(rng.uniform(0.01, 0.5))
+        assert compiled_margin(point, hull[:count], reference) == pytest.approx(margin(point, hull[:count], reference))
 
 
 def test_kernels_support_margin_equals_numpy_margins(rng):

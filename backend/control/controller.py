@@ -28,14 +28,14 @@ from backend.control.mapped_ground import MappedGround
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.posture import PostureConfig, PostureController
 from backend.control.servo import JointServo, ServoConfig
-from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver, convex_hull, margin
+from backend.control.stability import ObserverConfig, StabilityEstimate, StabilityObserver
+from backend.control.stability_kernels import compiled_hull, compiled_margin
 from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stairs_params
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
 from robot_model.geometry import REFERENCE, RobotGeometry
-from robot_model.kernels import place_feet
-from robot_model.kinematics import body_fk, body_ik, nominal_feet_in_leg_frames
-from robot_model.mass import cog_world
+from robot_model.kernels import cog_world_of_feet, place_feet
+from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
 MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
@@ -402,14 +402,13 @@ class Controller:
         plan = self._commanded
         assert plan is not None
         stance = [leg for leg, phase in enumerate(plan.phases) if phase is LegPhase.STANCE]
-        hull = convex_hull(self._measured_feet(sensors, plan)[stance, :2])
+        hull = compiled_hull(self._measured_feet(sensors, plan)[stance, :2])
         if len(hull) < 3:
             return 1.0
-        pose = body_ik(self.geom, plan.body_pos_w_m, plan.body_rot_w, plan.feet_w_m)
-        cog = cog_world(self.geom, plan.body_pos_w_m, plan.body_rot_w, pose)
+        cog = cog_world_of_feet(self.geom, plan.body_pos_w_m, plan.body_rot_w, plan.feet_w_m)
         relative = (cog - plan.body_pos_w_m) @ plan.body_rot_w
         cog_xy = (sensors.body_pos_w_m + relative @ quat_to_mat(sensors.body_quat_wxyz).T)[:2]
-        return margin(cog_xy, hull, estimate.reference_margin_m)
+        return compiled_margin(cog_xy, hull, estimate.reference_margin_m)
 
     def _comply(self, t: float, plan: PlannedState, sensors: SensorFrame, estimate: StabilityEstimate) -> PlannedState:
         """Posture (body level, at its height above the footholds), then eqs (18)-(20) on the feet;

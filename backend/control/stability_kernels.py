@@ -234,3 +234,17 @@ def support_margin(
             flags |= ZMP_PRESENT if row == 0 else ZMP_PREDICTED_PRESENT
             etas[row] = margin_of(zmp_out[row, 0], zmp_out[row, 1], hull_out, n_hull, reference_m)
     return n_hull, flags, etas[0], etas[1]
+
+
+def compiled_hull(points: Array) -> Array:
+    """:func:`backend.control.stability.convex_hull` compiled: the counter-clockwise hull (m, 2) of (n, 2)."""
+    pts = np.asarray(points, dtype=float)
+    out = np.empty((max(len(pts), 1), 2))
+    return out[: hull_of(pts, out)]
+
+
+def compiled_margin(point: Array | None, hull: Array, reference_m: float) -> float:
+    """:func:`backend.control.stability.margin` compiled (eq 25)."""
+    if point is None:
+        return 0.0
+    return margin_of(float(point[0]), float(point[1]), hull, len(hull), reference_m)
