@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from backend.control.cog_tracking import move_with_offset
 from backend.control.compliance import (
     ComplianceConfig,
     ComplianceController,
@@ -351,3 +352,19 @@ def test_kernels_compliant_feet_add_offsets_and_loads(rng):
     np.testing.assert_array_equal(offset, want_offset)
     np.testing.assert_array_equal(out, feet + want_offset)
     np.testing.assert_array_equal(out_vel, feet_vel + want_rate)
+
+
+def test_kernels_cog_offset_moves_body_and_held_feet(rng):
+    body, body_vel = rng.normal(size=3), rng.normal(size=3)
+    feet, feet_vel = rng.normal(size=(6, 3)), rng.normal(size=(6, 3))
+    held, offset, rate = np.array([True, True, False, False, False, False]), rng.normal(size=2), rng.normal(size=2)
+    outs = np.empty(3), np.empty(3), np.empty((6, 3)), np.empty((6, 3))
+    move_with_offset(body, body_vel, feet, feet_vel, held, offset, rate, *outs)
+    shift = np.array([*offset, 0.0])
+    want_feet, want_vel = feet.copy(), feet_vel.copy()
+    want_feet[held] += shift
+    want_vel[held, :2] += rate
+    np.testing.assert_array_equal(outs[0], body + shift)
+    np.testing.assert_array_equal(outs[1], body_vel + np.array([*rate, 0.0]))
+    np.testing.assert_array_equal(outs[2], want_feet)
+    np.testing.assert_array_equal(outs[3], want_vel)

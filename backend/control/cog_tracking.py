@@ -31,13 +31,17 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
+from numba import types as nt
 
 from backend.control.carry_model import Payload, cog_with_payload
 from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import LegPhase
 from backend.control.planner import PlannedState
+from backend.control.stability_kernels import BOOL_IN
 from backend.params import tunable, validate
 from robot_model.geometry import RobotGeometry
+from robot_model.kernels import IN1, IN2, OUT1, OUT2
 from robot_model.kinematics import body_fk
 from robot_model.rotations import Array, rpy_to_mat
 
@@ -118,7 +122,7 @@ class CogTracker:
             self.error_m, self._shift_time_s = np.zeros(2), None
         if payload is None:
             self.offset_w_m = self.offset_w_m * math.exp(-self.dt_s / cfg.release_time_s)
-            if float(np.hypot(*self.offset_w_m)) < 1e-5:
+            if math.hypot(float(self.offset_w_m[0]), float(self.offset_w_m[1])) < 1e-5:
                 self.offset_w_m = np.zeros(2)
             rate = -self.offset_w_m / cfg.release_time_s
         elif tracking:
@@ -127,9 +131,11 @@ class CogTracker:
                 measured = measured_cog_offset(self.geom, actuator_pos_m, roll_pitch_rad, supports, payload)
                 self.error_m = planned_cog_offset(plan, cog_xy) - measured
                 self._next_measure_s = self._shift_time_s + cfg.measure_period_s
-            rate = cfg.gain_per_s * (yaw_rotation(float(plan.body_yaw_rad))[:2, :2] @ self.error_m)
+            c, s = math.cos(plan.body_yaw_rad), math.sin(plan.body_yaw_rad)  # the heading frame's error, in world
+            ex, ey = self.error_m.tolist()
+            rate = np.array([cfg.gain_per_s * (c * ex - s * ey), cfg.gain_per_s * (s * ex + c * ey)])
             offset = self.offset_w_m + self.dt_s * rate
-            norm = float(np.hypot(*offset))
+            norm = math.hypot(float(offset[0]), float(offset[1]))
             if norm > cfg.max_offset_m:
                 offset *= cfg.max_offset_m / norm
                 rate = np.zeros(2)
@@ -137,19 +143,49 @@ class CogTracker:
         return self._moved(plan, rate)
 
     def _moved(self, plan: PlannedState, rate: Array) -> PlannedState:
+        """The plan with the body and the held feet moved by the offset, at its rate (2,)."""
         if not self.active:
             return plan
-        shift = np.array([*self.offset_w_m, 0.0])
-        feet, feet_vel = plan.feet_w_m.copy(), plan.feet_vel_w_mps.copy()
-        held = [leg for leg, phase in enumerate(plan.phases) if phase is LegPhase.HELD]
-        feet[held] += shift
-        feet_vel[held, :2] += rate
-        body_vel = plan.body_vel_w_mps.copy()
-        body_vel[:2] += rate
-        return replace(
-            plan,
-            body_pos_w_m=plan.body_pos_w_m + shift,
-            body_vel_w_mps=body_vel,
-            feet_w_m=feet,
-            feet_vel_w_mps=feet_vel,
+        held = np.array([phase is LegPhase.HELD for phase in plan.phases])
+        body, body_vel = np.empty(3), np.empty(3)
+        feet, feet_vel = np.empty((len(held), 3)), np.empty((len(held), 3))
+        move_with_offset(
+            plan.body_pos_w_m,
+            plan.body_vel_w_mps,
+            plan.feet_w_m,
+            plan.feet_vel_w_mps,
+            held,
+            self.offset_w_m,
+            rate,
+            body,
+            body_vel,
+            feet,
+            feet_vel,
         )
+        return replace(plan, body_pos_w_m=body, body_vel_w_mps=body_vel, feet_w_m=feet, feet_vel_w_mps=feet_vel)
+
+
+@njit(nt.void(IN1, IN1, IN2, IN2, BOOL_IN, IN1, IN1, OUT1, OUT1, OUT2, OUT2), cache=True, error_model="numpy")
+def move_with_offset(
+    body_pos_w_m: Array,
+    body_vel_w_mps: Array,
+    feet_w_m: Array,
+    feet_vel_w_mps: Array,
+    held: Array,
+    offset_w_m: Array,
+    rate_mps: Array,
+    body_out: Array,
+    body_vel_out: Array,
+    feet_out: Array,
+    feet_vel_out: Array,
+) -> None:
+    """Body and held feet (``held`` (n,)) moved by the horizontal offset (2,) at its rate (2,); other feet
+    as they were. Into the outputs (3,), (3,), (n, 3), (n, 3)."""
+    for a in range(3):
+        body_out[a] = body_pos_w_m[a] + (offset_w_m[a] if a < 2 else 0.0)
+        body_vel_out[a] = body_vel_w_mps[a] + (rate_mps[a] if a < 2 else 0.0)
+    for i in range(feet_w_m.shape[0]):
+        for a in range(3):
+            moved = held[i] and a < 2
+            feet_out[i, a] = feet_w_m[i, a] + (offset_w_m[a] if moved else 0.0)
+            feet_vel_out[i, a] = feet_vel_w_mps[i, a] + (rate_mps[a] if moved else 0.0)
