@@ -4,9 +4,11 @@
 Cases: the walking gaits on flat ground (tripod, quadruped, one-by-one), 20 mm bricks (rough, compliance
 on), bricks.laz in ``auto`` on its map across step boundaries (mapped walk), the stairs scenario's staircase
 and carrying with two legs (take-up and walk). Each: ``warmup_s`` of simulated time, then ``measure_s``
-timed; per case the median, p99 and max of the tick [us], and the full stack's real-time factor over the
-bare physics' (controller tick + ``SimRobot.step`` against ``SimRobot.step`` alone: its physics steps and
-its sensor read-out) in the same run. Every figure also as a ratio to one numpy ufunc call on six elements,
+timed; per case the median, p99 and max of the tick [us] in wall time, the same in the thread's CPU time
+(``cpu_*``: what the tick costs without the time the scheduler gave other processes, which dominates
+wall-time p99 and max on a loaded machine), and the full stack's real-time factor over the bare physics'
+(controller tick + ``SimRobot.step`` against ``SimRobot.step`` alone: its physics steps and its sensor
+read-out) in the same run. Every figure also as a ratio to one numpy ufunc call on six elements,
 measured in the same process (these machines are noisy).
 
 ``python bench/ticks.py [case ...]`` runs cases alone and prints their table.
@@ -151,25 +153,30 @@ def run_case(case: Case) -> dict:
         actuators, _ = controller.step(frame, case.command(frame.time_s, controller))
         frame = sim.step(actuators)
     n = round(case.measure_s / dt)
-    ticks, physics, boundary = np.empty(n), np.empty(n), []
+    ticks, cpu, physics, boundary = np.empty(n), np.empty(n), np.empty(n), []
     index = None
     for k in range(n):
         command = case.command(frame.time_s, controller)
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         actuators, tel = controller.step(frame, command)
         t1 = time.perf_counter()
+        c1 = time.thread_time()
         frame = sim.step(actuators)
-        ticks[k], physics[k] = t1 - t0, time.perf_counter() - t1
+        ticks[k], cpu[k], physics[k] = t1 - t0, c1 - c0, time.perf_counter() - t1
         if index is not None and tel.step_index != index:  # this tick planned the next step
             boundary.append(ticks[k])
         index = tel.step_index
-    ticks_us, boundary_us = ticks * 1e6, np.array(boundary) * 1e6
+    ticks_us, cpu_us, boundary_us = ticks * 1e6, cpu * 1e6, np.array(boundary) * 1e6
     full_rtf, bare_rtf = case.measure_s / (ticks.sum() + physics.sum()), case.measure_s / physics.sum()
     return {
         "median": float(np.median(ticks_us)),
         "p99": float(np.percentile(ticks_us, 99)),
         "max": float(ticks_us.max()),
         "ratio_full_to_bare": full_rtf / bare_rtf,
+        "cpu_median": float(np.median(cpu_us)),
+        "cpu_p99": float(np.percentile(cpu_us, 99)),
+        "cpu_max": float(cpu_us.max()),
         "physics_median": float(np.median(physics) * 1e6),
         "full_stack_rtf": full_rtf,
         "bare_physics_rtf": bare_rtf,
@@ -194,8 +201,9 @@ def tick_markdown(figures: dict) -> str:
     """The ``tick_us`` figures as a Markdown table."""
     unit = figures["baseline_numpy_ufunc_6_elements_us"]
     lines = [
-        "| case | tick median | p99 | max | median / ufunc | full / bare RTF | step-boundary ticks: max |",
-        "|---|---|---|---|---|---|---|",
+        "| case | tick median | p99 | max | CPU median / p99 / max | median / ufunc | full / bare RTF "
+        "| step-boundary ticks: max |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, entry in figures.items():
         if not isinstance(entry, dict):
@@ -203,9 +211,10 @@ def tick_markdown(figures: dict) -> str:
         boundary = "-" if entry["step_boundary_max"] is None else f"{entry['step_boundary_max']:.0f} us"
         lines.append(
             f"| {CASES[name].name} | {entry['median']:.0f} us | {entry['p99']:.0f} us | {entry['max']:.0f} us | "
+            f"{entry['cpu_median']:.0f} / {entry['cpu_p99']:.0f} / {entry['cpu_max']:.0f} us | "
             f"{entry['median'] / unit:.0f}x | {entry['ratio_full_to_bare']:.2f} | {boundary} |"
         )
-    lines.append(f"| baseline: numpy ufunc, 6 elements | {unit:.2f} us | | | 1 | | |")
+    lines.append(f"| baseline: numpy ufunc, 6 elements | {unit:.2f} us | | | | 1 | | |")
     return "\n".join(lines)
 
 
