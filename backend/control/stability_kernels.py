@@ -99,8 +99,19 @@ def filter_forces(
 
 
 @njit(cache=True, error_model="numpy")
-def _turn(ox: float, oy: float, ax: float, ay: float, bx: float, by: float) -> float:
-    return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
+def _push(points: Array, chain: Array, base: int, m: int, p: int) -> int:
+    """Monotone chain step: drop the chain's last points (from ``base`` on) that ``p`` turns clockwise or
+    straight from, append ``p``; the new chain end."""
+    while m - base >= 2:
+        o, a = chain[m - 2], chain[m - 1]
+        turn = (points[a, 0] - points[o, 0]) * (points[p, 1] - points[o, 1]) - (points[a, 1] - points[o, 1]) * (
+            points[p, 0] - points[o, 0]
+        )
+        if not turn <= 0.0:
+            break
+        m -= 1
+    chain[m] = p
+    return m + 1
 
 
 @njit(nt.int64(IN2, OUT2), cache=True, error_model="numpy")
@@ -125,41 +136,11 @@ def hull_of(points: Array, hull_out: Array) -> int:
     chain = np.empty(2 * n, dtype=np.int64)
     m = 0
     for i in range(n):  # lower chain
-        p = order[i]
-        while (
-            m >= 2
-            and _turn(
-                points[chain[m - 2], 0],
-                points[chain[m - 2], 1],
-                points[chain[m - 1], 0],
-                points[chain[m - 1], 1],
-                points[p, 0],
-                points[p, 1],
-            )
-            <= 0.0
-        ):
-            m -= 1
-        chain[m] = p
-        m += 1
+        m = _push(points, chain, 0, m, order[i])
     lower = m - 1  # the lower chain's last point starts the upper chain
     base = m
     for i in range(n - 1, -1, -1):  # upper chain
-        p = order[i]
-        while (
-            m - base >= 2
-            and _turn(
-                points[chain[m - 2], 0],
-                points[chain[m - 2], 1],
-                points[chain[m - 1], 0],
-                points[chain[m - 1], 1],
-                points[p, 0],
-                points[p, 1],
-            )
-            <= 0.0
-        ):
-            m -= 1
-        chain[m] = p
-        m += 1
+        m = _push(points, chain, base, m, order[i])
     count = 0
     for c in range(lower):
         hull_out[count, 0], hull_out[count, 1] = points[chain[c], 0], points[chain[c], 1]
