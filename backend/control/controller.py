@@ -20,9 +20,10 @@ import numpy as np
 from backend.control.adaptation import AdaptationConfig, Adapter
 from backend.control.carry import CarryConfig, carry_refusal
 from backend.control.cog_tracking import CogTracker, CogTrackingConfig
+from backend.control.command import Command, validate_command  # the limits live there
 from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.gait_selector import GaitSelector, SelectorConfig
-from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, GaitParams, LegPhase
+from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, LegPhase
 from backend.control.joint_motion import JointMotionCalculator, JointTargets
 from backend.control.mapped_ground import MappedGround
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
@@ -32,29 +33,14 @@ from backend.control.stability import ObserverConfig, StabilityEstimate, Stabili
 from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stairs_params
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
-from robot_model.geometry import REFERENCE, RobotGeometry
+from robot_model.geometry import RobotGeometry
 from robot_model.kinematics import body_fk, body_ik, nominal_feet_in_leg_frames
 from robot_model.mass import cog_world
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
-MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
-MAX_YAW_RATE_RAD_S = 2.0
 GAIT_SELECTION_PERIOD_S = 0.25  # the auto gait looks at the terrain ahead this often
 OBSERVER_WARMUP_S = 0.5  # after a reset the Kalman-filtered forces (and so the margin) start from zero
 RELOCALISE_S = 0.5  # the known stairs and map are re-placed in the drifting planner frame this often
-
-
-@dataclass(frozen=True)
-class Command:
-    """What the operator asks for: a body-frame velocity, optionally a gait and its parameters."""
-
-    vx_mps: float = 0.0
-    vy_mps: float = 0.0
-    yaw_rate_rad_s: float = 0.0
-    gait: Gait | None = None
-    params: GaitParams | None = None
-    push: PushRequest | None = None  # applied once per PushRequest object
-    auto_gait: bool = False  # rolling gait choice from the terrain ahead and the margin (``gait`` ignored)
 
 
 @dataclass(frozen=True)
@@ -84,27 +70,6 @@ class Telemetry:
     estopped: bool = False  # motion frozen by an emergency stop until reset
     compliance_offset_w_m: Array | None = None  # eq (18) dX per foot (6, 3) plus load sharing in z; None: off
     auto_gait: bool = False  # the gait is chosen by the rolling gait selection
-
-
-def validate_command(command: Command, geom: RobotGeometry = REFERENCE) -> str | None:
-    """Why a command must be refused, or None. Finite, and within what the robot could ever do."""
-    values = {"vx_mps": command.vx_mps, "vy_mps": command.vy_mps, "yaw_rate_rad_s": command.yaw_rate_rad_s}
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            return f"{name} must be a finite number, got {value!r}"
-    if math.hypot(command.vx_mps, command.vy_mps) > MAX_SPEED_MPS:
-        return f"speed {math.hypot(command.vx_mps, command.vy_mps):.2f} m/s is beyond {MAX_SPEED_MPS} m/s"
-    if abs(command.yaw_rate_rad_s) > MAX_YAW_RATE_RAD_S:
-        return f"yaw rate {command.yaw_rate_rad_s:.2f} rad/s is beyond {MAX_YAW_RATE_RAD_S} rad/s"
-    if command.gait is not None and not isinstance(command.gait, Gait):
-        return f"gait must be one of {[g.value for g in Gait]}, got {command.gait!r}"
-    if command.params is not None and not isinstance(command.params, GaitParams):
-        return "params must be GaitParams"
-    if command.push is not None:
-        if not isinstance(command.push, PushRequest):
-            return "push must be a PushRequest"
-        return command.push.problem(geom.body.shell_half_size_m)
-    return None
 
 
 class Controller:
