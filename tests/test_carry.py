@@ -268,7 +268,7 @@ def test_carry_controller_refuses_while_walking_and_before_the_margin_is_known(g
 def test_carry_protocol_gait_names():
     for gait in (Gait.CARRY_ONE, Gait.CARRY_TWO):
         cmd = parse_command("gait", f'{{"gait": "{gait.value}", "operator": "ana"}}')
-        assert isinstance(cmd, GaitCmd) and cmd.gait is gait
+        assert isinstance(cmd, GaitCmd) and cmd.requested is gait
 
 
 @pytest.mark.parametrize("args", [["--distance", "-1"], ["--vx", "nan"], ["--max-duration", "0"]])

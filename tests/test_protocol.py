@@ -46,13 +46,14 @@ def test_keys_refuse_robot_ids_that_are_not_one_key_chunk(bad):
 def test_protocol_parses_each_command_a_person_would_type():
     v = parse_command("velocity", '{"vx_mps": 0.1, "yaw_rate_rad_s": -0.05, "operator": "ana"}')
     assert (v.vx_mps, v.vy_mps, v.yaw_rate_rad_s, v.operator, v.stamp_s) == (0.1, 0.0, -0.05, "ana", None)
-    assert parse_command("gait", '{"gait": "One-By-One"}').gait is Gait.ONE_BY_ONE
+    assert parse_command("gait", '{"gait": "one-by-one"}').requested is Gait.ONE_BY_ONE
+    assert parse_command("gait", '{"gait": "auto"}').requested is None
     assert parse_command("params", '{"step_period_s": 2}').values == {"step_period_s": 2.0}
     push = parse_command("push", '{"force_n": [0, 300, 0], "duration_s": 0.3}').request
     assert push.force_w_n == (0.0, 300.0, 0.0) and push.duration_s == 0.3 and push.point_body_m is None
     assert parse_command("estop", b"").operator == protocol.DEFAULT_OPERATOR
     reset = parse_command("reset", '{"x_m": 1, "yaw_rad": 7}')
-    assert reset.x_m == 1.0 and reset.yaw_rad == pytest.approx(7 - 2 * math.pi)
+    assert reset.x_m == 1.0 and reset.heading_rad == pytest.approx(7 - 2 * math.pi)
     assert parse_command("lease", '{"action": "release"}').action == "release"
 
 
@@ -71,33 +72,38 @@ def test_protocol_command_payload_round_trips():
 @pytest.mark.parametrize(
     ("name", "payload", "reason"),
     [
-        ("velocity", '{"vx": 0.1}', "unknown field 'vx'"),
-        ("velocity", '{"vx_mps": "fast"}', "must be a number"),
-        ("velocity", '{"vx_mps": NaN}', "not a finite number"),
-        ("velocity", '{"vx_mps": Infinity}', "not a finite number"),
-        ("velocity", '{"vx_mps": 1e999}', "must be finite"),
-        ("velocity", '{"vx_mps": true}', "must be a number"),
+        ("velocity", '{"vx": 0.1}', "unknown field `vx`"),
+        ("velocity", '{"vx_mps": "fast"}', "vx_mps: expected `float`, got `str`"),
+        ("velocity", '{"vx_mps": NaN}', "malformed"),
+        ("velocity", '{"vx_mps": Infinity}', "malformed"),
+        ("velocity", '{"vx_mps": 1e999}', "vx_mps: number out of range"),
+        ("velocity", '{"vx_mps": true}', "vx_mps: expected `float`, got `bool`"),
+        ("velocity", '{"vx_mps": 1.5}', r"vx_mps: expected `float` <= 1.0"),
+        ("velocity", '{"yaw_rate_rad_s": -3}', r"yaw_rate_rad_s: expected `float` >= -2.0"),
         ("velocity", '{"stamp_s": -5}', "stamp_s"),
-        ("velocity", "[0.1, 0, 0]", "JSON object"),
-        ("velocity", "{", "not valid JSON"),
-        ("velocity", '{"vx_mps": 0.1, "v": 2}', "protocol version"),
-        ("gait", '{"gait": "moonwalk"}', "unknown gait"),
-        ("gait", '{"gait": 3}', "must be one of"),
-        ("gait", "{}", "must be one of"),
+        ("velocity", "[0.1, 0, 0]", "expected `object`, got `array`"),
+        ("velocity", "{", "truncated"),
+        ("velocity", '{"vx_mps": 0.1, "v": 3}', "v: invalid enum value 3; one of 1, 2"),
+        ("gait", '{"gait": "moonwalk"}', "gait: invalid enum value 'moonwalk'; one of auto, carry-one"),
+        ("gait", '{"gait": "Tripod"}', "gait: invalid enum value"),
+        ("gait", '{"gait": 3}', "gait: expected `str`, got `int`"),
+        ("gait", "{}", "missing required field `gait`"),
         ("params", "{}", "at least one"),
-        ("params", '{"step_period_s": null}', "required"),
-        ("push", '{"force_n": [1, 2], "duration_s": 1}', "list of 3 numbers"),
-        ("push", '{"force_n": [1, 2, "x"], "duration_s": 1}', "must be a number"),
-        ("push", '{"force_n": [1, 2, 3]}', "'duration_s' is required"),
-        ("estop", '{"now": true}', "unknown field"),
-        ("reset", '{"x_m": 1e9}', "within"),
-        ("lease", '{"action": "steal"}', "lease action"),
-        ("terrain", "{}", "path"),
-        ("velocity", '{"operator": "a/b"}', "operator"),
+        ("params", '{"step_period_s": null}', "at least one"),
+        ("params", '{"step_period_s": 1e6}', "step_period_s: expected `float` <="),
+        ("push", '{"force_n": [1, 2], "duration_s": 1}', "force_n: expected `array` of length 3"),
+        ("push", '{"force_n": [1, 2, "x"], "duration_s": 1}', r"force_n\[2\]: expected `float`"),
+        ("push", '{"force_n": [1, 2, 3]}', "missing required field `duration_s`"),
+        ("push", '{"force_n": [9000, 0, 0], "duration_s": 1}', r"force_n\[0\]: expected `float` <= 5000"),
+        ("estop", '{"now": true}', "unknown field `now`"),
+        ("reset", '{"x_m": 1e9}', "x_m: expected `float` <= 1000"),
+        ("lease", '{"action": "steal"}', "action: invalid enum value 'steal'; one of acquire, release, renew"),
+        ("terrain", "{}", "missing required field `path`"),
+        ("velocity", '{"operator": "a/b"}', "operator: expected `str` matching"),
         ("velocity", '{"operator": ""}', "operator"),
-        ("velocity", b"\xff\xfe\x00", "UTF-8"),
+        ("velocity", b"\xff\xfe\x00", "malformed"),
         ("velocity", "[" * 100000, "bytes"),
-        ("velocity", "[" * 5000 + "]" * 5000, "not valid JSON"),
+        ("velocity", "[" * 5000 + "]" * 5000, "recursion|expected `object`"),
         ("nonsense", "{}", "unknown command"),
     ],
 )
@@ -132,6 +138,5 @@ def test_protocol_random_json_values_only_ever_raise_protocol_error(rng):
     assert 0 < accepted < 3000
 
 
-def test_protocol_encode_refuses_nan():
-    with pytest.raises(ValueError):
-        protocol.encode({"margin": float("nan")})
+def test_protocol_encode_sends_nan_as_null():
+    assert protocol.encode({"margin": float("nan")}) == b'{"margin":null}'

@@ -3,7 +3,7 @@
 :class:`Command` is the controller's input (a body-frame velocity, a gait and
 its parameters, a push); :func:`validate_command` is the one check that a
 command is within what the robot could ever do. The limits below are read by
-the controller, by the wire protocol (``backend.wire.protocol``: a message over
+the controller, by the wire protocol (``backend.wire.messages``: a message over
 them is refused before it reaches the loop), by the service's ``config``
 message (so that a client learns them instead of typing them again) and by the
 CLI.

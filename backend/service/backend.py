@@ -26,8 +26,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import zenoh
 
+from backend.control.command import limits as command_limits
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
@@ -55,6 +57,7 @@ from backend.world.sim import SimRobot
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 RTF_WINDOW_S = 1.0
+V = protocol.PROTOCOL_VERSION  # of every reply the backend makes
 STAGE_TEXT = {  # a terrain load's stages, as its progress events say them
     "parse": "reading the file",
     "clean": "cleaning the cloud",
@@ -210,7 +213,7 @@ class Backend:
         if _selector_parameters(str(query.parameters)).get("source") != "lidar":
             query.reply(query.key_expr, self._map_bytes)
         elif self._mapped_bytes is None:
-            query.reply_err(protocol.encode({"v": 1, "reason": "no LIDAR sweep yet: send cmd/lidar first"}))
+            query.reply_err(protocol.encode({"v": V, "reason": "no LIDAR sweep yet: send cmd/lidar first"}))
         else:
             query.reply(query.key_expr, self._mapped_bytes)
 
@@ -226,7 +229,7 @@ class Backend:
             except (TypeError, ValueError):  # never leave a query unanswered: the reason alone
                 accepted, payload = (
                     False,
-                    protocol.encode({"v": 1, "accepted": False, "reason": str(body.get("reason"))}),
+                    protocol.encode({"v": V, "accepted": False, "reason": str(body.get("reason"))}),
                 )
             if accepted:
                 query.reply(query.key_expr, payload)
@@ -242,7 +245,7 @@ class Backend:
                     raise ValueError
             except ValueError:
                 reason = "start pose x_m, y_m, yaw_rad must be finite numbers within 1000 m"
-                reply(False, {"v": 1, "accepted": False, "reason": reason})
+                reply(False, {"v": V, "accepted": False, "reason": reason})
                 return
         roi: tuple[float, float, float, float] | None = None
         if "roi" in params:
@@ -251,23 +254,23 @@ class Backend:
                 if len(roi) != 4 or not all(math.isfinite(v) for v in roi) or not (roi[0] < roi[1] and roi[2] < roi[3]):
                     raise ValueError
             except ValueError:
-                reply(False, {"v": 1, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
+                reply(False, {"v": V, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
                 return
         name = params.get("name", "upload")
         try:
             operator = self.keys.terrain_sender(str(query.key_expr))  # who, from the key the ACL let them use
         except ProtocolError as err:
-            reply(False, {"v": 1, "accepted": False, "reason": str(err)})
+            reply(False, {"v": V, "accepted": False, "reason": str(err)})
             return
         if size > self.config.max_upload_bytes:  # not copied out of zenoh's buffer
             reason = f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
-            reply(False, {"v": 1, "accepted": False, "reason": reason})
+            reply(False, {"v": V, "accepted": False, "reason": reason})
             return
         holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
         if holder is not None and holder != operator:
             reply(
                 False,
-                {"v": 1, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
+                {"v": V, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
             )
             return
         self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
@@ -366,7 +369,7 @@ class Backend:
                 self._async_events.append(
                     self._loop_event("refused", f"terrain refused: {result.reason}", command="terrain")
                 )
-                job.reply(False, {"v": 1, "accepted": False, "reason": result.reason, **result.details})
+                job.reply(False, {"v": V, "accepted": False, "reason": result.reason, **result.details})
                 continue
             self._lidar.stop(self.sim)
             self._lidar.reset_map()
@@ -388,7 +391,7 @@ class Backend:
             job.reply(
                 True,
                 {
-                    "v": 1,
+                    "v": protocol.PROTOCOL_VERSION,
                     "accepted": True,
                     "name": job.name,
                     "shape": [ny, nx],
@@ -463,7 +466,7 @@ class Backend:
             name, operator = "?", None
             try:
                 name, operator = self.keys.command_source(item.key)  # the sender is the key's, never the payload's
-                command = dataclasses.replace(protocol.parse_command(name, item.payload), operator=operator)
+                command = msgspec.structs.replace(protocol.parse_command(name, item.payload), operator=operator)
                 stale = self._intake.stale_reason(item, getattr(command, "stamp_s", None), now, wall_s)
                 if stale is not None:
                     raise ProtocolError(stale)
@@ -500,10 +503,10 @@ class Backend:
         if isinstance(command, protocol.VelocityCmd):
             return self._apply_velocity(command, received_s)
         if isinstance(command, protocol.GaitCmd):
-            if command.gait is None:
+            if command.requested is None:
                 self._set(dataclasses.replace(self._command, auto_gait=True))
                 return f"auto gait requested by {command.operator}: chosen from the terrain ahead and the margin"
-            gait = command.gait
+            gait = command.requested
             refusal = self.controller.carry_refusal(gait)  # asked now, so that a later stop does not take it up
             if refusal is not None:
                 raise ProtocolError(f"{gait.value} refused: {refusal}")
@@ -568,7 +571,7 @@ class Backend:
         return None  # velocity commands stream at 10+ Hz: no event each
 
     def _reset(self, command: protocol.ResetCmd) -> str:
-        position, rotation = self.sim.standing_pose(command.x_m, command.y_m, command.yaw_rad)
+        position, rotation = self.sim.standing_pose(command.x_m, command.y_m, command.heading_rad)
         try:
             self.frame = self.sim.reset(position, rotation, time_s=self.frame.time_s)
         except ValueError as err:
@@ -633,7 +636,7 @@ class Backend:
             "speed": cfg.speed,
             "control_dt_s": self.controller.control_dt_s,
             "margin_threshold": self.controller.adapter.config.margin_threshold,
-            "limits": {"max_speed_mps": 1.0, "max_yaw_rate_rad_s": 2.0, "max_push_n": 5000.0},
+            "limits": command_limits(),  # backend.control.command defines each once
             "commands": list(protocol.COMMAND_NAMES),
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
             "max_upload_bytes": cfg.max_upload_bytes,  # larger uploads are dropped by zenoh as they arrive

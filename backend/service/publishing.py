@@ -20,7 +20,7 @@ import zenoh
 
 from backend.control.controller import Telemetry
 from backend.frames import SensorFrame
-from backend.wire import protocol
+from backend.wire import messages, protocol
 from backend.wire.protocol import Keys
 from robot_model.rotations import Array
 
@@ -127,63 +127,67 @@ def _r(values: Array | None, digits: int = 4) -> list | None:
     return None if values is None else np.round(np.asarray(values, dtype=float), digits).tolist()
 
 
-def state_message(robot_id: str, seq: int, out: Outgoing) -> dict:
-    """The ``state`` message (docs/protocol.md lists every field)."""
+def state_message(robot_id: str, seq: int, out: Outgoing) -> messages.State:
+    """The ``state`` message (:class:`backend.wire.messages.State`; docs/protocol.md lists every field)."""
     tel, frame, est = out.telemetry, out.frame, out.telemetry.stability
-    forces = frame.foot_force_w_n
-    return {
-        "v": protocol.PROTOCOL_VERSION,
-        "robot_id": robot_id,
-        "seq": seq,
-        "t_s": round(frame.time_s, 4),
-        "wall_s": time.time(),
-        "body": {
-            "pos_m": _r(frame.body_pos_w_m),
-            "quat_wxyz": _r(frame.body_quat_wxyz, 5),
-            "rpy_rad": _r(tel.body_rpy_rad, 5),
-            "vel_mps": _r(frame.body_vel_w_mps),
-            "angvel_rad_s": _r(frame.body_angvel_w_rad_s),
-        },
-        "actuators": {
-            "length_m": _r(frame.actuator_pos_m, 5),
-            "setpoint_m": _r(tel.q_ref_m, 5),
-            "saturated": tel.servo_saturated,
-        },
-        "legs": [
-            {
-                "leg": i + 1,
-                "phase": tel.leg_phase[i].value,
-                "contact": bool(tel.contact[i]),
-                "force_n": _r(forces[i], 1),
-                "force_filtered_z_n": round(float(est.force_filtered_n[i]), 1),
-                "foot_planned_m": _r(out.planned_feet_w_m[i]),
-            }
+    forces, planned = _r(frame.foot_force_w_n, 1), _r(out.planned_feet_w_m)
+    filtered = np.round(np.asarray(est.force_filtered_n, dtype=float), 1).tolist()
+    contact, phases = tel.contact, tel.leg_phase
+    status = out.status
+    return messages.State(
+        robot_id=robot_id,
+        seq=seq,
+        t_s=round(frame.time_s, 4),
+        wall_s=time.time(),
+        body=messages.BodyState(
+            pos_m=_r(frame.body_pos_w_m),
+            quat_wxyz=_r(frame.body_quat_wxyz, 5),
+            rpy_rad=_r(tel.body_rpy_rad, 5),
+            vel_mps=_r(frame.body_vel_w_mps),
+            angvel_rad_s=_r(frame.body_angvel_w_rad_s),
+        ),
+        actuators=messages.ActuatorState(
+            length_m=_r(frame.actuator_pos_m, 5), setpoint_m=_r(tel.q_ref_m, 5), saturated=tel.servo_saturated
+        ),
+        legs=[
+            messages.LegState(
+                leg=i + 1,
+                phase=phases[i].value,
+                contact=bool(contact[i]),
+                force_n=forces[i],
+                force_filtered_z_n=filtered[i],
+                foot_planned_m=planned[i],
+            )
             for i in range(6)
         ],
-        "stability": {
-            "margin": round(est.margin, 4),
-            "margin_predicted": round(est.margin_predicted, 4),
-            "zmp_m": _r(est.zmp_w_m),
-            "zmp_predicted_m": _r(est.zmp_predicted_w_m),
-            "zmp_multibody_m": _r(tel.zmp_multibody_w_m),
-            "support_polygon_m": _r(est.support_polygon_w_m),
-            "total_force_n": round(est.total_force_n, 1),
-            "cog_m": _r(out.cog_w_m),
-        },
-        "gait": tel.gait.value,
-        "operator_gait": "auto" if tel.auto_gait else tel.operator_gait.value,
-        "adapting": tel.adapting,
-        "estop": tel.estopped,
-        "command": {
-            "vx_mps": tel.command.vx_mps,
-            "vy_mps": tel.command.vy_mps,
-            "yaw_rate_rad_s": tel.command.yaw_rate_rad_s,
-        },
-        "speed_mps": round(float(np.hypot(*frame.body_vel_w_mps[:2])), 4),
-        "step_index": tel.step_index,
-        "links": _r(out.links, 4),
-        **out.status,
-    }
+        stability=messages.StabilityState(
+            margin=round(est.margin, 4),
+            margin_predicted=round(est.margin_predicted, 4),
+            zmp_m=_r(est.zmp_w_m),
+            zmp_predicted_m=_r(est.zmp_predicted_w_m),
+            zmp_multibody_m=_r(tel.zmp_multibody_w_m),
+            support_polygon_m=_r(est.support_polygon_w_m),
+            total_force_n=round(est.total_force_n, 1),
+            cog_m=_r(out.cog_w_m),
+        ),
+        gait=tel.gait.value,
+        operator_gait="auto" if tel.auto_gait else tel.operator_gait.value,
+        adapting=tel.adapting,
+        estop=tel.estopped,
+        command=messages.Velocity(
+            vx_mps=tel.command.vx_mps, vy_mps=tel.command.vy_mps, yaw_rate_rad_s=tel.command.yaw_rate_rad_s
+        ),
+        speed_mps=round(float(np.hypot(*frame.body_vel_w_mps[:2])), 4),
+        step_index=tel.step_index,
+        links=_r(out.links, 4),
+        rtf=status["rtf"],
+        deadline_misses=status["deadline_misses"],
+        lease_holder=status["lease_holder"],
+        intake=status["intake"],
+        lidar=messages.LidarStatus(**status["lidar"]),
+        velocity_stamp_s=status["velocity_stamp_s"],
+        velocity_request=messages.Velocity(**status["velocity_request"]),
+    )
 
 
 def lidar_message(t_s: float, points_w: Array, progress: float) -> dict:

@@ -21,6 +21,7 @@ import zenoh
 
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, open_session
+from backend.wire.messages import Event, State
 from backend.wire.protocol import Keys, ProtocolError
 
 QUERY_TIMEOUT_S = 3.0
@@ -60,20 +61,22 @@ class RobotClient:
         robot_id: str = "hexapod",
         *,
         operator: str | None = None,
-        on_state: Callable[[dict[str, Any]], None] | None = None,
+        on_state: Callable[[State], None] | None = None,
         events_kept: int = 200,
     ) -> None:
         self.keys = Keys(robot_id)
         self.operator = protocol.check_name(link.user or operator or f"client-{uuid.uuid4().hex[:8]}", "sender")
         self._on_state = on_state
-        self._state: dict[str, Any] | None = None
+        self._state: State | None = None
         self._state_received_s = 0.0
         self.states_received = 0
-        self._events: collections.deque[dict[str, Any]] = collections.deque(maxlen=events_kept)
+        self._events: collections.deque[Event] = collections.deque(maxlen=events_kept)
         self.events_received = 0  # events seen since the start (the list keeps the newest ``events_kept``)
         self._lidar_points: collections.deque[Any] = collections.deque()
         self._lidar_progress = 0.0
         self.lidar_messages = 0
+        self.decode_errors = 0  # backend messages that did not decode (see last_decode_error)
+        self.last_decode_error: str | None = None
         self._online = threading.Event()
         self._changed = threading.Condition()
         self._session = open_session(link)
@@ -110,8 +113,9 @@ class RobotClient:
 
     def _state_arrived(self, sample: zenoh.Sample) -> None:
         try:
-            state = protocol.decode(sample.payload.to_bytes(), "state")
-        except ProtocolError:
+            state = protocol.decode_backend("state", sample.payload.to_bytes())
+        except ProtocolError as err:
+            self._undecodable(err)
             return
         with self._changed:
             self._state, self._state_received_s = state, time.monotonic()
@@ -122,14 +126,15 @@ class RobotClient:
 
     def _lidar_arrived(self, sample: zenoh.Sample) -> None:
         try:
-            message = protocol.decode(sample.payload.to_bytes(), "lidar")
-            points = protocol.decode_floats(message["points_b64"], (int(message["count"]), 3))
-        except (ProtocolError, KeyError, ValueError):
+            message = protocol.decode_backend("lidar", sample.payload.to_bytes())
+            points = protocol.decode_floats(message.points_b64, (message.count, 3))
+        except ProtocolError as err:
+            self._undecodable(err)
             return
         with self._changed:
-            if message.get("sweep_progress", 1.0) < self._lidar_progress:  # a new sweep
+            if message.sweep_progress < self._lidar_progress:  # a new sweep
                 self._lidar_points.clear()
-            self._lidar_progress = float(message.get("sweep_progress", 1.0))
+            self._lidar_progress = message.sweep_progress
             self._lidar_points.append(points)
             while sum(len(p) for p in self._lidar_points) > MAX_LIDAR_POINTS and len(self._lidar_points) > 1:
                 self._lidar_points.popleft()
@@ -144,13 +149,20 @@ class RobotClient:
 
     def _event_arrived(self, sample: zenoh.Sample) -> None:
         try:
-            event = protocol.decode(sample.payload.to_bytes(), "event")
-        except ProtocolError:
+            event = protocol.decode_backend("event", sample.payload.to_bytes())
+        except ProtocolError as err:
+            self._undecodable(err)
             return
         with self._changed:
             self._events.append(event)
             self.events_received += 1
             self._changed.notify_all()
+
+    def _undecodable(self, err: ProtocolError) -> None:
+        """A backend message that does not match its struct: counted and kept (a newer backend adds fields,
+        which are ignored; a changed or missing field lands here)."""
+        self.decode_errors += 1
+        self.last_decode_error = str(err)
 
     def _liveliness(self, sample: zenoh.Sample) -> None:
         with self._changed:
@@ -168,7 +180,7 @@ class RobotClient:
         return self._online.is_set()
 
     @property
-    def state(self) -> dict[str, Any] | None:
+    def state(self) -> State | None:
         """The newest state message, or None before the first."""
         return self._state
 
@@ -176,10 +188,10 @@ class RobotClient:
     def state_age_s(self) -> float:
         return time.monotonic() - self._state_received_s if self._state is not None else float("inf")
 
-    def events(self) -> list[dict[str, Any]]:
+    def events(self) -> list[Event]:
         return list(self._events)
 
-    def events_after(self, count: int) -> list[dict[str, Any]]:
+    def events_after(self, count: int) -> list[Event]:
         """The events that arrived after the first ``count`` (``count`` from :attr:`events_received`)."""
         with self._changed:
             new = self.events_received - count

@@ -1,10 +1,11 @@
-"""The wire protocol: Zenoh key expressions and the JSON messages on them (version 1).
+"""The wire protocol: Zenoh key expressions and the JSON messages on them (version 2).
 
 Everything the backend, the console, the teleop terminal and any other client
-exchange is defined here and in ``docs/protocol.md`` (which a client in any
-language can be written from). This module has no Zenoh and no MuJoCo in it:
-it turns bytes into typed commands (or a :class:`ProtocolError` naming the
-problem) and typed state into bytes.
+exchange is defined here, in :mod:`backend.wire.messages` (the messages as typed
+structs, each with its JSON Schema) and in ``docs/protocol.md`` (which a client
+in any language can be written from). This module has no Zenoh and no MuJoCo
+in it: it turns bytes into typed commands (or a :class:`ProtocolError` naming
+the problem) and typed messages into bytes.
 
 Keys, under ``hexapod/<robot_id>/``:
 
@@ -16,6 +17,9 @@ Keys, under ``hexapod/<robot_id>/``:
   put it (the access-control list lets each user put only under its own name),
   and a console that logs its own users in puts ``cmd/<console>/<user>/<name>``;
 - ``lidar`` (put, backend -> all): LIDAR points as a sweep produces them;
+- ``reply/<sender>`` (or ``reply/<console>/<user>``; put, backend -> that
+  sender only): the full refusal of a command the sender gave (the events
+  stream carries only a short line);
 - ``config``, ``description``, ``map`` (queryables): current configuration and
   parameter bounds, the robot's links for drawing, the elevation map;
 - ``terrain/<sender>`` (or ``terrain/<console>/<user>``; queryable with a
@@ -28,35 +32,49 @@ Identity comes from the key, never from a payload: see :func:`sender_identity`.
 
 from __future__ import annotations
 
-import json
-import math
 import re
 from dataclasses import dataclass
 from typing import Any
 
-from backend.control.gaits import Gait, GaitParams
-from backend.frames import PushRequest
-from backend.params import bounds_of
+import msgspec
 
-PROTOCOL_VERSION = 1
+from backend.control.command import MAX_COMMAND_BYTES, MAX_RESET_OFFSET_M, MAX_STAMP_S, MAX_UPLOAD_BYTES
+from backend.wire.messages import (
+    AUTO_GAIT,
+    COMMAND_NAMES,
+    COMMAND_TYPES,
+    DEFAULT_OPERATOR,
+    GAIT_PARAM_NAMES,
+    PROTOCOL_VERSION,
+    Command,
+    EstopCmd,
+    GaitCmd,
+    LeaseCmd,
+    LidarCmd,
+    ParamsCmd,
+    ProtocolError,
+    PushCmd,
+    ResetCmd,
+    TerrainCmd,
+    VelocityCmd,
+    decode_backend,
+    decode_command,
+    encode,
+)
+
+__all__ = [  # the commands and limits, re-exported: a client imports the protocol from here
+    "AUTO_GAIT", "COMMAND_NAMES", "COMMAND_TYPES", "DEFAULT_OPERATOR", "GAIT_PARAM_NAMES", "MAX_COMMAND_BYTES",
+    "MAX_RESET_OFFSET_M", "MAX_STAMP_S", "MAX_UPLOAD_BYTES", "PROTOCOL_VERSION", "Cmd", "Command", "EstopCmd",
+    "GaitCmd", "Keys", "LeaseCmd", "LidarCmd", "ParamsCmd", "ProtocolError", "PushCmd", "ResetCmd", "TerrainCmd",
+    "VelocityCmd", "command_payload", "decode", "decode_backend", "encode", "parse_command",
+]  # fmt: skip
+
 KEY_ROOT = "hexapod"
 ROBOT_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 OPERATOR_RE = re.compile(r"^[A-Za-z0-9_.@:-]{1,64}$")
 # a user (or console) name is one key chunk that wildcards match: no '/', '*', '$', '?', '#', and no leading '@'
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
-DEFAULT_OPERATOR = "anonymous"
 VIA = " via "  # "alice via console": a console's user, as the backend names it
-MAX_COMMAND_BYTES = 16 * 1024  # a command is a few hundred bytes; anything larger is refused unread
-MAX_UPLOAD_BYTES = 256 * 1024 * 1024  # a terrain upload (the console and the backend both hold to it)
-MAX_STAMP_S = 1e11  # a timestamp beyond year 5000 is garbage
-
-COMMAND_NAMES = ("velocity", "gait", "params", "push", "estop", "reset", "lease", "terrain", "lidar")
-LIDAR_ACTIONS = ("sweep", "stop")
-LEASE_ACTIONS = ("acquire", "renew", "release")
-
-
-class ProtocolError(ValueError):
-    """A message that cannot be accepted; the text says why (it is sent back to the operator)."""
 
 
 def check_robot_id(robot_id: str) -> str:
@@ -162,6 +180,15 @@ class Keys:
             raise ProtocolError(f"unknown command key {key!r}: commands are {', '.join(COMMAND_NAMES)}")
         return name, sender_identity(*chunks)
 
+    def reply(self, sender: str, user: str | None = None) -> str:
+        """Where the backend puts refusals meant for ``sender`` (for its ``user``, if a console) alone."""
+        return f"{self.root}/reply/{_sender_path(sender, user)}"
+
+    def reply_to(self, identity: str) -> str:
+        """:meth:`reply` of a sender identity as :func:`sender_identity` makes it (``"alice via console"``)."""
+        user, via, sender = identity.partition(VIA)
+        return self.reply(sender, user) if via else self.reply(identity)
+
     @property
     def access(self) -> str:
         """Wildcard over the ``access/<user>`` keys (the listener answers with the user's role)."""
@@ -184,225 +211,15 @@ def _split_sender(key: str, prefix: str, tail: int, what: str) -> list[str]:
     return chunks
 
 
-# --------------------------------------------------------------------------- commands
-
-
-@dataclass(frozen=True)
-class VelocityCmd:
-    """Body-frame velocity; expires after the deadman time unless repeated."""
-
-    operator: str
-    vx_mps: float = 0.0
-    vy_mps: float = 0.0
-    yaw_rate_rad_s: float = 0.0
-    stamp_s: float | None = None  # sender's clock, echoed in the state for latency measurement
-
-
-AUTO_GAIT = "auto"  # the gait command's rolling choice (backend.control.gait_selector)
-
-
-@dataclass(frozen=True)
-class GaitCmd:
-    operator: str
-    gait: Gait | None  # None: auto
-
-
-@dataclass(frozen=True)
-class ParamsCmd:
-    """A partial update of the current gait's parameters (only the fields given change)."""
-
-    operator: str
-    values: dict[str, float]
-
-
-@dataclass(frozen=True)
-class PushCmd:
-    operator: str
-    request: PushRequest
-
-
-@dataclass(frozen=True)
-class EstopCmd:
-    operator: str
-
-
-@dataclass(frozen=True)
-class ResetCmd:
-    """Stand the robot again at (x, y, yaw) on the current terrain; clears an e-stop."""
-
-    operator: str
-    x_m: float = 0.0
-    y_m: float = 0.0
-    yaw_rad: float = 0.0
-
-
-@dataclass(frozen=True)
-class LeaseCmd:
-    operator: str
-    action: str
-
-
-@dataclass(frozen=True)
-class TerrainCmd:
-    """Load a terrain file that lies on the backend's machine (uploads go through the ``terrain`` query)."""
-
-    operator: str
-    path: str
-
-
-@dataclass(frozen=True)
-class LidarCmd:
-    """Start a LIDAR sweep (half a spindle turn) or stop one."""
-
-    operator: str
-    action: str
-
+# --------------------------------------------------------------------------- messages
 
 Cmd = VelocityCmd | GaitCmd | ParamsCmd | PushCmd | EstopCmd | ResetCmd | LeaseCmd | TerrainCmd | LidarCmd
 
-MAX_RESET_OFFSET_M = 1000.0
-GAIT_PARAM_NAMES = tuple(bounds_of(GaitParams))
 
-
-def _json_object(payload: bytes | bytearray | memoryview | str, what: str) -> dict[str, Any]:
-    if isinstance(payload, str):
-        payload = payload.encode()
-    raw = bytes(payload)
-    if len(raw) > MAX_COMMAND_BYTES:
-        raise ProtocolError(f"{what} is {len(raw)} bytes, more than the {MAX_COMMAND_BYTES} allowed")
-    if not raw.strip():
-        return {}
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ProtocolError(f"{what} is not UTF-8 text (JSON expected)") from None
-    try:
-        value = json.loads(text, parse_constant=_reject_constant)
-    except ProtocolError:
-        raise
-    except (json.JSONDecodeError, RecursionError) as err:
-        raise ProtocolError(f"{what} is not valid JSON: {err}") from None
-    if not isinstance(value, dict):
-        raise ProtocolError(f"{what} must be a JSON object, got {type(value).__name__}")
-    return value
-
-
-def _reject_constant(name: str) -> float:
-    raise ProtocolError(f"{name} is not a finite number")
-
-
-def _number(fields: dict[str, Any], name: str, default: float | None = None) -> float:
-    value = fields.get(name, default)
-    if value is None:
-        raise ProtocolError(f"field {name!r} is required")
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ProtocolError(f"field {name!r} must be a number, got {json.dumps(value)[:40]}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ProtocolError(f"field {name!r} must be finite, got {value}")
-    return value
-
-
-def _vector(fields: dict[str, Any], name: str) -> tuple[float, float, float]:
-    value = fields.get(name)
-    if not isinstance(value, list) or len(value) != 3:
-        raise ProtocolError(f"field {name!r} must be a list of 3 numbers, got {json.dumps(value)[:40]}")
-    return tuple(_number({"v": v}, "v") for v in value)  # type: ignore[return-value]
-
-
-def _only(fields: dict[str, Any], allowed: tuple[str, ...], command: str) -> None:
-    unknown = sorted(set(fields) - set(allowed) - {"operator", "v"})
-    if unknown:
-        raise ProtocolError(
-            f"{command}: unknown field {unknown[0]!r}; expected {', '.join(allowed) or 'no fields'} (and operator)"
-        )
-    version = fields.get("v", PROTOCOL_VERSION)
-    if version != PROTOCOL_VERSION:
-        raise ProtocolError(f"{command}: protocol version {version!r} is not supported (this backend speaks 1)")
-
-
-def _operator(fields: dict[str, Any]) -> str:
-    operator = fields.get("operator", DEFAULT_OPERATOR)
-    if not isinstance(operator, str) or not OPERATOR_RE.match(operator):
-        raise ProtocolError("operator must be 1-64 letters, digits or _.@:- characters")
-    return operator
-
-
-def parse_command(name: str, payload: bytes | bytearray | memoryview | str) -> Cmd:
-    """A typed command from the payload of ``cmd/<name>``, or ProtocolError naming the problem.
-
-    Checks shape and type (finite numbers, known fields, known gait). Limits that
-    depend on the robot's state (speed, parameter bounds, push size) are checked
-    by the backend, which refuses with the reason too.
-    """
-    if name not in COMMAND_NAMES:
-        raise ProtocolError(f"unknown command {name!r}: one of {', '.join(COMMAND_NAMES)}")
-    fields = _json_object(payload, f"{name} command")
-    operator = _operator(fields)
-    if name == "velocity":
-        _only(fields, ("vx_mps", "vy_mps", "yaw_rate_rad_s", "stamp_s"), name)
-        stamp = None if fields.get("stamp_s") is None else _number(fields, "stamp_s")
-        if stamp is not None and not 0.0 <= stamp <= MAX_STAMP_S:
-            raise ProtocolError(f"stamp_s must be seconds since the epoch, got {stamp}")
-        return VelocityCmd(
-            operator,
-            _number(fields, "vx_mps", 0.0),
-            _number(fields, "vy_mps", 0.0),
-            _number(fields, "yaw_rate_rad_s", 0.0),
-            stamp,
-        )
-    if name == "gait":
-        _only(fields, ("gait",), name)
-        gait = fields.get("gait")
-        if not isinstance(gait, str):
-            raise ProtocolError(f"field 'gait' must be one of {', '.join(g.value for g in Gait)}, {AUTO_GAIT}")
-        if gait.strip().lower() == AUTO_GAIT:
-            return GaitCmd(operator, None)
-        try:
-            return GaitCmd(operator, Gait.parse(gait))
-        except ValueError as err:
-            raise ProtocolError(str(err)) from None
-    if name == "params":
-        _only(fields, GAIT_PARAM_NAMES, name)
-        values = {key: _number(fields, key) for key in GAIT_PARAM_NAMES if key in fields}
-        if not values:
-            raise ProtocolError(f"params: give at least one of {', '.join(GAIT_PARAM_NAMES)}")
-        return ParamsCmd(operator, values)
-    if name == "push":
-        _only(fields, ("force_n", "duration_s", "point_body_m"), name)
-        point = None if fields.get("point_body_m") is None else _vector(fields, "point_body_m")
-        return PushCmd(operator, PushRequest(_vector(fields, "force_n"), _number(fields, "duration_s"), point))
-    if name == "estop":
-        _only(fields, (), name)
-        return EstopCmd(operator)
-    if name == "reset":
-        _only(fields, ("x_m", "y_m", "yaw_rad"), name)
-        x, y, yaw = (_number(fields, key, 0.0) for key in ("x_m", "y_m", "yaw_rad"))
-        if max(abs(x), abs(y)) > MAX_RESET_OFFSET_M:
-            raise ProtocolError(f"reset position must be within {MAX_RESET_OFFSET_M:.0f} m of the origin")
-        return ResetCmd(operator, x, y, math.remainder(yaw, math.tau))
-    if name == "lease":
-        _only(fields, ("action",), name)
-        action = fields.get("action", "acquire")
-        if action not in LEASE_ACTIONS:
-            raise ProtocolError(f"lease action must be one of {', '.join(LEASE_ACTIONS)}, got {action!r}")
-        return LeaseCmd(operator, action)
-    if name == "lidar":
-        _only(fields, ("action",), name)
-        action = fields.get("action", "sweep")
-        if action not in LIDAR_ACTIONS:
-            raise ProtocolError(f"lidar action must be one of {', '.join(LIDAR_ACTIONS)}, got {action!r}")
-        return LidarCmd(operator, action)
-    _only(fields, ("path",), name)
-    path = fields.get("path")
-    if not isinstance(path, str) or not path.strip():
-        raise ProtocolError("terrain: field 'path' must name a file on the backend's machine")
-    return TerrainCmd(operator, path)
-
-
-def encode(message: dict[str, Any]) -> bytes:
-    """Compact JSON bytes of a message (NaN is not JSON: callers pass None instead)."""
-    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+def parse_command(name: str, payload: bytes | bytearray | memoryview | str) -> Command:
+    """A typed command from the payload of ``cmd/<name>``, or ProtocolError naming the problem
+    (:func:`backend.wire.messages.decode_command`: parsed once, straight into its struct)."""
+    return decode_command(name, payload)
 
 
 def command_payload(name: str, operator: str | None = None, **fields: Any) -> bytes:
@@ -415,11 +232,16 @@ def command_payload(name: str, operator: str | None = None, **fields: Any) -> by
     return payload
 
 
+_PLAIN = msgspec.json.Decoder()
+
+
 def decode(payload: bytes | bytearray | memoryview, what: str = "message") -> dict[str, Any]:
-    """A JSON object from a backend message (state, event, query reply)."""
+    """A JSON object from a backend message without a struct of its own (``config``, ``description``,
+    ``map``, query replies); ProtocolError if it is not one. State, events and LIDAR points:
+    :func:`decode_backend`."""
     try:
-        value = json.loads(bytes(payload))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        value = _PLAIN.decode(payload)
+    except (msgspec.DecodeError, RecursionError) as err:
         raise ProtocolError(f"{what} is not valid JSON: {err}") from None
     if not isinstance(value, dict):
         raise ProtocolError(f"{what} must be a JSON object")

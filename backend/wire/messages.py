@@ -19,6 +19,7 @@ No Zenoh and no MuJoCo in here; the bounds come from backend.control.command
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -108,6 +109,11 @@ class ResetCmd(Command, kw_only=True):
     y_m: Offset = 0.0
     yaw_rad: Finite = 0.0
 
+    @property
+    def heading_rad(self) -> float:
+        """``yaw_rad`` wrapped to [-pi, pi]."""
+        return math.remainder(self.yaw_rad, math.tau)
+
 
 class LeaseCmd(Command, kw_only=True):
     action: Literal["acquire", "renew", "release"] = "acquire"
@@ -125,24 +131,27 @@ class LidarCmd(Command, kw_only=True):
     action: Literal["sweep", "stop"] = "sweep"
 
 
-def _params_struct() -> type[Command]:
-    fields = [
-        (name, Annotated[float, Meta(ge=b.min, le=b.max, description=f"[{b.unit}]" if b.unit else "")] | None, None)
-        for name, b in bounds_of(GaitParams).items()
-    ]
-    cls = msgspec.defstruct("ParamsCmd", fields, bases=(Command,), forbid_unknown_fields=True, frozen=True,
-                            kw_only=True, module=__name__)  # fmt: skip
-    cls.__doc__ = "A partial update of the current gait's parameters (only the fields given change)."
-    return cls
-
-
-ParamsCmd: Any = _params_struct()
 GAIT_PARAM_NAMES = tuple(bounds_of(GaitParams))
 
 
 def params_values(command: Any) -> dict[str, float]:
     """The parameters a ``params`` command sets (the fields it gave)."""
     return {name: getattr(command, name) for name in GAIT_PARAM_NAMES if getattr(command, name) is not None}
+
+
+def _params_struct() -> type[Command]:
+    fields = [
+        (name, Annotated[float, Meta(ge=b.min, le=b.max, description=f"[{b.unit}]" if b.unit else "")] | None, None)
+        for name, b in bounds_of(GaitParams).items()
+    ]
+    cls = msgspec.defstruct("ParamsCmd", fields, bases=(Command,), forbid_unknown_fields=True, frozen=True,
+                            kw_only=True, module=__name__,
+                            namespace={"values": property(params_values)})  # fmt: skip
+    cls.__doc__ = "A partial update of the current gait's parameters (only the fields given change)."
+    return cls
+
+
+ParamsCmd: Any = _params_struct()
 
 
 COMMAND_TYPES: dict[str, type[Command]] = {
