@@ -9,6 +9,7 @@ events per second. Goals: 20 of 20 e-stops within 50 ms, state rate >= 90 %, ref
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -61,6 +62,7 @@ def run(flood: bool) -> dict:
                 sum(e["kind"] == "refused" and e.get("operator") == "flood" for e in events) / elapsed, 2
             ),
             "drop_reports_per_s": round(sum(e["kind"] == "dropped" for e in events) / elapsed, 2),
+            "load_average_1min": round(os.getloadavg()[0], 1),  # the machine is shared: read figures against it
         }
         if flooder is not None:
             result["flooder"] = flooder.communicate(timeout=FLOOD_S + 20.0)[0].strip()
@@ -68,16 +70,18 @@ def run(flood: bool) -> dict:
 
 
 def main() -> None:
-    results = [run(False), run(True)]
+    """``python bench/flood.py [RUNS]``: one run without a flood, then RUNS (default 3) with one."""
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+    results = [run(False)] + [run(True) for _ in range(runs)]
     RESULTS.write_text(json.dumps(results, indent=1))
-    print("| flood | e-stops <= 50 ms | median / max [ms] | state rate | rtf | rate-limited | refusal ev/s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| flood | e-stops <= 50 ms | median / max [ms] | state rate | rtf | rate-limited | refusal ev/s | load |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
-        ms = sorted(x for x in r["estop_ms"] if x is not None)
+        ms = sorted(x if x is not None else float("inf") for x in r["estop_ms"])
         print(
             f"| {r.get('flooder', 'none')} | {r['estops_within_50_ms']}/{ESTOPS} | {ms[len(ms) // 2]} / {ms[-1]} "
             f"| {r['state_rate_share']:.0%} | {r['rtf']} | {r['intake']['rate_limited']} "
-            f"| {r['flooder_refusal_events_per_s']} |"
+            f"| {r['flooder_refusal_events_per_s']} | {r['load_average_1min']} |"
         )
 
 

@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from backend.wire.protocol import ProtocolError
 from tests.procs import backend, client, free_port, wait_online, wait_until
 
 RATE_HZ = 50.0
@@ -82,7 +83,9 @@ def test_service_gait_and_params_commands_change_the_gait(robot):
     robot.send("gait", gait="quadruped")
     assert robot.wait_for(lambda c: c.state["gait"] == "quadruped", 5.0)
     since = robot.events_received
-    robot.send("params", step_period_s=9.0)  # beyond its bounds
+    with pytest.raises(ProtocolError, match=r"step_period_s: expected `float` <= 4.0"):
+        robot.send("params", step_period_s=9.0)  # beyond its bounds: refused before it leaves
+    robot.send_raw("params", b'{"step_period_s": 9.0}')  # and by the backend when sent anyway
     assert robot.wait_for(lambda c: _new_events(c, since, "refused"), 3.0)
     assert "step_period_s" in _new_events(robot, since, "refused")[0]["message"]
     robot.send("params", step_period_s=2.0)

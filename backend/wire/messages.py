@@ -54,6 +54,7 @@ YawRate = Annotated[float, Meta(ge=-MAX_YAW_RATE_RAD_S, le=MAX_YAW_RATE_RAD_S, d
 Stamp = Annotated[float, Meta(ge=0.0, le=MAX_STAMP_S, description="sender's clock [s since the epoch]")]
 Offset = Annotated[float, Meta(ge=-MAX_RESET_OFFSET_M, le=MAX_RESET_OFFSET_M, description="[m]")]
 Force = Annotated[float, Meta(ge=-PUSH_MAX_FORCE_N, le=PUSH_MAX_FORCE_N, description="[N], world frame")]
+Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 
 GaitName = Literal[(*(g.value for g in Gait), AUTO_GAIT)]  # type: ignore[valid-type]
@@ -270,10 +271,10 @@ class LegState(Reply, kw_only=True):
 class StabilityState(Reply, kw_only=True):
     margin: float
     margin_predicted: float
-    zmp_m: Vec3 | None
-    zmp_predicted_m: Vec3 | None
-    zmp_multibody_m: Vec3 | None
-    support_polygon_m: list[list[float]]
+    zmp_m: Vec2 | None  # [x, y] (eq 24), None with less than one foot loaded
+    zmp_predicted_m: Vec2 | None
+    zmp_multibody_m: Vec2 | None  # eq 23 from the simulator
+    support_polygon_m: list[Vec2]  # counter-clockwise vertices of the feet in contact
     total_force_n: float
     cog_m: Vec3
 
@@ -329,6 +330,14 @@ class Event(Reply, kw_only=True):
     stage: str | None = None
     count: int | None = None
     counts: dict[str, int] | None = None
+
+    def get(self, name: str, default: Any = None) -> Any:
+        """As a v1 event dictionary: a field that is None was not sent."""
+        value = getattr(self, name, None)
+        return default if value is None else value
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and getattr(self, name, None) is not None
 
 
 class LidarPoints(Reply, kw_only=True):
