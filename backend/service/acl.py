@@ -7,13 +7,15 @@ Default deny. Every authenticated user may read: subscribe to ``state``,
 
 - ``operator`` ``u``: put commands only under ``hexapod/*/cmd/u/*`` and upload
   terrain only on ``hexapod/*/terrain/u``, so the key a command arrives on
-  names its sender and nobody can put under another's name;
+  names its sender and nobody can put under another's name; only ``u`` may
+  subscribe to ``hexapod/*/reply/u/**``, where the backend tells it alone why
+  a command was refused;
 - ``console`` ``g`` (a gateway that logs its own users in): put under
   ``hexapod/*/cmd/g/*/*`` and query ``hexapod/*/terrain/g/*``, the extra chunk
   naming the console's user ("alice via g");
 - ``backend``: the robot's own session when it meets the others through a
   router: the only one that may put ``state``, ``events``, ``lidar``, hold the
-  ``alive`` token, declare the queryables and subscribe to commands;
+  ``alive`` token, put replies, declare the queryables and subscribe to commands;
 - ``viewer``: reading only.
 
 Each user may also ask ``hexapod/*/access/<own name>``, which the listener
@@ -56,9 +58,11 @@ def _shared_rules() -> list[dict[str, Any]]:
     ]
 
 
-def _sender_rules(rule_id: str, command_keys: str, terrain_key: str) -> list[dict[str, Any]]:
+def _sender_rules(rule_id: str, command_keys: str, terrain_key: str, reply_keys: str) -> list[dict[str, Any]]:
     return [
         _rule(f"{rule_id}-commands", "ingress", ["put"], [command_keys]),
+        _rule(f"{rule_id}-replies", "ingress", ["declare_subscriber"], [reply_keys]),
+        _rule(f"{rule_id}-reply-receive", "egress", ["put"], [reply_keys]),
         _rule(f"{rule_id}-terrain", "ingress", ["query"], [terrain_key]),
         _rule(f"{rule_id}-terrain-reply", "egress", ["reply"], [terrain_key]),
     ]
@@ -66,7 +70,7 @@ def _sender_rules(rule_id: str, command_keys: str, terrain_key: str) -> list[dic
 
 def _backend_rules() -> list[dict[str, Any]]:
     return [
-        _rule("backend-publish", "ingress", ["put"], TELEMETRY),
+        _rule("backend-publish", "ingress", ["put"], [*TELEMETRY, f"{ROOT}/reply/**"]),
         _rule("backend-alive", "ingress", ["liveliness_token"], ALIVE),
         _rule("backend-commands", "ingress", ["declare_subscriber"], [f"{ROOT}/cmd/**"]),
         _rule("backend-receive-commands", "egress", ["put"], [f"{ROOT}/cmd/**"]),
@@ -95,9 +99,13 @@ def access_control(users: dict[str, str]) -> dict[str, Any]:
         own = [_rule(f"access-{name}", "ingress", ["query"], [access]),
                _rule(f"access-{name}-reply", "egress", ["reply"], [access])]  # fmt: skip
         if role == "operator":
-            own += _sender_rules(f"operator-{name}", f"{ROOT}/cmd/{name}/*", f"{ROOT}/terrain/{name}")
+            own += _sender_rules(
+                f"operator-{name}", f"{ROOT}/cmd/{name}/*", f"{ROOT}/terrain/{name}", f"{ROOT}/reply/{name}/**"
+            )
         elif role == "console":
-            own += _sender_rules(f"console-{name}", f"{ROOT}/cmd/{name}/*/*", f"{ROOT}/terrain/{name}/*")
+            own += _sender_rules(
+                f"console-{name}", f"{ROOT}/cmd/{name}/*/*", f"{ROOT}/terrain/{name}/*", f"{ROOT}/reply/{name}/**"
+            )
         rules += own
         subjects.append({"id": f"user-{name}", "usernames": [name]})
         policies.append({"rules": [r["id"] for r in own], "subjects": [f"user-{name}"]})

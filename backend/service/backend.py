@@ -45,7 +45,7 @@ from backend.loading.worker import (
     map_message,
 )
 from backend.params import bounds_of
-from backend.service.intake import Intake, IntakeConfig, Received, pull_samples
+from backend.service.intake import Intake, IntakeConfig, Received, pull_estops, pull_samples
 from backend.service.lease import ControlLease, LeaseHeldError
 from backend.service.publishing import Outgoing, StatePublisher, event_message
 from backend.wire import protocol
@@ -140,6 +140,7 @@ class Backend:
         self._command = Command()
         self._velocity_heard_s: float | None = None  # monotonic time of the last velocity command
         self._velocity_stamp_s: float | None = None
+        self._acknowledge = False  # a command took effect this tick: its state goes out at once
         self._lease = ControlLease(config.lease_timeout_s)
         self._intake = Intake(dataclasses.replace(config.intake, inbox_size=config.inbox_size))
         self._tick_times = collections.deque(maxlen=round(RTF_WINDOW_S / self.controller.control_dt_s))
@@ -162,7 +163,8 @@ class Backend:
             self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
             ring = zenoh.handlers.RingChannel(RING_SIZE)  # pulled by the loop: no GIL per sample
             self._subscriber = self._session.declare_subscriber(self.keys.commands, ring)
-            self._estop_subscriber = self._session.declare_subscriber(self.keys.estops, self._on_estop)
+            # e-stops: a ring of their own, emptied first in every tick (no callback thread has to win the GIL)
+            self._estop_ring = self._session.declare_subscriber(self.keys.estops, zenoh.handlers.RingChannel(RING_SIZE))
             self._queryables = [
                 self._session.declare_queryable(self.keys.config, lambda q: q.reply(q.key_expr, self._config_bytes)),
                 self._session.declare_queryable(
@@ -203,10 +205,6 @@ class Backend:
         self._async_events.append(
             self._loop_event("terrain", f"terrain {job.name}: {what}", operator=job.operator, stage=stage)
         )
-
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback of the e-stop subscriber: its own queue, never rate-limited."""
-        self._intake.offer_estop(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
 
     def _on_map_query(self, query: zenoh.Query) -> None:
         """Zenoh callback: the loaded ground, or with ``source=lidar`` the map the robot's sweeps built."""
@@ -315,6 +313,7 @@ class Backend:
         """One control tick: apply queued commands, safety timers, controller, simulation, publish."""
         now = time.monotonic()
         self._intake.tick(now)
+        pull_estops(self._estop_ring, self._intake, now, time.time())
         events = self._apply_estops(now)  # before anything else
         estopped = bool(events)
         pull_samples(self._subscriber, self._intake, now, time.time(), ESTOP_SUFFIX)
@@ -339,7 +338,8 @@ class Backend:
                 self.sim.cog_w(),
                 self._status(),
             ),
-            urgent=estopped,  # the state that shows an e-stop goes out at once
+            urgent=self._take_acknowledge(),  # the state that shows a command goes out at once
+            inline=estopped,  # and one that shows an e-stop, from this thread
         )
 
     def _scan(self) -> list[dict]:
@@ -366,9 +366,8 @@ class Backend:
             if result.sim is not None and holder is not None and holder != job.operator:
                 result = TerrainResult(job, None, f"control is held by {holder!r}; you ({job.operator!r}) can watch")
             if result.sim is None:
-                self._async_events.append(
-                    self._loop_event("refused", f"terrain refused: {result.reason}", command="terrain")
-                )
+                short = f"terrain {job.name} of {job.operator} refused; the reason went to them alone"
+                self._async_events.append(self._loop_event("refused", short, command="terrain", operator=job.operator))
                 job.reply(False, {"v": V, "accepted": False, "reason": result.reason, **result.details})
                 continue
             self._lidar.stop(self.sim)
@@ -471,6 +470,7 @@ class Backend:
                 if stale is not None:
                     raise ProtocolError(stale)
                 message = self._apply(command, item.received_s)
+                self._acknowledge = True
             except ProtocolError as err:
                 events += self._refusal(item, name, str(err), now, operator)
                 continue
@@ -483,11 +483,28 @@ class Backend:
             events.append(self._loop_event("dropped", report, counts=dict(self._intake.counts)))
         return events
 
+    def _take_acknowledge(self) -> bool:
+        """Whether a command took effect since the last call (its state goes out at once, as an answer)."""
+        applied, self._acknowledge = self._acknowledge, False
+        return applied
+
     def _refusal(self, item: Received, name: str, reason: str, now: float, operator: str | None = None) -> list[dict]:
-        """A ``refused`` event, unless its sender has had its share of them this second (then counted)."""
+        """A refusal, unless its sender has had its share of them this second (then counted): the reason to the
+        sender alone (``reply/<sender>``) and a ``refused`` event, which for a terrain command is only a short
+        line (a path's refusal says what the sender asked for, which is theirs to know)."""
         if not self._intake.admit_refusal(item.sender, name, reason, now):
             return []
-        return [self._loop_event("refused", f"{name}: {reason}", command=name, operator=operator)]
+        self._reply_privately(operator or item.sender, {"v": V, "accepted": False, "command": name, "reason": reason})
+        text = f"{name}: {reason}" if name != "terrain" else f"terrain: refused; the reason went to {operator} alone"
+        return [self._loop_event("refused", text, command=name, operator=operator)]
+
+    def _reply_privately(self, identity: str, body: dict) -> None:
+        """Put ``body`` on ``identity``'s own reply key (by the publisher thread); not if no key can name it."""
+        try:
+            key = self.keys.reply_to(identity)
+        except ValueError:
+            return
+        self._publisher.reply(key, body)
 
     def _apply(self, command: protocol.Cmd, received_s: float) -> str | None:
         """Apply one parsed command; returns an event message, or raises ProtocolError with the refusal."""
@@ -533,7 +550,9 @@ class Backend:
             path = resolve_terrain_path(command.path, self.config.terrain_dirs, self._terrain.max_upload_bytes)
         except TerrainFileError as err:
             raise ProtocolError(f"terrain refused: {err}") from None
-        job = TerrainJob(path.name, None, path, documented_start(path), lambda accepted, body: None, command.operator)
+        operator = command.operator
+        reply = lambda accepted, body: self._reply_privately(operator, {**body, "command": "terrain"})  # noqa: E731
+        job = TerrainJob(path.name, None, path, documented_start(path), reply, operator)
         reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
         if reason is not None:
             raise ProtocolError(reason)

@@ -5,7 +5,8 @@ Commands other than e-stops wait in a zenoh ``RingChannel`` (the newest
 ``inbox_size``; no Python, no GIL per sample, so a flood of tens of thousands
 per second costs the loop nothing until it looks) and the loop pulls at most
 ``pull_per_tick`` of them per tick into an :class:`Intake`
-(:func:`pull_samples`); e-stops arrive by a callback of their own. Each sample
+(:func:`pull_samples`); e-stops wait in a ring of their own, which the loop
+empties first in every tick (:func:`pull_estops`). Each sample
 carries the backend's own arrival timestamp (``timestamping`` on in its
 session), so the wait is known however late the loop pulls it.
 Everything is keyed by a *sender* string, taken from the command's key (the
@@ -243,6 +244,22 @@ class Intake:
         return len(self._inbox)
 
 
+def pull_estops(ring: Any, intake: Intake, now_s: float, wall_s: float) -> int:
+    """Move every e-stop waiting in their own zenoh ring subscriber into ``intake``'s e-stop queue (no Python
+    callback, so no thread has to win the GIL before an e-stop is queued); returns how many."""
+    taken = 0
+    while (sample := ring.try_recv()) is not None:
+        taken += 1
+        intake.offer_estop(str(sample.key_expr), sample.payload.to_bytes(), _arrived_s(sample, now_s, wall_s))
+    return taken
+
+
+def _arrived_s(sample: Any, now_s: float, wall_s: float) -> float:
+    """When ``sample`` reached the backend's session [monotonic s], from its arrival timestamp."""
+    stamp = sample.timestamp
+    return now_s if stamp is None else now_s - max(0.0, wall_s - stamp.get_time_as_ntp64().as_secs_f64())
+
+
 def pull_samples(ring: Any, intake: Intake, now_s: float, wall_s: float, skip_suffix: str) -> int:
     """Move up to ``pull_per_tick`` samples from a zenoh ring subscriber into ``intake`` (keys ending in
     ``skip_suffix`` skipped: they have their own subscriber); returns how many were taken. ``now_s`` monotonic,
@@ -253,7 +270,5 @@ def pull_samples(ring: Any, intake: Intake, now_s: float, wall_s: float, skip_su
         key = str(sample.key_expr)
         if key.endswith(skip_suffix):
             continue
-        stamp = sample.timestamp
-        waited_s = 0.0 if stamp is None else max(0.0, wall_s - stamp.get_time_as_ntp64().as_secs_f64())
-        intake.offer(key, sample.payload.to_bytes(), now_s - waited_s)
+        intake.offer(key, sample.payload.to_bytes(), _arrived_s(sample, now_s, wall_s))
     return taken

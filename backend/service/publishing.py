@@ -2,9 +2,11 @@
 
 The loop hands each tick's results (copies) to :class:`StatePublisher`, whose
 thread keeps only the newest, encodes the ``state`` message at the state rate
-and puts it with congestion control *drop* (a late state is worthless), and
-puts every event at once with *block* (none may be lost). The loop never
-waits on the network.
+and puts it with congestion control *drop* (a late state is worthless),
+puts every event at once with *block* (none may be lost), and a refusal's
+full reason to its sender alone (``reply/<sender>``). The loop never waits
+on the network; it puts one state itself, the one that shows an e-stop
+(drop, so it cannot block either).
 """
 
 from __future__ import annotations
@@ -62,22 +64,42 @@ class StatePublisher:
         self._lidar_t_s = 0.0
         self._latest: Outgoing | None = None
         self._pending_events: list[dict] = []
+        self._pending_replies: list[tuple[str, dict]] = []
+        self._session = session
         self._urgent = False
         self._wake = threading.Condition()
         self._closed = False
         self.published = 0
         self._seq = 0
+        self._rephase = False  # a state went out inline: the next is due a period later
         self._thread = threading.Thread(target=self._run, name="state-publisher", daemon=True)
         self._thread.start()
 
-    def submit(self, events: list[dict], outgoing: Outgoing, *, urgent: bool = False) -> None:
-        """The tick's events (sent at once) and state (at the state rate; ``urgent``: at once, e.g. an e-stop)."""
+    def submit(self, events: list[dict], outgoing: Outgoing, *, urgent: bool = False, inline: bool = False) -> None:
+        """The tick's events (sent at once) and state (at the state rate; ``urgent``: at once, e.g. the answer
+        to a command). ``inline``: encoded and put by the caller itself, now (~0.1-0.2 ms: for an e-stop, whose
+        state must not wait for another thread to be scheduled and win the GIL)."""
+        if inline:  # the state only: events are put with congestion control *block*, never by the loop
+            with self._wake:
+                self._latest, self._seq, self._rephase = None, self._seq + 1, True
+                seq = self._seq
+                self._pending_events.extend(events)
+                self._wake.notify()
+            self._state.put(protocol.encode(state_message(self._robot_id, seq, outgoing)))
+            self.published += 1
+            return
         with self._wake:
             self._latest = outgoing
             self._urgent = self._urgent or urgent
             if events or urgent:
                 self._pending_events.extend(events)
                 self._wake.notify()
+
+    def reply(self, key: str, body: dict) -> None:
+        """A message for one sender alone (its ``reply/<sender>`` key), sent at once (any thread may call it)."""
+        with self._wake:
+            self._pending_replies.append((key, body))
+            self._wake.notify()
 
     def submit_lidar(self, t_s: float, points_w: Array, progress: float) -> None:
         """Points of one scan (a copy); they go out with the next lidar message."""
@@ -102,23 +124,29 @@ class StatePublisher:
                 if self._closed:
                     return
                 events, self._pending_events = self._pending_events, []
+                replies, self._pending_replies = self._pending_replies, []
                 lidar, self._lidar_points = self._lidar_points, []
                 lidar_progress, lidar_t_s = self._lidar_progress, self._lidar_t_s
                 now = time.monotonic()
                 if self._urgent:
                     next_due, self._urgent = now, False
+                elif self._rephase:
+                    next_due = max(next_due, now + self._period_s)
+                self._rephase = False
                 latest = self._latest if now >= next_due else None
                 if latest is not None:
-                    self._latest = None
+                    self._latest, self._seq = None, self._seq + 1
+                    seq = self._seq
                 elif now >= next_due:  # due and nothing new (the loop paused): sleep a period, not spin
                     next_due = now + self._period_s
             for event in events:
                 self._events.put(protocol.encode(event))
+            for key, body in replies:
+                self._session.put(key, protocol.encode(body), congestion_control=zenoh.CongestionControl.BLOCK)
             if lidar:
                 self._lidar.put(protocol.encode(lidar_message(lidar_t_s, np.concatenate(lidar), lidar_progress)))
             if latest is not None:
-                self._seq += 1
-                self._state.put(protocol.encode(state_message(self._robot_id, self._seq, latest)))
+                self._state.put(protocol.encode(state_message(self._robot_id, seq, latest)))
                 self.published += 1
                 next_due = max(next_due + self._period_s, time.monotonic() - self._period_s)
 

@@ -21,7 +21,7 @@ import zenoh
 
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, open_session
-from backend.wire.messages import Event, State
+from backend.wire.messages import CommandReply, Event, State
 from backend.wire.protocol import Keys, ProtocolError
 
 QUERY_TIMEOUT_S = 3.0
@@ -75,6 +75,8 @@ class RobotClient:
         self._lidar_points: collections.deque[Any] = collections.deque()
         self._lidar_progress = 0.0
         self.lidar_messages = 0
+        self._replies: collections.deque[CommandReply] = collections.deque(maxlen=events_kept)
+        self.replies_received = 0  # messages on this sender's own reply key (refusals' full reasons)
         self.decode_errors = 0  # backend messages that did not decode (see last_decode_error)
         self.last_decode_error: str | None = None
         self._online = threading.Event()
@@ -86,6 +88,7 @@ class RobotClient:
                 self._session.declare_subscriber(self.keys.events, self._event_arrived),
                 self._session.liveliness().declare_subscriber(self.keys.alive, self._liveliness, history=True),
                 self._session.declare_subscriber(self.keys.lidar, self._lidar_arrived),
+                self._session.declare_subscriber(f"{self.keys.reply(self.operator)}/**", self._reply_arrived),
             ]
             self._publishers: dict[tuple[str, str | None], zenoh.Publisher] = {}
             self._max_upload_bytes: int | None = None  # the backend's, asked at the first upload
@@ -158,6 +161,17 @@ class RobotClient:
             self.events_received += 1
             self._changed.notify_all()
 
+    def _reply_arrived(self, sample: zenoh.Sample) -> None:
+        try:
+            reply = protocol.decode_backend("reply", sample.payload.to_bytes())
+        except ProtocolError as err:
+            self._undecodable(err)
+            return
+        with self._changed:
+            self._replies.append(reply)
+            self.replies_received += 1
+            self._changed.notify_all()
+
     def _undecodable(self, err: ProtocolError) -> None:
         """A backend message that does not match its struct: counted and kept (a newer backend adds fields,
         which are ignored; a changed or missing field lands here)."""
@@ -190,6 +204,13 @@ class RobotClient:
 
     def events(self) -> list[Event]:
         return list(self._events)
+
+    def replies_after(self, count: int) -> list[CommandReply]:
+        """What the backend told this sender alone (``reply/<sender>``) after the first ``count`` of
+        :attr:`replies_received`: refusals with their full reasons, terrain commands' outcomes."""
+        with self._changed:
+            new = self.replies_received - count
+            return list(self._replies)[-new:] if new > 0 else []
 
     def events_after(self, count: int) -> list[Event]:
         """The events that arrived after the first ``count`` (``count`` from :attr:`events_received`)."""

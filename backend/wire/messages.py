@@ -350,21 +350,23 @@ class LidarPoints(Reply, kw_only=True):
     points_b64: str
 
 
-class Refusal(Reply, kw_only=True):
-    """A refusal sent to its requester only (``reply/<sender>``, or a query's error reply)."""
+class CommandReply(Reply, kw_only=True):
+    """What the backend tells one sender alone, on its ``reply/<sender>`` key: a refusal's full reason, or the
+    outcome of its terrain command (the events stream carries a short line)."""
 
-    accepted: bool = False
-    reason: str
-    command: str | None = None
-    overview: Any = None
+    accepted: bool
+    command: str | None = None  # the command it answers
+    reason: str | None = None  # why it was refused
+    name: str | None = None  # the terrain's
+    overview: Any = None  # a refused terrain's overview (docs/protocol.md "terrain")
 
 
-BACKEND_TYPES: dict[str, type[Reply]] = {"state": State, "event": Event, "lidar": LidarPoints, "refusal": Refusal}
+BACKEND_TYPES: dict[str, type[Reply]] = {"state": State, "event": Event, "lidar": LidarPoints, "reply": CommandReply}
 _BACKEND_DECODERS = {what: msgspec.json.Decoder(cls) for what, cls in BACKEND_TYPES.items()}
 
 
 def decode_backend(what: str, payload: bytes | bytearray | memoryview) -> Any:
-    """A ``state``, ``event``, ``lidar`` or ``refusal`` message as its struct, or ProtocolError in one line."""
+    """A ``state``, ``event``, ``lidar`` or ``reply`` message as its struct, or ProtocolError in one line."""
     try:
         return _BACKEND_DECODERS[what].decode(payload)
     except (msgspec.DecodeError, RecursionError) as err:
