@@ -122,7 +122,7 @@ def test_service_hostile_200_mb_one_line_xyz_is_refused_fast(robot, tmp_path):
     query); the backend's own part is ~2.5 s on the loaded 2-core machine (docs/performance.md)."""
     data = one_line_xyz(tmp_path / "line.xyz", 200 * 1024 * 1024).read_bytes()
     n0, t0 = robot.states_received, time.monotonic()
-    with pytest.raises(QueryError, match=r"line\.xyz: lines of"):
+    with pytest.raises(QueryError, match=r"line\.xyz: no line break in the first 65,536 bytes"):
         _upload(robot, data, "line.xyz")
     refused_s = time.monotonic() - t0
     del data
@@ -179,18 +179,21 @@ def _file_lines(path: str) -> list[str]:
 
 @pytest.mark.parametrize(("path", "reason"), ON_DISK)
 def test_service_hostile_terrain_command_refuses_what_is_not_a_terrain_file(robot, folder, path, reason):
-    since = robot.events_received
+    since, replies = robot.events_received, robot.replies_received
     t0 = time.monotonic()
     robot.send("terrain", path=path if path.startswith(("/", "..")) else str(folder / path))
-    refused = lambda c: [e for e in c.events_after(since) if e["kind"] == "refused"]  # noqa: E731
+    refused = lambda c: [r for r in c.replies_after(replies) if not r.accepted]  # noqa: E731
     assert robot.wait_for(lambda c: refused(c), REFUSE_WITHIN_S), robot.events_after(since)
     refused_s = time.monotonic() - t0
-    message = refused(robot)[0]["message"]
-    assert message.startswith("terrain") and reason in message, message
+    message = refused(robot)[0].reason  # to the requester alone, on its reply key
+    assert refused(robot)[0].command == "terrain" and reason in message, message
+    assert robot.wait_for(lambda c: [e for e in c.events_after(since) if e["kind"] == "refused"], 2.0)
+    event = next(e for e in robot.events_after(since) if e["kind"] == "refused")["message"]
+    assert event.startswith("terrain") and "went to" in event and reason not in event, event  # the short line
     secrets = [*_file_lines("/etc/passwd"), *_file_lines("/etc/hostname")]
     fields = {f for line in secrets for f in re.split(r"[:,/ ]", line) if len(f) > 3 and not f.isdigit()}
     for field in fields - {"passwd", "hostname"}:
-        assert field not in message, (field, message)
+        assert field not in message and field not in event, (field, message)
     robot.send("terrain", path=str(folder / GOOD.name))
     loaded = lambda c: any(e["kind"] == "terrain" and "loaded" in e["message"] for e in c.events_after(since))  # noqa: E731
     assert robot.wait_for(loaded, 60.0)

@@ -71,10 +71,11 @@ def test_service_terrain_bad_uploads_are_refused_and_the_terrain_stays(robot, da
 
 
 def test_service_terrain_command_loads_a_file_on_the_backend_machine(robot):
-    since = robot.events_received
+    since, replies = robot.events_received, robot.replies_received
     robot.send("terrain", path=str(TERRAINS / "no-such-terrain.pcd"))
     assert robot.wait_for(lambda c: any(e["kind"] == "refused" for e in c.events_after(since)), 10.0)
-    assert "no-such-terrain.pcd" in next(e for e in robot.events_after(since) if e["kind"] == "refused")["message"]
+    assert robot.wait_for(lambda c: c.replies_after(replies), 5.0)  # the reason, to this sender alone
+    assert "no-such-terrain.pcd: no such terrain" in robot.replies_after(replies)[0].reason
     robot.send("terrain", path=str(TERRAINS / "bricks.laz"))
     assert robot.wait_for(lambda c: c.query("map").get("name") == "bricks.laz", UPLOAD_TIMEOUT_S)
 

@@ -30,6 +30,7 @@ from backend.control.stairs import StairProfile, stairs_in_map
 from backend.loading.files import read_terrain_file
 from backend.perception import detect_stairs, terrain_metrics
 from backend.perception.metrics import TerrainMetrics, summarise
+from backend.perception.readers import text_prefix_problem
 from backend.wire import protocol
 from backend.world.ground import GroundGrid, NoPlaceToStandError
 from backend.world.sim import SimConfig, SimRobot
@@ -140,6 +141,9 @@ class TerrainWorker:
             try:
                 data = job.data if job.path is None else read_terrain_file(job.path, self.max_upload_bytes)
                 assert self._loader is not None
+                problem = text_prefix_problem(data, job.name)  # refused at once, without the sandbox's round trip
+                if problem is not None:
+                    raise ValueError(problem)
                 grid = self._loader(data, job.name, job.roi_m, progress=functools.partial(self._stage, job))
                 self._stage(job, "world")
                 start = job.start_xy_yaw or grid.default_start_xy_yaw

@@ -430,6 +430,19 @@ _TEXT_MAX_LINE_BYTES = 4096  # a line of numbers and a few extra columns; longer
 _WHERE = re.compile(r" at row \d+, column \d+")
 
 
+def text_prefix_problem(data: bytes, filename: str) -> str | None:
+    """Why ``data`` cannot be a text point file, from its first line alone (a few microseconds, so the backend
+    can ask before it hands the file to the sandbox), or None: a first line longer than any point line."""
+    if _suffix(filename) not in TEXT_SUFFIXES or len(data) <= _TEXT_MAX_LINE_BYTES:
+        return None
+    if data.find(b"\n", 0, _TEXT_MAX_LINE_BYTES * 16) < 0:
+        return (
+            f"{filename}: no line break in the first {_TEXT_MAX_LINE_BYTES * 16:,} bytes; a point line has at most "
+            f"{_TEXT_MAX_LINE_BYTES:,}"
+        )
+    return None
+
+
 def _read_text(data: bytes, filename: str, max_points: int):
     if b"\0" in data[:4096]:
         raise TerrainError(f"{filename}: binary data in a text point file")
