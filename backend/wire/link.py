@@ -18,7 +18,7 @@ from pathlib import Path
 import zenoh
 
 from backend.service.acl import ROLES, access_control
-from backend.wire.protocol import check_name, encode
+from backend.wire.protocol import PROTOCOL_VERSION, check_name, encode
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
@@ -193,7 +193,7 @@ def declare_access_queryable(session: zenoh.Session, key_expr: str, users: dict[
     def answer(query: zenoh.Query) -> None:
         user = str(query.key_expr).rsplit("/", 1)[-1]
         role = users.get(user)
-        query.reply(query.key_expr, encode({"v": 1, "user": user, "role": role,
+        query.reply(query.key_expr, encode({"v": PROTOCOL_VERSION, "user": user, "role": role,
                                             "may_command": role in ("operator", "console")}))  # fmt: skip
 
     return session.declare_queryable(key_expr, answer)

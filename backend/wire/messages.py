@@ -378,3 +378,9 @@ def json_schema() -> dict[str, Any]:
     types = [*COMMAND_TYPES.values(), *BACKEND_TYPES.values()]
     _, defs = msgspec.json.schema_components(types, ref_template="#/$defs/{name}")
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", "$defs": defs}
+
+
+if __name__ == "__main__":  # python -m backend.wire.messages > docs/protocol-schema.json
+    import json
+
+    print(json.dumps(json_schema(), indent=1, sort_keys=True))
