@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from backend.control.command import PUSH_MAX_DURATION_S, PUSH_MAX_FORCE_N  # defined once there
 from robot_model.geometry import N_ACTUATORS_PER_LEG, N_LEGS, REFERENCE
 from robot_model.rotations import Array
 
@@ -44,10 +45,6 @@ class SensorFrame:
     lidar_spindle_rad: float
     zmp_multibody_w_m: Array | None = None  # eq (23) ground truth, one tick old (None for two ticks after reset)
     body_on_ground: bool = False  # ground truth: the body (not a foot) touches the world
-
-
-PUSH_MAX_FORCE_N = 5000.0
-PUSH_MAX_DURATION_S = 10.0
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from backend.control.command import MAX_SPEED_MPS, MAX_YAW_RATE_RAD_S
+
 MAX_SCENARIO_DURATION_S = 3600.0
 
 
@@ -15,6 +17,22 @@ def duration(text: str) -> float:
         raise argparse.ArgumentTypeError(f"duration must be a number of seconds, got {text!r}") from None
     if not (math.isfinite(value) and 0.0 < value <= MAX_SCENARIO_DURATION_S):
         raise argparse.ArgumentTypeError(f"duration must be in (0, {MAX_SCENARIO_DURATION_S:.0f}] s, got {text}")
+    return value
+
+
+def body_speed(text: str) -> float:
+    """A body-frame speed [m/s] within the robot's limit (backend.control.command.MAX_SPEED_MPS)."""
+    value = finite(text)
+    if abs(value) > MAX_SPEED_MPS:
+        raise argparse.ArgumentTypeError(f"speed must be within +-{MAX_SPEED_MPS:g} m/s, got {text}")
+    return value
+
+
+def yaw_rate(text: str) -> float:
+    """A turn rate [rad/s] within the robot's limit (backend.control.command.MAX_YAW_RATE_RAD_S)."""
+    value = finite(text)
+    if abs(value) > MAX_YAW_RATE_RAD_S:
+        raise argparse.ArgumentTypeError(f"yaw rate must be within +-{MAX_YAW_RATE_RAD_S:g} rad/s, got {text}")
     return value
 
 

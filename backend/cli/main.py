@@ -14,9 +14,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from backend.cli.args import duration, finite, positive, roi_box, start_pose
+from backend.cli.args import body_speed, duration, finite, positive, roi_box, start_pose, yaw_rate
 from backend.cli.service import HANDLERS as SERVICE_HANDLERS
 from backend.cli.service import add_service_parsers
+from backend.control.command import PUSH_MAX_FORCE_N
 from backend.control.gaits import Gait
 
 GAIT_CHOICES = " | ".join(g.value for g in Gait)
@@ -58,9 +59,9 @@ def _parser() -> argparse.ArgumentParser:
 
     walk = scenarios.add_parser("walk", help="walk on flat ground with a constant command")
     walk.add_argument("--gait", type=_gait, default=Gait.TRIPOD, help=GAIT_CHOICES)
-    walk.add_argument("--vx", type=finite, default=0.15, help="forward speed command [m/s] (default 0.15)")
-    walk.add_argument("--vy", type=finite, default=0.0, help="sideways speed command, left positive [m/s]")
-    walk.add_argument("--yaw-rate", type=finite, default=0.0, help="turn rate command, left positive [rad/s]")
+    walk.add_argument("--vx", type=body_speed, default=0.15, help="forward speed command [m/s] (default 0.15)")
+    walk.add_argument("--vy", type=body_speed, default=0.0, help="sideways speed command, left positive [m/s]")
+    walk.add_argument("--yaw-rate", type=yaw_rate, default=0.0, help="turn rate command, left positive [rad/s]")
     walk.add_argument("--duration", type=duration, default=20.0, help="simulated seconds (default 20)")
     walk.add_argument(
         "--switch",
@@ -90,7 +91,7 @@ def _parser() -> argparse.ArgumentParser:
     walk_terrain = scenarios.add_parser("terrain", help="walk across a point-cloud terrain (gait or auto)")
     walk_terrain.add_argument("--terrain", type=Path, required=True, metavar="FILE", help="point-cloud file")
     walk_terrain.add_argument("--gait", type=_gait_or_auto, default="auto", help=f"{GAIT_CHOICES} | auto (default)")
-    walk_terrain.add_argument("--vx", type=finite, default=0.08, help="forward speed command [m/s] (default 0.08)")
+    walk_terrain.add_argument("--vx", type=body_speed, default=0.08, help="forward speed command [m/s] (default 0.08)")
     walk_terrain.add_argument(
         "--start-dy", type=finite, default=0.0, metavar="M", help="start this far to the side (+y) [m] (default 0)"
     )
@@ -171,8 +172,8 @@ def _forces(text: str) -> tuple[float, ...]:
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"give three forces F1,F2,F3 in N, got {text!r}")
     values = tuple(finite(p) for p in parts)
-    if any(not 0.0 <= v <= 5000.0 for v in values):
-        raise argparse.ArgumentTypeError(f"push forces must be in [0, 5000] N, got {text}")
+    if any(not 0.0 <= v <= PUSH_MAX_FORCE_N for v in values):
+        raise argparse.ArgumentTypeError(f"push forces must be in [0, {PUSH_MAX_FORCE_N:.0f}] N, got {text}")
     return values
 
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from backend.control.adaptation import AdaptationConfig
+from backend.control.command import PUSH_MAX_FORCE_N
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait, LegPhase
 from backend.frames import PushRequest
@@ -48,8 +49,8 @@ class PushSpec:
         if len(self.forces_n) != len(self.times_s) or not self.forces_n:
             raise ValueError("give one force per push time")
         for f in self.forces_n:
-            if not (math.isfinite(f) and 0.0 <= f <= 5000.0):
-                raise ValueError(f"push force must be in [0, 5000] N, got {f}")
+            if not (math.isfinite(f) and 0.0 <= f <= PUSH_MAX_FORCE_N):
+                raise ValueError(f"push force must be in [0, {PUSH_MAX_FORCE_N:.0f}] N, got {f}")
         if sorted(self.times_s) != list(self.times_s) or self.times_s[-1] >= self.duration_s:
             raise ValueError("push times must increase and fall inside the run")
 
