@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).parents[1]))  # the repo root: tests.procs
 
 from backend.wire.client import RobotClient
 from backend.wire.link import LinkOptions
-from tests.procs import backend, free_port, wait_online
+from tests.procs import free_port, running, wait_online
 
 RESULTS = Path(__file__).with_name("flood_results.json")
 RATE_HZ = 50.0
@@ -27,11 +27,13 @@ FLOOD_S = 10.0
 ESTOPS = 20
 
 
-def run(flood: bool) -> dict:
+def run(flood: bool, tree: str | None = None) -> dict:
+    """One trial; ``tree``: run the backend of another checkout (a baseline such as main), else this one's."""
     port = free_port()
     link = LinkOptions(connect=(f"tcp/127.0.0.1:{port}",))
+    args = ["backend", "--robot-id", "hexapod", "--listen", f"tcp/127.0.0.1:{port}", "--rate", str(RATE_HZ)]
     with (
-        backend(port, "--rate", str(RATE_HZ)) as proc,
+        running(args, cwd=tree) as proc,
         RobotClient(link, operator="op-stop", events_kept=5000) as robot,
     ):
         wait_online(robot, proc)
@@ -52,6 +54,7 @@ def run(flood: bool) -> dict:
         elapsed = time.monotonic() - t0
         events = robot.events_after(since)
         result = {
+            "backend": tree or "this tree",
             "flood": flood,
             "estop_ms": [None if x is None else round(x * 1000, 1) for x in latencies],
             "estops_within_50_ms": sum(x is not None and x < 0.05 for x in latencies),
@@ -70,16 +73,25 @@ def run(flood: bool) -> dict:
 
 
 def main() -> None:
-    """``python bench/flood.py [RUNS]``: one run without a flood, then RUNS (default 3) with one."""
+    """``python bench/flood.py [RUNS [BASELINE_TREE]]``: one run without a flood, then RUNS (default 3) with
+    one; with a baseline checkout (e.g. /work/main), each flooded run of this tree follows one of the baseline
+    (same minutes, same load)."""
     runs = int(sys.argv[1]) if len(sys.argv) > 1 else 3
-    results = [run(False)] + [run(True) for _ in range(runs)]
+    baseline = sys.argv[2] if len(sys.argv) > 2 else None
+    results = [run(False)]
+    for _ in range(runs):
+        if baseline is not None:
+            results.append(run(True, baseline))
+        results.append(run(True))
     RESULTS.write_text(json.dumps(results, indent=1))
-    print("| flood | e-stops <= 50 ms | median / max [ms] | state rate | rtf | rate-limited | refusal ev/s | load |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| backend | flood | e-stops <= 50 ms | median / max [ms] | state rate | rtf | rate-limited | refusal ev/s "
+          "| load |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in results:
         ms = sorted(x if x is not None else float("inf") for x in r["estop_ms"])
         print(
-            f"| {r.get('flooder', 'none')} | {r['estops_within_50_ms']}/{ESTOPS} | {ms[len(ms) // 2]} / {ms[-1]} "
+            f"| {r['backend']} | {r.get('flooder', 'none')} | {r['estops_within_50_ms']}/{ESTOPS} "
+            f"| {ms[len(ms) // 2]} / {ms[-1]} "
             f"| {r['state_rate_share']:.0%} | {r['rtf']} | {r['intake']['rate_limited']} "
             f"| {r['flooder_refusal_events_per_s']} | {r['load_average_1min']} |"
         )
