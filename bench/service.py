@@ -14,6 +14,7 @@ of this process over loopback TCP, measured in the same run.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -67,10 +68,13 @@ def bare_zenoh_latency(seconds: float = 5.0, rate_hz: float = 200.0) -> dict[str
     return _percentiles(received)
 
 
+BASELINE_TREE: str | None = None  # another checkout whose backend runs too (``--baseline``), e.g. main
+
+
 class _Backend:
-    def __init__(self, port: int, rate_hz: float) -> None:
+    def __init__(self, port: int, rate_hz: float, tree: str | None = None) -> None:
         args = ["backend", "--listen", f"tcp/127.0.0.1:{port}", "--rate", str(rate_hz)]
-        self.proc = subprocess.Popen([sys.executable, "-m", "backend.cli", *args], stdout=subprocess.DEVNULL)
+        self.proc = subprocess.Popen([sys.executable, "-m", "backend.cli", *args], stdout=subprocess.DEVNULL, cwd=tree)
 
     def __enter__(self) -> _Backend:
         return self
@@ -90,7 +94,7 @@ def _wait_online(robot: RobotClient) -> None:
     time.sleep(1.0)
 
 
-def state_latency(rate_hz: float, seconds: float = 8.0) -> dict[str, float]:
+def state_latency(rate_hz: float, seconds: float = 8.0, tree: str | None = None) -> dict[str, float]:
     port = _port()
     latencies: list[float] = []
     measuring = threading.Event()
@@ -99,7 +103,7 @@ def state_latency(rate_hz: float, seconds: float = 8.0) -> dict[str, float]:
         if measuring.is_set():
             latencies.append(time.time() - state["wall_s"])
 
-    with _Backend(port, rate_hz), _client(port, on_state) as robot:
+    with _Backend(port, rate_hz, tree), _client(port, on_state) as robot:
         _wait_online(robot)
         n0 = robot.states_received
         measuring.set()
@@ -110,7 +114,7 @@ def state_latency(rate_hz: float, seconds: float = 8.0) -> dict[str, float]:
     return {**_percentiles(latencies), "delivered_hz": rate}
 
 
-def command_to_effect(seconds: float = 8.0) -> dict[str, float]:
+def command_to_effect(seconds: float = 8.0, tree: str | None = None) -> dict[str, float]:
     """At 200 Hz state: stamp of each velocity command to the first state that echoes it."""
     port = _port()
     sent: dict[float, float] = {}
@@ -121,7 +125,7 @@ def command_to_effect(seconds: float = 8.0) -> dict[str, float]:
         if stamp in sent:
             delays.append(time.time() - sent.pop(stamp))
 
-    with _Backend(port, 200.0), _client(port, on_state) as robot:
+    with _Backend(port, 200.0, tree), _client(port, on_state) as robot:
         _wait_online(robot)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -193,13 +197,20 @@ def loop_overhead(ticks: int = 1500) -> dict[str, float]:
 def markdown(results: dict) -> str:
     base = results["baseline_bare_zenoh"]
     lines = ["| service benchmark | p50 | p99 | ratio p50 to bare Zenoh |", "|---|---|---|---|"]
-    for key, label in (("state_latency_50hz", "state latency, 50 Hz"), ("state_latency_200hz", "state latency, 200 Hz"),
-                       ("command_to_effect", "command to effect (200 Hz state)")):  # fmt: skip
+    rows = [("state_latency_50hz", "state latency, 50 Hz"), ("state_latency_200hz", "state latency, 200 Hz"),
+            ("command_to_effect", "command to effect (200 Hz state)")]  # fmt: skip
+    rows += [(f"baseline_{key}", f"{label}: baseline backend") for key, label in rows if f"baseline_{key}" in results]
+    for key, label in rows:
         r = results[key]
         lines.append(f"| {label} | {r['p50_ms']:.2f} ms | {r['p99_ms']:.2f} ms | {r['p50_ms'] / base['p50_ms']:.1f}x |")
     lines.append(
         f"| baseline: bare Zenoh hop, {STATE_BYTES} B | {base['p50_ms']:.2f} ms | {base['p99_ms']:.2f} ms | 1 |"
     )
+    after = results.get("baseline_bare_zenoh_after")
+    if after is not None:
+        lines.append(f"| bare Zenoh hop again, at the end | {after['p50_ms']:.2f} ms | {after['p99_ms']:.2f} ms | |")
+    if "loop_with_subscribers" not in results:
+        return "\n".join(lines)
     lines += [
         "",
         "| subscribers | deadline misses | of ticks | RTF (median) | simulated / wall s |",
@@ -214,15 +225,23 @@ def markdown(results: dict) -> str:
 
 
 def main() -> int:
-    results = {
-        "baseline_bare_zenoh": bare_zenoh_latency(),
-        "loop_overhead": loop_overhead(),
-        "state_latency_50hz": state_latency(50.0),
-        "state_latency_200hz": state_latency(200.0),
-        "command_to_effect": command_to_effect(),
-        "loop_with_subscribers": loop_with_subscribers(),
-        "date": time.strftime("%Y-%m-%d %H:%M"),
-    }
+    """``python bench/service.py [--baseline TREE] [--quick]``: TREE's backend (another checkout, e.g. main) is
+    measured too, each figure right before this tree's; ``--quick`` leaves out the loop benchmarks."""
+    tree = sys.argv[sys.argv.index("--baseline") + 1] if "--baseline" in sys.argv else None
+    results: dict = {"baseline_bare_zenoh": bare_zenoh_latency(), "load_before": os.getloadavg()[0]}
+    for key, measure in (
+        ("state_latency_50hz", lambda t: state_latency(50.0, tree=t)),
+        ("state_latency_200hz", lambda t: state_latency(200.0, tree=t)),
+        ("command_to_effect", lambda t: command_to_effect(tree=t)),
+    ):
+        if tree is not None:
+            results[f"baseline_{key}"] = {**measure(tree), "tree": tree}
+        results[key] = measure(None)
+    results["baseline_bare_zenoh_after"] = bare_zenoh_latency()
+    if "--quick" not in sys.argv:
+        results["loop_overhead"] = loop_overhead()
+        results["loop_with_subscribers"] = loop_with_subscribers()
+    results |= {"load_after": os.getloadavg()[0], "date": time.strftime("%Y-%m-%d %H:%M")}
     RESULTS.write_text(json.dumps(results, indent=2))
     print(markdown(results))
     return 0
