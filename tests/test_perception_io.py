@@ -10,7 +10,7 @@ import pytest
 
 from backend.perception import CloudConfig, TerrainError, build_elevation_map, load_cloud, load_cloud_bytes
 from backend.perception.cloud import rotation_to_z
-from backend.perception.readers import US_SURVEY_FOOT_M, las_units_m, read_points
+from backend.perception.readers import US_SURVEY_FOOT_M, las_units_m, read_points, text_prefix_problem
 from backend.perception.writers import cloud_bytes
 
 FORMATS = [
@@ -270,3 +270,11 @@ def test_perception_io_cap_is_checked_from_the_header_before_reading():
     las = bytearray(cloud_bytes(np.tile([1.0, 2.0, 3.0], (4, 1)), "huge.las"))
     las[107:111] = (50_000_000).to_bytes(4, "little")  # LAS 1.2 legacy point count
     _refused(bytes(las), "huge.las", "over the cap")
+
+
+def test_perception_io_text_prefix_refuses_a_first_line_longer_than_any_point_line():
+    one_line = b"1 2 3 " * 20_000  # 120 KB, no line break
+    assert "line.xyz: no line break in the first 65,536 bytes" in text_prefix_problem(one_line, "line.xyz")
+    assert text_prefix_problem(b"1 2 3\n" * 20_000, "ok.xyz") is None
+    assert text_prefix_problem(one_line, "cloud.laz") is None  # binary formats have their own header checks
+    assert text_prefix_problem(b"1 2 3", "tiny.csv") is None
