@@ -174,7 +174,7 @@ def test_identity_through_a_router_only_the_backend_speaks_for_the_robot(tmp_pat
             assert loaded and loaded[-1]["operator"] == "alice"
 
             with RobotClient(net.link("vic"), "hexapod") as vic:  # the router tells the viewer its role
-                assert vic.access() == {"v": 1, "user": "vic", "role": "viewer", "may_command": False}
+                assert vic.access() == {"v": 2, "user": "vic", "role": "viewer", "may_command": False}
             assert alice.access()["may_command"] is True
             for handle in (spy_state, spy_events, bob_terrain, bob_spy):
                 handle.undeclare()
