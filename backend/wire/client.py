@@ -70,13 +70,15 @@ class RobotClient:
         self._state: State | None = None
         self._state_received_s = 0.0
         self.states_received = 0
-        self._events: collections.deque[Event] = collections.deque(maxlen=events_kept)
-        self.events_received = 0  # events seen since the start (the list keeps the newest ``events_kept``)
+        # events, and what came on this sender's own reply key: the newest ``events_kept`` of each, and counts
+        self._kept: dict[str, collections.deque[Any]] = {
+            "event": collections.deque(maxlen=events_kept),
+            "reply": collections.deque(maxlen=events_kept),
+        }
+        self._received = {"event": 0, "reply": 0}
         self._lidar_points: collections.deque[Any] = collections.deque()
         self._lidar_progress = 0.0
         self.lidar_messages = 0
-        self._replies: collections.deque[CommandReply] = collections.deque(maxlen=events_kept)
-        self.replies_received = 0  # messages on this sender's own reply key (refusals' full reasons)
         self.decode_errors = 0  # backend messages that did not decode (see last_decode_error)
         self.last_decode_error: str | None = None
         self._online = threading.Event()
@@ -114,11 +116,17 @@ class RobotClient:
 
     # ------------------------------------------------------------ callbacks (Zenoh threads)
 
-    def _state_arrived(self, sample: zenoh.Sample) -> None:
+    def _decoded(self, what: str, sample: zenoh.Sample) -> Any:
+        """The sample as its struct (:func:`backend.wire.messages.decode_backend`), or None (counted)."""
         try:
-            state = protocol.decode_backend("state", sample.payload.to_bytes())
+            return protocol.decode_backend(what, sample.payload.to_bytes())
         except ProtocolError as err:
-            self._undecodable(err)
+            self.decode_errors += 1
+            self.last_decode_error = str(err)  # a changed or missing field (fields a newer backend adds are ignored)
+            return None
+
+    def _state_arrived(self, sample: zenoh.Sample) -> None:
+        if (state := self._decoded("state", sample)) is None:
             return
         with self._changed:
             self._state, self._state_received_s = state, time.monotonic()
@@ -128,11 +136,12 @@ class RobotClient:
             self._on_state(state)
 
     def _lidar_arrived(self, sample: zenoh.Sample) -> None:
+        if (message := self._decoded("lidar", sample)) is None:
+            return
         try:
-            message = protocol.decode_backend("lidar", sample.payload.to_bytes())
             points = protocol.decode_floats(message.points_b64, (message.count, 3))
         except ProtocolError as err:
-            self._undecodable(err)
+            self.decode_errors, self.last_decode_error = self.decode_errors + 1, str(err)
             return
         with self._changed:
             if message.sweep_progress < self._lidar_progress:  # a new sweep
@@ -151,32 +160,23 @@ class RobotClient:
             return np.concatenate(self._lidar_points) if self._lidar_points else np.zeros((0, 3))
 
     def _event_arrived(self, sample: zenoh.Sample) -> None:
-        try:
-            event = protocol.decode_backend("event", sample.payload.to_bytes())
-        except ProtocolError as err:
-            self._undecodable(err)
-            return
-        with self._changed:
-            self._events.append(event)
-            self.events_received += 1
-            self._changed.notify_all()
+        self._keep("event", sample)
 
     def _reply_arrived(self, sample: zenoh.Sample) -> None:
-        try:
-            reply = protocol.decode_backend("reply", sample.payload.to_bytes())
-        except ProtocolError as err:
-            self._undecodable(err)
+        self._keep("reply", sample)
+
+    def _keep(self, what: str, sample: zenoh.Sample) -> None:
+        if (message := self._decoded(what, sample)) is None:
             return
         with self._changed:
-            self._replies.append(reply)
-            self.replies_received += 1
+            self._kept[what].append(message)
+            self._received[what] += 1
             self._changed.notify_all()
 
-    def _undecodable(self, err: ProtocolError) -> None:
-        """A backend message that does not match its struct: counted and kept (a newer backend adds fields,
-        which are ignored; a changed or missing field lands here)."""
-        self.decode_errors += 1
-        self.last_decode_error = str(err)
+    def _after(self, what: str, count: int) -> list[Any]:
+        with self._changed:
+            new = self._received[what] - count
+            return list(self._kept[what])[-new:] if new > 0 else []
 
     def _liveliness(self, sample: zenoh.Sample) -> None:
         with self._changed:
@@ -203,20 +203,26 @@ class RobotClient:
         return time.monotonic() - self._state_received_s if self._state is not None else float("inf")
 
     def events(self) -> list[Event]:
-        return list(self._events)
+        return list(self._kept["event"])
+
+    @property
+    def events_received(self) -> int:
+        """Events seen since the start (:meth:`events` keeps the newest ``events_kept``)."""
+        return self._received["event"]
+
+    @property
+    def replies_received(self) -> int:
+        """Messages seen on this sender's own reply key (``reply/<sender>``) since the start."""
+        return self._received["reply"]
 
     def replies_after(self, count: int) -> list[CommandReply]:
         """What the backend told this sender alone (``reply/<sender>``) after the first ``count`` of
         :attr:`replies_received`: refusals with their full reasons, terrain commands' outcomes."""
-        with self._changed:
-            new = self.replies_received - count
-            return list(self._replies)[-new:] if new > 0 else []
+        return self._after("reply", count)
 
     def events_after(self, count: int) -> list[Event]:
         """The events that arrived after the first ``count`` (``count`` from :attr:`events_received`)."""
-        with self._changed:
-            new = self.events_received - count
-            return list(self._events)[-new:] if new > 0 else []
+        return self._after("event", count)
 
     def wait_for(self, predicate: Callable[[RobotClient], bool], timeout_s: float) -> bool:
         """Block until ``predicate(self)`` holds (re-checked on every arrival) or the timeout passes."""
