@@ -161,7 +161,7 @@ def state_message(robot_id: str, seq: int, out: Outgoing) -> messages.State:
     forces, planned = _r(frame.foot_force_w_n, 1), _r(out.planned_feet_w_m)
     filtered = np.round(np.asarray(est.force_filtered_n, dtype=float), 1).tolist()
     contact, phases = tel.contact, tel.leg_phase
-    status = out.status
+    status = out.status  # the loop's own fields, each a field of State
     return messages.State(
         robot_id=robot_id,
         seq=seq,
@@ -208,13 +208,9 @@ def state_message(robot_id: str, seq: int, out: Outgoing) -> messages.State:
         speed_mps=round(float(np.hypot(*frame.body_vel_w_mps[:2])), 4),
         step_index=tel.step_index,
         links=_r(out.links, 4),
-        rtf=status["rtf"],
-        deadline_misses=status["deadline_misses"],
-        lease_holder=status["lease_holder"],
-        intake=status["intake"],
         lidar=messages.LidarStatus(**status["lidar"]),
-        velocity_stamp_s=status["velocity_stamp_s"],
         velocity_request=messages.Velocity(**status["velocity_request"]),
+        **{k: v for k, v in status.items() if k not in ("lidar", "velocity_request")},  # a new one: add it to State
     )
 
 

@@ -309,8 +309,11 @@ class State(Reply, kw_only=True):
     speed_mps: float
     step_index: int
     links: list[list[float]]  # (n, 7): position [m] and quaternion wxyz per link, description order
-    rtf: float | None = None
+    rtf: float | None = None  # simulated seconds per wall second over the last second
     deadline_misses: int = 0
+    late_ticks: float = 0.0  # share of the last second's ticks that ended more than a tick late
+    slow: bool = False  # the loop runs below real time (its events say when it turns slow and back)
+    dropped_s: float = 0.0  # wall time dropped by stalls since the start, never simulated in a burst
     lease_holder: str | None = None
     intake: dict[str, int] = {}
     lidar: LidarStatus | None = None
