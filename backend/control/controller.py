@@ -13,16 +13,17 @@ call: tests and scenarios run it with no network and no browser.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from backend.control.adaptation import AdaptationConfig, Adapter
 from backend.control.carry import CarryConfig, carry_refusal
 from backend.control.cog_tracking import CogTracker, CogTrackingConfig
+from backend.control.command import Command, validate_command  # the limits live there
 from backend.control.compliance import ComplianceConfig, ComplianceController
 from backend.control.gait_selector import GaitSelector, SelectorConfig
-from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, GaitParams, LegPhase
+from backend.control.gaits import CARRY_GAITS, DEFAULT_PARAMS, Gait, LegPhase
 from backend.control.joint_motion import JointMotionCalculator, JointTargets
 from backend.control.mapped_ground import MappedGround
 from backend.control.plan_ahead import PlanAhead, PlanAheadConfig
@@ -36,50 +37,14 @@ from backend.control.stairs import StairProfile, StairsConfig, stairs_near, stai
 from backend.control.telemetry import Telemetry
 from backend.frames import ActuatorCommand, PushRequest, SensorFrame
 from backend.perception.metrics import TerrainMetrics, terrain_ahead
-from robot_model.geometry import REFERENCE, RobotGeometry
+from robot_model.geometry import RobotGeometry
 from robot_model.kernels import cog_world_of_feet, place_feet
 from robot_model.kinematics import body_fk, nominal_feet_in_leg_frames
 from robot_model.rotations import Array, mat_to_rpy, quat_to_mat, quat_to_rpy
 
-MAX_SPEED_MPS = 1.0  # beyond any gait: commands above are refused, not clamped
-MAX_YAW_RATE_RAD_S = 2.0
 GAIT_SELECTION_PERIOD_S = 0.25  # the auto gait looks at the terrain ahead this often
 OBSERVER_WARMUP_S = 0.5  # after a reset the Kalman-filtered forces (and so the margin) start from zero
 RELOCALISE_S = 0.5  # the known stairs and map are re-placed in the drifting planner frame this often
-
-
-@dataclass(frozen=True)
-class Command:
-    """What the operator asks for: a body-frame velocity, optionally a gait and its parameters."""
-
-    vx_mps: float = 0.0
-    vy_mps: float = 0.0
-    yaw_rate_rad_s: float = 0.0
-    gait: Gait | None = None
-    params: GaitParams | None = None
-    push: PushRequest | None = None  # applied once per PushRequest object
-    auto_gait: bool = False  # rolling gait choice from the terrain ahead and the margin (``gait`` ignored)
-
-
-def validate_command(command: Command, geom: RobotGeometry = REFERENCE) -> str | None:
-    """Why a command must be refused, or None. Finite, and within what the robot could ever do."""
-    values = {"vx_mps": command.vx_mps, "vy_mps": command.vy_mps, "yaw_rate_rad_s": command.yaw_rate_rad_s}
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            return f"{name} must be a finite number, got {value!r}"
-    if math.hypot(command.vx_mps, command.vy_mps) > MAX_SPEED_MPS:
-        return f"speed {math.hypot(command.vx_mps, command.vy_mps):.2f} m/s is beyond {MAX_SPEED_MPS} m/s"
-    if abs(command.yaw_rate_rad_s) > MAX_YAW_RATE_RAD_S:
-        return f"yaw rate {command.yaw_rate_rad_s:.2f} rad/s is beyond {MAX_YAW_RATE_RAD_S} rad/s"
-    if command.gait is not None and not isinstance(command.gait, Gait):
-        return f"gait must be one of {[g.value for g in Gait]}, got {command.gait!r}"
-    if command.params is not None and not isinstance(command.params, GaitParams):
-        return "params must be GaitParams"
-    if command.push is not None:
-        if not isinstance(command.push, PushRequest):
-            return "push must be a PushRequest"
-        return command.push.problem(geom.body.shell_half_size_m)
-    return None
 
 
 class Controller:

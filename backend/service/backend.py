@@ -26,8 +26,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import zenoh
 
+from backend.control.command import limits as command_limits
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller, validate_command
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
@@ -44,7 +46,7 @@ from backend.loading.worker import (
     map_message,
 )
 from backend.params import bounds_of
-from backend.service.intake import Intake, IntakeConfig, Received, pull_samples
+from backend.service.intake import Intake, IntakeConfig, Received, pull_estops, pull_samples
 from backend.service.lease import ControlLease, LeaseHeldError
 from backend.service.pacing import Pacer
 from backend.service.publishing import Outgoing, StatePublisher, event_message
@@ -56,6 +58,7 @@ from backend.world.lidar_sweep import LidarSweeper
 from backend.world.sim import SimRobot
 from robot_model.geometry import REFERENCE, RobotGeometry
 
+V = protocol.PROTOCOL_VERSION  # of every reply the backend makes
 STAGE_TEXT = {  # a terrain load's stages, as its progress events say them
     "parse": "reading the file",
     "clean": "cleaning the cloud",
@@ -138,6 +141,7 @@ class Backend:
         self._command = Command()
         self._velocity_heard_s: float | None = None  # monotonic time of the last velocity command
         self._velocity_stamp_s: float | None = None
+        self._acknowledge = False  # a command took effect this tick: its state goes out at once
         self._lease = ControlLease(config.lease_timeout_s)
         self._intake = Intake(dataclasses.replace(config.intake, inbox_size=config.inbox_size))
         self._pacer = Pacer(self.controller.control_dt_s, config.speed)
@@ -159,7 +163,8 @@ class Backend:
             self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
             ring = zenoh.handlers.RingChannel(RING_SIZE)  # pulled by the loop: no GIL per sample
             self._subscriber = self._session.declare_subscriber(self.keys.commands, ring)
-            self._estop_subscriber = self._session.declare_subscriber(self.keys.estops, self._on_estop)
+            # e-stops: a ring of their own, emptied first in every tick (no callback thread has to win the GIL)
+            self._estop_ring = self._session.declare_subscriber(self.keys.estops, zenoh.handlers.RingChannel(RING_SIZE))
             self._queryables = [
                 self._session.declare_queryable(self.keys.config, lambda q: q.reply(q.key_expr, self._config_bytes)),
                 self._session.declare_queryable(
@@ -203,16 +208,12 @@ class Backend:
             self._loop_event("terrain", f"terrain {job.name}: {what}", operator=job.operator, stage=stage)
         )
 
-    def _on_estop(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback of the e-stop subscriber: its own queue, never rate-limited."""
-        self._intake.offer_estop(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic())
-
     def _on_map_query(self, query: zenoh.Query) -> None:
         """Zenoh callback: the loaded ground, or with ``source=lidar`` the map the robot's sweeps built."""
         if _selector_parameters(str(query.parameters)).get("source") != "lidar":
             query.reply(query.key_expr, self._map_bytes)
         elif self._mapped_bytes is None:
-            query.reply_err(protocol.encode({"v": 1, "reason": "no LIDAR sweep yet: send cmd/lidar first"}))
+            query.reply_err(protocol.encode({"v": V, "reason": "no LIDAR sweep yet: send cmd/lidar first"}))
         else:
             query.reply(query.key_expr, self._mapped_bytes)
 
@@ -228,7 +229,7 @@ class Backend:
             except (TypeError, ValueError):  # never leave a query unanswered: the reason alone
                 accepted, payload = (
                     False,
-                    protocol.encode({"v": 1, "accepted": False, "reason": str(body.get("reason"))}),
+                    protocol.encode({"v": V, "accepted": False, "reason": str(body.get("reason"))}),
                 )
             if accepted:
                 query.reply(query.key_expr, payload)
@@ -244,7 +245,7 @@ class Backend:
                     raise ValueError
             except ValueError:
                 reason = "start pose x_m, y_m, yaw_rad must be finite numbers within 1000 m"
-                reply(False, {"v": 1, "accepted": False, "reason": reason})
+                reply(False, {"v": V, "accepted": False, "reason": reason})
                 return
         roi: tuple[float, float, float, float] | None = None
         if "roi" in params:
@@ -253,23 +254,23 @@ class Backend:
                 if len(roi) != 4 or not all(math.isfinite(v) for v in roi) or not (roi[0] < roi[1] and roi[2] < roi[3]):
                     raise ValueError
             except ValueError:
-                reply(False, {"v": 1, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
+                reply(False, {"v": V, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
                 return
         name = params.get("name", "upload")
         try:
             operator = self.keys.terrain_sender(str(query.key_expr))  # who, from the key the ACL let them use
         except ProtocolError as err:
-            reply(False, {"v": 1, "accepted": False, "reason": str(err)})
+            reply(False, {"v": V, "accepted": False, "reason": str(err)})
             return
         if size > self.config.max_upload_bytes:  # not copied out of zenoh's buffer
             reason = f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
-            reply(False, {"v": 1, "accepted": False, "reason": reason})
+            reply(False, {"v": V, "accepted": False, "reason": reason})
             return
         holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
         if holder is not None and holder != operator:
             reply(
                 False,
-                {"v": 1, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
+                {"v": V, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
             )
             return
         self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
@@ -310,6 +311,7 @@ class Backend:
         """One control tick: apply queued commands, safety timers, controller, simulation, publish."""
         now = time.monotonic()
         self._intake.tick(now)
+        pull_estops(self._estop_ring, self._intake, now, time.time())
         events = self._apply_estops(now)  # before anything else
         estopped = bool(events)
         pull_samples(self._subscriber, self._intake, now, time.time(), ESTOP_SUFFIX)
@@ -333,7 +335,8 @@ class Backend:
                 self.sim.cog_w(),
                 self._status(),
             ),
-            urgent=estopped,  # the state that shows an e-stop goes out at once
+            urgent=self._take_acknowledge(),  # the state that shows a command goes out at once
+            inline=estopped,  # and one that shows an e-stop, from this thread
         )
 
     def _scan(self) -> list[dict]:
@@ -360,10 +363,9 @@ class Backend:
             if result.sim is not None and holder is not None and holder != job.operator:
                 result = TerrainResult(job, None, f"control is held by {holder!r}; you ({job.operator!r}) can watch")
             if result.sim is None:
-                self._async_events.append(
-                    self._loop_event("refused", f"terrain refused: {result.reason}", command="terrain")
-                )
-                job.reply(False, {"v": 1, "accepted": False, "reason": result.reason, **result.details})
+                short = f"terrain {job.name} of {job.operator} refused; the reason went to them alone"
+                self._async_events.append(self._loop_event("refused", short, command="terrain", operator=job.operator))
+                job.reply(False, {"v": V, "accepted": False, "reason": result.reason, **result.details})
                 continue
             self._lidar.stop(self.sim)
             self._lidar.reset_map()
@@ -385,7 +387,7 @@ class Backend:
             job.reply(
                 True,
                 {
-                    "v": 1,
+                    "v": protocol.PROTOCOL_VERSION,
                     "accepted": True,
                     "name": job.name,
                     "shape": [ny, nx],
@@ -460,11 +462,12 @@ class Backend:
             name, operator = "?", None
             try:
                 name, operator = self.keys.command_source(item.key)  # the sender is the key's, never the payload's
-                command = dataclasses.replace(protocol.parse_command(name, item.payload), operator=operator)
+                command = msgspec.structs.replace(protocol.parse_command(name, item.payload), operator=operator)
                 stale = self._intake.stale_reason(item, getattr(command, "stamp_s", None), now, wall_s)
                 if stale is not None:
                     raise ProtocolError(stale)
                 message = self._apply(command, item.received_s)
+                self._acknowledge = True
             except ProtocolError as err:
                 events += self._refusal(item, name, str(err), now, operator)
                 continue
@@ -477,11 +480,28 @@ class Backend:
             events.append(self._loop_event("dropped", report, counts=dict(self._intake.counts)))
         return events
 
+    def _take_acknowledge(self) -> bool:
+        """Whether a command took effect since the last call (its state goes out at once, as an answer)."""
+        applied, self._acknowledge = self._acknowledge, False
+        return applied
+
     def _refusal(self, item: Received, name: str, reason: str, now: float, operator: str | None = None) -> list[dict]:
-        """A ``refused`` event, unless its sender has had its share of them this second (then counted)."""
+        """A refusal, unless its sender has had its share of them this second (then counted): the reason to the
+        sender alone (``reply/<sender>``) and a ``refused`` event, which for a terrain command is only a short
+        line (a path's refusal says what the sender asked for, which is theirs to know)."""
         if not self._intake.admit_refusal(item.sender, name, reason, now):
             return []
-        return [self._loop_event("refused", f"{name}: {reason}", command=name, operator=operator)]
+        self._reply_privately(operator or item.sender, {"v": V, "accepted": False, "command": name, "reason": reason})
+        text = f"{name}: {reason}" if name != "terrain" else f"terrain: refused; the reason went to {operator} alone"
+        return [self._loop_event("refused", text, command=name, operator=operator)]
+
+    def _reply_privately(self, identity: str, body: dict) -> None:
+        """Put ``body`` on ``identity``'s own reply key (by the publisher thread); not if no key can name it."""
+        try:
+            key = self.keys.reply_to(identity)
+        except ValueError:
+            return
+        self._publisher.reply(key, body)
 
     def _apply(self, command: protocol.Cmd, received_s: float) -> str | None:
         """Apply one parsed command; returns an event message, or raises ProtocolError with the refusal."""
@@ -497,10 +517,10 @@ class Backend:
         if isinstance(command, protocol.VelocityCmd):
             return self._apply_velocity(command, received_s)
         if isinstance(command, protocol.GaitCmd):
-            if command.gait is None:
+            if command.requested is None:
                 self._set(dataclasses.replace(self._command, auto_gait=True))
                 return f"auto gait requested by {command.operator}: chosen from the terrain ahead and the margin"
-            gait = command.gait
+            gait = command.requested
             refusal = self.controller.carry_refusal(gait)  # asked now, so that a later stop does not take it up
             if refusal is not None:
                 raise ProtocolError(f"{gait.value} refused: {refusal}")
@@ -527,7 +547,9 @@ class Backend:
             path = resolve_terrain_path(command.path, self.config.terrain_dirs, self._terrain.max_upload_bytes)
         except TerrainFileError as err:
             raise ProtocolError(f"terrain refused: {err}") from None
-        job = TerrainJob(path.name, None, path, documented_start(path), lambda accepted, body: None, command.operator)
+        operator = command.operator
+        reply = lambda accepted, body: self._reply_privately(operator, {**body, "command": "terrain"})  # noqa: E731
+        job = TerrainJob(path.name, None, path, documented_start(path), reply, operator)
         reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
         if reason is not None:
             raise ProtocolError(reason)
@@ -565,7 +587,7 @@ class Backend:
         return None  # velocity commands stream at 10+ Hz: no event each
 
     def _reset(self, command: protocol.ResetCmd) -> str:
-        position, rotation = self.sim.standing_pose(command.x_m, command.y_m, command.yaw_rad)
+        position, rotation = self.sim.standing_pose(command.x_m, command.y_m, command.heading_rad)
         try:
             self.frame = self.sim.reset(position, rotation, time_s=self.frame.time_s)
         except ValueError as err:
@@ -630,7 +652,7 @@ class Backend:
             "speed": cfg.speed,
             "control_dt_s": self.controller.control_dt_s,
             "margin_threshold": self.controller.adapter.config.margin_threshold,
-            "limits": {"max_speed_mps": 1.0, "max_yaw_rate_rad_s": 2.0, "max_push_n": 5000.0},
+            "limits": command_limits(),  # backend.control.command defines each once
             "commands": list(protocol.COMMAND_NAMES),
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
             "max_upload_bytes": cfg.max_upload_bytes,  # larger uploads are dropped by zenoh as they arrive

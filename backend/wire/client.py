@@ -21,6 +21,7 @@ import zenoh
 
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, open_session
+from backend.wire.messages import CommandReply, Event, State
 from backend.wire.protocol import Keys, ProtocolError
 
 QUERY_TIMEOUT_S = 3.0
@@ -60,20 +61,26 @@ class RobotClient:
         robot_id: str = "hexapod",
         *,
         operator: str | None = None,
-        on_state: Callable[[dict[str, Any]], None] | None = None,
+        on_state: Callable[[State], None] | None = None,
         events_kept: int = 200,
     ) -> None:
         self.keys = Keys(robot_id)
         self.operator = protocol.check_name(link.user or operator or f"client-{uuid.uuid4().hex[:8]}", "sender")
         self._on_state = on_state
-        self._state: dict[str, Any] | None = None
+        self._state: State | None = None
         self._state_received_s = 0.0
         self.states_received = 0
-        self._events: collections.deque[dict[str, Any]] = collections.deque(maxlen=events_kept)
-        self.events_received = 0  # events seen since the start (the list keeps the newest ``events_kept``)
+        # events, and what came on this sender's own reply key: the newest ``events_kept`` of each, and counts
+        self._kept: dict[str, collections.deque[Any]] = {
+            "event": collections.deque(maxlen=events_kept),
+            "reply": collections.deque(maxlen=events_kept),
+        }
+        self._received = {"event": 0, "reply": 0}
         self._lidar_points: collections.deque[Any] = collections.deque()
         self._lidar_progress = 0.0
         self.lidar_messages = 0
+        self.decode_errors = 0  # backend messages that did not decode (see last_decode_error)
+        self.last_decode_error: str | None = None
         self._online = threading.Event()
         self._changed = threading.Condition()
         self._session = open_session(link)
@@ -83,6 +90,7 @@ class RobotClient:
                 self._session.declare_subscriber(self.keys.events, self._event_arrived),
                 self._session.liveliness().declare_subscriber(self.keys.alive, self._liveliness, history=True),
                 self._session.declare_subscriber(self.keys.lidar, self._lidar_arrived),
+                self._session.declare_subscriber(f"{self.keys.reply(self.operator)}/**", self._reply_arrived),
             ]
             self._publishers: dict[tuple[str, str | None], zenoh.Publisher] = {}
             self._max_upload_bytes: int | None = None  # the backend's, asked at the first upload
@@ -108,10 +116,17 @@ class RobotClient:
 
     # ------------------------------------------------------------ callbacks (Zenoh threads)
 
-    def _state_arrived(self, sample: zenoh.Sample) -> None:
+    def _decoded(self, what: str, sample: zenoh.Sample) -> Any:
+        """The sample as its struct (:func:`backend.wire.messages.decode_backend`), or None (counted)."""
         try:
-            state = protocol.decode(sample.payload.to_bytes(), "state")
-        except ProtocolError:
+            return protocol.decode_backend(what, sample.payload.to_bytes())
+        except ProtocolError as err:
+            self.decode_errors += 1
+            self.last_decode_error = str(err)  # a changed or missing field (fields a newer backend adds are ignored)
+            return None
+
+    def _state_arrived(self, sample: zenoh.Sample) -> None:
+        if (state := self._decoded("state", sample)) is None:
             return
         with self._changed:
             self._state, self._state_received_s = state, time.monotonic()
@@ -121,15 +136,17 @@ class RobotClient:
             self._on_state(state)
 
     def _lidar_arrived(self, sample: zenoh.Sample) -> None:
+        if (message := self._decoded("lidar", sample)) is None:
+            return
         try:
-            message = protocol.decode(sample.payload.to_bytes(), "lidar")
-            points = protocol.decode_floats(message["points_b64"], (int(message["count"]), 3))
-        except (ProtocolError, KeyError, ValueError):
+            points = protocol.decode_floats(message.points_b64, (message.count, 3))
+        except ProtocolError as err:
+            self.decode_errors, self.last_decode_error = self.decode_errors + 1, str(err)
             return
         with self._changed:
-            if message.get("sweep_progress", 1.0) < self._lidar_progress:  # a new sweep
+            if message.sweep_progress < self._lidar_progress:  # a new sweep
                 self._lidar_points.clear()
-            self._lidar_progress = float(message.get("sweep_progress", 1.0))
+            self._lidar_progress = message.sweep_progress
             self._lidar_points.append(points)
             while sum(len(p) for p in self._lidar_points) > MAX_LIDAR_POINTS and len(self._lidar_points) > 1:
                 self._lidar_points.popleft()
@@ -143,14 +160,23 @@ class RobotClient:
             return np.concatenate(self._lidar_points) if self._lidar_points else np.zeros((0, 3))
 
     def _event_arrived(self, sample: zenoh.Sample) -> None:
-        try:
-            event = protocol.decode(sample.payload.to_bytes(), "event")
-        except ProtocolError:
+        self._keep("event", sample)
+
+    def _reply_arrived(self, sample: zenoh.Sample) -> None:
+        self._keep("reply", sample)
+
+    def _keep(self, what: str, sample: zenoh.Sample) -> None:
+        if (message := self._decoded(what, sample)) is None:
             return
         with self._changed:
-            self._events.append(event)
-            self.events_received += 1
+            self._kept[what].append(message)
+            self._received[what] += 1
             self._changed.notify_all()
+
+    def _after(self, what: str, count: int) -> list[Any]:
+        with self._changed:
+            new = self._received[what] - count
+            return list(self._kept[what])[-new:] if new > 0 else []
 
     def _liveliness(self, sample: zenoh.Sample) -> None:
         with self._changed:
@@ -168,7 +194,7 @@ class RobotClient:
         return self._online.is_set()
 
     @property
-    def state(self) -> dict[str, Any] | None:
+    def state(self) -> State | None:
         """The newest state message, or None before the first."""
         return self._state
 
@@ -176,14 +202,27 @@ class RobotClient:
     def state_age_s(self) -> float:
         return time.monotonic() - self._state_received_s if self._state is not None else float("inf")
 
-    def events(self) -> list[dict[str, Any]]:
-        return list(self._events)
+    def events(self) -> list[Event]:
+        return list(self._kept["event"])
 
-    def events_after(self, count: int) -> list[dict[str, Any]]:
+    @property
+    def events_received(self) -> int:
+        """Events seen since the start (:meth:`events` keeps the newest ``events_kept``)."""
+        return self._received["event"]
+
+    @property
+    def replies_received(self) -> int:
+        """Messages seen on this sender's own reply key (``reply/<sender>``) since the start."""
+        return self._received["reply"]
+
+    def replies_after(self, count: int) -> list[CommandReply]:
+        """What the backend told this sender alone (``reply/<sender>``) after the first ``count`` of
+        :attr:`replies_received`: refusals with their full reasons, terrain commands' outcomes."""
+        return self._after("reply", count)
+
+    def events_after(self, count: int) -> list[Event]:
         """The events that arrived after the first ``count`` (``count`` from :attr:`events_received`)."""
-        with self._changed:
-            new = self.events_received - count
-            return list(self._events)[-new:] if new > 0 else []
+        return self._after("event", count)
 
     def wait_for(self, predicate: Callable[[RobotClient], bool], timeout_s: float) -> bool:
         """Block until ``predicate(self)`` holds (re-checked on every arrival) or the timeout passes."""
