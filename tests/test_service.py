@@ -77,6 +77,27 @@ def test_service_velocity_command_moves_the_robot_and_the_deadman_stops_it(robot
     assert any("no velocity command" in e["message"] for e in robot.events()[-20:])
 
 
+def test_service_zero_velocity_after_driving_halts_within_0_6_s_and_8_cm(robot):
+    """A velocity going to zero from non-zero halts as the deadman does (swing feet land early). Measured on
+    simulated time (3 s of driving at 0.16 m/s), so a loaded machine does not change the figures; at rest
+    means the horizontal speed stays below 0.02 m/s from then on (the body sways back once as the feet land)."""
+    _reset(robot)
+    t_start = robot.state["t_s"]
+    while robot.state["t_s"] < t_start + 3.0:
+        robot.drive(0.16)
+        time.sleep(0.05)
+    released = robot.state
+    robot.drive(0.0)
+    samples = []
+    assert robot.wait_for(lambda c: (samples.append(c.state) or c.state["t_s"] > released["t_s"] + 1.5), 15.0)
+    moving = [s["t_s"] for s in samples if s["speed_mps"] >= 0.02]
+    settle_s = (max(moving) if moving else released["t_s"]) - released["t_s"]
+    coast_m = float(np.hypot(*np.subtract(samples[-1]["body"]["pos_m"][:2], released["body"]["pos_m"][:2])))
+    print(f"released at {released['speed_mps']:.3f} m/s: below 0.02 m/s {settle_s:.2f} s later, "
+          f"coast {coast_m * 100:.1f} cm")  # fmt: skip
+    assert released["speed_mps"] > 0.1 and settle_s < 0.6 and coast_m < 0.08
+
+
 def test_service_gait_and_params_commands_change_the_gait(robot):
     _reset(robot)
     robot.send("gait", gait="quadruped")

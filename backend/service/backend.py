@@ -552,12 +552,16 @@ class Backend:
             and command.stamp_s < self._velocity_stamp_s
         ):
             return None  # older than one already applied: arrived out of order
+        was_moving = (self._command.vx_mps, self._command.vy_mps, self._command.yaw_rate_rad_s) != (0.0, 0.0, 0.0)
         self._set(
             dataclasses.replace(
                 self._command, vx_mps=command.vx_mps, vy_mps=command.vy_mps, yaw_rate_rad_s=command.yaw_rate_rad_s
             )
         )
         self._velocity_heard_s, self._velocity_stamp_s = received_s, command.stamp_s
+        if was_moving and (command.vx_mps, command.vy_mps, command.yaw_rate_rad_s) == (0.0, 0.0, 0.0):
+            # an operator let go: stop as the deadman does (swinging feet land early), not at the step's end
+            self.controller.halt(f"stop from {command.operator}")
         return None  # velocity commands stream at 10+ Hz: no event each
 
     def _reset(self, command: protocol.ResetCmd) -> str:
