@@ -1,4 +1,5 @@
-"""Console benchmarks: pose updates delivered to 1 and 10 clients, console CPU per update, terrain timing.
+"""Console benchmarks: pose updates delivered to 1 and 10 clients (raw WebSockets, and real chromium pages:
+``console_browsers``), console CPU per update, terrain timing.
 
 A real backend runs as a subprocess; the console runs in this process (so its CPU
 time can be read); the clients are raw WebSocket connections speaking viser's
@@ -22,6 +23,7 @@ import numpy as np
 import viser
 import websockets.sync.client
 import zstandard
+from console_browsers import browser_delivery  # bench/ is on sys.path: run as bench/run.py or from bench/
 
 from backend.wire.link import LinkOptions
 from console.app import Console
@@ -163,7 +165,9 @@ def run_console_bench() -> dict[str, Any]:
                 time.sleep(0.2)
             if console.state is None:
                 raise RuntimeError("the backend did not come online")
-            out = {"deliver": [_deliver(console, n) for n in (1, 10)], "terrain": _terrain(console)}
+            out = {"deliver": [_deliver(console, n) for n in (1, 10)]}
+            out["browsers"] = [browser_delivery(console.url, n, lambda: console.scene.updates) for n in (1, 10)]
+            out["terrain"] = _terrain(console)
             out["backend_rtf"] = console.state.get("rtf")
             stop.set()
             loop.join(5.0)
@@ -187,6 +191,14 @@ def console_markdown(results: dict[str, Any]) -> list[str]:
             f"{d['pose_updates_per_s_per_client_min']:.1f} | {d['console_cpu_per_update_ms']:.2f} ms | "
             f"{d['scene_update_cpu_per_update_ms']:.2f} ms | {100 * d['console_cpu_fraction']:.0f} % |"
         )
+    lines += [
+        "",
+        "| console, real browsers (chromium pages) | scene updates/s | pose updates/s per page (mean, min) | each |",
+        "|---|---|---|---|",
+    ]
+    for b in results.get("browsers", []):
+        each = ", ".join(f"{r:.1f}" for r in b["pose_updates_per_s_per_page"])
+        lines.append(f"| {b['pages']} | {b['scene_updates_per_s']:.1f} | {b['mean']:.1f}, {b['min']:.1f} | {each} |")
     t = results["terrain"]
     lines += [
         "",

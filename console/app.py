@@ -29,16 +29,20 @@ import viser
 
 from backend.wire.client import QueryError, RobotClient
 from backend.wire.link import LinkOptions
-from backend.wire.protocol import ProtocolError, decode_grid, sender_identity
+from backend.wire.protocol import ProtocolError, sender_identity
 from console.accounts import Login
+from console.alerts import link_problem, overlay_html
 from console.history import StabilityHistory
 from console.operator import Operator
-from console.panels import OperatorPanel, SharedPanel, add_view_controls, status_markdown
+from console.panels import OperatorPanel, SharedPanel, add_view_controls
+from console.pushes import PushLog
 from console.scenario import PushSequence
-from console.scene import RobotScene
+from console.scene import RobotScene, Tint
+from console.status import status_markdown
 from console.tabs import NO_LOGIN, ConsoleAccess, TabLogins, check_host, gateway_problem
 from console.terrain_loads import UPLOAD_TIMEOUT_S, TerrainLoads
 from console.terrain_overlay import TerrainOverlay
+from console.terrain_view import terrain_metrics_markdown
 from console.web_guard import guarded_server
 
 SCENE_HZ = 30.0
@@ -46,7 +50,9 @@ PLOT_HZ = 10.0
 STATUS_HZ = 4.0
 REFRESH_RETRY_S = 3.0
 EVENT_LOG_LINES = 8
-NOTIFY_KINDS = {"estop": "red", "adapt": "yellow", "reset": "blue"}
+NOTIFY_KINDS = {"adapt": "yellow", "reset": "blue"}  # for every tab; e-stops stay up until the reset
+ANSWERED = ("gait", "params", "push", "terrain")  # requests whose answer shows where the operator made them
+MIN_MARGIN_WINDOW_S = 2.0
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +96,8 @@ class Console:
         self._event_lines: list[str] = []
         self._follow_from: dict[int, np.ndarray] = {}
         self.overlay = TerrainOverlay(self.server.scene)
+        self.pushes = PushLog()
+        self._alert: tuple[str | None, bool] = (None, False)  # the link problem and e-stop shown now
         self.loads = TerrainLoads(self)
         self.scene_update_cpu_s = 0.0
         self._lidar_seen = 0
@@ -163,6 +171,7 @@ class Console:
         panel.terrain.metrics.content = terrain_metrics_markdown(self.terrain_map)
         panel.terrain.show_world(self.overlay.start_poses, self.overlay.roi_m, None)
         self._panels[panel.client.client_id] = panel
+        self._alert_panel(panel)
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         def detach() -> None:
@@ -270,6 +279,7 @@ class Console:
                     panel.operator.stop()
             self._was_online = online
             state = self.robot.state
+            self._show_alerts(state, online, now >= next_status)
             if state is not None and state is not last_state and self._have_robot:
                 t0 = time.thread_time()
                 lidar = None
@@ -277,6 +287,10 @@ class Console:
                     self._lidar_seen, lidar = self.robot.lidar_messages, self.robot.lidar_points()
                 with self.server.atomic():
                     self.scene.update(state, lidar)
+                    push = self.pushes.acting(state["t_s"])
+                    cog = state["stability"].get("cog_m")
+                    self.scene.show_push(None if push is None else push.arrow(state["body"]["pos_m"],
+                                                                               state["body"]["quat_wxyz"], cog))
                     self._follow(state)
                 self.scene_update_cpu_s += time.thread_time() - t0
                 last_state = state
@@ -310,7 +324,37 @@ class Console:
 
     def _reflect(self, state: dict[str, Any]) -> None:
         for panel in self._panels.values():
-            panel.reflect_gait(state.get("operator_gait", state["gait"]))
+            panel.reflect_gait(state.get("operator_gait", state["gait"]), state["gait"])
+
+    def _show_alerts(self, state: dict[str, Any] | None, online: bool, refresh_text: bool) -> None:
+        """Banner over the view, robot tint, drive controls and sticky notices from the link and the e-stop:
+        at once when either changes, the banner's figures at the status rate."""
+        problem = link_problem(online, state, self.robot.state_age_s)
+        estop = bool(state and state.get("estop")) and problem is None
+        shown_problem, shown_estop = self._alert
+        changed = (problem is None) != (shown_problem is None) or estop != shown_estop
+        if not changed and not (refresh_text and problem != shown_problem):
+            return
+        self._alert = (problem, estop)
+        self.shared.banner.content = overlay_html(problem, estop)
+        if not changed:
+            return
+        with self.server.atomic():
+            self.scene.set_tint(Tint.GREY if problem is not None else Tint.ESTOP if estop else Tint.NORMAL)
+        for panel in self._panels.values():
+            self._alert_panel(panel)
+
+    def _alert_panel(self, panel: OperatorPanel) -> None:
+        problem, estop = self._alert
+        panel.drive.block(problem)
+        if problem is None:
+            panel.notices.clear("link")
+        elif self.robot.state is not None:  # lost, not "not yet there"
+            panel.notify(problem.split(" (", 1)[0], color="gray", sticky="link")
+        if estop:
+            panel.notify("E-STOP ENGAGED: motion frozen; Reset robot clears it", sticky="estop")
+        else:
+            panel.notices.clear("estop")
 
     def _follow(self, state: dict[str, Any]) -> None:
         body = np.asarray(state["body"]["pos_m"], dtype=float)
@@ -357,7 +401,12 @@ class Console:
             self.robot.send(name, user=user, **fields)
         except ProtocolError as err:
             if panel is not None:
-                panel.notify(f"{name} not sent", str(err))
+                panel.notify(f"{name} not sent: {err}")
+                if name in ANSWERED:
+                    panel.answer(name, f"not sent: {err}", ok=False)
+            return
+        if name == "push" and panel is not None:
+            self.pushes.sent(panel.operator.operator_id, fields)
 
     def _handle_events(self) -> None:
         events = self.robot.events()
@@ -379,18 +428,29 @@ class Console:
                                      + f": {message}")  # fmt: skip
             if kind == "terrain" and event.get("stage"):
                 self.loads.stage(event)
+            command = event.get("command")
             if kind == "refused" and who in by_operator:
-                by_operator[who].notify(f"{event.get('command', 'command')} refused", message)
-            elif kind in NOTIFY_KINDS:
+                by_operator[who].notify(f"{command or 'command'} refused: {message.removeprefix(f'{command}: ')}")
+                if command in ANSWERED:
+                    by_operator[who].answer(command, message.removeprefix(f"{command}: "), ok=False)
+            elif kind == command and kind in ANSWERED and who in by_operator and not event.get("stage"):
+                by_operator[who].answer(command, message, ok=True)
+            if kind == "push":
+                self.pushes.accepted(event)
+            elif kind == "reset":
+                with self.server.atomic():
+                    self.scene.clear_trails()
+                self.pushes.active = None
+            if kind in NOTIFY_KINDS:
                 for panel in self._panels.values():
-                    panel.notify(kind, message, color=NOTIFY_KINDS[kind], seconds=4.0)
+                    panel.notify(f"{kind}: {message}", color=NOTIFY_KINDS[kind])
         self._event_lines = self._event_lines[-EVENT_LOG_LINES:]
         self.shared.events.content = "  \n".join(reversed(self._event_lines))
 
     def _update_status(self, state: dict[str, Any] | None, online: bool) -> None:
         if self.tabs is not None:
             self.tabs.expire(time.monotonic())
-        text = status_markdown(state, online, self.robot.state_age_s)
+        text = status_markdown(state, online, self.robot.state_age_s, self.history.min_margin(MIN_MARGIN_WINDOW_S))
         if self._gateway_note is not None:
             text += f"  \n**{self._gateway_note}**"
         if text != self.shared.status.content:
@@ -400,31 +460,6 @@ class Console:
             sequence = self._sequences.get(client_id)
             if sequence is not None:
                 panel.scenario_status.content = sequence.progress(state)
-
-
-def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
-    """What the map says about the terrain (docs/protocol.md "map")."""
-    kind = terrain_map.get("kind", "unknown")
-    if kind == "flat":
-        return f"terrain metrics: flat floor at z = {float(terrain_map.get('ground_z_m') or 0.0):.2f} m"
-    lines = [f"terrain: **{terrain_map.get('name') or kind}**"]
-    grid = decode_grid(terrain_map)
-    if grid is not None:
-        h, res = grid["heights"], grid["resolution_m"]
-        lines.append(f"grid {h.shape[1]} x {h.shape[0]} at {res * 100:.0f} cm, "
-                     f"height {np.nanmin(h):.2f} .. {np.nanmax(h):.2f} m")  # fmt: skip
-    figures = terrain_map.get("metrics") or {}
-    for name, label, scale, unit in (("p95_step_m", "step (95 %)", 100, "cm"), ("p95_slope_rad", "slope (95 %)",
-                                     57.2958, "deg"), ("p95_roughness_m", "roughness (95 %)", 1000, "mm"),
-                                     ("mean_traversability", "traversability (mean)", 1, ""),
-                                     ("unknown_fraction", "unknown", 100, "%")):  # fmt: skip
-        if isinstance(figures.get(name), (int, float)):
-            lines.append(f"{label}: {figures[name] * scale:.1f} {unit}".rstrip())
-    stairs = terrain_map.get("stairs")
-    if stairs:
-        lines.append(f"stairs: {stairs['count']} steps, rise {stairs['rise_m'] * 100:.0f} cm, "
-                     f"run {stairs['run_m'] * 100:.0f} cm")  # fmt: skip
-    return "  \n".join(lines)
 
 
 def run_console(link: LinkOptions, robot_id: str, host: str, port: int, stop: threading.Event,

@@ -52,6 +52,17 @@ class StabilityHistory:
         t = self._t[order]
         return order[t >= t[-1] - self.window_s] if n else order
 
+    def min_margin(self, window_s: float) -> float | None:
+        """The lowest measured margin of the last ``window_s`` of simulated time, or None with no samples."""
+        with self._lock:
+            n = len(self)
+            if n == 0:
+                return None
+            order = (np.arange(n) + (self._n - n)) % self._capacity
+            t, m = self._t[order], self._margin[order, 0]
+            recent = m[t >= t[-1] - window_s]
+        return float(np.nanmin(recent)) if np.isfinite(recent).any() else None
+
     def margins(self, threshold: float) -> tuple[np.ndarray, ...]:
         """(t, measured, predicted, threshold) for a uPlot chart."""
         with self._lock:

@@ -7,7 +7,6 @@ or enqueue jobs for the console; the console loop sends, queries and redraws.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -15,20 +14,21 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from console.drive_panel import DriveTab
 from console.geometry import yaw_of
 from console.history import StabilityHistory
-from console.operator import KEYS, Motion, Operator, Velocity
+from console.notices import Notices
+from console.operator import Operator
 from console.scenario import PAPER_FORCES_N, PUSH_DURATION_S, PUSH_POINT_BODY_M
 from console.scene import Layers
+from console.status import status_markdown as status_markdown  # re-exported: its old home
 from console.terrain_panel import TerrainTab
+from console.terrain_view import one_line
 
 LEG_COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4")
 PUSH_DIRECTIONS = {"left": 90.0, "right": -90.0, "forward": 0.0, "backward": 180.0}
 PUSH_HEIGHTS = {"top of the body": list(PUSH_POINT_BODY_M), "centre of mass": None}
-DRIVE_BUTTONS = (
-    ("Forward", Motion.FORWARD, "W"), ("Back", Motion.BACKWARD, "S"), ("Left", Motion.LEFT, "A"),
-    ("Right", Motion.RIGHT, "D"), ("Turn left", Motion.TURN_LEFT, "Q"), ("Turn right", Motion.TURN_RIGHT, "E"),
-)  # fmt: skip
+RESET_CONFIRM_M = 0.05  # a reset that moves the body further than this asks first
 NO_TERRAIN_UPLOAD = "terrain upload is not available in this backend"
 
 
@@ -50,6 +50,7 @@ class SharedPanel:
         logging in, see :func:`add_view_controls`)."""
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self.banner = gui.add_html("", order=5)  # position: fixed, over the 3D view (console.alerts)
         self.status = gui.add_markdown("**backend: connecting...**", order=10)
         with gui.add_folder("Stability", order=30):
             self.margin_plot = _plot(gui, "margin", (
@@ -100,38 +101,6 @@ def add_view_controls(gui: viser.GuiApi, layers: Layers, on_layers: Callable[[],
             on_layers()
 
 
-def _clock_line(state: dict[str, Any], rtf: float | None) -> str:
-    """Simulated time and the real-time factor, with a warning while the backend runs slower than real time."""
-    if rtf is None:
-        return f"sim time {state['t_s']:.1f}"
-    line = f"sim time **{state['t_s']:.1f} s** | RTF **{rtf:.2f}**"
-    if state.get("slow"):
-        line += f" | **SLOW: {state.get('late_ticks', 0.0) * 100:.0f} % of ticks late**"
-    return line
-
-
-def status_markdown(state: dict[str, Any] | None, online: bool, age_s: float) -> str:
-    if not online:
-        return "**backend: OFFLINE** (no liveliness token; the console reconnects when it is back)"
-    if state is None:
-        return "**backend: online**, waiting for state..."
-    s = state["stability"]
-    rtf = state.get("rtf")
-    holder = state.get("lease_holder") or "nobody"
-    stale = f" (state {age_s:.1f} s old)" if age_s > 1.0 else ""
-    gait = state["gait"] + (f" (adapting; asked {state['operator_gait']})" if state.get("adapting") else "")
-    x, y, zb = state["body"]["pos_m"]
-    lines = [
-        f"**backend: online**{stale} | **E-STOP ENGAGED**" if state["estop"] else f"**backend: online**{stale}",
-        _clock_line(state, rtf),
-        f"gait **{gait}** | speed {state['speed_mps']:.2f} m/s",
-        f"margin **{s['margin']:.2f}** (predicted {s['margin_predicted']:.2f})",
-        f"body x {x:.2f} y {y:.2f} z {zb:.2f} m",
-        f"control held by **{holder}**",
-    ]
-    return "  \n".join(lines)
-
-
 class OperatorPanel:
     """One browser tab's controls (client GUI). ``jobs`` runs work on the console's worker thread."""
 
@@ -144,10 +113,9 @@ class OperatorPanel:
         self.client = client
         self.operator = operator
         self.console = console
-        self.follow = False
         self._control_text = ""
         self._reflected_gait: str | None = None
-        self._shown: dict[tuple[str, str], float] = {}  # notification -> until when it shows
+        self.notices = Notices(client.add_notification)
         gui = client.gui
         estop = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP, order=0,
                                hint="freeze the robot (any operator may; hotkey X)")  # fmt: skip
@@ -165,11 +133,11 @@ class OperatorPanel:
                     operator.stop()
                     operator.send("lease", action="release")
                 else:
-                    operator.send("reset")
+                    self._reset()
 
         tabs = gui.add_tab_group(order=20)
         with tabs.add_tab("Drive", viser.Icon.STEERING_WHEEL):
-            self._build_drive(gui)
+            self.drive = DriveTab(gui, operator, self.notify)
         with tabs.add_tab("Gait", viser.Icon.WALK):
             self._build_gait(gui)
         with tabs.add_tab("Terrain", viser.Icon.MOUNTAIN):
@@ -178,58 +146,32 @@ class OperatorPanel:
             self._build_push(gui)
         with tabs.add_tab("Scenario", viser.Icon.PLAYER_PLAY):
             self._build_scenario(gui)
-        self._build_hotkeys(gui)
 
-    # ------------------------------------------------------------ drive
+    @property
+    def follow(self) -> bool:
+        return self.drive.follow
 
-    def _build_drive(self, gui: viser.GuiApi) -> None:
-        op = self.operator
-        gui.add_markdown("Hold a button (or key W A S D Q E) to walk; release to stop. Space stops.")
-        for label, motion, key in DRIVE_BUTTONS:
-            button = gui.add_button(f"{label} ({key})", hint=f"hold to walk; key {key}")
-            button.on_hold(lambda _, m=motion: op.hold(m, time.monotonic()), callback_hz=10.0)
-            button.on_click(lambda _, m=motion: op.release(m))  # a click ends on release
-        stop = gui.add_button("Stop (space)", color="gray")
-        stop.on_click(lambda _: op.stop())
-        with gui.add_folder("Speeds", expand_by_default=False):
-            speed = gui.add_slider("forward [m/s]", 0.0, 0.2, 0.01, op.settings.speed_mps)
-            side = gui.add_slider("sideways [m/s]", 0.0, 0.12, 0.01, op.settings.side_speed_mps)
-            turn = gui.add_slider("turn [rad/s]", 0.0, 0.6, 0.05, op.settings.yaw_rate_rad_s)
+    def _reset(self) -> None:
+        """Reset at once when the robot stands near the origin; otherwise ask first (it will be moved)."""
+        state = self.console.state
+        x, y = state["body"]["pos_m"][:2] if state is not None else (0.0, 0.0)
+        yaw = yaw_of(state["body"]["quat_wxyz"]) if state is not None else 0.0
+        if math.hypot(x, y) <= RESET_CONFIRM_M and abs(yaw) < math.radians(5.0):
+            self.operator.send("reset")
+            return
+        gui = self.client.gui
+        with gui.add_modal("Reset the robot?") as modal:
+            gui.add_markdown(f"The robot stands at x {x:.2f}, y {y:.2f} m, heading {math.degrees(yaw):.0f} deg. "
+                             "Reset moves it back to the origin, standing, and clears the e-stop.")  # fmt: skip
+            confirm = gui.add_button("Reset and move the robot", color="red")
+            cancel = gui.add_button("Cancel", color="gray")
 
-            def speeds_changed(_: viser.GuiEvent) -> None:
-                op.settings.speed_mps = speed.value
-                op.settings.side_speed_mps = side.value
-                op.settings.yaw_rate_rad_s = turn.value
+            @confirm.on_click
+            def _(_: viser.GuiEvent) -> None:
+                self.operator.send("reset")
+                modal.close()
 
-            for handle in (speed, side, turn):
-                handle.on_update(speeds_changed)
-        with gui.add_folder("Cruise", expand_by_default=False):
-            gui.add_markdown("Streams this velocity at 20 Hz while on.")
-            vx = gui.add_slider("vx [m/s]", -0.2, 0.2, 0.01, 0.1)
-            vy = gui.add_slider("vy [m/s]", -0.12, 0.12, 0.01, 0.0)
-            wz = gui.add_slider("yaw rate [rad/s]", -0.6, 0.6, 0.05, 0.0)
-            cruise = gui.add_checkbox("cruise on", False)
-            self.cruise = cruise
-
-            def cruise_changed(_: viser.GuiEvent) -> None:
-                op.settings.latched = Velocity(vx_mps=vx.value, vy_mps=vy.value, yaw_rate_rad_s=wz.value)
-                op.set_latched(cruise.value)
-
-            for handle in (vx, vy, wz, cruise):
-                handle.on_update(cruise_changed)
-        follow = gui.add_checkbox("camera follows the robot", False)
-
-        @follow.on_update
-        def _(_: viser.GuiEvent) -> None:
-            self.follow = follow.value
-
-    def _build_hotkeys(self, gui: viser.GuiApi) -> None:
-        op = self.operator
-        for key, motion in KEYS.items():
-            cmd = gui.add_command(f"Walk {motion.name.lower().replace('_', ' ')}", hotkey=key)  # type: ignore[arg-type]
-            cmd.on_trigger(lambda _, k=key: op.key(k, time.monotonic()))
-        gui.add_command("Stop walking", hotkey="space").on_trigger(lambda _: op.stop())
-        gui.add_command("E-stop", hotkey="X").on_trigger(lambda _: op.send("estop"))
+            cancel.on_click(lambda _: modal.close())
 
     # ------------------------------------------------------------ gait
 
@@ -237,6 +179,8 @@ class OperatorPanel:
         self._gait_gui = gui
         self.gait = gui.add_dropdown("gait", ("tripod",), initial_value="tripod", hint="from the backend's config")
         self.gait_note = gui.add_markdown("")
+        self.gait_answer = gui.add_markdown("")  # the backend's answer to this tab's last gait or params request
+        self._gait_defaults: dict[str, dict[str, float]] = {}
         self._params: dict[str, viser.GuiSliderHandle] = {}
         self._params_folder = gui.add_folder("Parameters")
         apply = gui.add_button("Apply parameters")
@@ -262,6 +206,8 @@ class OperatorPanel:
         known = {"tripod", "quadruped", "one-by-one", "stairs", "carry-one", "carry-two", "auto"}
         missing = sorted(known - set(gaits))
         self.gait_note.content = f"not in this backend yet: {', '.join(missing)}" if missing else ""
+        self._gait_defaults = {name: dict(info.get("defaults") or {}) for name, info in gaits.items()}
+        self._reflected_gait = None  # show the sliders of the gait walked now, from these defaults
         bounds = config.get("gait_param_bounds", {})
         if set(bounds) != set(self._params):
             for slider in self._params.values():
@@ -278,14 +224,22 @@ class OperatorPanel:
         self.terrain.terrain_note.content = "" if terrain_ok else f"note: {NO_TERRAIN_UPLOAD} yet; uploads are refused."
         self.terrain.lidar.disabled = not config.get("lidar_scan")
 
-    def reflect_gait(self, operator_gait: str) -> None:
-        """Show the gait the operators asked for when it changes on the backend (not fighting a fresh pick)."""
-        if operator_gait == self._reflected_gait:
+    def reflect_gait(self, operator_gait: str, walked_gait: str | None = None) -> None:
+        """Show the gait the operators asked for when it changes on the backend (not fighting a fresh pick),
+        and the parameters of the gait walked (auto: the one it chose) on the sliders. The backend sets a gait's
+        defaults when it switches to it."""
+        key = f"{operator_gait}/{walked_gait}"
+        if key == self._reflected_gait:
             return
-        self._reflected_gait = operator_gait
+        self._reflected_gait = key
         match = next((o for o in self.gait.options if self._gait_value(o) == operator_gait), None)
         if match is not None and match != self.gait.value:
             self.gait.value = match
+        shown = walked_gait if operator_gait == "auto" and walked_gait else operator_gait
+        for name, value in self._gait_defaults.get(shown, {}).items():
+            slider = self._params.get(name)
+            if slider is not None and isinstance(value, (int, float)):
+                slider.value = min(max(float(value), slider.min), slider.max)
 
     # ------------------------------------------------------------ push
 
@@ -313,6 +267,7 @@ class OperatorPanel:
         preset = gui.add_button(f"Paper pushes ({forces} N, 9 s apart)",
                                 hint="the three pushes of paper 5.2 while you drive")  # fmt: skip
         preset.on_click(lambda _: self.console.start_sequence(self, walk=False))
+        self.push_answer = gui.add_markdown("")  # the backend's answer to this tab's last push
 
     # ------------------------------------------------------------ scenario
 
@@ -344,11 +299,16 @@ class OperatorPanel:
             self.control.content = text
             self._control_text = text
 
-    def notify(self, title: str, body: str, color: str = "red", seconds: float = 6.0) -> None:
-        """A notification, unless the same one is already showing (a refused 30 Hz stream is one message)."""
-        now = time.monotonic()
-        if self._shown.get((title, body), -math.inf) > now:
-            return
-        self._shown = {k: t for k, t in self._shown.items() if t > now}
-        self._shown[(title, body)] = now + seconds
-        self.client.add_notification(title, body, color=color, auto_close_seconds=seconds)  # type: ignore[arg-type]
+    def notify(self, line: str, color: str = "red", sticky: str | None = None) -> None:
+        """A one-line notification (at most three show; see :mod:`console.notices`)."""
+        self.notices.post(line, color=color, sticky=sticky)
+
+    def answer(self, command: str, line: str, ok: bool) -> None:
+        """The backend's answer to a request, shown where the operator made it (gait, params, push, terrain)."""
+        text = one_line(line, 160) if ok else f"**refused:** {one_line(line, 160)}"
+        if command in ("gait", "params"):
+            self.gait_answer.content = text
+        elif command == "push":
+            self.push_answer.content = text
+        elif command == "terrain":
+            self.terrain.show_outcome(text, "")

@@ -32,7 +32,27 @@ COLORS = {
     "swing": (170, 60, 220),
     "lidar": (255, 60, 200),
     "cloud": (200, 200, 200),
+    "push": (255, 20, 147),
 }
+GREY_RGB = (150, 150, 150)  # the robot while the link is bad: its pose is not the robot's now
+ESTOP_RGB, ESTOP_MIX = (230, 30, 30), 0.55  # the robot's colours mixed this much toward red while e-stopped
+
+
+class Tint:
+    """How the robot is drawn: as it is, greyed (link lost or stale), or tinted red (e-stop)."""
+
+    NORMAL = "normal"
+    GREY = "grey"
+    ESTOP = "estop"
+
+
+def tinted(rgb: tuple[int, int, int], tint: str) -> tuple[int, int, int]:
+    if tint == Tint.GREY:
+        return GREY_RGB
+    if tint == Tint.ESTOP:
+        mixed = (round((1 - ESTOP_MIX) * c + ESTOP_MIX * r) for c, r in zip(rgb, ESTOP_RGB, strict=True))
+        return tuple(mixed)  # type: ignore[return-value]
+    return rgb
 
 
 @dataclass
@@ -98,6 +118,10 @@ class RobotScene:
                                                  point_size=0.02, visible=False)  # fmt: skip
         self._lidar_drawn = 0
         self._last_body: np.ndarray | None = None
+        self._push = self.scene.add_arrows("/overlays/push", np.array([[[0.0, 0.0, -10.0], [0.0, 0.0, -9.9]]]),
+                                           COLORS["push"], shaft_radius=0.025, head_radius=0.06, head_length=0.12,
+                                           visible=False)  # fmt: skip
+        self.tint = Tint.NORMAL
 
     # ------------------------------------------------------------ robot and terrain (rare)
 
@@ -118,13 +142,39 @@ class RobotScene:
             pos, quat = batch.world_poses(identity)
             handle = self.scene.add_batched_meshes_simple(
                 f"/robot/part{i}", batch.vertices, batch.faces, batched_wxyzs=quat, batched_positions=pos,
-                batched_colors=batch.rgb, opacity=batch.opacity if batch.opacity < 1.0 else None, lod="off",
+                batched_colors=tinted(batch.rgb, self.tint), opacity=batch.opacity if batch.opacity < 1.0 else None,
+                lod="off",
             )  # fmt: skip
             self._robot.append((batch, handle))
         self._robot_keys = keys
         names = [link["name"] for link in description["links"]]
         self._foot_links = [names.index(leg["foot_link"]) for leg in description.get("legs", [])]
         self._foot_radius_m = float(description.get("foot_radius_m", 0.03))
+
+    def set_tint(self, tint: str) -> None:
+        """Draw the robot greyed or red-tinted (:class:`Tint`); a no-op when unchanged."""
+        if tint == self.tint:
+            return
+        self.tint = tint
+        for batch, handle in self._robot:
+            handle.batched_colors = np.array(tinted(batch.rgb, tint), dtype=np.uint8)
+
+    def clear_trails(self) -> None:
+        """Forget the swing paths drawn (after a reset: the old paths are not the robot's)."""
+        for trail in self._trails:
+            trail.clear()
+        self._was_swinging = [False] * 6
+        self._swing.points = self._swing_segments([])
+
+    def show_push(self, arrow: np.ndarray | None) -> None:
+        """The acting push as an arrow (1, 2, 3) [m, world] tip at the point pushed; None hides it."""
+        if arrow is None:
+            if self._push.visible:
+                self._push.visible = False
+            return
+        self._push.points = np.asarray(arrow, dtype=np.float32)
+        if not self._push.visible:
+            self._push.visible = True
 
     def set_terrain(self, terrain_map: dict[str, Any]) -> None:
         """Draw the elevation map (docs/protocol.md "map"): flat ground, or a height grid and raw points."""

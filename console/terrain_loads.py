@@ -41,10 +41,9 @@ class TerrainLoads:
     def upload(self, panel: OperatorPanel, name: str, content: bytes, start: dict[str, float] | None = None,
                roi: tuple[float, float, float, float] | None = None) -> None:  # fmt: skip
         """Send a file (on the worker thread); ``start``: x_m, y_m, yaw_rad; ``roi``: x0, x1, y0, y1 [m]."""
-        note = panel.client.add_notification(
-            f"Loading {name}", f"{len(content) / 1e6:.2f} MB to the backend...", loading=True,
-            with_close_button=False,
-        )  # fmt: skip
+        note = f"load:{name}"
+        panel.notices.post(f"Loading {name}: {len(content) / 1e6:.2f} MB to the backend...", color="blue",
+                           sticky=note, loading=True)  # fmt: skip
         panel.terrain.show_outcome(f"{name}: sending {len(content) / 1e6:.2f} MB to the backend", "")
         received_s = time.monotonic()
         self.console.submit(lambda: self._send(panel, note, name, content, received_s, start, roi))
@@ -79,7 +78,7 @@ class TerrainLoads:
 
     # ------------------------------------------------------------ worker thread
 
-    def _send(self, panel: OperatorPanel, note: viser.NotificationHandle, name: str, content: bytes,
+    def _send(self, panel: OperatorPanel, note: str, name: str, content: bytes,
               received_s: float, start: dict[str, float] | None,
               roi: tuple[float, float, float, float] | None) -> None:  # fmt: skip
         t0 = time.monotonic()
@@ -128,8 +127,9 @@ class TerrainLoads:
         if reason is None:
             start = reply.get("start_xy_yaw")
             poses = new_map.get("start_poses") or [] if new_map else []
-            note.title, note.color = f"Terrain {name} loaded", "green"
-            note.body = f"{len(content) / 1e6:.2f} MB in {shown_s - received_s:.2f} s"
+            panel.notices.clear(note)
+            panel.notify(f"Terrain {name} loaded ({len(content) / 1e6:.2f} MB in {shown_s - received_s:.1f} s)",
+                         color="green")  # fmt: skip
             line = f"terrain: **{name}** loaded in {shown_s - received_s:.1f} s"
             if start is not None:
                 line += f"; robot at x {start[0]:.2f}, y {start[1]:.2f} m, yaw {math.degrees(start[2]):.0f} deg"
@@ -141,15 +141,14 @@ class TerrainLoads:
                     _look_at(p.client, start, _ground_z(new_map or {}, start))
         else:
             short = tv.one_line(reason.removeprefix(f"{name}: "), REASON_CHARS)
-            note.title, note.color, note.body = f"Terrain {name} refused", "red", short
+            panel.notices.clear(note)
+            panel.notify(f"Terrain {name} refused: {short}")
             overview = reply.get("overview")
             kept = "; the overview is drawn" if overview else ""
             panel.terrain.show_outcome(f"**{name} refused:** {short} (the terrain is unchanged{kept})",
                                        _refusal_details(reason, reply))  # fmt: skip
             if overview:
                 panel.terrain.show_world([], overview.get("roi_m"), None)
-        note.loading, note.with_close_button = False, True
-        note.auto_close_seconds = 6.0  # type: ignore[attr-defined]
 
     def draw_overlay(self, overview: dict[str, Any] | None, poses: list[dict[str, float]],
                       terrain_map: dict[str, Any]) -> None:  # fmt: skip

@@ -103,7 +103,7 @@ class TerrainTab:
         @self.lidar.on_click
         def _(_: viser.GuiEvent) -> None:
             if self.lidar.disabled:
-                panel.notify("LIDAR", NO_LIDAR, color="yellow")
+                panel.notify(f"LIDAR: {NO_LIDAR}", color="yellow")
             else:
                 panel.operator.send("lidar", action="sweep")
 

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from backend.wire.protocol import decode_grid
+
 Array = np.ndarray
 
 MESSAGE_CHARS = 140  # a notification or status line: longer text goes to the details
@@ -109,3 +111,28 @@ def pose_label(index: int, pose: dict[str, float]) -> str:
         f"#{index + 1} x {pose['x_m']:.2f}, y {pose['y_m']:.2f} m, yaw {math.degrees(pose['yaw_rad']):.0f} deg "
         f"(score {pose['score']:.2f})"
     )
+
+
+def terrain_metrics_markdown(terrain_map: dict[str, Any]) -> str:
+    """What the map says about the terrain (docs/protocol.md "map")."""
+    kind = terrain_map.get("kind", "unknown")
+    if kind == "flat":
+        return f"terrain metrics: flat floor at z = {float(terrain_map.get('ground_z_m') or 0.0):.2f} m"
+    lines = [f"terrain: **{terrain_map.get('name') or kind}**"]
+    grid = decode_grid(terrain_map)
+    if grid is not None:
+        h, res = grid["heights"], grid["resolution_m"]
+        lines.append(f"grid {h.shape[1]} x {h.shape[0]} at {res * 100:.0f} cm, "
+                     f"height {np.nanmin(h):.2f} .. {np.nanmax(h):.2f} m")  # fmt: skip
+    figures = terrain_map.get("metrics") or {}
+    for name, label, scale, unit in (("p95_step_m", "step (95 %)", 100, "cm"), ("p95_slope_rad", "slope (95 %)",
+                                     57.2958, "deg"), ("p95_roughness_m", "roughness (95 %)", 1000, "mm"),
+                                     ("mean_traversability", "traversability (mean)", 1, ""),
+                                     ("unknown_fraction", "unknown", 100, "%")):  # fmt: skip
+        if isinstance(figures.get(name), (int, float)):
+            lines.append(f"{label}: {figures[name] * scale:.1f} {unit}".rstrip())
+    stairs = terrain_map.get("stairs")
+    if stairs:
+        lines.append(f"stairs: {stairs['count']} steps, rise {stairs['rise_m'] * 100:.0f} cm, "
+                     f"run {stairs['run_m'] * 100:.0f} cm")  # fmt: skip
+    return "  \n".join(lines)

@@ -1,0 +1,91 @@
+"""Pose updates delivered to real browsers: N headless chromium pages on one console, counting frames.
+
+Each page is a real viser client (Playwright driving Debian chromium, software
+WebGL), so the WebSocket handshake and whatever the client sends back are
+viser's own. Playwright reports every WebSocket frame the page receives; a
+frame counts when its decompressed payload carries a robot pose update
+(``batched_positions``), the same test as ``console_bench._Counter``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import zstandard
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+]  # fmt: skip
+VIEWPORT = {"width": 640, "height": 480}  # software WebGL on 2 cores: small pages
+POSE_KEY = b"batched_positions"
+LOAD_TIMEOUT_MS = 180_000
+
+
+def _has_pose(frame: Any, unzstd: zstandard.ZstdDecompressor) -> bool:
+    if not isinstance(frame, (bytes, bytearray)) or len(frame) < 16:
+        return False
+    inner_len = int.from_bytes(frame[:8], "little")
+    packed_len = int.from_bytes(frame[8:16], "little")
+    try:
+        inner = unzstd.decompress(bytes(frame[16 : 16 + packed_len]), max_output_size=inner_len)
+    except zstandard.ZstdError:
+        return False
+    return POSE_KEY in inner
+
+
+def browser_delivery(url: str, n_pages: int, scene_updates: Callable[[], int], warmup_s: float = 3.0,
+                     measure_s: float = 10.0) -> dict[str, Any]:  # fmt: skip
+    """Open ``n_pages`` pages on the console at ``url``; pose frames per second each received over ``measure_s``,
+    beside the console's own scene updates per second (``scene_updates()``: its counter) over the same time."""
+    from playwright.sync_api import sync_playwright
+
+    unzstd = zstandard.ZstdDecompressor()
+    counts = [0] * n_pages
+    armed = [False]
+
+    def watch(page: Any, index: int) -> None:
+        def on_socket(ws: Any) -> None:
+            def on_frame(payload: Any) -> None:
+                if armed[0] and _has_pose(payload, unzstd):
+                    counts[index] += 1
+
+            ws.on("framereceived", on_frame)
+
+        page.on("websocket", on_socket)
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        try:
+            pages = []
+            t_open = time.monotonic()
+            for index in range(n_pages):
+                page = browser.new_context(viewport=VIEWPORT).new_page()
+                watch(page, index)
+                page.goto(url)
+                pages.append(page)
+            for page in pages:
+                page.get_by_role("button", name="E-STOP").wait_for(timeout=LOAD_TIMEOUT_MS)
+            opened_s = time.monotonic() - t_open
+            pages[0].wait_for_timeout(warmup_s * 1e3)  # Playwright delivers the frame events while it waits
+            armed[0] = True
+            t0, updates0 = time.monotonic(), scene_updates()
+            pages[0].wait_for_timeout(measure_s * 1e3)
+            armed[0] = False
+            elapsed, updates = time.monotonic() - t0, scene_updates() - updates0
+        finally:
+            browser.close()
+    rates = np.asarray(counts, dtype=float) / elapsed
+    return {
+        "pages": n_pages,
+        "scene_updates_per_s": updates / elapsed,
+        "pose_updates_per_s_per_page": [round(float(r), 1) for r in rates],
+        "mean": float(rates.mean()),
+        "min": float(rates.min()),
+        "pages_opened_s": opened_s,
+    }

@@ -1,0 +1,242 @@
+"""The operator console's second generation in a real browser (Playwright + Debian chromium), real backend.
+
+One backend (a subprocess: it is paused with SIGSTOP), one console in this
+process (its scene handles and notices can be read) and one chromium page per
+module; tests run in file order and share them. An observer session reads the
+robot's state over Zenoh and never commands. Figures are printed (``-s``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from backend.wire.link import LinkOptions
+from console.app import Console
+from console.notices import AUTO_CLOSE_S
+from tests.procs import backend, client, free_port, wait_online, wait_until
+from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS, FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, VIEWPORT
+
+AT_REST_MPS = 0.02
+NOTIFICATION = ".mantine-Notification-root"
+
+
+class Rig:
+    pass
+
+
+@pytest.fixture(scope="module")
+def rig():
+    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
+    from playwright.sync_api import sync_playwright
+
+    r = Rig()
+    zenoh_port = free_port()
+    stop = threading.Event()
+    with (
+        backend(zenoh_port, "--lease-timeout", "3") as proc,
+        client(zenoh_port, operator="observer") as observer,
+        Console(LinkOptions(connect=(f"tcp/127.0.0.1:{zenoh_port}",)), port=free_port()) as console,
+        sync_playwright() as pw,
+    ):
+        loop = threading.Thread(target=console.run, args=(stop,), name="console-loop")
+        loop.start()
+        try:
+            wait_online(observer, proc)
+            r.proc, r.observer, r.console = proc, observer, console
+            r.browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            page = r.browser.new_context(viewport=VIEWPORT).new_page()
+            page.goto(console.url)
+            page.get_by_role("button", name="E-STOP").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
+            page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)
+            r.page = page
+            yield r
+            r.browser.close()
+        finally:
+            stop.set()
+            loop.join(10.0)
+
+
+def _panel(r: Rig):
+    (panel,) = r.console.panels()
+    return panel
+
+
+def _reset(r: Rig) -> None:
+    since = r.observer.events_received
+    r.observer.send("reset")  # the observer takes the lease: the page's commands come back to it below
+    assert r.observer.wait_for(lambda c: any(e["kind"] == "reset" for e in c.events_after(since)), 15.0)
+    assert r.observer.wait_for(lambda c: not c.state["estop"] and c.state["speed_mps"] < AT_REST_MPS, 15.0)
+    r.observer.send("lease", action="release")
+    assert r.observer.wait_for(lambda c: c.state["lease_holder"] is None, 5.0)
+
+
+def _drive_tab(page) -> None:
+    page.get_by_role("tab", name="Drive").click(timeout=UI_TIMEOUT_MS)
+
+
+def _press_button(page, name: str):
+    button = page.get_by_role("button", name=name)
+    button.wait_for(state="visible", timeout=UI_TIMEOUT_MS)
+    box = button.bounding_box(timeout=UI_TIMEOUT_MS)
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+
+
+def _walk_then_release(r: Rig, release) -> dict:
+    """Walk (the caller pressed) for 3 s of simulated time at speed, ``release()``, and measure from state: the
+    simulated time after the release until the horizontal speed stays below 0.02 m/s, and the coast."""
+    assert r.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] > 0.1, 30.0), "never drove"
+    t_walk = r.observer.state["t_s"]
+    # released at a moment it walks at speed (on a loaded machine a starved page's hold can lapse and restart)
+    walking = r.observer.wait_for(lambda c: c.state["t_s"] > t_walk + 3.0 and c.state["speed_mps"] > 0.1
+                                  and c.state["velocity_request"]["vx_mps"] > 0.1, 120.0)  # fmt: skip
+    released = r.observer.state
+    assert walking, (released["speed_mps"], released["rtf"])
+    release()
+    samples = []
+    assert r.observer.wait_for(lambda c: (samples.append(c.state) or c.state["t_s"] > released["t_s"] + 1.5), 30.0)
+    moving = [s["t_s"] for s in samples if s["speed_mps"] >= AT_REST_MPS]
+    zeroed = next(s["t_s"] for s in samples if s["velocity_request"]["vx_mps"] == 0.0)
+    out = {
+        "speed_at_release_mps": released["speed_mps"],
+        "zero_after_s": zeroed - released["t_s"],
+        "at_rest_after_s": (max(moving) if moving else released["t_s"]) - released["t_s"],
+        "coast_m": float(np.hypot(*np.subtract(samples[-1]["body"]["pos_m"][:2], released["body"]["pos_m"][:2]))),
+    }
+    print({k: round(v, 3) for k, v in out.items()})
+    return out
+
+
+def test_console_release_of_forward_after_3_s_stops_within_0_6_s(rig):
+    _reset(rig)
+    page = rig.page
+    _drive_tab(page)
+    _press_button(page, "Forward (W)")
+    try:
+        out = _walk_then_release(rig, page.mouse.up)
+    finally:
+        page.mouse.up()
+    assert out["speed_at_release_mps"] > 0.1 and out["at_rest_after_s"] < 0.6 and out["coast_m"] <= 0.08
+    page.get_by_text(re.compile(r"commanded vx \+0\.00 .* measured vx")).first.wait_for(timeout=UI_TIMEOUT_MS)
+
+
+def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
+    """The key-up itself stops it: the key auto-repeats (Playwright's repeated key-down) until the release, so
+    the 0.6 s lapse of a key press without a key-up never comes into it."""
+    _reset(rig)
+    page = rig.page
+    page.mouse.click(300, 600)  # focus the 3D view, not a GUI input
+    done = threading.Event()
+    main_thread_repeats = []
+
+    def release() -> None:
+        done.set()
+
+    page.keyboard.down("w")
+    try:
+        # Playwright's page is not thread-safe: repeat the key-down from this thread while the walk is measured
+        measured: dict = {}
+        waiter = threading.Thread(target=lambda: measured.update(_walk_then_release(rig, release)))
+        waiter.start()
+        while not done.is_set():
+            page.keyboard.down("w")  # an auto-repeat (repeat=true)
+            main_thread_repeats.append(time.monotonic())
+            time.sleep(0.05)
+        page.keyboard.up("w")
+        waiter.join(60.0)
+    finally:
+        page.keyboard.up("w")
+    assert measured["speed_at_release_mps"] > 0.1 and measured["coast_m"] <= 0.08, measured
+    assert measured["zero_after_s"] < 0.5 and measured["at_rest_after_s"] < 0.6, measured
+
+
+def test_console_paused_backend_shows_the_banner_disables_driving_and_recovers(rig):
+    page = rig.page
+    _drive_tab(page)
+    banner = page.locator(".hexapod-banner", has_text="NOT RESPONDING")
+    forward = page.get_by_role("button", name="Forward (W)")
+    assert forward.is_enabled()
+    os.kill(rig.proc.proc.pid, signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        banner.wait_for(timeout=10_000)
+        shown_s = time.monotonic() - t0
+        page.get_by_text("driving disabled: backend: NOT RESPONDING").first.wait_for(timeout=UI_TIMEOUT_MS)
+        assert wait_until(forward.is_disabled, 5.0) is not None
+        page.mouse.click(300, 600)
+        page.keyboard.press("w")
+        page.locator(NOTIFICATION, has_text="not driving: backend: NOT RESPONDING").first.wait_for(timeout=5_000)
+        assert rig.console.scene.tint == "grey"
+    finally:
+        os.kill(rig.proc.proc.pid, signal.SIGCONT)
+    t1 = time.monotonic()
+    banner.wait_for(state="detached", timeout=20_000)
+    cleared_s = time.monotonic() - t1
+    assert wait_until(forward.is_enabled, 5.0) is not None and rig.console.scene.tint == "normal"
+    print(f"banner {shown_s:.2f} s after SIGSTOP, gone {cleared_s:.2f} s after SIGCONT")
+    assert shown_s < 2.0  # the goal is 1 s (0.5 s stale + the page's update); bounded for a loaded machine
+
+
+def _one_line_notification(page, text: str):
+    note = page.locator(NOTIFICATION, has_text=text).first
+    note.wait_for(timeout=60_000)
+    shown = note.inner_text(timeout=UI_TIMEOUT_MS).strip()
+    assert "\n" not in shown and len(shown) <= 120, shown
+    return note, shown
+
+
+def test_console_refused_gait_and_upload_each_give_one_line_that_dismisses_itself(rig):
+    _reset(rig)
+    page = rig.page
+    rig.observer.send("gait", gait="tripod")
+    for _ in range(15):  # walking: a carrying gait is refused (its take-up needs the robot at rest)
+        rig.observer.drive(0.15)
+        time.sleep(0.1)
+    rig.observer.send("lease", action="release")
+    rig.observer.wait_for(lambda c: c.state["lease_holder"] is None, 5.0)
+    page.get_by_role("tab", name="Gait").click(timeout=UI_TIMEOUT_MS)
+    page.get_by_label("gait").first.click(timeout=UI_TIMEOUT_MS)
+    page.get_by_role("option", name=re.compile("^carry-two")).click(timeout=UI_TIMEOUT_MS)
+    gait_note, gait_line = _one_line_notification(page, "gait refused: carry-two refused")
+    page.get_by_text("refused: carry-two refused").first.wait_for(timeout=UI_TIMEOUT_MS)  # in the Gait tab
+    page.get_by_role("tab", name="Terrain").click(timeout=UI_TIMEOUT_MS)
+    page.locator("input[type=file]").first.set_input_files(
+        files=[{"name": "corrupt.pcd", "mimeType": "application/octet-stream", "buffer": b"\x00garbage\xff" * 400}]
+    )
+    upload_note, upload_line = _one_line_notification(page, "Terrain corrupt.pcd refused:")
+    print(f"notifications: {gait_line!r}, {upload_line!r}")
+    assert len(_panel(rig).notices.lines) <= 3
+    gait_note.wait_for(state="detached", timeout=(AUTO_CLOSE_S + 10) * 1000)
+    upload_note.wait_for(state="detached", timeout=(AUTO_CLOSE_S + 10) * 1000)
+
+
+def test_console_push_draws_an_arrow_while_it_acts_and_the_status_shows_the_dip(rig):
+    _reset(rig)
+    page = rig.page
+    page.get_by_role("tab", name="Push").click(timeout=UI_TIMEOUT_MS)
+    since = rig.observer.events_received
+    seen = []
+    page.get_by_role("button", name="Push", exact=True).click(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.wait_for(lambda c: any(e["kind"] == "push" for e in c.events_after(since)), 30.0)
+    push = next(e for e in rig.observer.events_after(since) if e["kind"] == "push")
+    arrow = rig.console.scene._push
+    shown = wait_until(lambda: arrow.visible and seen.append(np.asarray(arrow.points).copy()) is None, 10.0)
+    assert shown is not None
+    tip = seen[0][0, 1]
+    body = np.asarray(rig.observer.state["body"]["pos_m"])
+    assert np.linalg.norm(tip[:2] - body[:2]) < 0.1 and tip[2] > body[2]  # at the top of the body
+    assert seen[0][0, 0, 1] < tip[1]  # pushed to the left (+y): the arrow comes from the right
+    assert rig.observer.wait_for(lambda c: c.state["t_s"] > push["t_s"] + 0.6, 30.0)
+    assert wait_until(lambda: not arrow.visible, 5.0) is not None  # gone after its 0.3 s
+    status = page.get_by_text(re.compile(r"lowest of the last 2 s \d\.\d\d")).first
+    status.wait_for(timeout=UI_TIMEOUT_MS)
+    low = float(re.search(r"lowest of the last 2 s (\d\.\d\d)", status.inner_text()).group(1))
+    print(f"push: arrow shown; lowest margin of the last 2 s {low:.2f}")
+    assert low < 0.85
