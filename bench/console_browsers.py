@@ -16,12 +16,8 @@ from typing import Any
 import numpy as np
 import zstandard
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-]  # fmt: skip
+from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS  # the browser the console's tests drive
+
 VIEWPORT = {"width": 640, "height": 480}  # software WebGL on 2 cores: small pages
 POSE_KEY = b"batched_positions"
 LOAD_TIMEOUT_MS = 180_000

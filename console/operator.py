@@ -17,8 +17,8 @@ from enum import Enum
 
 # A held button repeats at 10 Hz and its release (the click on pointer-up) ends the intent at once. Without a
 # release (the pointer capture lost) the intent lapses this long after the last repeat: long enough that a page
-# starved by software WebGL, whose repeats come up to ~1.5 s apart, still walks smoothly.
-BUTTON_HOLD_S = 2.0
+# starved by software WebGL on a loaded machine, whose repeats come seconds apart, still walks.
+BUTTON_HOLD_S = 3.0
 KEY_HOLD_S = 0.6  # a key's intent lapses this long after its last (auto-repeated) press, if no key-up came
 LEASE_RENEW_S = 1.0
 

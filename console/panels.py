@@ -28,7 +28,8 @@ from console.terrain_view import one_line
 LEG_COLORS = ("#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4")
 PUSH_DIRECTIONS = {"left": 90.0, "right": -90.0, "forward": 0.0, "backward": 180.0}
 PUSH_HEIGHTS = {"top of the body": list(PUSH_POINT_BODY_M), "centre of mass": None}
-RESET_CONFIRM_M = 0.05  # a reset that moves the body further than this asks first
+RESET_CONFIRM_M = 0.05  # a reset that moves the body further than this (or turns it RESET_CONFIRM_RAD) asks first
+RESET_CONFIRM_RAD = math.radians(5.0)
 NO_TERRAIN_UPLOAD = "terrain upload is not available in this backend"
 
 
@@ -156,7 +157,7 @@ class OperatorPanel:
         state = self.console.state
         x, y = state["body"]["pos_m"][:2] if state is not None else (0.0, 0.0)
         yaw = yaw_of(state["body"]["quat_wxyz"]) if state is not None else 0.0
-        if math.hypot(x, y) <= RESET_CONFIRM_M and abs(yaw) < math.radians(5.0):
+        if math.hypot(x, y) <= RESET_CONFIRM_M and abs(yaw) < RESET_CONFIRM_RAD:
             self.operator.send("reset")
             return
         gui = self.client.gui

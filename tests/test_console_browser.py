@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from console.panels import RESET_CONFIRM_M, RESET_CONFIRM_RAD
 from tests.procs import backend, client, free_port, running, wait_online, wait_until
 
 CHROMIUM = "/usr/bin/chromium"
@@ -106,7 +107,11 @@ def _tab(page, name: str) -> None:
 def _reset(r: Rig) -> None:
     page = r.page
     since = r.observer.events_received
+    body = r.observer.state["body"]
+    moves = math.hypot(*body["pos_m"][:2]) > RESET_CONFIRM_M or abs(body["rpy_rad"][2]) > RESET_CONFIRM_RAD
     page.get_by_role("button", name="Reset robot").click(timeout=UI_TIMEOUT_MS)
+    if moves:  # the robot stands away from the origin: the console asks first
+        page.get_by_role("button", name="Reset and move the robot").click(timeout=UI_TIMEOUT_MS)
     # the click may reach the backend late (software WebGL starves the page): wait for the reset itself
     assert r.observer.wait_for(lambda c: any(e["kind"] == "reset" for e in c.events_after(since)), 30.0)
     ok = r.observer.wait_for(lambda c: not c.state["estop"] and abs(c.state["body"]["pos_m"][0]) < 0.02, 15.0)
