@@ -9,13 +9,16 @@ frame counts when its decompressed payload carries a robot pose update
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zstandard
 
+sys.path.insert(0, str(Path(__file__).parents[1]))  # the repo root: tests.test_console_browser
 from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS  # the browser the console's tests drive
 
 VIEWPORT = {"width": 640, "height": 480}  # software WebGL on 2 cores: small pages

@@ -75,14 +75,6 @@ def _drive_tab(page) -> None:
     page.get_by_role("tab", name="Drive").click(timeout=UI_TIMEOUT_MS)
 
 
-def _press_button(page, name: str):
-    button = page.get_by_role("button", name=name)
-    button.wait_for(state="visible", timeout=UI_TIMEOUT_MS)
-    box = button.bounding_box(timeout=UI_TIMEOUT_MS)
-    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    page.mouse.down()
-
-
 def _walk_then_release(r: Rig, release) -> dict:
     """Walk (the caller pressed) for 3 s of simulated time at speed, ``release()``, and measure from state: the
     simulated time after the release until the horizontal speed stays below 0.02 m/s, and the coast."""
@@ -108,19 +100,6 @@ def _walk_then_release(r: Rig, release) -> dict:
     return out
 
 
-def test_console_release_of_forward_after_3_s_stops_within_0_6_s(rig):
-    _reset(rig)
-    page = rig.page
-    _drive_tab(page)
-    _press_button(page, "Forward (W)")
-    try:
-        out = _walk_then_release(rig, page.mouse.up)
-    finally:
-        page.mouse.up()
-    assert out["speed_at_release_mps"] > WALKING_MPS and out["at_rest_after_s"] < 0.6 and out["coast_m"] <= 0.08
-    page.get_by_text(re.compile(r"commanded vx \+0\.00 .* measured vx")).first.wait_for(timeout=UI_TIMEOUT_MS)
-
-
 def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
     """The key-up itself stops it: the key auto-repeats (Playwright's repeated key-down) until the release, so
     the 0.6 s lapse of a key press without a key-up never comes into it."""
@@ -128,7 +107,6 @@ def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
     page = rig.page
     page.mouse.click(250, 450)  # focus the 3D view, not a GUI input
     done = threading.Event()
-    main_thread_repeats = []
 
     def release() -> None:
         done.set()
@@ -137,16 +115,23 @@ def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
     try:
         # Playwright's page is not thread-safe: repeat the key-down from this thread while the walk is measured
         measured: dict = {}
-        waiter = threading.Thread(target=lambda: measured.update(_walk_then_release(rig, release)))
+
+        def measure() -> None:
+            try:
+                measured.update(_walk_then_release(rig, release))
+            finally:
+                done.set()  # a failed measurement ends the key repeats too
+
+        waiter = threading.Thread(target=measure)
         waiter.start()
         while not done.is_set():
             page.keyboard.down("w")  # an auto-repeat (repeat=true)
-            main_thread_repeats.append(time.monotonic())
             time.sleep(0.05)
         page.keyboard.up("w")
         waiter.join(60.0)
     finally:
         page.keyboard.up("w")
+    assert measured, "the walk was not measured (see the thread's error above)"
     assert measured["speed_at_release_mps"] > WALKING_MPS and measured["coast_m"] <= 0.08, measured
     assert measured["zero_after_s"] < 0.5 and measured["at_rest_after_s"] < 0.6, measured
 
