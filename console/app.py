@@ -433,7 +433,7 @@ class Console:
                 by_operator[who].notify(f"{command or 'command'} refused: {message.removeprefix(f'{command}: ')}")
                 if command in ANSWERED:
                     by_operator[who].answer(command, message.removeprefix(f"{command}: "), ok=False)
-            elif kind == command and kind in ANSWERED and who in by_operator and not event.get("stage"):
+            elif kind == command and kind in ("gait", "params", "push") and who in by_operator:  # loads: their own
                 by_operator[who].answer(command, message, ok=True)
             if kind == "push":
                 self.pushes.accepted(event)
