@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install test demo bench crossings lint terrains clean chromium
+.PHONY: install kernels test demo bench crossings lint terrains clean chromium
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -20,10 +20,15 @@ install: $(STAMP)
 chromium:
 	@test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
 
-test: $(STAMP) chromium
+# numba compiles the tick's kernels once into __pycache__ (tens of seconds on a fresh clone); every later
+# process, the tests' many backends included, loads them from there
+kernels: $(STAMP)
+	$(PY) -c "import backend.control.controller, backend.world.sim"
+
+test: $(STAMP) chromium kernels
 	$(PY) -m pytest -q
 
-demo: $(STAMP)
+demo: $(STAMP) kernels
 	$(VENV)/bin/hexapod demo
 
 bench: $(STAMP)
