@@ -82,7 +82,7 @@ def test_cli_backend_refuses_a_bad_terrain_file_naming_it(tmp_path):
     [
         (["--terrain", "/no/such.pcd"], 1, "No such file"),
         (["--terrain", "static/terrains/ramp.laz", "--gait", "flying"], 2, "unknown gait"),
-        (["--terrain", "static/terrains/ramp.laz", "--vx", "5"], 1, "speed must be in"),
+        (["--terrain", "static/terrains/ramp.laz", "--vx", "5"], 2, "speed must be within +-1 m/s"),  # the CLI, at once
         (["--terrain", "static/terrains/ramp.laz", "--start-dy", "3"], 1, "start offset must be within"),
         (["--terrain", "static/terrains/ramp.laz", "--start-dy", "inf"], 2, "expected a finite number"),
     ],
