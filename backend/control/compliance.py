@@ -5,10 +5,9 @@
     (20) commanded foot = planned foot + dX
 
 Sign: F is the ground's force on the foot (world frame, as ``SensorFrame``
-reports it) and dF = F_measured - F_desired. The paper writes dF = Fd - Fact
-with F the foot's force on the ground, which is the same quantity. So an
-unexpected upward ground force gives dX > 0 in z: the foot retracts, and a
-foot pressed sideways gives way sideways.
+reports it) and dF = F_measured - F_desired (the paper's dF = Fd - Fact with F
+the foot's force on the ground: the same quantity). An unexpected upward
+ground force gives dX > 0 in z: the foot retracts.
 
 Discretisation at the control tick is the exact zero-order hold of (18): with
 state s = (dX, dX'), s(k+1) = Ad s(k) + Bd dF(k), Ad = exp(A dt), Bd = the
@@ -16,78 +15,31 @@ integral of exp(A t) b over one tick, A = [[0, 1], [-Kd/Md, -Bd/Md]],
 b = (0, 1/Md). Its step response equals the analytic second-order response at
 every tick (tested), and it is stable for every stable (Md, Bd, Kd).
 
-Desired force per phase: swing zero (any force is unexpected); stance, for
-the impedance, a tracked value, the measured force itself, so dF = 0 and a
-support foot's offset relaxes to zero with the impedance's own dynamics. A
-support foot must not chase its load through the impedance: with the ground
-rigid and the servo stiff, that force loop rings at ~20 Hz (measured with the
-Kalman-filtered force as the tracked value).
+Desired force per phase: swing zero (any force is unexpected); stance the
+measured force itself (dF = 0: a support's offset relaxes with the impedance's
+own dynamics instead of chasing its load).
 
-Stance load limit: the tracked value is capped at ``load_limit_ratio`` (1.05)
-times the most the foot carries standing still, its largest static share of
-the weight over the support sets of its gait (:func:`largest_shares_n`; the
-tripod's middle foot 0.43 W, its corners 0.29 W). Above the cap dF > 0, and
-the foot gives way to the excess.
-- A tripod walking on level ground touches the cap in a fifth of its ticks,
-  by 5 N at the median (0.6 mm of give).
-- The dynamic overloads go far past it: a foot landing on a brick while the
-  other tripod still stands, or a tripod catching the body at the swap. Both
-  reach 1.5x the share and more on the servo's stiffness (1 mm of screw error
-  is 400 N). With the cap the impedance sheds them at about dF / Bd.
-- On 20 mm bricks (seed 0) the 10 ms peak fell from 674 N to 622 N, against
-  833 N with compliance off (docs/performance.md).
-- The statics are determinate on three feet, so the cap cannot move a
-  tripod's load. It only keeps the servo from holding the peak.
-- The cap rises to any load the foot has held for ``load_limit_follow_s``
-  (0.5 s), so it acts on sudden overloads only: a foot that stays above its
-  share, on six uneven feet, carries the load on its servo again. Without
-  that, a front foot on bricks.laz gave way by 2 cm for 6 s under a steady
-  450 N, and the pitched robot fell.
+Stance load limit (blind walking only; off in the carrying gaits and on a
+map, ``update(..., limit_loads=False)``): the tracked value is capped at
+``load_limit_ratio`` times the foot's largest static share of the weight over
+the support sets of its gait (:func:`largest_shares_n`); above the cap the
+foot gives way to the excess. The cap rises to any load the foot has held for
+``load_limit_follow_s``, so it acts on sudden overloads only.
 
-The controller limits loads only when walking blind (``update(...,
-limit_loads=False)`` on a map). On the bundled scans the cap made the walks
-faster, but no safer. Without the follow, bricks.laz from 50 starts had 2 falls
-where main has none. With it, rubble.pcd fell from its documented start, and
-bricks.laz ran out of time from its own.
-
-Each support's share of the weight is tracked by a slow loop of its own
-(stance load sharing, :meth:`ComplianceController.share_load`): a support
-that has stood for ``load_settle_s`` moves up at ``load_share_rate_m_per_n_s``
-per newton above its share (down per newton below), the share being the
-least-squares load with the measured total and centre of pressure
-(:func:`load_shares_n`), so the correction squeezes load between feet without
-pushing the body; a support hanging out of contact reaches down. With six
-stiff legs a sub-millimetre error otherwise decides which feet carry the
-robot (on ramp.laz three supports hung in the air). Level is the posture
+Stance load sharing (:meth:`ComplianceController.share_load`): a support that
+has stood for ``load_settle_s`` moves up at ``load_share_rate_m_per_n_s`` per
+newton above its least-squares share of the measured total and centre of
+pressure (:func:`load_shares_n`), down per newton below; level is the posture
 block's job (:mod:`backend.control.posture`).
 
 Touch-downs: a swing foot on its way down whose contact the observer reports
-has touched down: the block measures where it is and hands that to the
-planner, which holds the foot there as a support; the impedance offset is
-re-based so the command does not jump, and its rate is zeroed so the foot does
-not rebound off the ground (the difference then relaxes with the impedance's
-own dynamics).
-
-Where a touched-down foot is (leg odometry): the forward kinematics of every
-leg's encoders gives the feet in the body frame, rotated into the world by the
-measured roll and pitch (the planner's yaw). The body's position is the one
-that puts the supporting feet (in contact, not swinging) on their footholds:
-p = median_j (foothold_j - R f_j) per axis (the median, because a foot that
-slid off a brick's edge after it landed would drag a mean with it: measured,
-one such foot put the next three footholds 5 mm high); the new foot is
-p + R f_leg. Placing it at the *commanded* body pose instead would add the
-loaded legs' sag (the real body rides ~2-6 mm below the plan) to every
-foothold, and the body height planned above the footholds would ratchet up by
-that much at every step: the robot would never find itself at rest, and the
-blind swings, aimed at the flat ground z = 0, reach ever deeper below it.
-
-On a terrain map the controller asks for the commanded pose instead (no
-attitude given): the swings aim at the map's heights, matched to the
-footholds (``MappedGround.calibrate``), so a drift of the footholds moves the
-expected ground with them; and measured, the walks across the bundled scans
-did no better with the odometry (ramp.laz 1.37 m instead of 1.66 m,
-rubble.pcd 0.94 m instead of 1.36 m, bricks.laz 1.28 m either way;
-docs/performance.md).
+has touched down; the block hands where it is to the planner, re-bases the
+impedance offset (no jump in the command) and zeroes its rate (no rebound).
+Where it is (leg odometry, when an attitude is given): the body position that
+puts the supporting feet on their footholds, p = median_j (foothold_j - R f_j)
+per axis, then p + R f_leg; without an attitude (on a map), the commanded
+pose. The measurements behind these choices are in docs/performance.md
+("Compliance: the measurements behind the design").
 """
 
 from __future__ import annotations

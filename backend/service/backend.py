@@ -21,7 +21,6 @@ import dataclasses
 import math
 import threading
 import time
-import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,25 +30,24 @@ import zenoh
 
 from backend.control.command import limits as command_limits
 from backend.control.compliance import ComplianceConfig
-from backend.control.controller import Command, Controller, validate_command
+from backend.control.controller import Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.plan_worker import ProcessRunner
 from backend.control.posture import PostureConfig
-from backend.loading.files import BUNDLED_TERRAINS, TerrainFileError, resolve_terrain_path
-from backend.loading.index import documented_start
+from backend.loading.files import BUNDLED_TERRAINS
 from backend.loading.worker import (
     MAX_UPLOAD_BYTES,
     GroundLoader,
-    TerrainJob,
-    TerrainResult,
     TerrainWorker,
     map_message,
 )
 from backend.params import bounds_of
+from backend.service.commands import CommandHandling
 from backend.service.intake import Intake, IntakeConfig, Received, pull_estops, pull_samples
-from backend.service.lease import ControlLease, LeaseHeldError
+from backend.service.lease import ControlLease
 from backend.service.pacing import Pacer
 from backend.service.publishing import Outgoing, StatePublisher, event_message
+from backend.service.terrain_swaps import TerrainSwaps
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, declare_access_queryable, open_session, read_users
 from backend.wire.protocol import Keys, ProtocolError
@@ -59,13 +57,6 @@ from backend.world.sim import SimRobot
 from robot_model.geometry import REFERENCE, RobotGeometry
 
 V = protocol.PROTOCOL_VERSION  # of every reply the backend makes
-STAGE_TEXT = {  # a terrain load's stages, as its progress events say them
-    "parse": "reading the file",
-    "clean": "cleaning the cloud",
-    "map": "mapping the region of interest",
-    "poses": "looking for places to stand",
-    "world": "building the simulated world",
-}
 # Puts per second per command key that zenoh passes from one remote session (the rest it drops in Rust, unseen
 # and uncounted): a flood of 50-400 k/s reaches Python at this rate, where the intake's per-sender limit counts it.
 INGRESS_RATE_HZ = 2000.0
@@ -107,7 +98,7 @@ class ServiceConfig:
                 raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
 
 
-class Backend:
+class Backend(TerrainSwaps, CommandHandling):
     """Sim + controller + Zenoh. ``with Backend(...) as b: b.run(stop_event)``."""
 
     def __init__(
@@ -201,95 +192,6 @@ class Backend:
         self._session = None  # type: ignore[assignment]
         self.controller.close()
 
-    def _terrain_stage(self, job: TerrainJob, stage: str) -> None:
-        """The terrain worker's thread: a job entered a stage (an event for the uploader's progress)."""
-        what = STAGE_TEXT.get(stage, stage)
-        self._async_events.append(
-            self._loop_event("terrain", f"terrain {job.name}: {what}", operator=job.operator, stage=stage)
-        )
-
-    def _on_map_query(self, query: zenoh.Query) -> None:
-        """Zenoh callback: the loaded ground, or with ``source=lidar`` the map the robot's sweeps built."""
-        if _selector_parameters(str(query.parameters)).get("source") != "lidar":
-            query.reply(query.key_expr, self._map_bytes)
-        elif self._mapped_bytes is None:
-            query.reply_err(protocol.encode({"v": V, "reason": "no LIDAR sweep yet: send cmd/lidar first"}))
-        else:
-            query.reply(query.key_expr, self._mapped_bytes)
-
-    def _on_terrain_upload(self, query: zenoh.Query) -> None:
-        """Zenoh callback: hand the upload to the terrain worker; the reply comes when it is swapped in or refused."""
-        params = _selector_parameters(str(query.parameters))
-        size = len(query.payload) if query.payload is not None else 0
-        data = query.payload.to_bytes() if query.payload is not None and size <= self.config.max_upload_bytes else b""
-
-        def reply(accepted: bool, body: dict) -> None:
-            try:
-                payload = protocol.encode(body)
-            except (TypeError, ValueError):  # never leave a query unanswered: the reason alone
-                accepted, payload = (
-                    False,
-                    protocol.encode({"v": V, "accepted": False, "reason": str(body.get("reason"))}),
-                )
-            if accepted:
-                query.reply(query.key_expr, payload)
-            else:
-                query.reply_err(payload)
-            query.drop()
-
-        start: tuple[float, float, float] | None = None
-        if any(k in params for k in ("x_m", "y_m", "yaw_rad")):
-            try:
-                start = tuple(float(params.get(k, 0.0)) for k in ("x_m", "y_m", "yaw_rad"))  # type: ignore[assignment]
-                if not all(math.isfinite(v) and abs(v) <= protocol.MAX_RESET_OFFSET_M for v in start):  # type: ignore[union-attr]
-                    raise ValueError
-            except ValueError:
-                reason = "start pose x_m, y_m, yaw_rad must be finite numbers within 1000 m"
-                reply(False, {"v": V, "accepted": False, "reason": reason})
-                return
-        roi: tuple[float, float, float, float] | None = None
-        if "roi" in params:
-            try:
-                roi = tuple(float(v) for v in params["roi"].split(","))  # type: ignore[assignment]
-                if len(roi) != 4 or not all(math.isfinite(v) for v in roi) or not (roi[0] < roi[1] and roi[2] < roi[3]):
-                    raise ValueError
-            except ValueError:
-                reply(False, {"v": V, "accepted": False, "reason": "roi must be x0,x1,y0,y1 [m] with x0 < x1, y0 < y1"})
-                return
-        name = params.get("name", "upload")
-        try:
-            operator = self.keys.terrain_sender(str(query.key_expr))  # who, from the key the ACL let them use
-        except ProtocolError as err:
-            reply(False, {"v": V, "accepted": False, "reason": str(err)})
-            return
-        if size > self.config.max_upload_bytes:  # not copied out of zenoh's buffer
-            reason = f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
-            reply(False, {"v": V, "accepted": False, "reason": reason})
-            return
-        holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
-        if holder is not None and holder != operator:
-            reply(
-                False,
-                {"v": V, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
-            )
-            return
-        self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
-
-    def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] | None = None) -> None:
-        """Load a terrain file before the loop starts (``--terrain``), at ``start_xy_yaw`` (default: a bundled
-        sample's documented start, else the best start pose found); ValueError / OSError saying why."""
-        start_xy_yaw = start_xy_yaw or documented_start(path)
-        outcome: list[tuple[bool, dict]] = []
-        self._terrain.submit(
-            TerrainJob(path.name, None, path, start_xy_yaw, lambda ok, body: outcome.append((ok, body)))
-        )
-        while not outcome:
-            time.sleep(0.01)
-            self._apply_terrain_results()
-        ok, body = outcome[0]
-        if not ok:
-            raise ValueError(body["reason"])
-
     # ---------------------------------------------------------------- the loop
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
@@ -353,48 +255,6 @@ class Backend:
         observed = int(self._lidar.mapped.observed.sum())
         message = f"LIDAR sweep done: {self._lidar.swept_points} points, {observed} map cells observed"
         return [self._loop_event("lidar", message)]
-
-    def _apply_terrain_results(self) -> None:
-        """Swap in a terrain the worker has made ready (or pass on its refusal)."""
-        while self._terrain.results:
-            result = self._terrain.results.popleft()
-            job = result.job
-            holder = self._lease.holder
-            if result.sim is not None and holder is not None and holder != job.operator:
-                result = TerrainResult(job, None, f"control is held by {holder!r}; you ({job.operator!r}) can watch")
-            if result.sim is None:
-                short = f"terrain {job.name} of {job.operator} refused; the reason went to them alone"
-                self._async_events.append(self._loop_event("refused", short, command="terrain", operator=job.operator))
-                job.reply(False, {"v": V, "accepted": False, "reason": result.reason, **result.details})
-                continue
-            self._lidar.stop(self.sim)
-            self._lidar.reset_map()
-            self._mapped_bytes = None
-            self.sim = result.sim
-            assert job.start_xy_yaw is not None
-            self.frame = self.sim.reset(*self.sim.standing_pose(*job.start_xy_yaw), time_s=self.frame.time_s)
-            self.controller.reset(self.frame)
-            self.controller.set_terrain(result.metrics)
-            self.controller.set_stairs(result.stairs)
-            self._command = Command()
-            self._velocity_heard_s = self._velocity_stamp_s = None
-            self.terrain_name = job.name
-            assert self.sim.ground is not None
-            self._map_bytes = result.map_bytes
-            ny, nx = self.sim.ground.shape
-            message = f"terrain {job.name} loaded ({nx} x {ny} cells) in {result.load_s:.2f} s; robot standing"
-            self._async_events.append(self._loop_event("terrain", message, operator=job.operator, command="terrain"))
-            job.reply(
-                True,
-                {
-                    "v": protocol.PROTOCOL_VERSION,
-                    "accepted": True,
-                    "name": job.name,
-                    "shape": [ny, nx],
-                    "load_s": result.load_s,
-                    "start_xy_yaw": list(job.start_xy_yaw),
-                },
-            )
 
     def _status(self) -> dict[str, Any]:
         lease = self._lease
@@ -503,122 +363,6 @@ class Backend:
             return
         self._publisher.reply(key, body)
 
-    def _apply(self, command: protocol.Cmd, received_s: float) -> str | None:
-        """Apply one parsed command; returns an event message, or raises ProtocolError with the refusal."""
-        if isinstance(command, protocol.EstopCmd):  # anyone with command rights may stop the robot
-            self.controller.estop()
-            self._command = dataclasses.replace(self._command, vx_mps=0.0, vy_mps=0.0, yaw_rate_rad_s=0.0)
-            return f"e-stop by {command.operator}: motion frozen until reset"
-        self._check_lease(command, received_s)
-        if isinstance(command, protocol.LeaseCmd):
-            return self._lease_message(command)
-        if self.controller.estopped and not isinstance(command, protocol.ResetCmd):
-            raise ProtocolError("e-stop is engaged: send reset first")
-        if isinstance(command, protocol.VelocityCmd):
-            return self._apply_velocity(command, received_s)
-        if isinstance(command, protocol.GaitCmd):
-            if command.requested is None:
-                self._set(dataclasses.replace(self._command, auto_gait=True))
-                return f"auto gait requested by {command.operator}: chosen from the terrain ahead and the margin"
-            gait = command.requested
-            refusal = self.controller.carry_refusal(gait)  # asked now, so that a later stop does not take it up
-            if refusal is not None:
-                raise ProtocolError(f"{gait.value} refused: {refusal}")
-            self._set(dataclasses.replace(self._command, gait=gait, params=DEFAULT_PARAMS[gait], auto_gait=False))
-            return f"gait {gait.value} requested by {command.operator}"
-        if isinstance(command, protocol.ParamsCmd):
-            gait = self._command.gait or Gait.TRIPOD
-            current = self._command.params or DEFAULT_PARAMS[gait]
-            try:
-                params = dataclasses.replace(current, **command.values)
-            except ValueError as err:
-                raise ProtocolError(str(err)) from None
-            self._set(dataclasses.replace(self._command, gait=gait, params=params))
-            return f"{gait.value} parameters set: {command.values}"
-        if isinstance(command, protocol.PushCmd):
-            self._set(dataclasses.replace(self._command, push=command.request))
-            return f"push {list(command.request.force_w_n)} N for {command.request.duration_s:g} s"
-        if isinstance(command, protocol.ResetCmd):
-            return self._reset(command)
-        if isinstance(command, protocol.LidarCmd):
-            return self._lidar_command(command)
-        assert isinstance(command, protocol.TerrainCmd)
-        try:  # checked here without opening anything; the worker opens it without blocking
-            path = resolve_terrain_path(command.path, self.config.terrain_dirs, self._terrain.max_upload_bytes)
-        except TerrainFileError as err:
-            raise ProtocolError(f"terrain refused: {err}") from None
-        operator = command.operator
-        reply = lambda accepted, body: self._reply_privately(operator, {**body, "command": "terrain"})  # noqa: E731
-        job = TerrainJob(path.name, None, path, documented_start(path), reply, operator)
-        reason = self._terrain.submit(job)  # the outcome comes as a "terrain" or "refused" event
-        if reason is not None:
-            raise ProtocolError(reason)
-        return f"loading terrain {path.name}"
-
-    def _lidar_command(self, command: protocol.LidarCmd) -> str:
-        if command.action == "stop":
-            self._lidar.stop(self.sim)
-            return f"LIDAR sweep stopped by {command.operator}"
-        if self._lidar.active:
-            raise ProtocolError("a LIDAR sweep is already running")
-        self._lidar.start(self.sim, self.frame)
-        half_turn_s = 180.0 / self._lidar.config.spindle_rate_deg_s
-        return f"LIDAR sweep started by {command.operator} (half a spindle turn, {half_turn_s:.1f} s)"
-
-    def _set(self, command: Command) -> None:
-        reason = validate_command(command, self.geom)
-        if reason is not None:
-            raise ProtocolError(reason)
-        self._command = command
-
-    def _apply_velocity(self, command: protocol.VelocityCmd, received_s: float) -> None:
-        if (
-            command.stamp_s is not None
-            and self._velocity_stamp_s is not None
-            and command.stamp_s < self._velocity_stamp_s
-        ):
-            return None  # older than one already applied: arrived out of order
-        was_moving = (self._command.vx_mps, self._command.vy_mps, self._command.yaw_rate_rad_s) != (0.0, 0.0, 0.0)
-        self._set(
-            dataclasses.replace(
-                self._command, vx_mps=command.vx_mps, vy_mps=command.vy_mps, yaw_rate_rad_s=command.yaw_rate_rad_s
-            )
-        )
-        self._velocity_heard_s, self._velocity_stamp_s = received_s, command.stamp_s
-        if was_moving and (command.vx_mps, command.vy_mps, command.yaw_rate_rad_s) == (0.0, 0.0, 0.0):
-            # an operator let go: stop as the deadman does (swinging feet land early), not at the step's end
-            self.controller.halt(f"stop from {command.operator}")
-        return None  # velocity commands stream at 10+ Hz: no event each
-
-    def _reset(self, command: protocol.ResetCmd) -> str:
-        position, rotation = self.sim.standing_pose(command.x_m, command.y_m, command.heading_rad)
-        try:
-            self.frame = self.sim.reset(position, rotation, time_s=self.frame.time_s)
-        except ValueError as err:
-            raise ProtocolError(f"reset refused: {err}") from None
-        self._lidar.stop(self.sim)
-        self.controller.reset(self.frame)
-        self._command = Command()
-        self._velocity_heard_s = self._velocity_stamp_s = None
-        return f"reset by {command.operator}: standing at ({command.x_m:g}, {command.y_m:g}) m"
-
-    def _check_lease(self, command: protocol.Cmd, received_s: float) -> None:
-        if isinstance(command, protocol.LeaseCmd) and command.action == "release":
-            return
-        try:
-            self._lease.claim(command.operator, received_s)
-        except LeaseHeldError as err:
-            raise ProtocolError(str(err)) from None
-
-    def _lease_message(self, command: protocol.LeaseCmd) -> str | None:
-        if command.action == "release":
-            holder = self._lease.holder
-            if holder is not None and holder != command.operator:
-                raise ProtocolError(f"control is held by {holder!r}; only they can release it")
-            released = self._lease.release(command.operator)
-            return f"{command.operator} released control" if released else None
-        return f"{command.operator} holds control" if command.action == "acquire" else None
-
     # ---------------------------------------------------------------- queries
 
     def _describe(self) -> dict:
@@ -663,12 +407,6 @@ class Backend:
             "lidar_scan": True,  # cmd/lidar sweeps
             "compliance": cfg.compliance,  # the swings feel for the ground and plan on a loaded terrain's map
         }
-
-
-def _selector_parameters(text: str) -> dict[str, str]:
-    """``name=a.pcd;x_m=1`` or ``name=a.pcd&x_m=1`` -> {"name": "a.pcd", "x_m": "1"}."""
-    pairs = [p.partition("=") for p in text.replace("&", ";").split(";") if p]
-    return {urllib.parse.unquote(key): urllib.parse.unquote(value) for key, _, value in pairs}
 
 
 def run_backend(
