@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from backend.wire import protocol
 from backend.wire.protocol import ProtocolError
 from tests.procs import backend, client, free_port, wait_online, wait_until
 
@@ -40,7 +41,7 @@ def test_service_state_arrives_at_the_configured_rate(robot):
     rate = (robot.states_received - n0) / (time.monotonic() - t0)
     assert 0.8 * RATE_HZ < rate < 1.05 * RATE_HZ  # publishing is paced by wall-clock; a loaded CI machine lags
     state = robot.state
-    assert state["v"] == 1 and state["robot_id"] == "hexapod" and state["gait"] == "tripod"
+    assert state["v"] == protocol.PROTOCOL_VERSION and state["robot_id"] == "hexapod" and state["gait"] == "tripod"
     assert state["body"]["pos_m"][2] == pytest.approx(0.819, abs=0.005)
     assert len(state["legs"]) == 6 and all(leg["contact"] for leg in state["legs"])
     assert sum(leg["force_n"][2] for leg in state["legs"]) == pytest.approx(1275, rel=0.1)
@@ -234,4 +235,5 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
     assert state["t_s"] - state0["t_s"] > 0.5 * elapsed  # the loop kept ticking (speed 1, loaded machine)
     assert state["gait"] == state0["gait"] and not state["estop"]
     assert np.allclose(state["body"]["pos_m"], state0["body"]["pos_m"], atol=0.005)
-    assert state["command"] == {"vx_mps": 0.0, "vy_mps": 0.0, "yaw_rate_rad_s": 0.0}
+    command = state["command"]
+    assert (command["vx_mps"], command["vy_mps"], command["yaw_rate_rad_s"]) == (0.0, 0.0, 0.0)

@@ -97,3 +97,10 @@ def test_terrain_files_read_never_blocks_or_follows_a_swapped_in_fifo_or_link(fo
     sparse_file(path, LIMIT + 1)
     with pytest.raises(TerrainFileError, match="over the 268,435,456 byte limit"):
         read_terrain_file(path, LIMIT)
+
+
+def test_the_bundled_terrain_folder_and_its_index_are_where_the_loaders_look():
+    from backend.loading.files import BUNDLED_TERRAINS
+    from backend.loading.index import SAMPLES_INDEX
+
+    assert (BUNDLED_TERRAINS / "bricks.laz").is_file() and SAMPLES_INDEX.is_file()

@@ -134,3 +134,11 @@ def test_wire_published_json_schema_is_the_structs_own():
     assert velocity["properties"]["vx_mps"]["maximum"] == limits.MAX_SPEED_MPS
     assert velocity.get("additionalProperties") is False  # strict: unknown fields are refused
     assert json.loads(SCHEMA.read_text()) == schema, "regenerate: python -m backend.wire.messages > " + str(SCHEMA)
+
+
+def test_numpy_values_encode_as_plain_json_numbers():
+    """A terrain reply's start pose and overview come from numpy: they go out as numbers and lists."""
+    import numpy as np
+
+    body = {"start": (np.float64(1.25), np.float32(-0.5)), "shape": np.array([3, 4]), "nan": float("nan")}
+    assert messages.encode(body) == b'{"start":[1.25,-0.5],"shape":[3,4],"nan":null}'

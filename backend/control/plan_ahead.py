@@ -17,8 +17,8 @@ simulated time, or a worker process), and takes finished plans back:
   the hold;
 * a touch-down re-plan (``touch_down``) is asked for the instant
   ``interrupt_lead_s`` ahead and adopted from then on when ready; one that
-  comes later than ``grace_s`` after its instant is dropped with an event
-  (the swing runs on, as it would have without the request).
+  comes later than ``grace_s`` after its instant is asked again from a later
+  instant (with an event), while the step lasts: a halt is never lost.
 
 Per tick the cost is a non-blocking poll of the runner, a few hundred bytes
 of messages, and at most one unpickling of a planned replica (~4 KB, ~0.1 ms,
@@ -75,6 +75,7 @@ class _Pending:
     start_s: float
     step_index: int
     step_out: bool
+    ask: Interrupt  # as sent: asked again, from a later instant, when its plan comes too late
 
 
 def coast(state: PlannedState, dt_s: float) -> PlannedState:
@@ -183,12 +184,15 @@ class PlanAhead:
         pending = self._pending
         if pending is not None and pending.step_index == step.index and (pending.step_out or step_out_w_m is None):
             return False
-        self._next_request += 1
-        start = time_s + self.ahead.interrupt_lead_s
         out = None if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float).copy()
-        self._pending = _Pending(self._next_request, start, step.index, out is not None)
-        self._send(Interrupt(self._next_request, start, reason, body_height_m, out))
+        self._ask_interrupt(time_s, step.index, Interrupt(0, 0.0, reason, body_height_m, out))
         return True
+
+    def _ask_interrupt(self, time_s: float, step_index: int, ask: Interrupt) -> None:
+        self._next_request += 1
+        ask = replace(ask, request_id=self._next_request, start_s=time_s + self.ahead.interrupt_lead_s)
+        self._pending = _Pending(ask.request_id, ask.start_s, step_index, ask.step_out_w_m is not None, ask)
+        self._send(ask)
 
     # --- the tick ------------------------------------------------------------------------
     def update(self, time_s: float, contact: tuple[bool, ...] | None = None) -> PlannedState:
@@ -244,9 +248,12 @@ class PlanAhead:
         result = self._interrupts.pop(pending.request_id, None)
         late_s = time_s - pending.start_s
         if result is None:
-            if late_s > self.ahead.grace_s + 1e-9:
-                self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan late: the step runs on"))
+            if late_s > self.ahead.grace_s + 1e-9:  # too late to join smoothly: asked again from a later instant
                 self._pending = None
+                step = self.view._step
+                if step is not None and step.index == pending.step_index and step.swings and not step.held:
+                    self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan late: asked again"))
+                    self._ask_interrupt(time_s, step.index, pending.ask)
             return
         self._pending = None
         step = self.view._step

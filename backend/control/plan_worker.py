@@ -49,10 +49,11 @@ from robot_model.geometry import N_LEGS
 
 WORKER_START_S = 60.0  # the planner process imports numpy, scipy and the planner before its first plan
 READY, STOP = b"ready", b""  # from the worker once imported; to the worker: exit
-WORKER_JOIN_S = 2.0
-# On a loaded machine the tick's process gets the CPU before the planner's: a plan a little later only
-# makes the tick coast or hold, a tick late misses the servo deadline.
-WORKER_NICENESS = 10  # a worker process that has not exited this long after its stop message is terminated
+WORKER_JOIN_S = 2.0  # a worker process that has not exited this long after its stop message is terminated
+# On a loaded machine the tick's process gets the CPU before the planner's (a plan a little later only makes
+# the tick coast or hold, a tick late misses the servo deadline), but not so much before that a busy
+# machine starves the planner: at 10 a suite on two cores held the robot's stops back by seconds.
+WORKER_NICENESS = 4
 
 
 class SharedObjects:

@@ -22,7 +22,7 @@ import os
 import stat
 from pathlib import Path
 
-BUNDLED_TERRAINS = Path(__file__).parents[1] / "static" / "terrains"
+BUNDLED_TERRAINS = Path(__file__).parents[2] / "static" / "terrains"
 
 
 class TerrainFileError(ValueError):

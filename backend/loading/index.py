@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-SAMPLES_INDEX = Path(__file__).parents[1] / "static" / "terrains" / "index.json"
+SAMPLES_INDEX = Path(__file__).parents[2] / "static" / "terrains" / "index.json"
 
 
 def read_index(index: Path = SAMPLES_INDEX) -> list[dict[str, Any]]:

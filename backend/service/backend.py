@@ -32,6 +32,7 @@ from backend.control.command import limits as command_limits
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
+from backend.control.plan_ahead import PlanAheadConfig
 from backend.control.plan_worker import ProcessRunner
 from backend.control.posture import PostureConfig
 from backend.loading.files import BUNDLED_TERRAINS
@@ -62,6 +63,7 @@ V = protocol.PROTOCOL_VERSION  # of every reply the backend makes
 INGRESS_RATE_HZ = 2000.0
 RING_SIZE = 16384  # commands zenoh holds for the loop (newest kept): 8 ticks of the fastest flood
 ESTOP_SUFFIX = "/estop"  # the last chunk of an e-stop's key, whoever sends it
+INTERRUPT_LEAD_S = 0.02  # the planner process has this long to re-plan a touch-down before it is due
 UPLOAD_SLACK_BYTES = 64 * 1024  # zenoh's message limit: the upload limit plus the query's own framing
 
 
@@ -126,6 +128,8 @@ class Backend(TerrainSwaps, CommandHandling):
             compliance_config=ComplianceConfig(enabled=config.compliance),
             posture_config=PostureConfig(),
             planner_runner=ProcessRunner(),  # steps planned ahead in a worker process, off the tick
+            # a touch-down re-plan (a halt, a late foot) is asked for 20 ms ahead, so its plan is ready by then
+            plan_ahead_config=PlanAheadConfig(interrupt_lead_s=INTERRUPT_LEAD_S),
         )
         self.frame = self.sim.read()
         self.controller.reset(self.frame)

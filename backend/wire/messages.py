@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 import msgspec.inspect
+import numpy as np
 from msgspec import Meta, Struct
 
 from backend.control.command import (
@@ -168,7 +169,16 @@ COMMAND_TYPES: dict[str, type[Command]] = {
 }
 COMMAND_NAMES = tuple(COMMAND_TYPES)
 _COMMAND_DECODERS = {name: msgspec.json.Decoder(cls) for name, cls in COMMAND_TYPES.items()}
-_ENCODER = msgspec.json.Encoder()
+
+
+def _numpy_values(value: Any) -> Any:
+    """msgspec's hook for what it does not know: numpy scalars and arrays as plain numbers and lists."""
+    if isinstance(value, np.generic | np.ndarray):
+        return value.tolist()
+    raise NotImplementedError(f"Encoding objects of type {type(value).__name__} is unsupported")
+
+
+_ENCODER = msgspec.json.Encoder(enc_hook=_numpy_values)
 
 
 def _problem(what: str, err: Exception, cls: type | None = None) -> str:
