@@ -429,7 +429,9 @@ class Console:
             if kind == "terrain" and event.get("stage"):
                 self.loads.stage(event)
             command = event.get("command")
-            if kind == "refused" and who in by_operator:
+            # a terrain refusal's event is a short line (the reason went to its sender alone): the console's own
+            # upload shows the reason from its reply (console.terrain_loads), so the event answers nothing here
+            if kind == "refused" and who in by_operator and command != "terrain":
                 by_operator[who].notify(f"{command or 'command'} refused: {message.removeprefix(f'{command}: ')}")
                 if command in ANSWERED:
                     by_operator[who].answer(command, message.removeprefix(f"{command}: "), ok=False)
