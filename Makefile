@@ -31,11 +31,13 @@ test: $(STAMP) chromium kernels
 demo: $(STAMP) kernels
 	$(VENV)/bin/hexapod demo
 
-bench: $(STAMP)
+bench: $(STAMP) kernels
 	$(PY) bench/run.py
 	$(PY) bench/service.py
 	$(PY) bench/flood.py
 	$(PY) bench/loop.py
+	$(PY) bench/upload.py
+	$(PY) bench/plan_ahead.py
 
 # every bundled terrain in auto from three starts (~10 min on two cores): bench/crossings.json
 crossings: $(STAMP)
