@@ -173,6 +173,19 @@ def test_plan_ahead_no_plan_yet_holds_the_stance_from_the_start(geom) -> None:
     assert not has_fallen(frame, geom) and abs(frame.body_pos_w_m[0]) < 0.01
 
 
+def test_plan_ahead_a_planner_slower_than_a_hold_catches_up_and_the_robot_walks(geom) -> None:
+    """Every plan 0.4 s late in simulated time, twice a hold of the stance (a starved planner process): each
+    hold in a row lasts twice the one before, so the plan for a hold's end comes in time and the robot
+    walks. With holds of a fixed length no plan would ever be taken up."""
+    latency_s = 0.4
+    controller = _sensing(geom, planner_runner=SyncRunner(latency_ticks=round(latency_s / 0.002)))
+    bodies, events = _walk(geom, controller, 8.0, Command(0.1, gait=Gait.TRIPOD))
+    plans = [message for kind, message in events if kind == "plan"]
+    assert plans and all("not planned yet" in m for m in plans)
+    assert bodies[-1, 0] > 0.1, bodies[-1]
+    assert np.all(np.abs(bodies[:, 1]) < 0.05)
+
+
 def test_plan_ahead_refuses_bad_settings() -> None:
     with pytest.raises(ValueError, match="latency_ticks"):
         SyncRunner(latency_ticks=-1)

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from backend.service.intake import IntakeConfig
 from backend.wire.client import RobotClient
 from backend.wire.link import LinkOptions
 from tests.procs import backend, free_port, wait_online
@@ -63,21 +64,33 @@ def test_service_estops_get_through_a_full_speed_flood_from_another_client(serve
         flooder.kill()
         flooder.wait()
     flood_refusals = sum(e["kind"] == "refused" and e.get("operator") == "flood" for e in events) / elapsed
+    # every flood command that got past zenoh's ingress limit and the per-sender rate was refused (the lease is
+    # op-stop's): as its own event or counted in a summary
+    handled = sum(
+        (e.get("count") or 0) if e.get("command") == "summary" else 1
+        for e in events
+        if e["kind"] == "refused" and e.get("operator") == "flood"
+    )
     drop_reports = sum(e["kind"] == "dropped" for e in events) / elapsed
     within = sum(latency < ESTOP_WITHIN_S for latency in latencies)
     print(
         f"flooder: {out.strip()}; e-stops within {ESTOP_WITHIN_S * 1000:.0f} ms: {within}/{ESTOPS} "
         f"(max {max(latencies) * 1000:.0f} ms, median {sorted(latencies)[ESTOPS // 2] * 1000:.0f} ms); "
         f"state {rate:.1f}/s; intake {intake}; refusal events of the flooder {flood_refusals:.1f}/s, "
-        f"drop reports {drop_reports:.1f}/s"
+        f"drop reports {drop_reports:.1f}/s; flood commands handled {handled / elapsed:.1f}/s"
     )
     # timing goals (20 of 20 within 50 ms, state >= 90 %) are bench/flood.py's: here every e-stop takes effect
     # within a bound that holds on a 2-core machine shared with other suites
     assert all(latency < 0.5 for latency in latencies), latencies
     assert rate >= 0.6 * RATE_HZ
-    assert intake["rate_limited"] > 0
+    # the flood reaches the loop at no more than the per-sender rate: zenoh's ingress limit passes ~1 put per
+    # batch, up to 2,000/s (fewer than 100/s when the flooder is starved), and the intake's bucket the rest
+    limits = IntakeConfig()
+    # (a summary also counts the refusals of up to report_s before the window)
+    assert handled <= limits.rate_per_s * (elapsed + limits.report_s) * 1.05 + limits.burst, handled / elapsed
     assert flood_refusals < 10 and drop_reports <= 1.5
-    assert any(e["kind"] == "dropped" and "flood" in e["message"] for e in events)
+    if intake["rate_limited"] > 0:  # whatever the bucket dropped is reported, naming the sender
+        assert any(e["kind"] == "dropped" and "flood" in e["message"] for e in events)
 
 
 def test_service_commands_queued_while_the_backend_was_frozen_do_not_move_it(served):

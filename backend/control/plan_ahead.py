@@ -14,7 +14,9 @@ simulated time, or a worker process), and takes finished plans back:
   a plan arriving in time joins smoothly); after that the step ends with a
   hold of the stance (``GaitPlanner.hold_at_boundary``: no foot moves, the
   body comes to rest) and a ``plan`` event, and the planner plans on from
-  the hold;
+  the hold. Each hold in a row lasts twice the one before (``HOLD_STEP_S``
+  up to ``LONGEST_HOLD_S``), so a planner slower than a hold (a starved
+  process) still catches up: its plan for the hold's end comes in time;
 * a touch-down re-plan (``touch_down``) is asked for the instant
   ``interrupt_lead_s`` ahead and adopted from then on when ready; one that
   comes later than ``grace_s`` after its instant is asked again from a later
@@ -53,9 +55,13 @@ from backend.control.plan_worker import (
 )
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.stairs import StairProfile, StairsConfig
+from backend.control.step import HOLD_STEP_S
 from backend.control.trajectory import SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.rotations import Array
+
+
+LONGEST_HOLD_S = 3.2  # the longest hold of the stance waiting for a plan (the fifth late boundary in a row)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,6 +116,7 @@ class PlanAhead:
         self._next_request = 0
         self._waiting_contact: tuple[bool, ...] | str | None = "unset"  # frozen at a boundary without a plan
         self._late_reported = False  # a late boundary was reported; cleared by the next adoption
+        self._holds = 0  # holds in a row since the last adoption
         self._send(Share("geom", planner.geom))
         self._shared.register("geom", planner.geom)
         self._send(Init(self._shared.dumps(planner)))
@@ -160,6 +167,7 @@ class PlanAhead:
     def reset(self, time_s: float, body_pos_w_m: Array, body_yaw_rad: float, feet_w_m: Array) -> None:
         self._boundary, self._pending, self._waiting_contact = None, None, "unset"
         self._interrupts.clear()
+        self._holds = 0
         self._call("reset", time_s, np.asarray(body_pos_w_m, dtype=float).copy(), body_yaw_rad, np.array(feet_w_m))
 
     def land(self, time_s: float, leg: int, foot_w_m: Array) -> bool:
@@ -227,8 +235,10 @@ class PlanAhead:
                 self._events.append(PlannerEvent(time_s, "plan", message))
             held = self._waiting_contact
             assert not isinstance(held, str)
-            self.view.hold_at_boundary(held)
-            self._send(Held(held))
+            hold_s = min(HOLD_STEP_S * 2.0**self._holds, LONGEST_HOLD_S)
+            self._holds += 1
+            self.view.hold_at_boundary(held, hold_s)
+            self._send(Held(held, hold_s))
             self._waiting_contact, self._boundary = "unset", None
         return self.view._evaluate(self.view._step, time_s)
 
@@ -270,7 +280,7 @@ class PlanAhead:
         self.view = self._shared.loads(result.planner)
         self._events += result.events
         self._send(Adopt(result.result_id))
-        self._late_reported = False
+        self._late_reported, self._holds = False, 0
         self._boundary, self._waiting_contact = None, "unset"
         self._interrupts.clear()
         if result.kind is ResultKind.BOUNDARY:

@@ -136,10 +136,11 @@ class Adopt:
 
 @dataclass(frozen=True)
 class Held:
-    """A boundary plan was late: the tick finished the step with ``contact`` and holds the stance
-    (``GaitPlanner.hold_at_boundary``); the worker does the same."""
+    """A boundary plan was late: the tick finished the step with ``contact`` and holds the stance for
+    ``duration_s`` (``GaitPlanner.hold_at_boundary``); the worker does the same."""
 
     contact: tuple[bool, ...] | None
+    duration_s: float
 
 
 Message = Init | Call | Share | Contact | Interrupt | Adopt | Held
@@ -224,7 +225,7 @@ class PlanWorker:
             self.planner = adopted
             self._copies.clear()
         elif isinstance(message, Held):
-            self.planner.hold_at_boundary(message.contact)
+            self.planner.hold_at_boundary(message.contact, message.duration_s)
             self._copies.clear()
         self.planner.drain_events()  # the tick's replica reported them
 
@@ -370,8 +371,8 @@ class ProcessRunner:
 
     Neither ``send`` nor ``poll`` blocks: messages (pickled by the caller, a few hundred bytes; a terrain
     map's grid once) go to the pipe from a sender thread, so a worker that is busy, or still importing
-    after the start (seconds on a loaded machine), never holds up the tick; until its first plans the
-    tick holds the stance."""
+    after the start (seconds on a loaded machine: see :meth:`wait_ready`), never holds up the tick; until
+    its first plans the tick holds the stance."""
 
     def __init__(self, delay_s: float = 0.0) -> None:
         self.shared = SharedObjects()
@@ -398,8 +399,8 @@ class ProcessRunner:
                 return
 
     def wait_ready(self, timeout_s: float = WORKER_START_S) -> bool:
-        """Wait until the worker has imported the planner (benchmarks and tests: plans are not late for
-        the start); the backend does not wait."""
+        """Wait until the worker has imported the planner (seconds on a loaded machine), so that plans are
+        not late for the start: the backend waits before it goes online."""
         deadline = time.monotonic() + timeout_s
         while not self._ready.is_set() and not self.failed and time.monotonic() < deadline:
             self._results.extend(self._receive(0.05))

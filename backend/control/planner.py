@@ -180,9 +180,9 @@ class GaitPlanner:
         """Move the supports' footholds in z: :func:`backend.control.touchdown.move_supports`."""
         touchdown.move_supports(self, dz_w_m)
 
-    def hold_at_boundary(self, contact: tuple[bool, ...] | None) -> None:
+    def hold_at_boundary(self, contact: tuple[bool, ...] | None, duration_s: float = HOLD_STEP_S) -> None:
         """Finish the step and hold the stance: :func:`backend.control.touchdown.hold_at_boundary`."""
-        touchdown.hold_at_boundary(self, contact)
+        touchdown.hold_at_boundary(self, contact, duration_s)
 
     # --- operator side -------------------------------------------------------------
     def request(self, command: BodyVelocity, gait: Gait | None = None, params: GaitParams | None = None) -> None:

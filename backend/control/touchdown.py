@@ -132,9 +132,9 @@ def touch_down(
     return True
 
 
-def hold_at_boundary(p: GaitPlanner, contact: tuple[bool, ...] | None) -> None:
+def hold_at_boundary(p: GaitPlanner, contact: tuple[bool, ...] | None, duration_s: float = HOLD_STEP_S) -> None:
     """The next step's plan is not ready at the current step's end (backend.control.plan_ahead): finish
-    the step with ``contact`` and hold the stance for HOLD_STEP_S (no foot moves, the body comes to rest);
+    the step with ``contact`` and hold the stance for ``duration_s`` (no foot moves, the body comes to rest);
     the step after is planned from the hold. Late feet stand where their swings ended meanwhile. Carrying,
     the held feet stay fixed in the body (the carrying planner's rest, committed to it)."""
     step = p._step
@@ -146,11 +146,11 @@ def hold_at_boundary(p: GaitPlanner, contact: tuple[bool, ...] | None) -> None:
         p._map_calibrated = p._map.calibrate(p.footholds_w_m)
     carrying = p.carry.carrying
     if carrying is None:
-        p._step = p._hold_step(step, step.index + 1, step.gait, step.params)
+        p._step = p._hold_step(step, step.index + 1, step.gait, step.params, duration_s)
         return
     pos, vel, _ = step.body(step.duration_s)
-    end = pos + 0.5 * vel * HOLD_STEP_S  # a quintic stop covers v T / 2
-    seg = p.carry.rest(end, HOLD_STEP_S, carrying, from_vel=vel, from_pos=pos)
+    end = pos + 0.5 * vel * duration_s  # a quintic stop covers v T / 2
+    seg = p.carry.rest(end, duration_s, carrying, from_vel=vel, from_pos=pos)
     p._step = carry_steps.segment_step(seg, step.index + 1, step.t_end_s, step.params, frozenset(), BodyVelocity())
     p.carry.commit(seg, step.t_end_s, end, p._feet_w)
 

@@ -33,7 +33,7 @@ from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.plan_ahead import PlanAheadConfig
-from backend.control.plan_worker import ProcessRunner
+from backend.control.plan_worker import WORKER_START_S, ProcessRunner
 from backend.control.posture import PostureConfig
 from backend.loading.files import BUNDLED_TERRAINS
 from backend.loading.worker import (
@@ -122,12 +122,13 @@ class Backend(TerrainSwaps, CommandHandling):
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self._lidar = LidarSweeper()
         self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
+        planner = ProcessRunner()  # imports while the session opens; waited for before the backend is online
         self.controller = Controller(
             geom,
             control_dt_s=self.sim.config.control_dt_s,
             compliance_config=ComplianceConfig(enabled=config.compliance),
             posture_config=PostureConfig(),
-            planner_runner=ProcessRunner(),  # steps planned ahead in a worker process, off the tick
+            planner_runner=planner,  # steps planned ahead in a worker process, off the tick
             # a touch-down re-plan (a halt, a late foot) is asked for 20 ms ahead, so its plan is ready by then
             plan_ahead_config=PlanAheadConfig(interrupt_lead_s=INTERRUPT_LEAD_S),
         )
@@ -171,6 +172,8 @@ class Backend(TerrainSwaps, CommandHandling):
             if link.users_file is not None:  # this session checks passwords: it tells each user its role
                 users = {name: role for name, (_, role) in read_users(link.users_file).items()}
                 self._queryables.append(declare_access_queryable(self._session, self.keys.access, users))
+            if not planner.wait_ready():  # online means commands take effect: not while the planner imports
+                raise RuntimeError(f"the planner process did not start within {WORKER_START_S:g} s")
             self._token = self._session.liveliness().declare_token(self.keys.alive)
         except BaseException:
             self._session.close()
