@@ -114,16 +114,19 @@ def state_latency(rate_hz: float, seconds: float = 8.0, tree: str | None = None)
     return {**_percentiles(latencies), "delivered_hz": rate}
 
 
-def command_to_effect(seconds: float = 8.0, tree: str | None = None) -> dict[str, float]:
-    """At 200 Hz state: stamp of each velocity command to the first state that echoes it."""
+def command_to_effect(seconds: float = 15.0, tree: str | None = None) -> dict[str, float]:
+    """At 200 Hz state, a velocity command every 50 ms: its stamp to the first state that echoes it
+    (``to_state_made``: to that state's ``wall_s``, the part spent before the state left the backend)."""
     port = _port()
     sent: dict[float, float] = {}
     delays: list[float] = []
+    in_backend: list[float] = []  # the stamp to the backend's making of the state that echoes it
 
     def on_state(state: dict) -> None:
         stamp = state.get("velocity_stamp_s")
         if stamp in sent:
             delays.append(time.time() - sent.pop(stamp))
+            in_backend.append(state["wall_s"] - stamp)
 
     with _Backend(port, 200.0, tree), _client(port, on_state) as robot:
         _wait_online(robot)
@@ -132,8 +135,8 @@ def command_to_effect(seconds: float = 8.0, tree: str | None = None) -> dict[str
             stamp = time.time()
             sent[stamp] = stamp
             robot.send("velocity", vx_mps=0.05, stamp_s=stamp)
-            time.sleep(0.1)
-    return _percentiles(delays)
+            time.sleep(0.05)
+    return {**_percentiles(delays), "to_state_made": _percentiles(in_backend)}
 
 
 def loop_with_subscribers(extra: int = 10, seconds: float = 10.0) -> dict[str, dict[str, float]]:
@@ -203,6 +206,9 @@ def markdown(results: dict) -> str:
     for key, label in rows:
         r = results[key]
         lines.append(f"| {label} | {r['p50_ms']:.2f} ms | {r['p99_ms']:.2f} ms | {r['p50_ms'] / base['p50_ms']:.1f}x |")
+        made = r.get("to_state_made")
+        if made is not None:
+            lines.append(f"| {label}: to the state's making | {made['p50_ms']:.2f} ms | {made['p99_ms']:.2f} ms | |")
     lines.append(
         f"| baseline: bare Zenoh hop, {STATE_BYTES} B | {base['p50_ms']:.2f} ms | {base['p99_ms']:.2f} ms | 1 |"
     )

@@ -3,7 +3,10 @@
 
 Cases: the walking gaits on flat ground (tripod, quadruped, one-by-one), 20 mm bricks (rough, compliance
 on), bricks.laz in ``auto`` on its map across step boundaries (mapped walk), the stairs scenario's staircase
-and carrying with two legs (take-up and walk). Each: ``warmup_s`` of simulated time, then ``measure_s``
+and carrying with two legs (take-up and walk). Steps are planned as in the backend: ahead, in a planner
+process (``ProcessRunner``, started and ready before the case), with the loop paced to wall time so the
+planner has the real time a step gives it (the tick never plans; a plan late at a boundary holds the
+stance and is counted). Each: ``warmup_s`` of simulated time, then ``measure_s``
 timed; per case the median, p99 and max of the tick [us] in wall time, the same in the thread's CPU time
 (``cpu_*``: what the tick costs without the time the scheduler gave other processes, which dominates
 wall-time p99 and max on a loaded machine), and the full stack's real-time factor over the bare physics'
@@ -30,6 +33,7 @@ from backend.control.carry import CarryConfig
 from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait
+from backend.control.plan_worker import ProcessRunner, Runner
 from backend.control.posture import PostureConfig
 from backend.frames import SensorFrame
 from backend.scenarios.carry import SETTLE_S, held_object
@@ -53,7 +57,7 @@ class Case:
     """A benchmark case: how to set up the stack, what to command, how long to warm up and measure."""
 
     name: str
-    set_up: Callable[[], tuple[SimRobot, Controller, SensorFrame]]
+    set_up: Callable[[Runner], tuple[SimRobot, Controller, SensorFrame]]
     command: Commands
     warmup_s: float = 2.0
     measure_s: float = 6.0
@@ -66,9 +70,9 @@ def _reset(sim: SimRobot, controller: Controller) -> tuple[SimRobot, Controller,
 
 
 def _flat(gait: Gait) -> Case:
-    def set_up() -> tuple[SimRobot, Controller, SensorFrame]:
+    def set_up(runner: Runner) -> tuple[SimRobot, Controller, SensorFrame]:
         sim = SimRobot(REFERENCE)
-        return _reset(sim, Controller(REFERENCE))
+        return _reset(sim, Controller(REFERENCE, planner_runner=runner))
 
     command = Command(WALK_SPEED_MPS[gait], gait=gait)
     return Case(f"flat {gait.value}", set_up, lambda t, c: command)
@@ -77,9 +81,11 @@ def _flat(gait: Gait) -> Case:
 def _rough() -> Case:
     spec = RoughSpec(brick_height_m=0.02, seed=0)
 
-    def set_up() -> tuple[SimRobot, Controller, SensorFrame]:
+    def set_up(runner: Runner) -> tuple[SimRobot, Controller, SensorFrame]:
         sim = SimRobot(REFERENCE, bricks=scatter_bricks(spec.bricks()))
-        controller = Controller(REFERENCE, compliance_config=ComplianceConfig(), posture_config=PostureConfig())
+        controller = Controller(
+            REFERENCE, compliance_config=ComplianceConfig(), posture_config=PostureConfig(), planner_runner=runner
+        )
         return _reset(sim, controller)
 
     command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
@@ -87,8 +93,8 @@ def _rough() -> Case:
 
 
 def _mapped() -> Case:
-    def set_up() -> tuple[SimRobot, Controller, SensorFrame]:
-        setup = set_up_on_terrain(REFERENCE, TERRAINS / "bricks.laz")
+    def set_up(runner: Runner) -> tuple[SimRobot, Controller, SensorFrame]:
+        setup = set_up_on_terrain(REFERENCE, TERRAINS / "bricks.laz", runner=runner)
         return setup.sim, setup.controller, setup.frame
 
     command = Command(0.08, auto_gait=True)
@@ -98,9 +104,14 @@ def _mapped() -> Case:
 def _stairs() -> Case:
     spec = StairsSpec()
 
-    def set_up() -> tuple[SimRobot, Controller, SensorFrame]:
+    def set_up(runner: Runner) -> tuple[SimRobot, Controller, SensorFrame]:
         sim = SimRobot(REFERENCE, bricks=spec.staircase.slabs())
-        controller = Controller(REFERENCE, control_dt_s=sim.config.control_dt_s, adaptation_config=STAIRS_ADAPTATION)
+        controller = Controller(
+            REFERENCE,
+            control_dt_s=sim.config.control_dt_s,
+            adaptation_config=STAIRS_ADAPTATION,
+            planner_runner=runner,
+        )
         frame = sim.read()
         controller.reset(frame)
         controller.set_stairs(stairs_profile(spec), spec.stairs_config)
@@ -113,9 +124,11 @@ def _stairs() -> Case:
 def _carry_two() -> Case:
     config = CarryConfig()
 
-    def set_up() -> tuple[SimRobot, Controller, SensorFrame]:
+    def set_up(runner: Runner) -> tuple[SimRobot, Controller, SensorFrame]:
         sim = SimRobot(REFERENCE, held=held_object(Gait.CARRY_TWO, config))
-        controller = Controller(REFERENCE, control_dt_s=sim.config.control_dt_s, carry_config=config)
+        controller = Controller(
+            REFERENCE, control_dt_s=sim.config.control_dt_s, carry_config=config, planner_runner=runner
+        )
         return _reset(sim, controller)
 
     def command(t: float, controller: Controller) -> Command:
@@ -146,15 +159,27 @@ def ufunc_us() -> float:
 
 
 def run_case(case: Case) -> dict:
-    """Warm up, then time every tick and every physics step of ``measure_s``."""
-    sim, controller, frame = case.set_up()
+    """Warm up, then time every tick and every physics step of ``measure_s``, paced to wall time."""
+    runner = ProcessRunner()
+    if not runner.wait_ready():
+        raise RuntimeError("the planner process did not start")
+    sim, controller, frame = case.set_up(runner)
+    try:
+        return _timed(case, sim, controller, frame)
+    finally:
+        controller.close()
+
+
+def _timed(case: Case, sim: SimRobot, controller: Controller, frame: SensorFrame) -> dict:
     dt = sim.config.control_dt_s
-    for _ in range(round(case.warmup_s / dt)):
+    start = time.perf_counter()
+    for k in range(round(case.warmup_s / dt)):
         actuators, _ = controller.step(frame, case.command(frame.time_s, controller))
         frame = sim.step(actuators)
+        _pace(start, k, dt)
     n = round(case.measure_s / dt)
     ticks, cpu, physics, boundary = np.empty(n), np.empty(n), np.empty(n), []
-    index = None
+    index, late, start = None, 0, time.perf_counter()
     for k in range(n):
         command = case.command(frame.time_s, controller)
         c0 = time.thread_time()
@@ -164,9 +189,11 @@ def run_case(case: Case) -> dict:
         c1 = time.thread_time()
         frame = sim.step(actuators)
         ticks[k], cpu[k], physics[k] = t1 - t0, c1 - c0, time.perf_counter() - t1
-        if index is not None and tel.step_index != index:  # this tick planned the next step
+        if index is not None and tel.step_index != index:  # this tick adopted the next step's plan
             boundary.append(ticks[k])
         index = tel.step_index
+        late += sum(e.kind == "plan" for e in tel.events)
+        _pace(start, k, dt)
     ticks_us, cpu_us, boundary_us = ticks * 1e6, cpu * 1e6, np.array(boundary) * 1e6
     full_rtf, bare_rtf = case.measure_s / (ticks.sum() + physics.sum()), case.measure_s / physics.sum()
     return {
@@ -183,7 +210,15 @@ def run_case(case: Case) -> dict:
         "step_boundary_ticks": len(boundary_us),
         "step_boundary_median": float(np.median(boundary_us)) if len(boundary_us) else None,
         "step_boundary_max": float(boundary_us.max()) if len(boundary_us) else None,
+        "late_plan_events": late,
     }
+
+
+def _pace(start: float, k: int, dt: float) -> None:
+    """Sleep until tick ``k + 1`` is due in wall time (as the backend's pacer does)."""
+    wait = start + (k + 1) * dt - time.perf_counter()
+    if wait > 0.0:
+        time.sleep(wait)
 
 
 def tick_figures(names: list[str] | None = None) -> dict:

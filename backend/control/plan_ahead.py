@@ -60,7 +60,6 @@ from backend.control.trajectory import SwingTrajectory, Trajectory
 from backend.params import tunable, validate
 from robot_model.rotations import Array
 
-
 LONGEST_HOLD_S = 3.2  # the longest hold of the stance waiting for a plan (the fifth late boundary in a row)
 
 
