@@ -18,6 +18,7 @@ def _add_page_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_service_parsers(commands: argparse._SubParsersAction) -> None:
+    from backend.recording.cli import add_record_arguments, add_replay_parser
     from backend.wire.link import DEFAULT_ENDPOINT, add_link_arguments
 
     backend = commands.add_parser("backend", help="run the robot (sim + controller) as a Zenoh service")
@@ -60,6 +61,7 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
         "--parse-timeout", type=positive, default=90.0, help="a terrain parse is stopped after this long [s]"
     )
     add_link_arguments(backend, listener=True)
+    add_record_arguments(backend)
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
 
     teleop = commands.add_parser("teleop", help="drive a robot from the terminal keyboard over Zenoh")
@@ -91,6 +93,8 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     _add_page_arguments(demo)
     demo.add_argument("--zenoh-port", type=int, default=7447, help="backend's loopback Zenoh port (default 7447)")
 
+    add_replay_parser(commands)
+
     router = commands.add_parser("router", help="a Zenoh router (a Python session in router mode)")
     add_link_arguments(router, listener=True)
     router.set_defaults(default_listen=(DEFAULT_ENDPOINT,), mode="router")
@@ -99,6 +103,7 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
 def _cmd_backend(args: argparse.Namespace) -> int:
     from backend.loading.files import BUNDLED_TERRAINS
     from backend.loading.sandbox import MIB, SandboxedLoader, SandboxLimits
+    from backend.recording.cli import recording_from_args
     from backend.service.backend import ServiceConfig, run_backend
     from backend.wire.link import link_options
     from backend.world.ground import ground_from_file
@@ -120,14 +125,15 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         wall_s=args.parse_timeout,
     )
     loader = SandboxedLoader(ground_from_file, limits)  # the backend closes it (TerrainWorker.close)
-    with _stop_on_signals() as stop:
+    with _stop_on_signals() as stop, recording_from_args(args, config.robot_id, "backend") as recording:
         print(
             f"hexapod backend {config.robot_id!r}: {link.mode}, listen {list(link.listen)}, "
             f"connect {list(link.connect)}; Ctrl-C stops",
             flush=True,
         )
         try:
-            backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=loader)
+            backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=loader,
+                                  recording=recording)  # fmt: skip
         finally:
             loader.close()
     print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)
@@ -196,7 +202,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def _stop_on_signals():
+def stop_on_signals():
     """An Event set by SIGINT or SIGTERM, so services close their sessions and exit cleanly."""
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -207,7 +213,17 @@ def _stop_on_signals():
             signal.signal(sig, handler)
 
 
+_stop_on_signals = stop_on_signals  # the name this module's commands use
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from backend.recording.cli import cmd_replay
+
+    return cmd_replay(args)
+
+
 HANDLERS = {
+    "replay": _cmd_replay,
     "backend": _cmd_backend,
     "router": _cmd_router,
     "teleop": _cmd_teleop,

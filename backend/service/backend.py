@@ -43,6 +43,8 @@ from backend.loading.worker import (
     map_message,
 )
 from backend.params import bounds_of
+from backend.recording.channels import Topic
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.service.commands import CommandHandling
 from backend.service.intake import Intake, IntakeConfig, Received, pull_estops, pull_samples
 from backend.service.lease import ControlLease
@@ -110,8 +112,10 @@ class Backend(TerrainSwaps, CommandHandling):
         geom: RobotGeometry = REFERENCE,
         *,
         ground_loader: GroundLoader | None = None,
+        recording: Tap = NO_RECORDING,
     ) -> None:
         self.config = config
+        self._recording = recording  # what goes out, commands and their outcomes (backend.recording)
         self.keys = Keys(config.robot_id)
         self.geom = geom
         self.sim = SimRobot(geom)
@@ -145,6 +149,9 @@ class Backend(TerrainSwaps, CommandHandling):
         self._description = protocol.encode(self._describe())
         self._config_bytes = protocol.encode(self._config_message())
         self._map_bytes = protocol.encode(map_message(None, None))
+        for topic, data in ((Topic.CONFIG, self._config_bytes), (Topic.DESCRIPTION, self._description),
+                            (Topic.MAP, self._map_bytes)):  # fmt: skip
+            recording.put(topic, data)
         limits = tuple((self.keys.cmd_any(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop")
         max_bytes = config.max_upload_bytes + UPLOAD_SLACK_BYTES
         options = dataclasses.replace(
@@ -156,7 +163,7 @@ class Backend(TerrainSwaps, CommandHandling):
             self.controller.close()  # its planner process
             raise
         try:
-            self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz)
+            self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz, recording=recording)
             ring = zenoh.handlers.RingChannel(RING_SIZE)  # pulled by the loop: no GIL per sample
             self._subscriber = self._session.declare_subscriber(self.keys.commands, ring)
             # e-stops: a ring of their own, emptied first in every tick (no callback thread has to win the GIL)
@@ -259,6 +266,7 @@ class Backend(TerrainSwaps, CommandHandling):
         observed_map = self._lidar.observed_map
         assert observed_map is not None
         self._mapped_bytes = protocol.encode(map_message(GroundGrid(observed_map), "lidar"))
+        self._recording.put(Topic.MAP_LIDAR, self._mapped_bytes)
         observed = int(self._lidar.mapped.observed.sum())
         message = f"LIDAR sweep done: {self._lidar.swept_points} points, {observed} map cells observed"
         return [self._loop_event("lidar", message)]
@@ -314,9 +322,11 @@ class Backend(TerrainSwaps, CommandHandling):
             try:
                 command = protocol.parse_command("estop", item.payload)
             except ProtocolError as err:
+                self._recording.command(item.key, item.payload, False, str(err), self.frame.time_s)
                 events += self._refusal(item, "estop", str(err), now)
                 continue
             message = self._apply(command, item.received_s)
+            self._recording.command(item.key, item.payload, True, None, self.frame.time_s)
             if command.operator not in stopped_by and message is not None:
                 stopped_by.add(command.operator)
                 events.append(self._loop_event("estop", message, operator=command.operator, command="estop"))
@@ -336,8 +346,10 @@ class Backend(TerrainSwaps, CommandHandling):
                 message = self._apply(command, item.received_s)
                 self._acknowledge = True
             except ProtocolError as err:
+                self._recording.command(item.key, item.payload, False, str(err), self.frame.time_s)
                 events += self._refusal(item, name, str(err), now, operator)
                 continue
+            self._recording.command(item.key, item.payload, True, None, self.frame.time_s)
             if message is not None:
                 events.append(self._loop_event(name, message, operator=command.operator, command=name))
         for sender, count, summary in self._intake.refusal_summaries(now):
@@ -424,9 +436,11 @@ def run_backend(
     *,
     terrain: Path | None = None,
     ground_loader: GroundLoader | None = None,
+    recording: Tap = NO_RECORDING,
 ) -> Backend:
-    """Open (on ``terrain`` if given), run until stopped, close."""
-    with Backend(config, link, ground_loader=ground_loader) as backend:
+    """Open (on ``terrain`` if given), run until stopped, close. ``recording``: where what crosses the protocol
+    is handed too (a :class:`backend.recording.writer.Recorder`; its owner closes it)."""
+    with Backend(config, link, ground_loader=ground_loader, recording=recording) as backend:
         if terrain is not None:
             backend.load_terrain_now(terrain)
             print(f"terrain {terrain.name} loaded", flush=True)

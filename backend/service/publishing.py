@@ -22,6 +22,8 @@ import zenoh
 
 from backend.control.controller import Telemetry
 from backend.frames import SensorFrame
+from backend.recording.channels import Topic
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.wire import messages, protocol
 from backend.wire.protocol import Keys
 from robot_model.rotations import Array
@@ -53,8 +55,9 @@ def event_message(t_s: float, kind: str, message: str, **extra: Any) -> dict:
 class StatePublisher:
     """Publisher thread: encodes the newest tick's state at the state rate, and every event at once."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, rate_hz: float) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, rate_hz: float, *, recording: Tap = NO_RECORDING) -> None:
         self._period_s = 1.0 / rate_hz
+        self._recording = recording  # everything put is handed to it too (backend.recording)
         self._state = session.declare_publisher(keys.state, congestion_control=zenoh.CongestionControl.DROP)
         self._events = session.declare_publisher(keys.events, congestion_control=zenoh.CongestionControl.BLOCK)
         self._robot_id = keys.robot_id
@@ -85,7 +88,9 @@ class StatePublisher:
                 seq = self._seq
                 self._pending_events.extend(events)
                 self._wake.notify()
-            self._state.put(protocol.encode(state_message(self._robot_id, seq, outgoing)))
+            data = protocol.encode(state_message(self._robot_id, seq, outgoing))
+            self._state.put(data)
+            self._recording.put(Topic.STATE, data)
             self.published += 1
             return
         with self._wake:
@@ -140,13 +145,20 @@ class StatePublisher:
                 elif now >= next_due:  # due and nothing new (the loop paused): sleep a period, not spin
                     next_due = now + self._period_s
             for event in events:
-                self._events.put(protocol.encode(event))
+                data = protocol.encode(event)
+                self._events.put(data)
+                self._recording.put(Topic.EVENTS, data)
             for key, body in replies:
                 self._session.put(key, protocol.encode(body), congestion_control=zenoh.CongestionControl.BLOCK)
+                self._recording.reply(key, body)
             if lidar:
-                self._lidar.put(protocol.encode(lidar_message(lidar_t_s, np.concatenate(lidar), lidar_progress)))
+                data = protocol.encode(lidar_message(lidar_t_s, np.concatenate(lidar), lidar_progress))
+                self._lidar.put(data)
+                self._recording.put(Topic.LIDAR, data)
             if latest is not None:
-                self._state.put(protocol.encode(state_message(self._robot_id, seq, latest)))
+                data = protocol.encode(state_message(self._robot_id, seq, latest))
+                self._state.put(data)
+                self._recording.put(Topic.STATE, data)
                 self.published += 1
                 next_due = max(next_due + self._period_s, time.monotonic() - self._period_s)
 

@@ -21,6 +21,8 @@ import zenoh
 from backend.control.command import Command
 from backend.loading.index import documented_start
 from backend.loading.worker import TerrainJob, TerrainResult
+from backend.recording.channels import Topic
+from backend.recording.tap import Tap
 from backend.wire import protocol
 from backend.wire.protocol import ProtocolError
 
@@ -54,6 +56,7 @@ class TerrainSwaps:
     _lidar: Any
     _async_events: Any
     _map_bytes: bytes
+    _recording: Tap
     _mapped_bytes: bytes | None
     _command: Command
     _velocity_heard_s: float | None
@@ -176,6 +179,7 @@ class TerrainSwaps:
             self.terrain_name = job.name
             assert self.sim.ground is not None
             self._map_bytes = result.map_bytes
+            self._recording.put(Topic.MAP, result.map_bytes)
             ny, nx = self.sim.ground.shape
             message = f"terrain {job.name} loaded ({nx} x {ny} cells) in {result.load_s:.2f} s; robot standing"
             self._async_events.append(self._loop_event("terrain", message, operator=job.operator, command="terrain"))
