@@ -19,6 +19,7 @@ from backend.cli.service import HANDLERS as SERVICE_HANDLERS
 from backend.cli.service import add_service_parsers
 from backend.control.command import PUSH_MAX_FORCE_N
 from backend.control.gaits import Gait
+from backend.recording.cli import add_record_arguments, recording_from_args
 
 GAIT_CHOICES = " | ".join(g.value for g in Gait)
 
@@ -79,6 +80,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     push.add_argument("--no-adapt", action="store_true", help="switch margin-triggered adaptation off")
     push.add_argument("--out", type=Path, default=Path("out/push-recovery"), help="output folder")
+    add_record_arguments(push)
 
     terrain = commands.add_parser("terrain", help="point cloud -> elevation map, terrain metrics and stairs")
     terrain.add_argument("file", type=Path, help="PLY, PCD, LAS/LAZ, XYZ/CSV/TXT or NPY point cloud")
@@ -238,7 +240,8 @@ def _cmd_push_recovery(args: argparse.Namespace) -> int:
     from backend.scenarios.push import PushSpec, plot_push_recovery, run_pushes
     from robot_model import REFERENCE
 
-    summary, log = run_pushes(REFERENCE, PushSpec(forces_n=args.forces, adapt=not args.no_adapt))
+    with recording_from_args(args, "hexapod", "scenario push-recovery", block=True) as recording:
+        summary, log = run_pushes(REFERENCE, PushSpec(forces_n=args.forces, adapt=not args.no_adapt), recording)
     path = write_summary(args.out, summary)
     png = Path(args.out) / "push_recovery.png"
     plot_push_recovery(log, png, summary["margin_threshold"])

@@ -181,13 +181,14 @@ class Recorder(Tap):
 
     # ------------------------------------------------------------ the writer thread
 
-    def _open_next(self) -> _File:
+    def _open_next(self, ns: int = 0) -> _File:
+        """The next file, starting with the latched messages (logged at ``ns``, when the file begins)."""
         path = rotated_path(self.path, len(self.files) + 1)
         path.parent.mkdir(parents=True, exist_ok=True)
         opened = _File(path, self._metadata | {"file_index": str(len(self.files) + 1)}, self.limits)
         self.files.append(path)
-        for topic, (ns, data) in self._latched.items():
-            opened.write(topic, data, ns)
+        for topic, (latched_ns, data) in self._latched.items():
+            opened.write(topic, data, max(latched_ns, ns))
             self.written += 1
         return opened
 
@@ -229,7 +230,7 @@ class Recorder(Tap):
             self._guarded(lambda t=topic, d=data: self._file.write(t, d, ns))
             self.written += 1
         if self.failed is None and self._rotation_due(ns):
-            self._guarded(self._rotate)
+            self._guarded(lambda: self._rotate(ns))
 
     def _rotation_due(self, ns: int) -> bool:
         f, limits = self._file, self.limits
@@ -237,9 +238,9 @@ class Recorder(Tap):
             return True
         return limits.max_s is not None and f.first_ns is not None and (ns - f.first_ns) / 1e9 >= limits.max_s
 
-    def _rotate(self) -> None:
+    def _rotate(self, ns: int) -> None:
         self._finish()
-        self._file = self._open_next()
+        self._file = self._open_next(ns)
 
     def _messages(self, ns: int, kind: Any, body: Any) -> list[tuple[Topic, bytes]]:
         """The messages one queue item gives: itself, and what Foxglove shows of it."""

@@ -23,6 +23,7 @@ from backend.control.command import PUSH_MAX_FORCE_N
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait, LegPhase
 from backend.frames import PushRequest
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 from robot_model.geometry import RobotGeometry
@@ -77,12 +78,15 @@ def _ready_to_push(controller: Controller) -> bool:
     )
 
 
-def run_pushes(geom: RobotGeometry, spec: PushSpec) -> tuple[dict[str, Any], PushLog]:
-    """Walk in tripod and push at the given times; returns (summary, log)."""
+def run_pushes(geom: RobotGeometry, spec: PushSpec, recording: Tap = NO_RECORDING) -> tuple[dict[str, Any], PushLog]:
+    """Walk in tripod and push at the given times; returns (summary, log). ``recording``: ``--record``'s."""
+    from backend.recording.scenario import scenario_recording
+
     sim = SimRobot(geom)
     controller = Controller(geom, adaptation_config=AdaptationConfig(enabled=spec.adapt))
     frame = sim.read()
     controller.reset(frame)
+    record = scenario_recording(recording, "push-recovery", sim, controller)
     walk = Command(spec.vx_mps, gait=Gait.TRIPOD)
     pending = list(zip(spec.times_s, spec.forces_n, strict=True))
     log, events, fell = PushLog(), [], False
@@ -96,6 +100,8 @@ def run_pushes(geom: RobotGeometry, spec: PushSpec) -> tuple[dict[str, Any], Pus
             log.push_times_s.append(controller.time_s)
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
+        if record is not None:
+            record.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         st = tel.stability
         log.time_s.append(frame.time_s)
