@@ -74,6 +74,8 @@ def add_replay_parser(commands: argparse._SubParsersAction) -> None:
     replay.add_argument("--robot-id", default=None, help="serve as this robot (default: the recorded id)")
     replay.add_argument("--exit-at-end", action="store_true",
                         help="exit when the recording ends (default: stay online, paused at the end)")  # fmt: skip
+    replay.add_argument("--paused", action="store_true",
+                        help="start paused: a play on hexapod/<id>/replay/control starts it")  # fmt: skip
     add_link_arguments(replay, listener=True)
     replay.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
 
@@ -92,7 +94,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return 1
     if recording.warning is not None:
         print(f"hexapod: warning: {recording.warning}", file=sys.stderr, flush=True)
-    options = ReplayOptions(speed=args.speed, from_s=args.from_s, robot_id=args.robot_id, exit_at_end=args.exit_at_end)
+    options = ReplayOptions(speed=args.speed, from_s=args.from_s, robot_id=args.robot_id, exit_at_end=args.exit_at_end,
+                            paused=args.paused)  # fmt: skip
     link = link_options(args, default_listen=args.default_listen)
     with stop_on_signals() as stop:
         return run_replay(recording, options, link, stop)

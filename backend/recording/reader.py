@@ -105,9 +105,5 @@ def _read(path: Path, reader: StreamReader) -> Recording:
 
 def _truncated(path: Path, recording: Recording, err: Exception | None) -> str:
     how = f" ({type(err).__name__})" if err is not None else ""
-    span = (
-        f"{(max(m[0] for m in recording.messages) - min(m[0] for m in recording.messages)) / 1e9:.1f} s"
-        if recording.messages
-        else "nothing"
-    )
+    span = f"{recording.duration_s:.1f} s" if recording.count(Topic.STATE) else "no state"
     return f"{path} is cut short{how}: replaying its complete chunks ({span})"

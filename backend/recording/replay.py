@@ -46,6 +46,7 @@ class ReplayOptions:
     from_s: float = 0.0  # where to start, seconds into the recording
     robot_id: str | None = None  # serve as this robot (None: the recorded id)
     exit_at_end: bool = False  # else stay online, paused at the end
+    paused: bool = False  # start paused (a ``play`` on ``replay/control`` starts it)
 
 
 class ReplayControl(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -108,7 +109,10 @@ class Replay:
         self.keys = Keys(options.robot_id or recording.robot_id)
         self.reason = f"this is a replay of {recording.path.name}: read-only, commands are refused"
         self._times_s = [(ns - recording.start_ns) / 1e9 for ns, _, _ in recording.messages]
-        self._clock = PlaybackClock(options.speed, min(options.from_s, recording.duration_s))
+        self._start_s = min(options.from_s, recording.duration_s)
+        self._clock = PlaybackClock(options.speed, self._start_s)
+        if options.paused:
+            self._clock.pause()
         self._next = 0  # index of the next message to publish
         self._served: dict[Topic, bytes] = {}
         self._last_t_s = 0.0  # simulated time of the newest state replayed (for refusal events)
@@ -131,7 +135,7 @@ class Replay:
                 s.declare_queryable(k.map, self._on_map_query),
                 s.declare_queryable(k.terrain_uploads, self._on_upload),
             ]
-            self._seek(self._clock.position_s())
+            self._seek(self._start_s)
             self._token = s.liveliness().declare_token(k.alive)
         except BaseException:
             self._session.close()
@@ -182,6 +186,7 @@ class Replay:
     def run(self, stop: threading.Event) -> None:
         """Publish until ``stop`` (or the end, with ``exit_at_end``)."""
         times, n = self._times_s, len(self._times_s)
+        self._clock.seek(self._clock.position_s() if self._clock.paused else self._start_s)  # time 0 is now
         at_end_said = False
         next_status = 0.0
         while not stop.is_set():
@@ -315,11 +320,12 @@ class Replay:
             self._refusals[sender] = recent
             return
         self._refusals[sender] = [*recent, now]
-        reply = {"v": V, "accepted": False, "command": name, "reason": self.reason}
-        try:
-            self._session.put(self.keys.reply_to(sender), protocol.encode(reply))
-        except ValueError:
-            pass
+        if name != "terrain":  # an upload's refusal is the query's reply
+            reply = {"v": V, "accepted": False, "command": name, "reason": self.reason}
+            try:
+                self._session.put(self.keys.reply_to(sender), protocol.encode(reply))
+            except ValueError:
+                pass
         event = {"v": V, "t_s": self._last_t_s, "wall_s": time.time(), "kind": "refused",
                  "message": f"{name}: {self.reason}", "operator": sender, "command": name}  # fmt: skip
         self._events.put(protocol.encode(event))
