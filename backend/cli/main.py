@@ -73,6 +73,7 @@ def _parser() -> argparse.ArgumentParser:
         help="change gait at TIME seconds (repeatable), e.g. --switch 8:one-by-one",
     )
     walk.add_argument("--out", type=Path, default=Path("out/walk"), help="output folder")
+    add_record_arguments(walk)
 
     push = scenarios.add_parser("push-recovery", help="tripod walking pushed sideways at 18, 27 and 36 s (paper 5.2)")
     push.add_argument(
@@ -102,6 +103,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     walk_terrain.add_argument("--duration", type=duration, default=None, help="bound the walk [s of simulated time]")
     walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
+    add_record_arguments(walk_terrain)
 
     add_service_parsers(commands)
 
@@ -119,6 +121,7 @@ def _parser() -> argparse.ArgumentParser:
         "--adapt", action="store_true", help="margin-triggered adaptation on (without the push reflexes)"
     )
     rough.add_argument("--out", type=Path, default=Path("out/rough-terrain"), help="output folder")
+    add_record_arguments(rough)
 
     for name, load, distance in (
         ("carry-one", "5 kg at foot 1", 2.0),
@@ -131,6 +134,7 @@ def _parser() -> argparse.ArgumentParser:
         carry.add_argument("--vx", type=positive, default=0.05, help="speed asked for [m/s]; the crawl limits it")
         carry.add_argument("--max-duration", type=duration, default=200.0, help="give up after this [s]")
         carry.add_argument("--out", type=Path, default=Path(f"out/{name}"), help="output folder")
+        add_record_arguments(carry)
 
     stairs = scenarios.add_parser("stairs", help="climbing-stairs gait: up a staircase, over the landing, down")
     stairs.add_argument("--steps", type=_count, default=4, help="number of steps up (and down) (default 4)")
@@ -140,6 +144,7 @@ def _parser() -> argparse.ArgumentParser:
     stairs.add_argument("--up-only", action="store_true", help="no way down: stop on the landing")
     stairs.add_argument("--given", action="store_true", help="tell the controller the dimensions, not the map")
     stairs.add_argument("--out", type=Path, default=Path("out/stairs"), help="output folder")
+    add_record_arguments(stairs)
     return parser
 
 
@@ -179,6 +184,11 @@ def _forces(text: str) -> tuple[float, ...]:
     return values
 
 
+def _recording(args: argparse.Namespace, scenario: str):
+    """``--record``'s recorder for a scenario (blocking, never dropping: a scenario has no real-time tick)."""
+    return recording_from_args(args, "hexapod", f"scenario {scenario}", block=True)
+
+
 def _cmd_model(args: argparse.Namespace) -> int:
     from robot_model import REFERENCE
     from robot_model.mjcf import write_xml
@@ -215,7 +225,8 @@ def _cmd_walk(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         switches=tuple(args.switch),
     )
-    summary, log = run_walk(REFERENCE, spec)
+    with _recording(args, "walk") as recording:
+        summary, log = run_walk(REFERENCE, spec, recording)
     path = write_summary(args.out, summary)
     csv_path, png_path = write_walk_outputs(args.out, log)
     keys = (
@@ -240,7 +251,7 @@ def _cmd_push_recovery(args: argparse.Namespace) -> int:
     from backend.scenarios.push import PushSpec, plot_push_recovery, run_pushes
     from robot_model import REFERENCE
 
-    with recording_from_args(args, "hexapod", "scenario push-recovery", block=True) as recording:
+    with _recording(args, "push-recovery") as recording:
         summary, log = run_pushes(REFERENCE, PushSpec(forces_n=args.forces, adapt=not args.no_adapt), recording)
     path = write_summary(args.out, summary)
     png = Path(args.out) / "push_recovery.png"
@@ -276,7 +287,8 @@ def _cmd_terrain_walk(args: argparse.Namespace) -> int:
         start_xy_yaw=args.start,
         duration_s=args.duration,
     )
-    summary = run_terrain_walk(REFERENCE, spec)
+    with _recording(args, "terrain") as recording:
+        summary = run_terrain_walk(REFERENCE, spec, recording)
     path = write_summary(args.out, summary)
     keys = ("terrain", "gait", "fell", "start_xy_yaw", "distance_m", "target_distance_m", "reached_far_edge")
     print(json.dumps({k: summary[k] for k in (*keys, "end_of_map", "min_margin", "duration_s")}, indent=2))
@@ -310,7 +322,8 @@ def _cmd_rough_terrain(args: argparse.Namespace) -> int:
         compliance=not args.no_compliance,
         adaptation=ROUGH_ADAPTATION if args.adapt else NO_ADAPTATION,
     )
-    summary, brick_step = run_rough(REFERENCE, spec)
+    with _recording(args, "rough-terrain") as recording:
+        summary, brick_step = run_rough(REFERENCE, spec, recording)
     path = write_summary(args.out, summary)
     keys = ("fell", "distance_m", "max_body_tilt_deg", "early_touchdowns", "late_touchdowns")
     keys += ("peak_foot_force_n", "peak_foot_force_10ms_n")
@@ -332,7 +345,8 @@ def _cmd_carry(args: argparse.Namespace) -> int:
     spec = CarrySpec(
         gait=Gait.parse(args.scenario), vx_mps=args.vx, distance_m=args.distance, max_duration_s=args.max_duration
     )
-    summary = run_carry(REFERENCE, spec)
+    with _recording(args, args.scenario) as recording:
+        summary = run_carry(REFERENCE, spec, recording=recording)
     path = write_summary(args.out, summary)
     keys = ("fell", "distance_m", "payload_dropped", "min_margin", "min_margin_at_lift", "min_cog_edge_at_lift_m")
     keys += ("cog_tracking_error_m",) if "cog_tracking_error_m" in summary else ()
@@ -349,7 +363,8 @@ def _cmd_stairs(args: argparse.Namespace) -> int:
     staircase = StaircaseSpec(
         steps=args.steps, rise_m=args.rise, run_m=args.run, landing_m=args.landing, down=not args.up_only
     )
-    summary, series = run_stairs(REFERENCE, StairsSpec(staircase=staircase, use_map=not args.given))
+    with _recording(args, "stairs") as recording:
+        summary, series = run_stairs(REFERENCE, StairsSpec(staircase=staircase, use_map=not args.given), recording)
     path = write_summary(args.out, summary)
     keys = ("fell", "steps_climbed_up", "steps_climbed_down", "min_margin", "min_cog_margin_m")
     print(json.dumps({k: summary[k] for k in (*keys, "max_body_tilt_deg", "duration_s", "sim_rtf")}, indent=2))

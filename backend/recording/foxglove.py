@@ -35,11 +35,11 @@ def timestamp(ns: int) -> fox.Timestamp:
     return fox.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def _transform(ns: int, child: str, pose: Any) -> fox.FrameTransform:
+def _transform(stamp: fox.Timestamp, child: str, pose: Any) -> fox.FrameTransform:
     """``pose``: [x, y, z, qw, qx, qy, qz] of ``child`` in the world."""
     x, y, z, qw, qx, qy, qz = pose
     return fox.FrameTransform(
-        timestamp=timestamp(ns),
+        timestamp=stamp,
         parent_frame_id=WORLD,
         child_frame_id=child,
         translation=fox.Vector3(x=x, y=y, z=z),
@@ -49,11 +49,11 @@ def _transform(ns: int, child: str, pose: Any) -> fox.FrameTransform:
 
 def frame_transforms(state: Any, link_names: list[str], ns: int) -> fox.FrameTransforms:
     """The body and every link of one state message (links beyond ``link_names`` are named ``link<i>``)."""
-    body = state.body
-    transforms = [_transform(ns, BODY, (*body.pos_m, *body.quat_wxyz))]
+    body, stamp = state.body, timestamp(ns)
+    transforms = [_transform(stamp, BODY, (*body.pos_m, *body.quat_wxyz))]
     for i, pose in enumerate(state.links):
         name = link_names[i] if i < len(link_names) else f"link{i}"
-        transforms.append(_transform(ns, name, pose))
+        transforms.append(_transform(stamp, name, pose))
     return fox.FrameTransforms(transforms=transforms)
 
 

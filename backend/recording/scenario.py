@@ -18,6 +18,7 @@ import numpy as np
 from backend.control.command import limits as command_limits
 from backend.control.controller import Controller, Telemetry
 from backend.frames import SensorFrame
+from backend.loading.worker import map_message
 from backend.recording.channels import Topic
 from backend.recording.tap import NO_RECORDING, Tap
 from backend.service.publishing import Outgoing, event_message, state_message
@@ -67,8 +68,9 @@ class ScenarioRecording:
         description = {"v": protocol.PROTOCOL_VERSION, "robot_id": robot_id, "links": sim.robot_description()}
         self._tap.put(Topic.CONFIG, protocol.encode(config), self._start_ns)
         self._tap.put(Topic.DESCRIPTION, protocol.encode(description), self._start_ns)
-        self._tap.put(Topic.MAP, protocol.encode({"v": protocol.PROTOCOL_VERSION, "kind": "flat", "ground_z_m": 0.0,
-                                                  "resolution_m": None, "heights": None}), self._start_ns)  # fmt: skip
+        ground = getattr(sim, "ground", None)  # a point-cloud terrain's grid; bricks and stairs are bodies
+        self._tap.put(Topic.MAP, protocol.encode(map_message(ground, scenario if ground is not None else None)),
+                      self._start_ns)  # fmt: skip
 
     def _ns(self, t_s: float) -> int:
         return self._start_ns + round(t_s * 1e9)

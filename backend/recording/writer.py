@@ -6,10 +6,12 @@ Contract:
   deque (well under 10 us; safe from the 2 ms tick). A full queue drops the message and counts it
   (:attr:`Recorder.dropped`), never blocks, unless the recorder was made with ``block=True`` (headless
   scenarios, which have no real-time tick: nothing is lost there).
-- The writer thread decodes what it needs, adds the derived Foxglove messages (:mod:`backend.recording.foxglove`)
-  and writes with the ``mcap`` package: zstd chunks of at most ``chunk_bytes``, each chunk finished and the
-  file flushed at least every ``flush_s``, so a process killed at any moment (``kill -9``) leaves a file
-  readable up to its last complete chunk (:mod:`backend.recording.reader`).
+- The writer thread decodes what it needs and adds the derived Foxglove messages
+  (:mod:`backend.recording.foxglove`) one message at a time, letting go of the GIL after each (so the tick
+  waits for it at most one message's work, ~0.3 ms for a state's frame transforms), and writes with the
+  ``mcap`` package: zstd chunks of at most ``chunk_bytes``, each chunk finished and the file flushed at least
+  every ``flush_s``, so a process killed at any moment (``kill -9``) leaves a file readable up to its last
+  complete chunk (:mod:`backend.recording.reader`).
 - Rotation: when a file passes ``max_bytes`` or spans ``max_s`` of log time it is finished and the next one
   begins (``run.mcap``, ``run-2.mcap``, ``run-3.mcap`` ...), starting with the newest config, description and
   maps, so every file replays on its own.
@@ -129,6 +131,7 @@ class Recorder(Tap):
         self.dropped = 0  # messages a full queue refused
         self.written = 0  # messages written, the derived Foxglove ones included
         self.failed: str | None = None  # why the recording stopped early (a disk error), or None
+        self.writer_cpu_s = 0.0  # CPU time of the writer thread so far
         self.files: list[Path] = []
         self._latched: dict[Topic, tuple[int, bytes]] = {}
         self._link_names: list[str] = []
@@ -198,9 +201,11 @@ class Recorder(Tap):
             closing = self._closed.is_set()
             while self._queue and self.failed is None:
                 self._process(*self._queue.popleft())
+                time.sleep(0)  # let a waiting tick take the GIL: the writer holds it one message at a time
             if self.failed is None and (closing or time.monotonic() - last_flush >= self.limits.flush_s):
                 self._guarded(self._file.flush)
                 last_flush = time.monotonic()
+            self.writer_cpu_s = time.thread_time()
             if closing:
                 break
             self._closed.wait(0.02)

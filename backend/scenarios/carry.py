@@ -46,6 +46,8 @@ from backend.control.carry import CarryConfig, payload_for
 from backend.control.controller import Command, Controller
 from backend.control.gaits import CARRY_GAITS, PHASE_TABLES, Gait, LegPhase
 from backend.control.stability import convex_hull, edge_distances, margin, zmp_from_forces
+from backend.recording.scenario import scenario_recording
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 from robot_model.geometry import N_LEGS, RobotGeometry
@@ -79,13 +81,16 @@ def held_object(gait: Gait, config: CarryConfig) -> HeldObject:
     return HeldObject(payload.mass_kg, payload.half_size_m, payload.legs, payload.offset_body_m)
 
 
-def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None = None) -> dict[str, Any]:
+def run_carry(
+    geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None = None, recording: Tap = NO_RECORDING
+) -> dict[str, Any]:
     """Take up, walk, put down; return the summary (module docstring)."""
     config = config or CarryConfig()
     sim = SimRobot(geom, held=held_object(spec.gait, config))
     controller = Controller(geom, control_dt_s=sim.config.control_dt_s, carry_config=config)
     frame = sim.read()
     controller.reset(frame)
+    record = scenario_recording(recording, spec.gait.value, sim, controller)  # --record
     walking_legs = PHASE_TABLES[spec.gait].walking_legs if spec.gait is Gait.CARRY_TWO else None
     watched = sorted(walking_legs or (frozenset(range(N_LEGS)) - {config.held_leg}))
     fell = dropped = False
@@ -125,6 +130,8 @@ def run_carry(geom: RobotGeometry, spec: CarrySpec, config: CarryConfig | None =
         }[stage]
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
+        if record is not None:
+            record.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         grip = sim.payload_grip_error_m()
         max_grip = max(max_grip, grip)

@@ -23,6 +23,7 @@ from backend.control.command import PUSH_MAX_FORCE_N
 from backend.control.controller import Command, Controller
 from backend.control.gaits import Gait, LegPhase
 from backend.frames import PushRequest
+from backend.recording.scenario import scenario_recording
 from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
@@ -80,7 +81,6 @@ def _ready_to_push(controller: Controller) -> bool:
 
 def run_pushes(geom: RobotGeometry, spec: PushSpec, recording: Tap = NO_RECORDING) -> tuple[dict[str, Any], PushLog]:
     """Walk in tripod and push at the given times; returns (summary, log). ``recording``: ``--record``'s."""
-    from backend.recording.scenario import scenario_recording
 
     sim = SimRobot(geom)
     controller = Controller(geom, adaptation_config=AdaptationConfig(enabled=spec.adapt))

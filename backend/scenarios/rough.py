@@ -24,6 +24,8 @@ from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait, GaitParams, LegPhase
 from backend.control.posture import PostureConfig
+from backend.recording.scenario import scenario_recording
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 from backend.world.terrain import MAX_BRICK_HEIGHT_M, BrickField, ground_height_m, scatter_bricks
@@ -127,7 +129,9 @@ class SwingRecord:
         return 0.0 if outside.size == 0 else float(t[min(outside[-1] + 1, len(t) - 1)])
 
 
-def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], SwingRecord | None]:
+def run_rough(
+    geom: RobotGeometry, spec: RoughSpec, recording: Tap = NO_RECORDING
+) -> tuple[dict[str, Any], SwingRecord | None]:
     """Walk blind over the spec's bricks; returns (summary, the brick step's record or None)."""
     bricks = scatter_bricks(spec.bricks())
     sim = SimRobot(geom, bricks=bricks)
@@ -142,6 +146,7 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
     depth = compliance.landing_depth_m if spec.compliance else 0.0
     frame = sim.read()
     controller.reset(frame)
+    record = scenario_recording(recording, "rough-terrain", sim, controller)  # --record
     command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
     start_xy = frame.body_pos_w_m[:2].copy()
     fell, max_tilt, peak_force, counts = False, 0.0, 0.0, {"early": 0, "late": 0}
@@ -156,6 +161,8 @@ def run_rough(geom: RobotGeometry, spec: RoughSpec) -> tuple[dict[str, Any], Swi
     for _ in range(max_ticks):
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
+        if record is not None:
+            record.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, quat_to_mat(frame.body_quat_wxyz)[2, 2]))))
         force = np.linalg.norm(frame.foot_force_w_n, axis=1)

@@ -41,6 +41,8 @@ from backend.control.stairs import (
     body_height_for_rise_m,
     profile_from_map,
 )
+from backend.recording.scenario import scenario_recording
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 from backend.world.staircase import FOOT_SPAN_M, StaircaseSpec
@@ -103,13 +105,16 @@ def resting_levels(feet_w_m: np.ndarray, spec: StaircaseSpec, foot_radius_m: flo
     return np.where(resting, np.rint(truth / spec.rise_m).astype(int), -1)
 
 
-def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def run_stairs(
+    geom: RobotGeometry, spec: StairsSpec, recording: Tap = NO_RECORDING
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Climb up and (when the staircase has a way down) down; returns (summary, time series)."""
     stairs = spec.staircase
     sim = SimRobot(geom, bricks=stairs.slabs())
     controller = Controller(geom, control_dt_s=sim.config.control_dt_s, adaptation_config=STAIRS_ADAPTATION)
     frame = sim.read()
     controller.reset(frame)
+    record = scenario_recording(recording, "stairs", sim, controller)  # --record
     profile = stairs_profile(spec)
     controller.set_stairs(profile, spec.stairs_config)
     command = Command(spec.speed_mps, gait=Gait.STAIRS, params=spec.params)
@@ -127,6 +132,8 @@ def run_stairs(geom: RobotGeometry, spec: StairsSpec) -> tuple[dict[str, Any], d
     while frame.time_s < limit_s:
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
+        if record is not None:
+            record.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         rpy = quat_to_rpy(frame.body_quat_wxyz)
         max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, math.cos(rpy[0]) * math.cos(rpy[1])))))

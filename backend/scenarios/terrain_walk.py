@@ -31,6 +31,8 @@ from backend.control.stairs import STAIRS_STEP_PERIOD_S, StairProfile, stairs_in
 from backend.frames import SensorFrame
 from backend.loading.index import documented_start
 from backend.perception import terrain_metrics
+from backend.recording.scenario import scenario_recording
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.ground import START_FROM_EDGE_M, GroundGrid, ground_from_file
 from backend.world.sim import SimRobot
@@ -130,11 +132,12 @@ def distance_ahead_m(grid: GroundGrid, start: tuple[float, float, float]) -> tup
     return edge, "the far edge of the map"
 
 
-def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, Any]:
+def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec, recording: Tap = NO_RECORDING) -> dict[str, Any]:
     """Walk across the terrain; the summary of docs/README ("scenario terrain")."""
     setup = set_up_on_terrain(geom, spec.terrain, spec.start_dy_m, spec.start_xy_yaw)
     grid, start, sim, controller, frame = setup.grid, setup.start, setup.sim, setup.controller, setup.frame
     stairs = setup.stairs
+    record = scenario_recording(recording, "terrain", sim, controller)  # --record
     distance_m, end_reason = distance_ahead_m(grid, start)
     heading = np.array([math.cos(start[2]), math.sin(start[2])])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
@@ -154,6 +157,8 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec) -> dict[str, An
     for _ in range(max_ticks):
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
+        if record is not None:
+            record.tick(command, tel, frame)
         for e in tel.events:
             if e.kind == "gait" and e.message.startswith("auto: "):
                 gaits, _, reason = e.message[len("auto: ") :].partition(": ")

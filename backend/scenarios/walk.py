@@ -13,6 +13,8 @@ import numpy as np
 
 from backend.control.controller import Command, Controller
 from backend.control.gaits import PHASE_TABLES, Gait
+from backend.recording.scenario import scenario_recording
+from backend.recording.tap import NO_RECORDING, Tap
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 from robot_model.geometry import LEG_NAMES, N_LEGS, RobotGeometry
@@ -62,7 +64,7 @@ def _unwrap_yaw(log: WalkLog) -> np.ndarray:
     return np.unwrap(np.array([p[5] for p in log.pose]))
 
 
-def run_walk(geom: RobotGeometry, spec: WalkSpec) -> tuple[dict[str, Any], WalkLog]:
+def run_walk(geom: RobotGeometry, spec: WalkSpec, recording: Tap = NO_RECORDING) -> tuple[dict[str, Any], WalkLog]:
     """Walk and return (summary, log)."""
     if not (math.isfinite(spec.duration_s) and spec.duration_s > 0.0):
         raise ValueError(f"duration must be a positive number of seconds, got {spec.duration_s!r}")
@@ -70,6 +72,7 @@ def run_walk(geom: RobotGeometry, spec: WalkSpec) -> tuple[dict[str, Any], WalkL
     controller = Controller(geom, control_dt_s=sim.config.control_dt_s)
     frame = sim.read()
     controller.reset(frame)
+    record = scenario_recording(recording, "walk", sim, controller)  # --record
     start_xy, log, events = frame.body_pos_w_m[:2].copy(), WalkLog(), []
     switches = sorted(spec.switches, key=lambda s: s[0])
     gait = spec.gait
@@ -82,6 +85,8 @@ def run_walk(geom: RobotGeometry, spec: WalkSpec) -> tuple[dict[str, Any], WalkL
         command = Command(spec.vx_mps, spec.vy_mps, spec.yaw_rate_rad_s, gait)
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
+        if record is not None:
+            record.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         max_track = max(max_track, float(np.abs(tel.tracking_error_m).max()))
         if prev_q is not None:
