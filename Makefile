@@ -38,6 +38,7 @@ bench: $(STAMP) kernels
 	$(PY) bench/loop.py
 	$(PY) bench/upload.py
 	$(PY) bench/plan_ahead.py
+	$(PY) bench/recording.py
 
 # every bundled terrain in auto from three starts (~10 min on two cores): bench/crossings.json
 crossings: $(STAMP)
