@@ -36,6 +36,7 @@ from console.history import StabilityHistory
 from console.operator import Operator
 from console.panels import OperatorPanel, SharedPanel, add_view_controls
 from console.pushes import PushLog
+from console.replay_panel import ReplayPanel
 from console.scenario import PushSequence
 from console.scene import RobotScene, Tint
 from console.status import status_markdown
@@ -76,6 +77,7 @@ class Console:
         self.scene = RobotScene(self.server)
         self.shared = SharedPanel(self.server, self.scene.layers, self._layers_changed,
                                   view_controls=access.accounts is None)  # fmt: skip
+        self.replay = ReplayPanel(self.server, self.post, self.robot.replay_control)  # shown against a replay
         self._gateway_note: str | None = None  # why the backend will not hear this console's tabs, if it will not
         self.config: dict[str, Any] = {}
         self.terrain_map: dict[str, Any] = {"kind": "flat"}
@@ -243,6 +245,7 @@ class Console:
 
         def apply() -> None:
             self.config = config
+            self.replay.show(config.get("replay"))
             with self.server.atomic():
                 self.scene.set_robot(description)
                 self.scene.set_terrain(terrain_map)

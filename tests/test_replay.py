@@ -84,8 +84,9 @@ def test_replay_of_a_driven_backend_serves_identical_states_at_their_spacing_and
 
     # content: every replayed state is the recorded one, field for field; no command changed anything
     by_seq = {s["seq"]: s for _, s in recorded}
-    replayed_states = [(t, s) for t, s in replayed]
-    assert len(replayed_states) >= len(recorded) - 2  # the first one or two went out before play, unseen
+    paused_seq = replayed[0][1].seq  # put again while paused, before the play
+    replayed_states = [(t, s) for t, s in replayed if s.seq != paused_seq]
+    assert len(replayed_states) >= len(recorded) - 2  # the first one or two went out before play
     for _, state in replayed_states:
         assert json.loads(json.dumps(_plain(state))) == by_seq[state.seq]
     live_by_seq = {s.seq: s for _, s in live}

@@ -37,6 +37,7 @@ REFUSALS_PER_S = 5  # per sender, as the backend's refusal events
 INBOX_SIZE = 1024  # commands waiting for the loop (newest kept)
 IDLE_S = 0.01  # the loop wakes at least this often to answer commands
 STATUS_PERIOD_S = 0.25
+PAUSED_REPEAT_S = 0.2  # paused, the last state goes out again this often (clients take silence for a dead link)
 SERVED = {Topic.CONFIG, Topic.DESCRIPTION, Topic.MAP, Topic.MAP_LIDAR}
 
 
@@ -116,6 +117,7 @@ class Replay:
         self._next = 0  # index of the next message to publish
         self._served: dict[Topic, bytes] = {}
         self._last_t_s = 0.0  # simulated time of the newest state replayed (for refusal events)
+        self._last_state: bytes | None = None
         self._inbox: collections.deque[tuple[str, str, bytes]] = collections.deque(maxlen=INBOX_SIZE)
         self._refusals: dict[str, list[float]] = {}
         self.refused = 0  # commands and uploads refused
@@ -188,13 +190,17 @@ class Replay:
         times, n = self._times_s, len(self._times_s)
         self._clock.seek(self._clock.position_s() if self._clock.paused else self._start_s)  # time 0 is now
         at_end_said = False
-        next_status = 0.0
+        next_status = next_repeat = 0.0
         while not stop.is_set():
             self._drain_inbox()
             position = self._clock.position_s()
             while self._next < n and times[self._next] <= position:
                 self._publish(*self.recording.messages[self._next][1:])
                 self._next += 1
+                next_repeat = time.monotonic() + PAUSED_REPEAT_S
+            if self._clock.paused and self._last_state is not None and time.monotonic() >= next_repeat:
+                self._state.put(self._last_state)  # the same bytes: the same seq, nothing new
+                next_repeat = time.monotonic() + PAUSED_REPEAT_S
             if time.monotonic() >= next_status:
                 self._put_status()
                 next_status = time.monotonic() + STATUS_PERIOD_S
@@ -216,7 +222,7 @@ class Replay:
         if topic is Topic.STATE:
             self._state.put(data)
             self.published += 1
-            self._last_t_s = _t_s(data, self._last_t_s)
+            self._last_t_s, self._last_state = _t_s(data, self._last_t_s), data
         elif topic is Topic.EVENTS:
             self._events.put(data)
         elif topic is Topic.LIDAR:

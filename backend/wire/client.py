@@ -278,6 +278,11 @@ class RobotClient:
         except QueryError:
             return None
 
+    def replay_control(self, action: str, **fields: Any) -> None:
+        """Pause, play, seek (``t_s``) or set the speed (``speed``) of a replay (docs/protocol.md "Replay");
+        a live backend ignores it."""
+        self._session.put(f"{self.keys.root}/replay/control", protocol.encode({"action": action, **fields}))
+
     def drive(self, vx_mps: float = 0.0, vy_mps: float = 0.0, yaw_rate_rad_s: float = 0.0) -> None:
         self.send("velocity", vx_mps=vx_mps, vy_mps=vy_mps, yaw_rate_rad_s=yaw_rate_rad_s, stamp_s=time.time())
 

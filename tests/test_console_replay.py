@@ -1,0 +1,101 @@
+"""The console against a replay, in a real browser (Playwright driving Debian chromium): it says REPLAY with the
+file's name, and its Play, Pause and Seek reach the replay (an observer session reads the replayed states).
+The recording is a real walk, made in this process as ``hexapod scenario ... --record`` makes it."""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+
+import pytest
+
+from backend.control.controller import Command
+from backend.control.gaits import Gait
+from backend.recording.scenario import ScenarioRecording
+from backend.recording.writer import Recorder
+from robot_model import REFERENCE
+from tests.procs import client, free_port, running, wait_until
+from tests.rig import Rig
+from tests.test_console_browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    FIRST_LOAD_TIMEOUT_MS,
+    UI_TIMEOUT_MS,
+    VIEWPORT,
+    _http_ok,
+    _text_input,
+)
+
+WALK_S = 8.0
+
+
+def _record_walk(path) -> float:
+    """A tripod walk of WALK_S; returns the simulated time of its first state [s]."""
+    rig = Rig(REFERENCE)
+    command = Command(0.1, gait=Gait.TRIPOD)
+    with Recorder(path, robot_id="hexapod", source="test", block=True) as recorder:
+        record = ScenarioRecording(recorder, "walk", rig.sim, rig.controller)
+        for _ in range(round(WALK_S / rig.controller.control_dt_s)):
+            actuators, tel = rig.controller.step(rig.frame, command)
+            rig.frame = rig.sim.step(actuators)
+            record.tick(command, tel, rig.frame)
+    return 0.0
+
+
+def _holds_still(observer, within_s: float = 30.0) -> bool:
+    """The replayed time stops (paused: the same state goes out again) within ``within_s``."""
+
+    def still() -> bool:
+        t = observer.state["t_s"]
+        time.sleep(1.0)
+        return observer.state["t_s"] == t and observer.state_age_s < 0.5
+
+    return wait_until(still, within_s) is not None
+
+
+def test_console_replay_shows_replay_and_its_play_pause_seek_reach_the_replay(tmp_path):
+    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
+    from playwright.sync_api import sync_playwright
+
+    path = tmp_path / "walk.mcap"
+    _record_walk(path)
+    zenoh_port, web_port = free_port(), free_port()
+    url = f"http://127.0.0.1:{web_port}"
+    replay_args = ["replay", str(path), "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--paused"]
+    console_args = ["console", "--connect", f"tcp/127.0.0.1:{zenoh_port}", "--port", str(web_port)]
+    with (
+        running(replay_args) as replay,
+        client(zenoh_port, operator="observer") as observer,
+        running(console_args) as console,
+        sync_playwright() as pw,
+    ):
+        assert observer.wait_for(lambda c: c.online and c.state is not None, 30.0), replay.log()
+        assert wait_until(lambda: _http_ok(url), 60.0) is not None, console.log()
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        try:
+            page = browser.new_context(viewport=VIEWPORT).new_page()
+            page.goto(url)
+            page.get_by_text("REPLAY").first.wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
+            page.get_by_text(re.compile(r"walk\.mcap.*read-only")).first.wait_for(timeout=UI_TIMEOUT_MS)
+            t_paused = observer.state["t_s"]
+            page.get_by_role("button", name="Play").click(timeout=UI_TIMEOUT_MS)
+            assert observer.wait_for(lambda c: c.state["t_s"] > t_paused + 1.0, 30.0), "Play did not start it"
+            page.get_by_role("button", name="Pause").click(timeout=UI_TIMEOUT_MS)
+            assert _holds_still(observer), "Pause did not stop it"
+            held = observer.state["t_s"]
+            field = _text_input(page, "seek to [s]")
+            field.fill("6")
+            field.press("Enter")
+            page.get_by_role("button", name="Seek").click(timeout=UI_TIMEOUT_MS)
+            page.get_by_role("button", name="Play").click(timeout=UI_TIMEOUT_MS)
+            first = observer.states_received
+            assert observer.wait_for(lambda c: c.states_received > first, 30.0)
+            assert observer.wait_for(lambda c: c.state["t_s"] >= 6.0, 10.0), (held, observer.state["t_s"])
+            assert observer.state["t_s"] - held > 1.0 or held >= 6.0
+        finally:
+            browser.close()
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-n", "0", "-q"])
