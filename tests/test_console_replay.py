@@ -10,13 +10,8 @@ import time
 
 import pytest
 
-from backend.control.controller import Command
-from backend.control.gaits import Gait
-from backend.recording.scenario import ScenarioRecording
-from backend.recording.writer import Recorder
-from robot_model import REFERENCE
 from tests.procs import client, free_port, running, wait_until
-from tests.rig import Rig
+from tests.recorded import record_walk
 from tests.test_console_browser import (
     CHROMIUM,
     CHROMIUM_ARGS,
@@ -28,19 +23,6 @@ from tests.test_console_browser import (
 )
 
 WALK_S = 8.0
-
-
-def _record_walk(path) -> float:
-    """A tripod walk of WALK_S; returns the simulated time of its first state [s]."""
-    rig = Rig(REFERENCE)
-    command = Command(0.1, gait=Gait.TRIPOD)
-    with Recorder(path, robot_id="hexapod", source="test", block=True) as recorder:
-        record = ScenarioRecording(recorder, "walk", rig.sim, rig.controller)
-        for _ in range(round(WALK_S / rig.controller.control_dt_s)):
-            actuators, tel = rig.controller.step(rig.frame, command)
-            rig.frame = rig.sim.step(actuators)
-            record.tick(command, tel, rig.frame)
-    return 0.0
 
 
 def _holds_still(observer, within_s: float = 30.0) -> bool:
@@ -59,7 +41,7 @@ def test_console_replay_shows_replay_and_its_play_pause_seek_reach_the_replay(tm
     from playwright.sync_api import sync_playwright
 
     path = tmp_path / "walk.mcap"
-    _record_walk(path)
+    record_walk(path, WALK_S)
     zenoh_port, web_port = free_port(), free_port()
     url = f"http://127.0.0.1:{web_port}"
     replay_args = ["replay", str(path), "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--paused"]

@@ -18,31 +18,26 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 
-from backend.control.controller import Command
-from backend.control.gaits import Gait
 from backend.recording.channels import Topic
 from backend.recording.reader import RecordingError, read_recording
-from backend.recording.scenario import ScenarioRecording
 from backend.recording.writer import MIB, Recorder, RecordingLimits, rotated_path
 from backend.wire import protocol
-from robot_model import REFERENCE
-from tests.rig import Rig
+from tests.recorded import record_walk
 
 WALK_S = 1.2  # 60 states at 50 Hz
 
 
 @pytest.fixture(scope="module")
 def walk_file(tmp_path_factory) -> Path:
-    """A real walk, recorded by the scenario recorder (the backend's state message, 50 Hz of simulated time)."""
+    """A real walk, recorded by the scenario recorder (the backend's state message, 50 Hz of simulated time),
+    and two commands with their outcome."""
     path = tmp_path_factory.mktemp("rec") / "walk.mcap"
-    rig = Rig(REFERENCE)
-    command = Command(0.1, gait=Gait.TRIPOD)
+    walk = tmp_path_factory.mktemp("rec") / "walk-only.mcap"
+    record_walk(walk, WALK_S)
     with Recorder(path, robot_id="hexapod", source="test", block=True) as recorder:
-        record = ScenarioRecording(recorder, "walk", rig.sim, rig.controller)
-        for _ in range(round(WALK_S / rig.controller.control_dt_s)):
-            actuators, tel = rig.controller.step(rig.frame, command)
-            rig.frame = rig.sim.step(actuators)
-            record.tick(command, tel, rig.frame)
+        for _, channel, message in _messages(walk):
+            if channel.topic in ("/state", "/events", "/config", "/description", "/map"):
+                recorder.put(Topic(channel.topic), message.data, message.log_time)
         recorder.command("hexapod/hexapod/cmd/ana/velocity", b'{"vx_mps": 7}', False, "vx_mps: too fast", 1.0)
         recorder.command("hexapod/hexapod/cmd/ana/gait", b'{"gait": "tripod"}', True, None, 1.0)
     return path
