@@ -29,8 +29,8 @@ from backend.wire.link import LinkOptions
 from tests.procs import free_port
 
 RESULTS = Path(__file__).with_name("recording_results.json")
-PHASE_S = 6.0
-ROUNDS = 3
+PHASE_S = 3.0
+ROUNDS = 8  # short phases, alternating: a busy machine's load drifts slower than a round
 DT_S = 0.002
 
 
