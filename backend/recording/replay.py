@@ -255,10 +255,14 @@ class Replay:
         }
 
     def _seek(self, position_s: float) -> None:
-        """Jump to ``position_s``: the queryables answer what was current there; the next message is the first
-        after it."""
+        """Jump to ``position_s``: the queryables answer what was current there, the state there goes out; the
+        next message is the first after it."""
         self._next = bisect.bisect_left(self._times_s, position_s)
         latest: dict[Topic, bytes] = {}
+        state: bytes | None = None  # the last state before the position (one at it the loop puts itself)
+        for _, topic, data in self.recording.messages[: self._next]:
+            if topic is Topic.STATE:
+                state = data
         for _, topic, data in self.recording.messages[: bisect.bisect_right(self._times_s, position_s)]:
             if topic in SERVED:
                 latest[topic] = data
@@ -268,6 +272,8 @@ class Replay:
             if topic in self._served and topic in (Topic.MAP, Topic.MAP_LIDAR):
                 del self._served[topic]
         self._clock.seek(position_s)
+        if state is not None:
+            self._publish(Topic.STATE, state)  # the state at the new position, at once (again while paused)
 
     def _put_status(self) -> None:
         clock = self._clock
