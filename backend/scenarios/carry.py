@@ -90,7 +90,7 @@ def run_carry(
     controller = Controller(geom, control_dt_s=sim.config.control_dt_s, carry_config=config)
     frame = sim.read()
     controller.reset(frame)
-    record = scenario_recording(recording, spec.gait.value, sim, controller)  # --record
+    recorded = scenario_recording(recording, spec.gait.value, sim, controller)  # --record
     walking_legs = PHASE_TABLES[spec.gait].walking_legs if spec.gait is Gait.CARRY_TWO else None
     watched = sorted(walking_legs or (frozenset(range(N_LEGS)) - {config.held_leg}))
     fell = dropped = False
@@ -130,8 +130,8 @@ def run_carry(
         }[stage]
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
-        if record is not None:
-            record.tick(command, tel, frame)
+        if recorded is not None:
+            recorded.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         grip = sim.payload_grip_error_m()
         max_grip = max(max_grip, grip)

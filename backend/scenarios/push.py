@@ -81,12 +81,11 @@ def _ready_to_push(controller: Controller) -> bool:
 
 def run_pushes(geom: RobotGeometry, spec: PushSpec, recording: Tap = NO_RECORDING) -> tuple[dict[str, Any], PushLog]:
     """Walk in tripod and push at the given times; returns (summary, log). ``recording``: ``--record``'s."""
-
     sim = SimRobot(geom)
     controller = Controller(geom, adaptation_config=AdaptationConfig(enabled=spec.adapt))
     frame = sim.read()
     controller.reset(frame)
-    record = scenario_recording(recording, "push-recovery", sim, controller)
+    recorded = scenario_recording(recording, "push-recovery", sim, controller)
     walk = Command(spec.vx_mps, gait=Gait.TRIPOD)
     pending = list(zip(spec.times_s, spec.forces_n, strict=True))
     log, events, fell = PushLog(), [], False
@@ -100,8 +99,8 @@ def run_pushes(geom: RobotGeometry, spec: PushSpec, recording: Tap = NO_RECORDIN
             log.push_times_s.append(controller.time_s)
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
-        if record is not None:
-            record.tick(command, tel, frame)
+        if recorded is not None:
+            recorded.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         st = tel.stability
         log.time_s.append(frame.time_s)

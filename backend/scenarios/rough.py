@@ -146,7 +146,7 @@ def run_rough(
     depth = compliance.landing_depth_m if spec.compliance else 0.0
     frame = sim.read()
     controller.reset(frame)
-    record = scenario_recording(recording, "rough-terrain", sim, controller)  # --record
+    recorded = scenario_recording(recording, "rough-terrain", sim, controller)  # --record
     command = Command(spec.speed_mps, gait=spec.gait, params=spec.params)
     start_xy = frame.body_pos_w_m[:2].copy()
     fell, max_tilt, peak_force, counts = False, 0.0, 0.0, {"early": 0, "late": 0}
@@ -161,8 +161,8 @@ def run_rough(
     for _ in range(max_ticks):
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
-        if record is not None:
-            record.tick(command, tel, frame)
+        if recorded is not None:
+            recorded.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, quat_to_mat(frame.body_quat_wxyz)[2, 2]))))
         force = np.linalg.norm(frame.foot_force_w_n, axis=1)

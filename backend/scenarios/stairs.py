@@ -114,7 +114,7 @@ def run_stairs(
     controller = Controller(geom, control_dt_s=sim.config.control_dt_s, adaptation_config=STAIRS_ADAPTATION)
     frame = sim.read()
     controller.reset(frame)
-    record = scenario_recording(recording, "stairs", sim, controller)  # --record
+    recorded = scenario_recording(recording, "stairs", sim, controller)  # --record
     profile = stairs_profile(spec)
     controller.set_stairs(profile, spec.stairs_config)
     command = Command(spec.speed_mps, gait=Gait.STAIRS, params=spec.params)
@@ -132,8 +132,8 @@ def run_stairs(
     while frame.time_s < limit_s:
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
-        if record is not None:
-            record.tick(command, tel, frame)
+        if recorded is not None:
+            recorded.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         rpy = quat_to_rpy(frame.body_quat_wxyz)
         max_tilt = max(max_tilt, math.degrees(math.acos(min(1.0, math.cos(rpy[0]) * math.cos(rpy[1])))))

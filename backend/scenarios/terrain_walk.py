@@ -137,7 +137,7 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec, recording: Tap 
     setup = set_up_on_terrain(geom, spec.terrain, spec.start_dy_m, spec.start_xy_yaw)
     grid, start, sim, controller, frame = setup.grid, setup.start, setup.sim, setup.controller, setup.frame
     stairs = setup.stairs
-    record = scenario_recording(recording, "terrain", sim, controller)  # --record
+    recorded = scenario_recording(recording, "terrain", sim, controller)  # --record
     distance_m, end_reason = distance_ahead_m(grid, start)
     heading = np.array([math.cos(start[2]), math.sin(start[2])])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
@@ -157,8 +157,8 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec, recording: Tap 
     for _ in range(max_ticks):
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
-        if record is not None:
-            record.tick(command, tel, frame)
+        if recorded is not None:
+            recorded.tick(command, tel, frame)
         for e in tel.events:
             if e.kind == "gait" and e.message.startswith("auto: "):
                 gaits, _, reason = e.message[len("auto: ") :].partition(": ")

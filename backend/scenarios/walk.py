@@ -72,7 +72,7 @@ def run_walk(geom: RobotGeometry, spec: WalkSpec, recording: Tap = NO_RECORDING)
     controller = Controller(geom, control_dt_s=sim.config.control_dt_s)
     frame = sim.read()
     controller.reset(frame)
-    record = scenario_recording(recording, "walk", sim, controller)  # --record
+    recorded = scenario_recording(recording, "walk", sim, controller)  # --record
     start_xy, log, events = frame.body_pos_w_m[:2].copy(), WalkLog(), []
     switches = sorted(spec.switches, key=lambda s: s[0])
     gait = spec.gait
@@ -85,8 +85,8 @@ def run_walk(geom: RobotGeometry, spec: WalkSpec, recording: Tap = NO_RECORDING)
         command = Command(spec.vx_mps, spec.vy_mps, spec.yaw_rate_rad_s, gait)
         actuators, tel = controller.step(frame, command)
         frame = sim.step(actuators)
-        if record is not None:
-            record.tick(command, tel, frame)
+        if recorded is not None:
+            recorded.tick(command, tel, frame)
         fell = fell or has_fallen(frame, geom)
         max_track = max(max_track, float(np.abs(tel.tracking_error_m).max()))
         if prev_q is not None:
