@@ -127,13 +127,24 @@ def test_recording_foxglove_point_clouds_carry_the_points(tmp_path):
     points = [[0.0, 1.0, 2.0], [3.0, 4.5, -1.0]]
     lidar = {"v": 2, "t_s": 1.0, "count": 2, "sweep_progress": 0.5, "dtype": "<f4",
              "points_b64": base64.b64encode(np.array(points, "<f4").tobytes()).decode()}  # fmt: skip
+    heights = np.array([[0.0, 0.5, np.nan], [1.0, 1.5, 2.0]], "<f4")  # rows along +y, columns along +x
+    grid = {"v": 2, "kind": "grid", "name": "t", "origin_xy_m": [1.0, 2.0], "resolution_m": 0.5, "shape": [2, 3],
+            "dtype": "<f4", "heights_b64": base64.b64encode(heights.tobytes()).decode()}  # fmt: skip
     path = tmp_path / "lidar.mcap"
     with Recorder(path, robot_id="hexapod", source="test") as recorder:
         recorder.put(Topic.LIDAR, protocol.encode(lidar))
-    schema, _, message = next((s, ch, m) for s, ch, m in _messages(path) if ch.topic == "/lidar_cloud")
-    cloud = _protobuf_class(schema.data, "foxglove.PointCloud").FromString(message.data)
-    assert cloud.frame_id == "world" and cloud.point_stride == 12 and [f.name for f in cloud.fields] == ["x", "y", "z"]
-    assert np.frombuffer(cloud.data, "<f4").reshape(-1, 3).tolist() == points
+        recorder.put(Topic.MAP, protocol.encode({"v": 2, "kind": "flat", "ground_z_m": 0.0}))  # no cloud for it
+        recorder.put(Topic.MAP, protocol.encode(grid))
+    clouds = {}
+    for schema, channel, message in _messages(path):
+        if channel.topic in ("/lidar_cloud", "/terrain_cloud"):
+            cloud = _protobuf_class(schema.data, "foxglove.PointCloud").FromString(message.data)
+            assert cloud.frame_id == "world" and cloud.point_stride == 12
+            assert [f.name for f in cloud.fields] == ["x", "y", "z"]
+            clouds[channel.topic] = np.frombuffer(cloud.data, "<f4").reshape(-1, 3).tolist()
+    assert clouds["/lidar_cloud"] == points
+    assert clouds["/terrain_cloud"] == [[1.0, 2.0, 0.0], [1.5, 2.0, 0.5], [1.0, 2.5, 1.0], [1.5, 2.5, 1.5],
+                                        [2.0, 2.5, 2.0]]  # the unknown cell left out  # fmt: skip
 
 
 def test_recording_rotates_by_duration_and_each_file_stands_alone(walk_file, tmp_path):

@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 import foxglove.messages as fox
+import msgspec
 import numpy as np
 
 from backend.recording.channels import StabilityPlot
@@ -87,18 +88,29 @@ def lidar_cloud(lidar: Any, ns: int) -> fox.PointCloud:
     return point_cloud(protocol.decode_floats(lidar.points_b64, (lidar.count, 3)), ns)
 
 
-def terrain_cloud(map_message: dict[str, Any], ns: int) -> fox.PointCloud | None:
-    """A ``map`` message of kind ``grid`` as one point per known cell (None for flat ground)."""
-    grid = protocol.decode_grid(map_message)
-    if grid is None:
+class _Grid(msgspec.Struct):
+    """The fields of a ``map`` message the terrain cloud needs (the rest, points and overview, skipped)."""
+
+    kind: str
+    origin_xy_m: tuple[float, float] | None = None
+    resolution_m: float | None = None
+    shape: tuple[int, int] | None = None
+    heights_b64: str | None = None
+
+
+def terrain_cloud(map_bytes: bytes, ns: int) -> fox.PointCloud | None:
+    """A ``map`` message of kind ``grid`` as one point per known cell (None for flat ground). Decoded into
+    the few fields it needs: a map is megabytes, and every C call here holds the GIL for its whole length."""
+    grid = msgspec.json.decode(map_bytes, type=_Grid)
+    if grid.kind != "grid" or grid.shape is None or grid.heights_b64 is None or grid.resolution_m is None:
         return None
-    heights = grid["heights"]
+    heights = protocol.decode_floats(grid.heights_b64, grid.shape)
     rows, cols = np.nonzero(np.isfinite(heights))
     stride = max(1, int(np.ceil(np.sqrt(rows.size / MAX_TERRAIN_POINTS))))
     keep = (rows % stride == 0) & (cols % stride == 0)
     rows, cols = rows[keep], cols[keep]
-    x0, y0 = grid["first_centre_xy_m"]
-    res = grid["resolution_m"]
+    x0, y0 = grid.origin_xy_m or (0.0, 0.0)
+    res = grid.resolution_m
     points = np.column_stack([x0 + cols * res, y0 + rows * res, heights[rows, cols]])
     return point_cloud(points, ns)
 

@@ -21,7 +21,7 @@ import json
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import msgspec
 import zenoh
@@ -53,7 +53,7 @@ class ReplayOptions:
 class ReplayControl(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
     """A put on ``replay/control``: ``pause``, ``play``, ``seek`` (to ``t_s`` into the recording) or ``speed``."""
 
-    action: str
+    action: Literal["pause", "play", "seek", "speed"]
     t_s: float | None = None
     speed: float | None = None
     v: int = V

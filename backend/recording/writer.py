@@ -266,7 +266,7 @@ class Recorder(Tap):
             self._link_names = [link["name"] for link in description.get("links", [])]
             out.append((Topic.ROBOT_SCENE, foxglove.robot_scene(description, ns).encode()))
         elif kind is Topic.MAP:
-            cloud = foxglove.terrain_cloud(json.loads(body), ns)
+            cloud = foxglove.terrain_cloud(body, ns)
             if cloud is not None:
                 out.append((Topic.TERRAIN_CLOUD, cloud.encode()))
         return out
