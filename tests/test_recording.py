@@ -242,3 +242,13 @@ def test_recording_limits_refuse_nonsense():
         RecordingLimits(max_bytes=MIB // 2)
     with pytest.raises(ValueError, match="duration limit"):
         RecordingLimits(max_s=0.1)
+
+
+def test_recording_disk_full_stops_the_recording_in_one_line_not_the_caller(capsys):
+    recorder = Recorder(Path("/dev/full"), robot_id="hexapod", source="test")  # every write: ENOSPC
+    for _ in range(200):
+        recorder.put(Topic.EVENTS, b"{}" * 1000)  # still never blocks nor raises
+    recorder.close()
+    assert recorder.failed is not None and "No space left on device" in recorder.failed
+    lines = [line for line in capsys.readouterr().err.splitlines() if line]
+    assert lines == [f"hexapod: warning: {recorder.failed}"]
