@@ -65,6 +65,7 @@ V = protocol.PROTOCOL_VERSION  # of every reply the backend makes
 INGRESS_RATE_HZ = 2000.0
 RING_SIZE = 16384  # commands zenoh holds for the loop (newest kept): 8 ticks of the fastest flood
 ESTOP_SUFFIX = "/estop"  # the last chunk of an e-stop's key, whoever sends it
+INLINE_ANSWER_S = 0.01  # at most one answering state per this period is put by the loop itself (<= 2 % of it)
 INTERRUPT_LEAD_S = 0.02  # the planner process has this long to re-plan a touch-down before it is due
 UPLOAD_SLACK_BYTES = 64 * 1024  # zenoh's message limit: the upload limit plus the query's own framing
 
@@ -142,6 +143,7 @@ class Backend(TerrainSwaps, CommandHandling):
         self._velocity_heard_s: float | None = None  # monotonic time of the last velocity command
         self._velocity_stamp_s: float | None = None
         self._acknowledge = False  # a command took effect this tick: its state goes out at once
+        self._inline_answer_s = float("-inf")  # when an answering state last went out from the loop's thread
         self._lease = ControlLease(config.lease_timeout_s)
         self._intake = Intake(dataclasses.replace(config.intake, inbox_size=config.inbox_size))
         self._pacer = Pacer(self.controller.control_dt_s, config.speed)
@@ -241,6 +243,8 @@ class Backend(TerrainSwaps, CommandHandling):
         events += self._scan()
         self.ticks += 1
         events += [event_message(telemetry.time_s, e.kind, e.message) for e in telemetry.events]
+        answer = self._take_acknowledge()
+        inline = estopped or (answer and self._answer_inline(now))
         self._publisher.submit(
             events,
             Outgoing(
@@ -251,8 +255,8 @@ class Backend(TerrainSwaps, CommandHandling):
                 self.sim.cog_w(),
                 self._status(),
             ),
-            urgent=self._take_acknowledge(),  # the state that shows a command goes out at once
-            inline=estopped,  # and one that shows an e-stop, from this thread
+            urgent=answer,  # the state that shows a command goes out at once
+            inline=inline,  # from this thread: one that shows an e-stop, and most answers (see _answer_inline)
         )
 
     def _scan(self) -> list[dict]:
@@ -358,6 +362,16 @@ class Backend(TerrainSwaps, CommandHandling):
         if report is not None:
             events.append(self._loop_event("dropped", report, counts=dict(self._intake.counts)))
         return events
+
+    def _answer_inline(self, now: float) -> bool:
+        """Whether the state that answers a command is encoded and put by this thread, now (~0.1-0.2 ms of the
+        tick) rather than by the publisher thread, which must first be scheduled and win the GIL (up to the
+        5 ms switch interval: the tail of command to effect): at most once per INLINE_ANSWER_S, so that a
+        stream of commands costs the loop a bounded share of its time."""
+        if now - self._inline_answer_s < INLINE_ANSWER_S:
+            return False
+        self._inline_answer_s = now
+        return True
 
     def _take_acknowledge(self) -> bool:
         """Whether a command took effect since the last call (its state goes out at once, as an answer)."""

@@ -80,8 +80,8 @@ class StatePublisher:
 
     def submit(self, events: list[dict], outgoing: Outgoing, *, urgent: bool = False, inline: bool = False) -> None:
         """The tick's events (sent at once) and state (at the state rate; ``urgent``: at once, e.g. the answer
-        to a command). ``inline``: encoded and put by the caller itself, now (~0.1-0.2 ms: for an e-stop, whose
-        state must not wait for another thread to be scheduled and win the GIL)."""
+        to a command). ``inline``: encoded and put by the caller itself, now (~0.1-0.2 ms: for an e-stop, or an
+        answer, whose state must not wait for another thread to be scheduled and win the GIL)."""
         if inline:  # the state only: events are put with congestion control *block*, never by the loop
             with self._wake:
                 self._latest, self._seq, self._rephase = None, self._seq + 1, True
