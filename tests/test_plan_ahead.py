@@ -186,6 +186,38 @@ def test_plan_ahead_a_planner_slower_than_a_hold_catches_up_and_the_robot_walks(
     assert np.all(np.abs(bodies[:, 1]) < 0.05)
 
 
+def test_plan_ahead_a_halt_overtaken_by_a_landing_foot_is_asked_again_and_the_body_stops(geom) -> None:
+    """A halt asked mid-step (its plan 10 ms away) and, 4 ms later, a swing foot landing early: the plan
+    comes on what was known before the landing, so it no longer holds. It is asked again on the landing,
+    and the body comes to rest within the touch-down time, instead of the step running on at speed."""
+    from backend.control.plan_ahead import PlanAhead
+    from backend.control.step import TOUCH_DOWN_S
+
+    ahead = PlanAhead(GaitPlanner(geom), SyncRunner(latency_ticks=5))
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    ahead.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    ahead.request(BodyVelocity(0.15), Gait.TRIPOD)
+    k, state = 0, ahead.update(0.0)
+    while not (state.step_index >= 2 and 0.3 < state.step_fraction < 0.5):
+        k += 1
+        state = ahead.update(k * 0.002)
+    halted_at = k * 0.002
+    ahead.request(BodyVelocity(), Gait.TRIPOD)
+    assert ahead.touch_down(halted_at, "released")
+    swinging = [leg for leg, phase in enumerate(state.phases) if phase is LegPhase.SWING]
+    speeds, events = [], []
+    for j in range(1, round(0.6 / 0.002)):
+        t = halted_at + j * 0.002
+        state = ahead.update(t)
+        if j == 2:
+            assert ahead.land(t, swinging[0], state.feet_w_m[swinging[0]])
+        speeds.append((t - halted_at, float(np.linalg.norm(state.body_vel_w_mps[:2]))))
+        events += [e.message for e in ahead.drain_events() if e.kind == "plan"]
+    ahead.close()
+    assert "touch-down re-plan overtaken: asked again" in events
+    assert all(v < 0.01 for dt, v in speeds if dt > TOUCH_DOWN_S + 0.05), speeds[-1]
+
+
 def test_plan_ahead_refuses_bad_settings() -> None:
     with pytest.raises(ValueError, match="latency_ticks"):
         SyncRunner(latency_ticks=-1)

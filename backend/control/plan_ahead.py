@@ -19,8 +19,9 @@ simulated time, or a worker process), and takes finished plans back:
   process) still catches up: its plan for the hold's end comes in time;
 * a touch-down re-plan (``touch_down``) is asked for the instant
   ``interrupt_lead_s`` ahead and adopted from then on when ready; one that
-  comes later than ``grace_s`` after its instant is asked again from a later
-  instant (with an event), while the step lasts: a halt is never lost.
+  comes later than ``grace_s`` after its instant, or that was planned before a
+  later change (a foot landed meanwhile), is asked again from a later instant
+  (with an event), while the step lasts: a halt is never lost.
 
 Per tick the cost is a non-blocking poll of the runner, a few hundred bytes
 of messages, and at most one unpickling of a planned replica (~4 KB, ~0.1 ms,
@@ -269,8 +270,12 @@ class PlanAhead:
         assert step is not None
         if not result.accepted:
             return
-        if result.basis != self._basis or result.step_index != step.index:
-            self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan overtaken: the step runs on"))
+        if result.step_index != step.index:  # the step it interrupted is over: the next was planned after it
+            return
+        if result.basis != self._basis:  # planned before a later change (a foot landed): asked again on it
+            if step.swings and not step.held:
+                self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan overtaken: asked again"))
+                self._ask_interrupt(time_s, step.index, pending.ask)
             return
         self._adopt(result)
 
