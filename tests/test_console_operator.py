@@ -19,9 +19,17 @@ import pytest
 
 from backend.wire.link import LinkOptions
 from console.app import Console
+from console.minimap import MAP_PX
 from console.notices import AUTO_CLOSE_S
 from tests.procs import backend, client, free_port, wait_online, wait_until
-from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS, FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, _reset
+from tests.test_console_browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    FIRST_LOAD_TIMEOUT_MS,
+    UI_TIMEOUT_MS,
+    _point_at,
+    _reset,
+)
 
 AT_REST_MPS = 0.02
 NOTIFICATION = ".mantine-Notification-root"
@@ -100,66 +108,119 @@ def _walk_then_release(r: Rig, release) -> dict:
     return out
 
 
+def _drive_and_release(r: Rig, press, repeat, lift) -> dict:
+    """``press()``, then ``repeat()`` every 50 ms (from this thread: Playwright's page is not thread-safe) while
+    another thread measures the walk, and ``lift()`` once it asks for the release; the figures of
+    :func:`_walk_then_release`."""
+    measured: dict = {}
+    done = threading.Event()
+
+    def measure() -> None:
+        try:
+            measured.update(_walk_then_release(r, done.set))
+        finally:
+            done.set()  # a failed measurement ends the press too
+
+    press()
+    lifted = False
+    try:
+        waiter = threading.Thread(target=measure)
+        waiter.start()
+        while not done.is_set():
+            repeat()
+            time.sleep(0.05)
+        lift()
+        lifted = True
+        waiter.join(60.0)
+    finally:
+        if not lifted:
+            lift()
+    assert measured, "the walk was not measured (see the thread's error above)"
+    return measured
+
+
+def _assert_stopped_in_time(measured: dict) -> None:
+    assert measured["speed_at_release_mps"] > WALKING_MPS and measured["coast_m"] <= 0.08, measured
+    # at rest: the goal is 0.6 s; the halt's re-plan comes from the planner process, a retry late on a loaded
+    # machine (0.69-0.73 s seen in the full suite), so the bound here leaves room for one
+    assert measured["zero_after_s"] < 0.5 and measured["at_rest_after_s"] < 0.9, measured
+
+
 def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
     """The key-up itself stops it: the key auto-repeats (Playwright's repeated key-down) until the release, so
     the 0.6 s lapse of a key press without a key-up never comes into it."""
     _reset(rig)
     page = rig.page
     page.mouse.click(250, 450)  # focus the 3D view, not a GUI input
-    done = threading.Event()
-
-    def release() -> None:
-        done.set()
-
-    page.keyboard.down("w")
-    try:
-        # Playwright's page is not thread-safe: repeat the key-down from this thread while the walk is measured
-        measured: dict = {}
-
-        def measure() -> None:
-            try:
-                measured.update(_walk_then_release(rig, release))
-            finally:
-                done.set()  # a failed measurement ends the key repeats too
-
-        waiter = threading.Thread(target=measure)
-        waiter.start()
-        while not done.is_set():
-            page.keyboard.down("w")  # an auto-repeat (repeat=true)
-            time.sleep(0.05)
-        page.keyboard.up("w")
-        waiter.join(60.0)
-    finally:
-        page.keyboard.up("w")
-    assert measured, "the walk was not measured (see the thread's error above)"
-    assert measured["speed_at_release_mps"] > WALKING_MPS and measured["coast_m"] <= 0.08, measured
-    # at rest: the goal is 0.6 s; the halt's re-plan comes from the planner process, a retry late on a loaded
-    # machine (0.73 s seen in the full suite), so the bound here leaves room for one
-    assert measured["zero_after_s"] < 0.5 and measured["at_rest_after_s"] < 0.9, measured
+    measured = _drive_and_release(rig, lambda: page.keyboard.down("w"), lambda: page.keyboard.down("w"),
+                                  lambda: page.keyboard.up("w"))  # fmt: skip
+    print(f"key release: {measured}")
+    _assert_stopped_in_time(measured)
 
 
-def test_console_paused_backend_shows_the_banner_disables_driving_and_recovers(rig):
+def test_console_release_of_the_forward_button_stops_within_0_6_s(rig):
+    """The button's pointer-up is its release: the page's hold repeats stop and the console sends the stop."""
+    _reset(rig)
+    page = rig.page
+    _drive_tab(page)
+    _point_at(page, "Forward (W)")
+    measured = _drive_and_release(rig, page.mouse.down, lambda: None, page.mouse.up)
+    print(f"button release: {measured}")
+    _assert_stopped_in_time(measured)
+
+
+def test_console_minimap_shows_the_walk_in_the_page(rig):
+    """After the walks above: the map's trail runs along them, the robot is on it, and the page shows the
+    image (a fresh one while the robot moves)."""
+    minimap = rig.console.shared.minimap
+    trail = minimap.trail_xy_m
+    body = np.asarray(rig.observer.state["body"]["pos_m"][:2])
+    assert len(trail) >= 10 and np.ptp(trail[:, 0]) > 0.2, trail  # the last walk, forward along x
+    assert np.linalg.norm(trail[-1] - body) < 0.05
+    rig.page.mouse.click(250, 450)  # focus the 3D view for the key below
+    image = rig.page.get_by_text("map (north up").locator("xpath=..").locator("img")
+    image.wait_for(timeout=UI_TIMEOUT_MS)
+    assert image.evaluate("img => img.complete && img.naturalWidth") == MAP_PX
+    src = image.get_attribute("src")
+    redraws = minimap.redraws
+    rig.page.keyboard.press("w")  # one step: the robot moves, the map is drawn again
+    assert wait_until(lambda: minimap.redraws > redraws and image.get_attribute("src") != src, 20.0) is not None
+
+
+BANNER_WATCH_JS = """() => { window.__bannerAt = null; new MutationObserver((_, observer) => {
+    if (document.querySelector('.hexapod-banner')) { window.__bannerAt = Date.now(); observer.disconnect(); }
+  }).observe(document.body, {subtree: true, childList: true, characterData: true}); }"""
+
+
+def test_console_paused_backend_shows_the_banner_within_1_s_disables_driving_and_recovers(rig):
+    """Timed in the page (a MutationObserver's wall clock): Playwright's own wait polls at up to 1 s intervals
+    once it has waited a while, which once made 0.8 s look like 1.7-2.0 s."""
     page = rig.page
     _drive_tab(page)
     banner = page.locator(".hexapod-banner", has_text="NOT RESPONDING")
     forward = page.get_by_role("button", name="Forward (W)")
     assert forward.is_enabled()
+    page.evaluate(BANNER_WATCH_JS)
+    t0 = time.time()
     os.kill(rig.proc.proc.pid, signal.SIGSTOP)
-    t0 = time.monotonic()
     try:
         banner.wait_for(timeout=10_000)
-        shown_s = time.monotonic() - t0
+        shown_s = page.evaluate("window.__bannerAt") / 1e3 - t0
         page.get_by_text("driving disabled: backend: NOT RESPONDING").first.wait_for(timeout=UI_TIMEOUT_MS)
         assert wait_until(forward.is_disabled, 5.0) is not None
         assert rig.console.scene.tint == "grey" and _panel(rig).drive.blocked.startswith("backend: NOT RESPONDING")
+        page.mouse.click(250, 450)  # the 3D view: a drive key is refused with the reason
+        page.keyboard.press("w")
+        page.locator(NOTIFICATION, has_text="not driving: backend: NOT RESPONDING").first.wait_for(timeout=10_000)
     finally:
         os.kill(rig.proc.proc.pid, signal.SIGCONT)
     t1 = time.monotonic()
     banner.wait_for(state="detached", timeout=20_000)
     cleared_s = time.monotonic() - t1
     assert wait_until(forward.is_enabled, 5.0) is not None and rig.console.scene.tint == "normal"
-    print(f"banner {shown_s:.2f} s after SIGSTOP, gone {cleared_s:.2f} s after SIGCONT")
-    assert shown_s < 2.0  # the goal is 1 s (0.5 s stale + the page's update); bounded for a loaded machine
+    print(f"banner {shown_s:.2f} s after SIGSTOP (0.5 s of it the staleness threshold), gone {cleared_s:.2f} s "
+          "after SIGCONT")  # fmt: skip
+    assert shown_s < 1.0
 
 
 def _one_line_notification(page, text: str):
