@@ -128,7 +128,7 @@ def _drive_and_release(r: Rig, press, repeat, lift) -> dict:
         waiter.start()
         while not done.is_set():
             repeat()
-            time.sleep(0.05)
+            done.wait(0.05)  # returns at once on the release
         lift()
         lifted = True
         waiter.join(60.0)
@@ -154,7 +154,7 @@ def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
     page.mouse.click(250, 450)  # focus the 3D view, not a GUI input
     measured = _drive_and_release(rig, lambda: page.keyboard.down("w"), lambda: page.keyboard.down("w"),
                                   lambda: page.keyboard.up("w"))  # fmt: skip
-    print(f"key release: {measured}")
+    print(f"key release: {measured}; late repeats ignored so far: {_panel(rig).operator.late_repeats}")
     _assert_stopped_in_time(measured)
 
 
@@ -165,26 +165,25 @@ def test_console_release_of_the_forward_button_stops_within_0_6_s(rig):
     _drive_tab(page)
     _point_at(page, "Forward (W)")
     measured = _drive_and_release(rig, page.mouse.down, lambda: None, page.mouse.up)
-    print(f"button release: {measured}")
+    print(f"button release: {measured}; late repeats ignored so far: {_panel(rig).operator.late_repeats}")
     _assert_stopped_in_time(measured)
 
 
-def test_console_minimap_shows_the_walk_in_the_page(rig):
+def test_console_minimap_shows_the_walk_in_the_page_and_a_reset_clears_its_trail(rig):
     """After the walks above: the map's trail runs along them, the robot is on it, and the page shows the
-    image (a fresh one while the robot moves)."""
+    image; a reset clears the trail and the page gets a fresh image."""
     minimap = rig.console.shared.minimap
     trail = minimap.trail_xy_m
     body = np.asarray(rig.observer.state["body"]["pos_m"][:2])
     assert len(trail) >= 10 and np.ptp(trail[:, 0]) > 0.2, trail  # the last walk, forward along x
     assert np.linalg.norm(trail[-1] - body) < 0.05
-    rig.page.mouse.click(250, 450)  # focus the 3D view for the key below
     image = rig.page.get_by_text("map (north up").locator("xpath=..").locator("img")
     image.wait_for(timeout=UI_TIMEOUT_MS)
     assert image.evaluate("img => img.complete && img.naturalWidth") == MAP_PX
     src = image.get_attribute("src")
-    redraws = minimap.redraws
-    rig.page.keyboard.press("w")  # one step: the robot moves, the map is drawn again
-    assert wait_until(lambda: minimap.redraws > redraws and image.get_attribute("src") != src, 20.0) is not None
+    _reset(rig)
+    assert len(minimap.trail_xy_m) <= 3  # from the reset on: the robot stands at the origin
+    assert wait_until(lambda: image.get_attribute("src") != src, 20.0) is not None
 
 
 BANNER_WATCH_JS = """() => { window.__bannerAt = null; new MutationObserver((_, observer) => {
