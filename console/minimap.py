@@ -1,11 +1,14 @@
-"""A top-down map in the panel: terrain, robot and heading, its trail, the ROI and the start poses.
+"""A top-down map over the 3D view: terrain, robot and heading, its trail, the ROI and the start poses.
 
-A small image (``MAP_PX`` square, north up, +x to the right) rendered in numpy
-and shown with viser's ``add_image`` in the shared panel: a second camera would
-cost every browser another WebGL render of the scene, an image costs one PNG of
-a few kB at ``MINIMAP_HZ``. The console loop calls :meth:`Minimap.track` with
-every state it draws (cheap: it appends to the trail) and :meth:`Minimap.show`
-at ``MINIMAP_HZ``; the backend's tick never sees it.
+A small image (``MAP_PX`` square, north up, +x to the right) rendered in numpy,
+encoded as PNG and shown in the lower-left corner of the 3D view (one shared
+``add_html`` element whose ``position: fixed`` box ignores the pointer, like
+the link banner, :mod:`console.alerts`): a second viser camera would cost every
+browser another WebGL render of the scene, and an image in the panel scrolls
+out of sight below the controls. The console loop calls :meth:`Minimap.track`
+with every state it draws (cheap: it appends to the trail) and
+:meth:`Minimap.show` at ``MINIMAP_HZ``, which redraws only when something
+shown changed; the backend's tick never sees it.
 
 The map's square (:class:`MapFrame`) encloses the terrain grid, the trail, the
 robot, the ROI and the start poses, snapped to ``SNAP_M`` so it (and the
@@ -14,12 +17,14 @@ terrain raster under it) changes only when the robot leaves it.
 
 from __future__ import annotations
 
+import base64
 import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
+import imageio.v3 as iio  # viser's own image encoder (a dependency of viser)
 import numpy as np
 import viser
 
@@ -34,7 +39,7 @@ SNAP_M = 1.0  # the square's centre and side snap to this [m]
 MARGIN_M = 1.0  # room kept around what the map shows [m]
 TRAIL_STEP_M = 0.02  # a trail point every this much travel [m]
 TRAIL_POINTS = 4000  # ~80 m of trail
-ROBOT_RADIUS_M = 0.35  # drawn body radius [m] (at least ROBOT_MIN_PX)
+ROBOT_RADIUS_M = 0.18  # drawn body radius [m] (at least ROBOT_MIN_PX): small enough to leave the trail seen
 ROBOT_MIN_PX = 4
 HEADING_PX = 12
 COLORS = {
@@ -43,6 +48,11 @@ COLORS = {
     "pose": (40, 170, 80), "best": (20, 120, 255), "grey": (130, 130, 130), "estop": (220, 20, 20),
 }  # fmt: skip
 Rgb = tuple[int, int, int]
+CAPTION = "map, north up: trail blue, ROI red, starts green (best blue)"
+_BOX_STYLE = (
+    "position:fixed;left:12px;bottom:12px;z-index:9000;pointer-events:none;background:#fffd;padding:4px;"
+    "border-radius:6px;box-shadow:0 2px 8px #0005;font:11px sans-serif;color:#333;"
+)
 
 
 @dataclass(frozen=True)
@@ -171,8 +181,20 @@ def render(base: np.ndarray, frame: MapFrame, *, trail_xy_m: Any = (), body_xy_m
     return image
 
 
+def png_bytes(image: np.ndarray) -> bytes:
+    """The (px, px, 3) uint8 image as PNG."""
+    return iio.imwrite("<bytes>", image, extension=".png")
+
+
+def minimap_html(png: bytes) -> str:
+    """The overlay: the PNG as a data URL in a fixed box at the view's lower left, with its caption."""
+    data = base64.b64encode(png).decode("ascii")
+    return (f'<div class="hexapod-minimap" style="{_BOX_STYLE}"><img alt="map" src="data:image/png;base64,{data}" '
+            f'style="display:block;width:{MAP_PX}px;height:{MAP_PX}px"><div>{CAPTION}</div></div>')  # fmt: skip
+
+
 class Minimap:
-    """The map's image handle in a GUI (shared by every browser); the console loop is its only writer."""
+    """The map's overlay in a GUI (shared by every browser); the console loop is its only writer."""
 
     def __init__(self, gui: viser.GuiApi, order: float | None = None) -> None:
         self._grid: dict[str, Any] | None = None
@@ -185,8 +207,8 @@ class Minimap:
         self.redraws = 0
         self.image = np.zeros((MAP_PX, MAP_PX, 3), dtype=np.uint8)
         self.image[:] = COLORS["unknown"]
-        self.handle = gui.add_image(self.image, label="map (north up; trail blue, ROI red, starts green)",
-                                    format="png", order=order)  # fmt: skip
+        self.png = png_bytes(self.image)
+        self.handle = gui.add_html(minimap_html(self.png), order=order)
 
     @property
     def frame(self) -> MapFrame | None:
@@ -235,7 +257,8 @@ class Minimap:
         self.image = render(self._base, self._frame, trail_xy_m=self.trail_xy_m,
                             body_xy_m=None if body is None else body[:2], yaw_rad=0.0 if body is None else body[2],
                             roi_m=roi_m, start_poses=start_poses, robot_rgb=color)  # fmt: skip
-        self.handle.image = self.image
+        self.png = png_bytes(self.image)
+        self.handle.content = minimap_html(self.png)
         self.redraws += 1
         return True
 

@@ -55,8 +55,7 @@ class SharedPanel:
         self._plotted: tuple[int, float] | None = None
         self.banner = gui.add_html("", order=5)  # position: fixed, over the 3D view (console.alerts)
         self.status = gui.add_markdown("**backend: connecting...**", order=10)
-        with gui.add_folder("Map", order=25):  # below each tab's controls (order 20): driving stays in reach
-            self.minimap = Minimap(gui)
+        self.minimap = Minimap(gui, order=6)  # position: fixed, over the 3D view's lower left (console.minimap)
         with gui.add_folder("Stability", order=30):
             self.margin_plot = _plot(gui, "margin", (
                 uplot.Series(label="measured", stroke="#d62728", width=2),

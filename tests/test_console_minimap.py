@@ -1,11 +1,12 @@
 """The top-down minimap: world-to-pixel mapping, the terrain raster, and what it draws where (pure numpy), plus
-the image handle's redraw only on change (a real viser server, no browser)."""
+the overlay's redraw only on change and its PNG (a real viser server, no browser)."""
 
 from __future__ import annotations
 
 import base64
 import math
 
+import imageio.v3 as iio
 import numpy as np
 import viser
 
@@ -112,6 +113,10 @@ def test_minimap_redraws_only_on_change_follows_the_robot_and_forgets_the_trail(
         terrain = _grid_map(np.zeros((10, 10)), origin=(20.0, 20.0))
         assert minimap.show(terrain, None, [])  # a new terrain: its grid comes into the square
         assert minimap.frame.x0_m + minimap.frame.span_m >= 20.9
-        assert minimap.redraws == 5 and minimap.handle.image.shape == (mm.MAP_PX, mm.MAP_PX, 3)
+        assert minimap.redraws == 5
+        html = minimap.handle.content  # the overlay carries the image drawn last, as a PNG data URL
+        assert 'class="hexapod-minimap"' in html and "position:fixed" in html and "pointer-events:none" in html
+        data = html.split("data:image/png;base64,", 1)[1].split('"', 1)[0]
+        np.testing.assert_array_equal(iio.imread(base64.b64decode(data)), minimap.image)
     finally:
         server.stop()

@@ -26,6 +26,7 @@ from tests.test_console_browser import (
     CHROMIUM,
     CHROMIUM_ARGS,
     FIRST_LOAD_TIMEOUT_MS,
+    SCREENSHOT,
     UI_TIMEOUT_MS,
     _point_at,
     _reset,
@@ -98,13 +99,15 @@ def _walk_then_release(r: Rig, release) -> dict:
     assert r.observer.wait_for(lambda c: (samples.append(c.state) or c.state["t_s"] > released["t_s"] + 1.5), 30.0)
     moving = [s["t_s"] for s in samples if s["speed_mps"] >= AT_REST_MPS]
     zeroed = next(s["t_s"] for s in samples if s["velocity_request"]["vx_mps"] == 0.0)
+    again = [s["t_s"] for s in samples if s["t_s"] > zeroed and s["velocity_request"]["vx_mps"] != 0.0]
     out = {
+        "driven_again_after_s": (again[0] - released["t_s"]) if again else None,  # a walk restarted after the stop
         "speed_at_release_mps": released["speed_mps"],
         "zero_after_s": zeroed - released["t_s"],
         "at_rest_after_s": (max(moving) if moving else released["t_s"]) - released["t_s"],
         "coast_m": float(np.hypot(*np.subtract(samples[-1]["body"]["pos_m"][:2], released["body"]["pos_m"][:2]))),
     }
-    print({k: round(v, 3) for k, v in out.items()})
+    print({k: v if v is None else round(v, 3) for k, v in out.items()})
     return out
 
 
@@ -171,15 +174,19 @@ def test_console_release_of_the_forward_button_stops_within_0_6_s(rig):
 
 def test_console_minimap_shows_the_walk_in_the_page_and_a_reset_clears_its_trail(rig):
     """After the walks above: the map's trail runs along them, the robot is on it, and the page shows the
-    image; a reset clears the trail and the page gets a fresh image."""
+    image over the 3D view; a reset clears the trail and the page gets a fresh image."""
     minimap = rig.console.shared.minimap
     trail = minimap.trail_xy_m
     body = np.asarray(rig.observer.state["body"]["pos_m"][:2])
     assert len(trail) >= 10 and np.ptp(trail[:, 0]) > 0.2, trail  # the last walk, forward along x
     assert np.linalg.norm(trail[-1] - body) < 0.05
-    image = rig.page.get_by_text("map (north up").locator("xpath=..").locator("img")
+    image = rig.page.locator(".hexapod-minimap img")
     image.wait_for(timeout=UI_TIMEOUT_MS)
     assert image.evaluate("img => img.complete && img.naturalWidth") == MAP_PX
+    box = image.bounding_box(timeout=UI_TIMEOUT_MS)  # over the 3D view's lower left, on screen
+    assert box is not None and box["x"] < VIEWPORT["width"] / 2 and box["y"] + box["height"] <= VIEWPORT["height"]
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    rig.page.screenshot(path=str(SCREENSHOT.with_name("console-minimap.png")))
     src = image.get_attribute("src")
     _reset(rig)
     assert len(minimap.trail_xy_m) <= 3  # from the reset on: the robot stands at the origin
