@@ -21,8 +21,8 @@ from enum import Enum
 BUTTON_HOLD_S = 3.0
 KEY_HOLD_S = 0.6  # a key's intent lapses this long after its last (auto-repeated) press, if no key-up came
 # A hold of a motion this soon after its release or a stop is a late repeat of the press that ended, not a new
-# press: viser runs callbacks in a thread pool, so a repeat sent before the release can run after it (seen in the
-# browser at load ~10: the robot walked on 1.5 s, 19 cm). A press held on repeats past it and starts again.
+# press: viser runs callbacks in a thread pool, so a repeat sent before the release can run after it. A press
+# held on repeats past it and starts again.
 RELEASE_GUARD_S = 0.4
 LEASE_RENEW_S = 1.0
 
