@@ -39,6 +39,7 @@ SNAP_M = 1.0  # the square's centre and side snap to this [m]
 MARGIN_M = 1.0  # room kept around what the map shows [m]
 TRAIL_STEP_M = 0.02  # a trail point every this much travel [m]
 TRAIL_POINTS = 4000  # ~80 m of trail
+TELEPORT_M = 0.5  # a body this far from the trail's end in one state was moved (reset, start pose): a new trail
 ROBOT_RADIUS_M = 0.18  # drawn body radius [m] (at least ROBOT_MIN_PX): small enough to leave the trail seen
 ROBOT_MIN_PX = 4
 HEADING_PX = 12
@@ -219,10 +220,14 @@ class Minimap:
         return np.asarray(self._trail, dtype=float).reshape(-1, 2)
 
     def track(self, state: dict[str, Any]) -> None:
-        """Note the body's pose from a state message; a trail point each ``TRAIL_STEP_M`` of travel."""
+        """Note the body's pose from a state message; a trail point each ``TRAIL_STEP_M`` of travel, a new
+        trail after a jump of ``TELEPORT_M`` (a state from before a reset may come after its event)."""
         x, y = (float(v) for v in state["body"]["pos_m"][:2])
         self._body = (x, y, g.yaw_of(state["body"]["quat_wxyz"]))
-        if not self._trail or math.hypot(x - self._trail[-1][0], y - self._trail[-1][1]) >= TRAIL_STEP_M:
+        step = math.hypot(x - self._trail[-1][0], y - self._trail[-1][1]) if self._trail else math.inf
+        if self._trail and step >= TELEPORT_M:
+            self._trail.clear()
+        if not self._trail or step >= TRAIL_STEP_M:
             self._trail.append((x, y))
 
     def clear_trail(self) -> None:

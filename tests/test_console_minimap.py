@@ -106,6 +106,8 @@ def test_minimap_redraws_only_on_change_follows_the_robot_and_forgets_the_trail(
         assert minimap.show(flat, None, [], Tint.GREY)  # the tint shows: the robot greys
         at = minimap.frame.pixels([(7.98, 0.0)])[0]
         assert _has(minimap.image, at[0], at[1] + 3, mm.COLORS["grey"])  # below the heading tick (+x)
+        minimap.track(_state(3.0, 0.0, 0.0))  # a jump (a reset's teleport, its event not seen yet): a new trail
+        assert minimap.trail_xy_m.tolist() == [[3.0, 0.0]]
         minimap.clear_trail()
         minimap.track(_state(0.0, 0.0, 0.0))  # a reset: back at the origin
         assert minimap.show(flat, None, []) and len(minimap.trail_xy_m) == 1

@@ -84,9 +84,14 @@ def _drive_tab(page) -> None:
     page.get_by_role("tab", name="Drive").click(timeout=UI_TIMEOUT_MS)
 
 
-def _walk_then_release(r: Rig, release) -> dict:
-    """Walk (the caller pressed) for 3 s of simulated time at speed, ``release()``, and measure from state: the
-    simulated time after the release until the horizontal speed stays below 0.02 m/s, and the coast."""
+RELEASE_WATCH_JS = """() => { window.__releasedAt = null; if (window.__releaseWatch) return; window.__releaseWatch = 1;
+  const seen = () => { if (window.__releasedAt === null) window.__releasedAt = Date.now(); };
+  window.addEventListener('pointerup', seen, true); window.addEventListener('keyup', seen, true); }"""
+
+
+def _walk_then_release(r: Rig, release) -> tuple[dict, list[tuple[float, dict]]]:
+    """Walk (the caller pressed) for 3 s of simulated time at speed, ``release()``; the state at that moment and
+    every state of the 1.5 s (simulated) after it, each with its arrival time [s, wall clock]."""
     assert r.observer.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] > 0.1, 30.0), "never drove"
     t_walk = r.observer.state["t_s"]
     # released at a moment it walks at speed (on a loaded machine a starved page's hold can lapse and restart)
@@ -95,32 +100,48 @@ def _walk_then_release(r: Rig, release) -> dict:
     released = r.observer.state
     assert walking, (released["speed_mps"], released["rtf"])
     release()
-    samples = []
-    assert r.observer.wait_for(lambda c: (samples.append(c.state) or c.state["t_s"] > released["t_s"] + 1.5), 30.0)
-    moving = [s["t_s"] for s in samples if s["speed_mps"] >= AT_REST_MPS]
-    zeroed = next(s["t_s"] for s in samples if s["velocity_request"]["vx_mps"] == 0.0)
-    again = [s["t_s"] for s in samples if s["t_s"] > zeroed and s["velocity_request"]["vx_mps"] != 0.0]
-    out = {
-        "driven_again_after_s": (again[0] - released["t_s"]) if again else None,  # a walk restarted after the stop
-        "speed_at_release_mps": released["speed_mps"],
-        "zero_after_s": zeroed - released["t_s"],
-        "at_rest_after_s": (max(moving) if moving else released["t_s"]) - released["t_s"],
-        "coast_m": float(np.hypot(*np.subtract(samples[-1]["body"]["pos_m"][:2], released["body"]["pos_m"][:2]))),
+    samples: list[tuple[float, dict]] = [(time.time(), released)]
+
+    def note(c) -> bool:
+        if c.state is not samples[-1][1]:
+            samples.append((time.time(), c.state))
+        return c.state["t_s"] > released["t_s"] + 1.5
+
+    assert r.observer.wait_for(note, 30.0)
+    return released, samples
+
+
+def _figures(samples: list[tuple[float, dict]], released_wall_s: float | None) -> dict:
+    """From state, counted from the last state before the page saw the release (its pointer-up or key-up, on
+    the page's clock; None: the test's own let-go): simulated time until the velocity request is zero and until
+    the horizontal speed stays below 0.02 m/s, the coast, and whether a request drove it again."""
+    before = [s for wall, s in samples if released_wall_s is not None and wall <= released_wall_s]
+    ref = before[-1] if before else samples[0][1]
+    after = [s for _, s in samples if s["t_s"] >= ref["t_s"]]
+    moving = [s["t_s"] for s in after if s["speed_mps"] >= AT_REST_MPS]
+    zeroed = next(s["t_s"] for s in after if s["velocity_request"]["vx_mps"] == 0.0)
+    again = [s["t_s"] for s in after if s["t_s"] > zeroed and s["velocity_request"]["vx_mps"] != 0.0]
+    return {
+        "speed_at_release_mps": ref["speed_mps"],
+        "zero_after_s": zeroed - ref["t_s"],
+        "at_rest_after_s": (max(moving) if moving else ref["t_s"]) - ref["t_s"],
+        "coast_m": float(np.hypot(*np.subtract(after[-1]["body"]["pos_m"][:2], ref["body"]["pos_m"][:2]))),
+        "driven_again_after_s": (again[0] - ref["t_s"]) if again else None,  # a walk restarted after the stop
     }
-    print({k: v if v is None else round(v, 3) for k, v in out.items()})
-    return out
 
 
 def _drive_and_release(r: Rig, press, repeat, lift) -> dict:
     """``press()``, then ``repeat()`` every 50 ms (from this thread: Playwright's page is not thread-safe) while
-    another thread measures the walk, and ``lift()`` once it asks for the release; the figures of
-    :func:`_walk_then_release`."""
-    measured: dict = {}
+    another thread measures the walk, and ``lift()`` once it asks for the release. The figures of
+    :func:`_figures` from the page's release, and (``from_test_let_go``) from the test's, which adds the time
+    Playwright takes to deliver the release to a starved page."""
+    measured: list = []
     done = threading.Event()
+    r.page.evaluate(RELEASE_WATCH_JS)
 
     def measure() -> None:
         try:
-            measured.update(_walk_then_release(r, done.set))
+            measured.append(_walk_then_release(r, done.set))
         finally:
             done.set()  # a failed measurement ends the press too
 
@@ -139,10 +160,16 @@ def _drive_and_release(r: Rig, press, repeat, lift) -> dict:
         if not lifted:
             lift()
     assert measured, "the walk was not measured (see the thread's error above)"
-    return measured
+    _, samples = measured[0]
+    page_ms = r.page.evaluate("window.__releasedAt")
+    out = _figures(samples, None if page_ms is None else page_ms / 1e3)
+    out["page_saw_release_after_s"] = None if page_ms is None else page_ms / 1e3 - samples[0][0]  # wall clock
+    out["from_test_let_go"] = _figures(samples, None)
+    return out
 
 
 def _assert_stopped_in_time(measured: dict) -> None:
+    assert measured["page_saw_release_after_s"] is not None, measured  # the page's listener saw the release
     assert measured["speed_at_release_mps"] > WALKING_MPS and measured["coast_m"] <= 0.08, measured
     # at rest: the goal is 0.6 s; the halt's re-plan comes from the planner process, a retry late on a loaded
     # machine (0.69-0.73 s seen in the full suite), so the bound here leaves room for one
@@ -189,7 +216,8 @@ def test_console_minimap_shows_the_walk_in_the_page_and_a_reset_clears_its_trail
     rig.page.screenshot(path=str(SCREENSHOT.with_name("console-minimap.png")))
     src = image.get_attribute("src")
     _reset(rig)
-    assert len(minimap.trail_xy_m) <= 3  # from the reset on: the robot stands at the origin
+    near_origin = wait_until(lambda: (t := minimap.trail_xy_m).size and np.abs(t).max() < 0.1, 10.0)
+    assert near_origin is not None, minimap.trail_xy_m  # the walk's trail is gone: only where it stands now
     assert wait_until(lambda: image.get_attribute("src") != src, 20.0) is not None
 
 
