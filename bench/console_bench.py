@@ -116,6 +116,7 @@ def run_console_bench(pages: tuple[int, ...] = PAGES, measure_s: float = MEASURE
                 time.sleep(0.2)
             if console.state is None:
                 raise RuntimeError("the backend did not come online")
+
             def probe() -> tuple[int, float]:
                 return console.scene.updates, console.scene_update_cpu_s
 

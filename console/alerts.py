@@ -39,9 +39,7 @@ _BANNER_STYLE = (
     "padding:8px 18px;border-radius:6px;font:bold 16px sans-serif;color:#fff;box-shadow:0 2px 8px #0006;"
     "max-width:60vw;text-align:center;"
 )
-_FRAME_STYLE = (
-    "position:fixed;inset:0;z-index:9999;pointer-events:none;border:8px solid #d32f2f;box-sizing:border-box;"
-)
+_FRAME_STYLE = "position:fixed;inset:0;z-index:9999;pointer-events:none;border:8px solid #d32f2f;box-sizing:border-box;"
 
 
 def link_problem(online: bool, state: dict[str, Any] | None, age_s: float) -> str | None:

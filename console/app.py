@@ -293,8 +293,9 @@ class Console:
                     self.scene.update(state, lidar)
                     push = self.pushes.acting(state["t_s"])
                     cog = state["stability"].get("cog_m")
-                    self.scene.show_push(None if push is None else push.arrow(state["body"]["pos_m"],
-                                                                               state["body"]["quat_wxyz"], cog))
+                    self.scene.show_push(
+                        None if push is None else push.arrow(state["body"]["pos_m"], state["body"]["quat_wxyz"], cog)
+                    )
                     self._follow(state)
                 self.shared.minimap.track(state)
                 self.scene_update_cpu_s += time.thread_time() - t0

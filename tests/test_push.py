@@ -83,9 +83,10 @@ def test_push_recovery_recording_shows_the_three_dips_and_a_replay_seeks_to_27_s
     assert dips[0][1] >= dips[1][1] >= dips[2][1]  # deeper with each push
     assert all(dip < before - 0.2 for before, dip in dips[1:])  # the 250 N push hardly shows at 50 Hz
     port = free_port()
-    with running(["replay", str(RECORDING), "--listen", f"tcp/127.0.0.1:{port}", "--paused"]) as replay, client(
-        port, operator="viewer"
-    ) as viewer:
+    with (
+        running(["replay", str(RECORDING), "--listen", f"tcp/127.0.0.1:{port}", "--paused"]) as replay,
+        client(port, operator="viewer") as viewer,
+    ):
         assert viewer.wait_for(lambda c: c.online and c.state is not None, 30.0), replay.log()
         viewer.replay_control("seek", t_s=27.0)
         assert viewer.wait_for(lambda c: c.state.t_s == pytest.approx(27.0, abs=0.03), 10.0), viewer.state.t_s

@@ -91,7 +91,7 @@ def test_service_zero_velocity_after_driving_halts_within_0_6_s_and_8_cm(robot):
     released = robot.state
     robot.drive(0.0)
     samples = []
-    assert robot.wait_for(lambda c: (samples.append(c.state) or c.state["t_s"] > released["t_s"] + 1.5), 15.0)
+    assert robot.wait_for(lambda c: samples.append(c.state) or c.state["t_s"] > released["t_s"] + 1.5, 15.0)
     moving = [s["t_s"] for s in samples if s["speed_mps"] >= 0.02]
     settle_s = (max(moving) if moving else released["t_s"]) - released["t_s"]
     coast_m = float(np.hypot(*np.subtract(samples[-1]["body"]["pos_m"][:2], released["body"]["pos_m"][:2])))

@@ -150,4 +150,3 @@ def channels() -> dict[Topic, Channel]:
         _foxglove(Topic.ROBOT_SCENE, fox.SceneUpdate),
     ]
     return {c.topic: c for c in found}
-
