@@ -40,7 +40,9 @@ def test_service_two_robots_on_one_network_do_not_cross_talk():
             wait_online(bravo, proc_b)
             assert alpha.state["robot_id"] == "alpha" and bravo.state["robot_id"] == "bravo"
             alpha.send("gait", gait="one-by-one")
-            assert alpha.wait_for(lambda c: c.state["gait"] == "one-by-one", 10.0)
+            # (the gait changes at the first step its planner process plans: seconds after the start on a
+            # loaded machine, while that process imports)
+            assert alpha.wait_for(lambda c: c.state["gait"] == "one-by-one", 30.0)
             time.sleep(1.0)
             assert bravo.state["gait"] == "tripod"
             assert all(e.get("operator") != alpha.operator for e in bravo.events())

@@ -15,8 +15,9 @@ simulated time, or a worker process), and takes finished plans back:
   hold of the stance (``GaitPlanner.hold_at_boundary``: no foot moves, the
   body comes to rest) and a ``plan`` event, and the planner plans on from
   the hold. Each hold in a row lasts twice the one before (``HOLD_STEP_S``
-  up to ``LONGEST_HOLD_S``), so a planner slower than a hold (a starved
-  process) still catches up: its plan for the hold's end comes in time;
+  up to ``LONGEST_HOLD_S``; not while the planner process is still
+  importing), so a planner slower than a hold (a starved process) still
+  catches up: its plan for the hold's end comes in time;
 * a touch-down re-plan (``touch_down``) is asked for the instant
   ``interrupt_lead_s`` ahead and adopted from then on when ready; one that
   comes later than ``grace_s`` after its instant, or that was planned before a
@@ -236,7 +237,8 @@ class PlanAhead:
             held = self._waiting_contact
             assert not isinstance(held, str)
             hold_s = min(HOLD_STEP_S * 2.0**self._holds, LONGEST_HOLD_S)
-            self._holds += 1
+            if self._runner.ready:  # (a planner still importing is not slow: its first plan comes at once)
+                self._holds += 1
             self.view.hold_at_boundary(held, hold_s)
             self._send(Held(held, hold_s))
             self._waiting_contact, self._boundary = "unset", None

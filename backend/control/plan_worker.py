@@ -339,6 +339,11 @@ class SyncRunner:
         """Never: it plans in the caller's process."""
         return False
 
+    @property
+    def ready(self) -> bool:
+        """Always: it plans in the caller's process."""
+        return True
+
     def close(self) -> None:
         self._inbox.clear()
 
@@ -399,8 +404,8 @@ class ProcessRunner:
                 return
 
     def wait_ready(self, timeout_s: float = WORKER_START_S) -> bool:
-        """Wait until the worker has imported the planner (seconds on a loaded machine), so that plans are
-        not late for the start: the backend waits before it goes online."""
+        """Wait until the worker has imported the planner (benchmarks and tests: plans are not late for
+        the start); the backend does not wait (its robot holds its stance meanwhile)."""
         deadline = time.monotonic() + timeout_s
         while not self._ready.is_set() and not self.failed and time.monotonic() < deadline:
             self._results.extend(self._receive(0.05))
@@ -427,6 +432,11 @@ class ProcessRunner:
     def poll(self) -> list[PlanResult]:
         out, self._results = self._results + self._receive(), []
         return out
+
+    @property
+    def ready(self) -> bool:
+        """The worker has imported the planner: from now on its plans come within their planning time."""
+        return self._ready.is_set()
 
     @property
     def alive(self) -> bool:

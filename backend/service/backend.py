@@ -33,7 +33,7 @@ from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.plan_ahead import PlanAheadConfig
-from backend.control.plan_worker import WORKER_START_S, ProcessRunner
+from backend.control.plan_worker import ProcessRunner
 from backend.control.posture import PostureConfig
 from backend.loading.files import BUNDLED_TERRAINS
 from backend.loading.worker import (
@@ -127,7 +127,7 @@ class Backend(TerrainSwaps, CommandHandling):
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self._lidar = LidarSweeper()
         self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
-        planner = ProcessRunner()  # imports while the session opens; waited for before the backend is online
+        planner = ProcessRunner()  # until it has imported (seconds on a loaded machine) the robot holds its stance
         self.controller = Controller(
             geom,
             control_dt_s=self.sim.config.control_dt_s,
@@ -181,8 +181,6 @@ class Backend(TerrainSwaps, CommandHandling):
             if link.users_file is not None:  # this session checks passwords: it tells each user its role
                 users = {name: role for name, (_, role) in read_users(link.users_file).items()}
                 self._queryables.append(declare_access_queryable(self._session, self.keys.access, users))
-            if not planner.wait_ready():  # online means commands take effect: not while the planner imports
-                raise RuntimeError(f"the planner process did not start within {WORKER_START_S:g} s")
             self._token = self._session.liveliness().declare_token(self.keys.alive)
         except BaseException:
             self._session.close()
