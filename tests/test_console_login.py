@@ -117,6 +117,7 @@ def test_console_login_operator_commands_as_alice_via_console_and_logs_out(rig):
     assert rig.observer.wait_for(lambda c: c.state["lease_holder"] is None, 10.0)  # released on logout
 
 
+@pytest.mark.parametrize("rig", ["tcp"], indirect=True)  # the web side only: once is enough
 def test_console_login_viewer_gets_a_view_only_page(rig):
     page = rig.page
     _log_in(page, "vic", "vic-web-secret")
@@ -133,6 +134,7 @@ def test_console_login_viewer_gets_a_view_only_page(rig):
     page.get_by_role("button", name="Log in").wait_for(timeout=UI_TIMEOUT_MS)
 
 
+@pytest.mark.parametrize("rig", ["tcp"], indirect=True)  # the web side only: once is enough
 def test_console_login_refuses_a_foreign_websocket_origin_and_forbids_framing(rig):
     ws_url = rig.url.replace("http://", "ws://")
     with pytest.raises(websockets.exceptions.InvalidStatus) as refused:

@@ -101,6 +101,9 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
 
 
 def _cmd_backend(args: argparse.Namespace) -> int:
+    from backend.control.plan_process import start_planner_process
+
+    planner = start_planner_process()  # first: it imports the planner while this process imports the rest
     from backend.loading.files import BUNDLED_TERRAINS
     from backend.loading.sandbox import MIB, SandboxedLoader, SandboxLimits
     from backend.recording.cli import recording_from_args
@@ -133,7 +136,7 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         )
         try:
             backend = run_backend(config, link, stop, args.duration, terrain=args.terrain, ground_loader=loader,
-                                  recording=recording)  # fmt: skip
+                                  recording=recording, planner_process=planner)  # fmt: skip
         finally:
             loader.close()
     print(f"stopped after {backend.ticks} ticks, {backend.deadline_misses} deadline misses", flush=True)

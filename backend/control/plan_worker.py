@@ -29,7 +29,6 @@ way, with the robot geometry and terrain maps passed by reference
 from __future__ import annotations
 
 import io
-import multiprocessing
 import os
 import pickle
 import queue
@@ -43,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.control.plan_process import PlannerProcess, start_planner_process
 from backend.control.planner import GaitPlanner, PlannerEvent
 from backend.control.trajectory import HoldTrajectory
 from robot_model.geometry import N_LEGS
@@ -348,7 +348,7 @@ class SyncRunner:
         self._inbox.clear()
 
 
-def _worker_main(conn: Connection, delay_s: float) -> None:
+def worker_main(conn: Connection, delay_s: float) -> None:
     """The worker process: apply every message waiting, plan, send the results; until the stop message
     (``b""``) or the tick's end of the pipe closes (the backend died)."""
     os.nice(WORKER_NICENESS)
@@ -379,13 +379,11 @@ class ProcessRunner:
     after the start (seconds on a loaded machine: see :meth:`wait_ready`), never holds up the tick; until
     its first plans the tick holds the stance."""
 
-    def __init__(self, delay_s: float = 0.0) -> None:
+    def __init__(self, delay_s: float = 0.0, started: PlannerProcess | None = None) -> None:
+        """``started``: a worker already started (backend.control.plan_process), else one is spawned now."""
         self.shared = SharedObjects()
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe(duplex=True)
-        self._process = ctx.Process(target=_worker_main, args=(child, delay_s), name="planner", daemon=True)
-        self._process.start()
-        child.close()
+        started = started or start_planner_process(delay_s)
+        self._conn, self._process = started.conn, started.process
         self._closed = False
         self._results: list[PlanResult] = []
         self._ready = threading.Event()

@@ -33,7 +33,8 @@ from backend.control.compliance import ComplianceConfig
 from backend.control.controller import Command, Controller
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams
 from backend.control.plan_ahead import PlanAheadConfig
-from backend.control.plan_worker import ProcessRunner
+from backend.control.plan_process import PlannerProcess
+from backend.control.plan_worker import WORKER_START_S, ProcessRunner
 from backend.control.posture import PostureConfig
 from backend.loading.files import BUNDLED_TERRAINS
 from backend.loading.worker import (
@@ -114,6 +115,7 @@ class Backend(TerrainSwaps, CommandHandling):
         *,
         ground_loader: GroundLoader | None = None,
         recording: Tap = NO_RECORDING,
+        planner_process: PlannerProcess | None = None,
     ) -> None:
         self.config = config
         self._recording = recording  # what goes out, commands and their outcomes (backend.recording)
@@ -127,7 +129,7 @@ class Backend(TerrainSwaps, CommandHandling):
         self._async_events: collections.deque[dict] = collections.deque()  # from other threads, drained per tick
         self._lidar = LidarSweeper()
         self._mapped_bytes: bytes | None = None  # the robot's own map from its LIDAR sweeps
-        planner = ProcessRunner()  # until it has imported (seconds on a loaded machine) the robot holds its stance
+        planner = ProcessRunner(started=planner_process)  # waited for before the backend goes online
         self.controller = Controller(
             geom,
             control_dt_s=self.sim.config.control_dt_s,
@@ -181,6 +183,8 @@ class Backend(TerrainSwaps, CommandHandling):
             if link.users_file is not None:  # this session checks passwords: it tells each user its role
                 users = {name: role for name, (_, role) in read_users(link.users_file).items()}
                 self._queryables.append(declare_access_queryable(self._session, self.keys.access, users))
+            if not planner.wait_ready():  # online means commands take effect: not while the planner imports
+                raise RuntimeError(f"the planner process did not start within {WORKER_START_S:g} s")
             self._token = self._session.liveliness().declare_token(self.keys.alive)
         except BaseException:
             self._session.close()
@@ -449,10 +453,13 @@ def run_backend(
     terrain: Path | None = None,
     ground_loader: GroundLoader | None = None,
     recording: Tap = NO_RECORDING,
+    planner_process: PlannerProcess | None = None,
 ) -> Backend:
     """Open (on ``terrain`` if given), run until stopped, close. ``recording``: where what crosses the protocol
-    is handed too (a :class:`backend.recording.writer.Recorder`; its owner closes it)."""
-    with Backend(config, link, ground_loader=ground_loader, recording=recording) as backend:
+    is handed too (a :class:`backend.recording.writer.Recorder`; its owner closes it). ``planner_process``:
+    the planner's worker, started early (backend.control.plan_process), else one is started now."""
+    backend = Backend(config, link, ground_loader=ground_loader, recording=recording, planner_process=planner_process)
+    with backend:
         if terrain is not None:
             backend.load_terrain_now(terrain)
             print(f"terrain {terrain.name} loaded", flush=True)
