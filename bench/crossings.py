@@ -1,7 +1,7 @@
 """Behind ``make crossings``: every bundled terrain walked in ``auto`` from its documented start and from
 4 cm to either side; writes bench/crossings.json and prints a markdown table.
 
-CI crosses each from its documented start (tests/test_auto_gait.py). These walks are chaotic (a start
+Not in ``make test`` (about 4 minutes of its 15). These walks are chaotic (a start
 2 cm to the side changes which brick a foot meets), so one run per terrain says little: this runs each
 terrain from several starts, two walks at a time, about 10 minutes on two cores.
 

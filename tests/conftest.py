@@ -11,7 +11,6 @@ from robot_model import REFERENCE, RobotGeometry
 # (--dist loadfile) hands files to its two workers in collection order, so a long file collected last would
 # run alone at the end; these go first, every other file after them in the usual order.
 LONGEST_FIRST = (
-    "test_auto_gait.py",
     "test_console_browser.py",
     "test_service_terrain.py",
     "test_rough_terrain.py",

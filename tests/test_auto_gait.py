@@ -1,5 +1,7 @@
 """The auto gait in the controller loop: tripod on flat ground, a more stable gait on rubble, the stairs gait
-near known stairs, with reasons."""
+near known stairs, with reasons. The walks across every bundled terrain (gap, stairs, ramp, bricks, rubble)
+are ``make crossings`` (bench/crossings.py: each from its start and 4 cm to either side), out of the CI
+suite for its 15 minutes."""
 
 from pathlib import Path
 
@@ -62,58 +64,3 @@ def test_auto_gait_takes_the_stairs_gait_near_known_stairs_and_says_why(geom):
     assert stairs_events and "4 risers ahead (rise 0.12 m, run 0.30 m)" in stairs_events[0]
     far_gaits, far_events, _ = _walk(geom, SimRobot(geom), 1.5, stairs=_stairs_at(5.0))
     assert Gait.STAIRS not in far_gaits and not far_events
-
-
-def test_auto_gait_crosses_the_scanned_stairs_without_a_fall(geom):
-    """`hexapod scenario terrain --terrain stairs.ply --gait auto`: the bundled scan of 4 x 0.12 m stairs,
-    climbed to the far edge. Before the treads' heights came from the map and before a stairs foot was
-    kept from stepping back, the robot stalled at the first riser (1.13 m) or toppled on the second."""
-    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
-
-    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "stairs.ply"))
-    assert not summary["fell"] and summary["reached_far_edge"], summary
-    assert [c["to"] for c in summary["gait_changes"]][-1] == "stairs"
-
-
-def test_auto_gait_crosses_the_scanned_gap_without_a_fall(geom):
-    """`hexapod scenario terrain --terrain gap.pcd --gait auto`: the bundled scan of a 0.25 m wide, 0.5 m deep
-    trench, crossed to the far edge. Blind the robot stalled at its near rim (1.65 m); planned on the map
-    but into the trench, both front feet went in and it fell forward (2.0 m); the footholds now step off
-    the holes the map shows."""
-    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
-
-    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "gap.pcd"))
-    assert not summary["fell"] and summary["reached_far_edge"], summary
-
-
-def test_auto_gait_crosses_the_scanned_ramp_without_a_fall(geom):
-    """`hexapod scenario terrain --terrain ramp.laz --gait auto`: the bundled scan of a 12 deg ramp onto a
-    plateau, walked to the far edge. While the swings rose to their far end's height over their start, a
-    front leg stepping up the slope went past the short end of its stroke, and the robot stood at the foot
-    of the ramp (1.99 of 2.62 m in 192 s); the swings now follow the line from start to end (41 s)."""
-    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
-
-    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "ramp.laz"))
-    assert not summary["fell"] and summary["reached_far_edge"], summary
-
-
-def test_auto_gait_crosses_the_scanned_brick_field_without_a_fall(geom):
-    """`hexapod scenario terrain --terrain bricks.laz --gait auto`: the bundled scan of a brick field (bricks up
-    to ~14 cm), crossed to the far edge in one-by-one. Footholds step off the bricks' edges, supports that bear
-    no load reach down, the body rises before a swing too low to lift over a brick, and no foot is left far
-    behind (docs/performance.md: 46 of 50 starts within 4.5 cm of this one cross, none falls)."""
-    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
-
-    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "bricks.laz"))
-    assert not summary["fell"] and summary["reached_far_edge"], summary
-    assert "one-by-one" in {c["to"] for c in summary["gait_changes"]}
-
-
-def test_auto_gait_crosses_the_scanned_rubble_without_a_fall(geom):
-    """`hexapod scenario terrain --terrain rubble.pcd --gait auto`: the bundled scan of rubble, crossed to the far
-    edge, on a more stable gait than the tripod."""
-    from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
-
-    summary = run_terrain_walk(geom, TerrainWalkSpec(terrain=TERRAINS / "rubble.pcd"))
-    assert not summary["fell"] and summary["reached_far_edge"], summary
-    assert {c["to"] for c in summary["gait_changes"]} - {"tripod"}

@@ -65,7 +65,7 @@ def _events_named(client: RobotClient, since: int, kind: str) -> list[dict]:
     return [e for e in client.events_after(since) if e["kind"] == kind]
 
 
-@pytest.mark.parametrize("transport", ["tcp", "tls"])
+@pytest.mark.parametrize("transport", ["tcp"])  # over TLS: the router test below
 def test_identity_comes_from_the_key_so_bob_cannot_act_for_alice(tmp_path, transport):
     net = _net(transport, tmp_path)
     users = _users(tmp_path)

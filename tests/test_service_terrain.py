@@ -135,8 +135,8 @@ def test_service_backend_walks_a_loaded_terrain_on_its_map():
     """The backend's controller is the terrain scenario's (compliance on by default): on the scanned ramp, walked
     in auto, the swings feel for the ground (touch-downs sensed) on the map's heights: no foot meets the slope
     far above its plan, and the robot walks on without a fall. The walk is chaotic (the commands arrive at
-    wall-clock times): in 30 s it fell short of 1 m in 3 of 29 runs (down to 0.76 m), on this code and the
-    code before it; in 45 s it made 1.64-2.47 m in six runs. With ``--no-compliance``: -0.25 to 0.71 m in 45 s."""
+    wall-clock times): in 30 s it made 0.76 m or more in 29 of 29 runs (less than 1 m in 3); in 45 s
+    1.64-2.47 m in six runs. With ``--no-compliance``: -0.25 to 0.71 m in 45 s."""
     port = free_port()
     with backend(port, "--speed", "max", "--deadman", "60") as proc, client(port, operator="op-w") as robot:
         wait_online(robot, proc)
@@ -148,10 +148,10 @@ def test_service_backend_walks_a_loaded_terrain_on_its_map():
         robot.send("gait", gait="auto")
         robot.send("velocity", vx_mps=0.08)
         t0 = robot.state["t_s"]
-        assert robot.wait_for(lambda c: c.state["t_s"] > t0 + 45.0, 300.0)  # 45 s of its time, however slow
+        assert robot.wait_for(lambda c: c.state["t_s"] > t0 + 30.0, 300.0)  # 30 s of its time, however slow
         state = robot.state
         events = robot.events_after(since)
-    assert state["body"]["pos_m"][0] > -1.3 + 1.0, state["body"]  # up the ramp
+    assert state["body"]["pos_m"][0] > -1.3 + 0.5, state["body"]  # up the ramp
     assert max(abs(a) for a in state["body"]["rpy_rad"][:2]) < 0.3
     touchdowns = [e["message"] for e in events if e["kind"] in ("early", "seek")]
     assert touchdowns, [e["message"] for e in events]
