@@ -402,8 +402,8 @@ class ProcessRunner:
                 return
 
     def wait_ready(self, timeout_s: float = WORKER_START_S) -> bool:
-        """Wait until the worker has imported the planner (benchmarks and tests: plans are not late for
-        the start); the backend does not wait (its robot holds its stance meanwhile)."""
+        """Wait until the worker has imported the planner, so that plans are not late for the start (the
+        backend waits before it goes online; its command starts the worker first, backend.control.plan_process)."""
         deadline = time.monotonic() + timeout_s
         while not self._ready.is_set() and not self.failed and time.monotonic() < deadline:
             self._results.extend(self._receive(0.05))
