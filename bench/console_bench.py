@@ -1,11 +1,11 @@
-"""Console benchmarks: pose updates delivered to 1 and 10 real browser pages (``console_browsers``), console
-CPU per update, terrain timing.
+"""Console benchmarks: pose updates delivered to 1 and 10 clients (raw WebSockets, and real chromium pages:
+``console_browsers``), console CPU per update, terrain timing.
 
 A real backend runs as a subprocess; the console runs in this process (so its CPU
-time can be read); the clients are headless chromium pages that count the pose
-updates they receive (raw WebSocket clients are refused by the console's Origin
-guard). ``python bench/console_bench.py --pages 2 --seconds 5 --no-terrain``
-runs a short check; ``make bench`` runs it through ``bench/run.py``.
+time can be read); the clients are raw WebSocket connections speaking viser's
+wire protocol (zstd-compressed msgpack), which count the frames that carry a
+robot pose update. They do not render, so the figures are what the console
+delivers, not what a browser's software WebGL can draw.
 """
 
 from __future__ import annotations
@@ -20,6 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import viser
+import websockets.sync.client
+import zstandard
 from console_browsers import browser_delivery  # bench/ is on sys.path: run as bench/run.py or from bench/
 
 from backend.wire.link import LinkOptions
@@ -27,8 +30,7 @@ from console.app import Console
 
 WARMUP_S = 3.0
 MEASURE_S = 10.0
-PAGES = (1, 10)
-WALK_MPS, WALK_YAW_RAD_S = 0.1, 0.2  # a 0.5 m circle: the robot stays near the origin
+POSE_KEY = b"batched_positions"
 
 
 def _free_port() -> int:
@@ -37,13 +39,62 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _walk_in_circles(console: Console, walking: threading.Event) -> None:
-    """Stream a walk in a circle (10 Hz, under the backend's deadman) while ``walking`` is set, then stop: viser
-    sends only the poses that changed, so a standing robot would send few."""
-    while walking.is_set():
-        console.robot.send("velocity", vx_mps=WALK_MPS, yaw_rate_rad_s=WALK_YAW_RAD_S, stamp_s=time.time())
-        time.sleep(0.1)
-    console.robot.send("velocity", vx_mps=0.0, stamp_s=time.time())
+class _Counter(threading.Thread):
+    """One WebSocket client: counts the frames with a pose update, once ``armed``."""
+
+    def __init__(self, url: str, armed: threading.Event, done: threading.Event) -> None:
+        super().__init__(daemon=True)
+        self.url, self.armed, self.done = url, armed, done
+        self.pose_frames = 0
+        self.connected = threading.Event()
+
+    def run(self) -> None:
+        unzstd = zstandard.ZstdDecompressor()
+        protocol = f"viser-v{viser.__version__}"
+        with websockets.sync.client.connect(self.url, subprotocols=[protocol], max_size=None) as ws:  # type: ignore[list-item]
+            self.connected.set()
+            while not self.done.is_set():
+                try:
+                    frame = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                if not isinstance(frame, bytes):
+                    continue
+                inner_len = int.from_bytes(frame[:8], "little")
+                packed_len = int.from_bytes(frame[8:16], "little")
+                inner = unzstd.decompress(frame[16 : 16 + packed_len], max_output_size=inner_len)
+                if self.armed.is_set() and POSE_KEY in inner:
+                    self.pose_frames += 1
+
+
+def _deliver(console: Console, n_clients: int) -> dict[str, float]:
+    armed, done = threading.Event(), threading.Event()
+    clients = [_Counter(f"ws://127.0.0.1:{console.port}", armed, done) for _ in range(n_clients)]
+    for c in clients:
+        c.start()
+        c.connected.wait(10.0)
+    time.sleep(WARMUP_S)
+    updates0, cpu0, loop_cpu0 = console.scene.updates, time.process_time(), console.scene_update_cpu_s
+    armed.set()
+    t0 = time.monotonic()
+    time.sleep(MEASURE_S)
+    armed.clear()
+    elapsed = time.monotonic() - t0
+    updates, cpu = console.scene.updates - updates0, time.process_time() - cpu0
+    loop_cpu = console.scene_update_cpu_s - loop_cpu0
+    done.set()
+    for c in clients:
+        c.join(5.0)
+    rates = [c.pose_frames / elapsed for c in clients]
+    return {
+        "clients": n_clients,
+        "scene_updates_per_s": updates / elapsed,
+        "pose_updates_per_s_per_client_mean": float(np.mean(rates)),
+        "pose_updates_per_s_per_client_min": float(np.min(rates)),
+        "console_cpu_per_update_ms": cpu / max(updates, 1) * 1e3,
+        "scene_update_cpu_per_update_ms": loop_cpu / max(updates, 1) * 1e3,
+        "console_cpu_fraction": cpu / elapsed,
+    }
 
 
 def _terrain(console: Console) -> dict[str, Any]:
@@ -97,9 +148,7 @@ def _real_scan_shown(console: Console, path: Path) -> dict[str, Any]:
             "start_poses": len(new_map.get("start_poses") or [])}  # fmt: skip
 
 
-def run_console_bench(pages: tuple[int, ...] = PAGES, measure_s: float = MEASURE_S, terrain: bool = True
-                      ) -> dict[str, Any]:  # fmt: skip
-    """``deliver``: one row per page count (``console_browsers.browser_delivery``); ``terrain``: upload and draw."""
+def run_console_bench() -> dict[str, Any]:
     zenoh_port, web_port = _free_port(), _free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     backend = subprocess.Popen(
@@ -116,22 +165,9 @@ def run_console_bench(pages: tuple[int, ...] = PAGES, measure_s: float = MEASURE
                 time.sleep(0.2)
             if console.state is None:
                 raise RuntimeError("the backend did not come online")
-
-            def probe() -> tuple[int, float]:
-                return console.scene.updates, console.scene_update_cpu_s
-
-            walking = threading.Event()
-            walker = threading.Thread(target=_walk_in_circles, args=(console, walking), daemon=True)
-            walking.set()
-            walker.start()
-            try:
-                out: dict[str, Any] = {"deliver": [browser_delivery(console.url, n, probe, WARMUP_S, measure_s)
-                                                   for n in pages]}  # fmt: skip
-            finally:
-                walking.clear()
-                walker.join(5.0)
-            if terrain:
-                out["terrain"] = _terrain(console)
+            out = {"deliver": [_deliver(console, n) for n in (1, 10)]}
+            out["browsers"] = [browser_delivery(console.url, n, lambda: console.scene.updates) for n in (1, 10)]
+            out["terrain"] = _terrain(console)
             out["backend_rtf"] = console.state.get("rtf")
             stop.set()
             loop.join(5.0)
@@ -145,19 +181,24 @@ def run_console_bench(pages: tuple[int, ...] = PAGES, measure_s: float = MEASURE
 def console_markdown(results: dict[str, Any]) -> list[str]:
     lines = [
         "",
-        "| console, browser pages | scene updates/s | pose updates/s per page (mean, min) | each page | "
-        "bench CPU per update | of which scene posing | bench CPU |",
-        "|---|---|---|---|---|---|---|",
+        "| console, clients | scene updates/s | pose updates/s per client (mean, min) | console CPU per update | "
+        "of which scene posing | console CPU |",
+        "|---|---|---|---|---|---|",
     ]
     for d in results["deliver"]:
-        each = ", ".join(f"{r:.1f}" for r in d.get("pose_updates_per_s_per_page", []))
         lines.append(
             f"| {d['clients']} | {d['scene_updates_per_s']:.1f} | {d['pose_updates_per_s_per_client_mean']:.1f}, "
-            f"{d['pose_updates_per_s_per_client_min']:.1f} | {each} | {d['console_cpu_per_update_ms']:.2f} ms | "
+            f"{d['pose_updates_per_s_per_client_min']:.1f} | {d['console_cpu_per_update_ms']:.2f} ms | "
             f"{d['scene_update_cpu_per_update_ms']:.2f} ms | {100 * d['console_cpu_fraction']:.0f} % |"
         )
-    if "terrain" not in results:
-        return lines
+    lines += [
+        "",
+        "| console, real browsers (chromium pages) | scene updates/s | pose updates/s per page (mean, min) | each |",
+        "|---|---|---|---|",
+    ]
+    for b in results.get("browsers", []):
+        each = ", ".join(f"{r:.1f}" for r in b["pose_updates_per_s_per_page"])
+        lines.append(f"| {b['pages']} | {b['scene_updates_per_s']:.1f} | {b['mean']:.1f}, {b['min']:.1f} | {each} |")
     t = results["terrain"]
     lines += [
         "",
@@ -177,14 +218,8 @@ def console_markdown(results: dict[str, Any]) -> list[str]:
 
 
 if __name__ == "__main__":
-    import argparse
     import json
 
-    parser = argparse.ArgumentParser(description="pose updates to real browser pages, and terrain timing")
-    parser.add_argument("--pages", type=int, nargs="+", default=list(PAGES), help="page counts, one row each")
-    parser.add_argument("--seconds", type=float, default=MEASURE_S, help="measured time per row [s]")
-    parser.add_argument("--no-terrain", action="store_true", help="only the page rows")
-    args = parser.parse_args()
-    res = run_console_bench(tuple(args.pages), args.seconds, terrain=not args.no_terrain)
+    res = run_console_bench()
     print(json.dumps(res, indent=2))
     print("\n".join(console_markdown(res)))

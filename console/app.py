@@ -33,7 +33,6 @@ from backend.wire.protocol import ProtocolError, sender_identity
 from console.accounts import Login
 from console.alerts import link_problem, overlay_html
 from console.history import StabilityHistory
-from console.minimap import MINIMAP_HZ
 from console.operator import Operator
 from console.panels import OperatorPanel, SharedPanel, add_view_controls
 from console.pushes import PushLog
@@ -266,7 +265,7 @@ class Console:
 
     def run(self, stop: threading.Event) -> None:
         period = 1.0 / SCENE_HZ
-        next_plot = next_status = next_map = 0.0
+        next_plot = next_status = 0.0
         last_state: dict[str, Any] | None = None
         next_tick = time.monotonic()
         while not stop.is_set():
@@ -297,7 +296,6 @@ class Console:
                         None if push is None else push.arrow(state["body"]["pos_m"], state["body"]["quat_wxyz"], cog)
                     )
                     self._follow(state)
-                self.shared.minimap.track(state)
                 self.scene_update_cpu_s += time.thread_time() - t0
                 last_state = state
                 self._reflect(state)
@@ -310,10 +308,6 @@ class Console:
             if now >= next_plot:
                 next_plot = now + 1.0 / PLOT_HZ
                 self.shared.update_plots(self.history, float(self.config.get("margin_threshold", 0.25)))
-            if now >= next_map:
-                next_map = now + 1.0 / MINIMAP_HZ
-                overlay = self.overlay
-                self.shared.minimap.show(self.terrain_map, overlay.roi_m, overlay.start_poses, self.scene.tint)
             if now >= next_status:
                 next_status = now + 1.0 / STATUS_HZ
                 self._update_status(state, online)
@@ -349,11 +343,10 @@ class Console:
         self.shared.banner.content = overlay_html(problem, estop)
         if not changed:
             return
-        for panel in self._panels.values():
-            self._alert_panel(panel)
-        self.server.flush()  # a batch of GUI updates alone: the page applies it at once, not at its next 3D frame
         with self.server.atomic():
             self.scene.set_tint(Tint.GREY if problem is not None else Tint.ESTOP if estop else Tint.NORMAL)
+        for panel in self._panels.values():
+            self._alert_panel(panel)
 
     def _alert_panel(self, panel: OperatorPanel) -> None:
         problem, estop = self._alert
@@ -453,7 +446,6 @@ class Console:
             elif kind == "reset":
                 with self.server.atomic():
                     self.scene.clear_trails()
-                self.shared.minimap.clear_trail()
                 self.pushes.active = None
             if kind in NOTIFY_KINDS:
                 for panel in self._panels.values():

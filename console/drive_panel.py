@@ -50,10 +50,9 @@ class DriveTab:
         for label, motion, key in DRIVE_BUTTONS:
             button = gui.add_button(f"{label} ({key})", hint=f"hold to walk; key {key}")
             button.on_hold(lambda _, m=motion: self._hold(m), callback_hz=10.0)
-            # the click comes on pointer-up: the release
-            button.on_click(lambda _, m=motion: op.release(m, time.monotonic()))
+            button.on_click(lambda _, m=motion: op.release(m))  # the click comes on pointer-up: the release
             self.buttons.append(button)
-        gui.add_button("Stop (space)", color="gray").on_click(lambda _: op.stop(time.monotonic()))
+        gui.add_button("Stop (space)", color="gray").on_click(lambda _: op.stop())
         help_button = gui.add_button("Keyboard help", icon=viser.Icon.KEYBOARD, color="gray",
                                      hint="the drive keys and hotkeys")  # fmt: skip
         help_button.on_click(lambda event: self._show_help(event.client))
@@ -105,8 +104,8 @@ class DriveTab:
             gui.add_command(f"Walk {name}", hotkey=key).on_trigger(lambda _, k=key: self._key(k))  # type: ignore[arg-type]
             release = gui.add_command(f"Stop walking {name} (key released)", hotkey=key,  # type: ignore[arg-type]
                                       modifier=RELEASE_MODIFIER)  # fmt: skip
-            release.on_trigger(lambda _, m=motion: op.release(m, time.monotonic()))
-        gui.add_command("Stop walking", hotkey="space").on_trigger(lambda _: op.stop(time.monotonic()))
+            release.on_trigger(lambda _, m=motion: op.release(m))
+        gui.add_command("Stop walking", hotkey="space").on_trigger(lambda _: op.stop())
         gui.add_command("E-stop", hotkey="X").on_trigger(lambda _: op.send("estop"))
         gui.add_command("Keyboard help", hotkey="H").on_trigger(lambda event: self._show_help(event.client))
 

@@ -28,11 +28,6 @@ class StabilityHistory:
     def __len__(self) -> int:
         return min(self._n, self._capacity)
 
-    @property
-    def appended(self) -> int:
-        """States appended since the last restart (a plot need not be redrawn while it stays)."""
-        return self._n
-
     def clear(self) -> None:
         with self._lock:
             self._n = 0

@@ -20,10 +20,6 @@ from enum import Enum
 # starved by software WebGL on a loaded machine, whose repeats come seconds apart, still walks.
 BUTTON_HOLD_S = 3.0
 KEY_HOLD_S = 0.6  # a key's intent lapses this long after its last (auto-repeated) press, if no key-up came
-# A hold of a motion this soon after its release or a stop is a late repeat of the press that ended, not a new
-# press: viser runs callbacks in a thread pool, so a repeat sent before the release can run after it. A press
-# held on repeats past it and starts again.
-RELEASE_GUARD_S = 0.4
 LEASE_RENEW_S = 1.0
 
 
@@ -80,8 +76,6 @@ class Operator:
         self.settings = DriveSettings()
         self._lock = threading.Lock()
         self._intents: dict[Motion, float] = {}  # motion -> expiry time [s, monotonic]
-        self._ended: dict[Motion, float] = {}  # motion -> when it was last released or stopped [s, monotonic]
-        self.late_repeats = 0  # holds ignored as late repeats (for tests and diagnostics)
         self._latched_on = False
         self._was_driving = False
         self._last_sent_s = -math.inf
@@ -90,19 +84,14 @@ class Operator:
     # ------------------------------------------------------------ from callbacks
 
     def hold(self, motion: Motion, now_s: float, for_s: float = BUTTON_HOLD_S) -> None:
-        """A drive button is (still) held, or a key was (auto-repeat) pressed; ignored within
-        ``RELEASE_GUARD_S`` of that motion's release or a stop."""
+        """A drive button is (still) held, or a key was (auto-repeat) pressed."""
         with self._lock:
-            if now_s < self._ended.get(motion, -math.inf) + RELEASE_GUARD_S:
-                self.late_repeats += 1
-                return
             self._intents[motion] = max(self._intents.get(motion, -math.inf), now_s + for_s)
 
-    def release(self, motion: Motion, now_s: float) -> None:
-        """A drive button or key was let go (at ``now_s``, the clock of :meth:`hold`)."""
+    def release(self, motion: Motion) -> None:
+        """A drive button was let go."""
         with self._lock:
             self._intents.pop(motion, None)
-            self._ended[motion] = now_s
 
     def key(self, key: str, now_s: float) -> None:
         self.hold(KEYS[key], now_s, KEY_HOLD_S)
@@ -111,12 +100,9 @@ class Operator:
         with self._lock:
             self._latched_on = on
 
-    def stop(self, now_s: float | None = None) -> None:
-        """Stop driving now: intents cleared, latch off (a zero velocity follows on the next tick); with
-        ``now_s`` (an operator's stop) late repeats of the motions it ended are ignored as after a release."""
+    def stop(self) -> None:
+        """Stop driving now: intents cleared, latch off (a zero velocity follows on the next tick)."""
         with self._lock:
-            if now_s is not None:
-                self._ended.update(dict.fromkeys(self._intents, now_s))
             self._intents.clear()
             self._latched_on = False
 

@@ -17,7 +17,6 @@ import viser.uplot as uplot
 from console.drive_panel import DriveTab
 from console.geometry import yaw_of
 from console.history import StabilityHistory
-from console.minimap import Minimap
 from console.notices import Notices
 from console.operator import Operator
 from console.scenario import PAPER_FORCES_N, PUSH_DURATION_S, PUSH_POINT_BODY_M
@@ -52,10 +51,8 @@ class SharedPanel:
         logging in, see :func:`add_view_controls`)."""
         gui = server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
-        self._plotted: tuple[int, float] | None = None
         self.banner = gui.add_html("", order=5)  # position: fixed, over the 3D view (console.alerts)
         self.status = gui.add_markdown("**backend: connecting...**", order=10)
-        self.minimap = Minimap(gui, order=6)  # position: fixed, over the 3D view's lower left (console.minimap)
         with gui.add_folder("Stability", order=30):
             self.margin_plot = _plot(gui, "margin", (
                 uplot.Series(label="measured", stroke="#d62728", width=2),
@@ -74,12 +71,8 @@ class SharedPanel:
             add_view_controls(gui, layers, on_layers)
 
     def update_plots(self, history: StabilityHistory, threshold: float) -> None:
-        """Redraw the plots, unless no state came since the last redraw (a stalled backend: the page's main
-        thread is then free for the banner)."""
-        drawn = (history.appended, threshold)
-        if len(history) < 2 or drawn == self._plotted:
+        if len(history) < 2:
             return
-        self._plotted = drawn
         self.margin_plot.data = history.margins(threshold)
         self.force_plot.data = history.foot_forces()
         self.gait_plot.data = history.gait_timeline()

@@ -128,7 +128,6 @@ def _point_at(page, button_name: str) -> None:
     """
     button = page.get_by_role("button", name=button_name)
     button.wait_for(state="visible", timeout=UI_TIMEOUT_MS)
-    button.evaluate("b => b.scrollIntoView({block: 'center'})")  # the panel scrolls; the mouse needs it on screen
     box = button.bounding_box(timeout=UI_TIMEOUT_MS)
     assert box is not None, f"{button_name} has no box"
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)

@@ -7,7 +7,7 @@ import pytest
 
 from console import geometry as g
 from console.history import StabilityHistory
-from console.operator import BUTTON_HOLD_S, KEY_HOLD_S, LEASE_RENEW_S, RELEASE_GUARD_S, Motion, Operator
+from console.operator import BUTTON_HOLD_S, KEY_HOLD_S, LEASE_RENEW_S, Motion, Operator
 from console.scenario import PAPER_FORCES_N, PushSequence, push_left_of, tripod_135_supports
 
 
@@ -132,27 +132,8 @@ def test_operator_holding_streams_velocity_then_one_stop():
     assert op.tick(0.1 + BUTTON_HOLD_S + 0.01, None)[0].fields["vx_mps"] == 0.0  # released: one zero velocity
     assert op.tick(0.1 + BUTTON_HOLD_S + 0.05, None) == []
     op.hold(Motion.LEFT, 5.0)
-    op.release(Motion.LEFT, 5.0)  # let go: stops at once
+    op.release(Motion.LEFT)  # let go: stops at once
     assert op.tick(5.01, None) == []
-
-
-def test_operator_ignores_a_late_repeat_after_the_release_but_not_a_press_held_on():
-    op = Operator("console-1")
-    op.hold(Motion.FORWARD, 0.0)
-    op.release(Motion.FORWARD, 1.0)
-    op.hold(Motion.FORWARD, 1.05)  # a repeat sent before the release, run after it (viser's thread pool)
-    op.key("W", 1.1)
-    assert op.velocity(1.2) is None and op.late_repeats == 2
-    op.hold(Motion.LEFT, 1.1)  # another motion is not guarded
-    assert op.velocity(1.2).vy_mps > 0
-    op.hold(Motion.FORWARD, 1.0 + RELEASE_GUARD_S + 0.01)  # still held on: it walks again
-    assert op.velocity(1.5).vx_mps > 0
-    op.stop(2.0)  # space: the same guard for every motion it ended
-    op.hold(Motion.LEFT, 2.1)
-    assert op.velocity(2.2) is None
-    op.stop()  # a stop by the console (link lost): no guard
-    op.hold(Motion.BACKWARD, 2.5)
-    assert op.velocity(2.6).vx_mps < 0
 
 
 def test_operator_key_intent_outlasts_the_keyboard_repeat_delay():
