@@ -336,7 +336,7 @@ class Replay:
             reply = {"v": V, "accepted": False, "command": name, "reason": self.reason}
             try:
                 self._session.put(self.keys.reply_to(sender), protocol.encode(reply))
-            except ValueError:
+            except ValueError:  # no reply key can name this sender: the event below still says it
                 pass
         event = {"v": V, "t_s": self._last_t_s, "wall_s": time.time(), "kind": "refused",
                  "message": f"{name}: {self.reason}", "operator": sender, "command": name}  # fmt: skip
