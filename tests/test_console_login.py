@@ -88,6 +88,7 @@ def _no_controls(page) -> None:
     assert page.get_by_text("terrain surface").count() == 0  # the shared view toggles are controls too
 
 
+@pytest.mark.parametrize("rig", ["tcp"], indirect=True)  # the web side only: once is enough
 def test_console_login_no_control_before_login_and_a_wrong_password_is_refused(rig):
     page = rig.page
     page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)
@@ -184,7 +185,7 @@ def test_console_login_refuses_a_foreign_websocket_origin_and_forbids_framing(ri
 @pytest.mark.parametrize("rig", ["tcp"], indirect=True)  # the web side only: once is enough
 def test_console_login_session_expires_and_a_console_without_the_gateway_role_says_so(rig):
     port = free_port()
-    args = rig.console_args(port, "--session-timeout", "15", zenoh_user="alice")  # an operator, not a gateway
+    args = rig.console_args(port, "--session-timeout", "10", zenoh_user="alice")  # an operator, not a gateway
     with running(args, env={"HEXAPOD_PASSWORD": PASSWORDS["alice"]}) as console:
         url = f"http://127.0.0.1:{port}"
         assert wait_until(lambda: _http_ok(url), 60.0) is not None, console.log()

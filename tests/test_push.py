@@ -56,14 +56,14 @@ def test_push_spec_rejects_garbage():
 
 
 def test_push_limit_with_adaptation_survives_at_least_1_3_times_more():
-    """Bisect the largest 0.3 s sideways push with and without margin-triggered adaptation."""
-    from backend.scenarios.push import push_limit
+    """Bisect the largest 0.3 s sideways push survived without margin-triggered adaptation; with it, the robot
+    survives 1.3 times that push (one run; ``hexapod scenario push-limit`` bisects both: 1.33x)."""
+    from backend.scenarios.push import push_limit, survives_push
     from robot_model import REFERENCE
 
     without = push_limit(REFERENCE, adapt=False, low_n=600.0, high_n=2600.0, tolerance_n=60.0)
-    with_adapt = push_limit(REFERENCE, adapt=True, low_n=600.0, high_n=2600.0, tolerance_n=60.0)
     assert without["max_survived_force_n"] >= 600.0
-    assert with_adapt["max_survived_force_n"] >= 1.3 * without["max_survived_force_n"]
+    assert survives_push(REFERENCE, 1.3 * without["max_survived_force_n"], adapt=True)
 
 
 def test_push_recovery_recording_shows_the_three_dips_and_a_replay_seeks_to_27_s():

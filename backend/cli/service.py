@@ -102,15 +102,14 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
 
 def _cmd_backend(args: argparse.Namespace) -> int:
     from backend.control.plan_process import start_planner_process
-
-    planner = start_planner_process()  # first: it imports the planner while this process imports the rest
     from backend.loading.files import BUNDLED_TERRAINS
     from backend.loading.sandbox import MIB, SandboxedLoader, SandboxLimits
     from backend.recording.cli import recording_from_args
-    from backend.service.backend import ServiceConfig, run_backend
+    from backend.service.config import ServiceConfig
     from backend.wire.link import link_options
-    from backend.world.ground import ground_from_file
 
+    # the arguments first (light modules: a bad one is refused in a fraction of a second), then the planner
+    # process, which imports the planner while this process imports the rest
     config = ServiceConfig(
         robot_id=args.robot_id,
         state_rate_hz=args.rate,
@@ -127,6 +126,10 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         cpu_s=max(1, round(args.parse_timeout)),
         wall_s=args.parse_timeout,
     )
+    planner = start_planner_process()
+    from backend.service.backend import run_backend
+    from backend.world.ground import ground_from_file
+
     loader = SandboxedLoader(ground_from_file, limits)  # the backend closes it (TerrainWorker.close)
     with _stop_on_signals() as stop, recording_from_args(args, config.robot_id, "backend") as recording:
         print(

@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,9 +34,7 @@ from backend.control.plan_ahead import PlanAheadConfig
 from backend.control.plan_process import PlannerProcess
 from backend.control.plan_worker import WORKER_START_S, ProcessRunner
 from backend.control.posture import PostureConfig
-from backend.loading.files import BUNDLED_TERRAINS
 from backend.loading.worker import (
-    MAX_UPLOAD_BYTES,
     GroundLoader,
     TerrainWorker,
     map_message,
@@ -47,7 +43,8 @@ from backend.params import bounds_of
 from backend.recording.channels import Topic
 from backend.recording.tap import NO_RECORDING, Tap
 from backend.service.commands import CommandHandling
-from backend.service.intake import Intake, IntakeConfig, Received, pull_estops, pull_samples
+from backend.service.config import ServiceConfig
+from backend.service.intake import Intake, Received, pull_estops, pull_samples
 from backend.service.lease import ControlLease
 from backend.service.pacing import Pacer
 from backend.service.publishing import Outgoing, StatePublisher, event_message
@@ -69,39 +66,6 @@ ESTOP_SUFFIX = "/estop"  # the last chunk of an e-stop's key, whoever sends it
 INLINE_ANSWER_S = 0.01  # at most one answering state per this period is put by the loop itself (<= 2 % of it)
 INTERRUPT_LEAD_S = 0.02  # the planner process has this long to re-plan a touch-down before it is due
 UPLOAD_SLACK_BYTES = 64 * 1024  # zenoh's message limit: the upload limit plus the query's own framing
-
-
-@dataclass(frozen=True, kw_only=True)
-class ServiceConfig:
-    """Rates, timeouts and limits of the backend service."""
-
-    robot_id: str = "hexapod"
-    state_rate_hz: float = 50.0
-    speed: float | None = 1.0  # simulated seconds per wall second; None: as fast as possible
-    deadman_s: float = 0.5
-    lease_timeout_s: float = 3.0
-    inbox_size: int = 1024
-    commands_per_tick: int = 64
-    # per-sender rates, staleness and refusal summaries (its inbox_size is replaced by ours)
-    intake: IntakeConfig = dataclasses.field(default_factory=IntakeConfig)
-    terrain_dirs: tuple[Path, ...] = (BUNDLED_TERRAINS,)  # the terrain command reads files only inside these
-    max_upload_bytes: int = MAX_UPLOAD_BYTES  # terrain uploads and files; zenoh refuses larger messages too
-    # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
-    # for the ground (the terrain scenario's controller); it costs ~0.3 ms of the 2 ms tick
-    compliance: bool = True
-
-    def __post_init__(self) -> None:
-        protocol.check_robot_id(self.robot_id)
-        checks = {
-            "state_rate_hz": (self.state_rate_hz, 0.1, 500.0),
-            "deadman_s": (self.deadman_s, 0.05, 60.0),
-            "lease_timeout_s": (self.lease_timeout_s, 0.1, 3600.0),
-        }
-        if self.speed is not None:
-            checks["speed"] = (self.speed, 0.01, 100.0)
-        for name, (value, low, high) in checks.items():
-            if not (isinstance(value, int | float) and math.isfinite(value) and low <= value <= high):
-                raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
 
 
 class Backend(TerrainSwaps, CommandHandling):
