@@ -74,8 +74,10 @@ def test_service_velocity_command_moves_the_robot_and_the_deadman_stops_it(robot
     # no more commands: the deadman zeroes the request after 0.5 s and the robot halts (feet land in 0.25 s)
     zeroed = wait_until(lambda: robot.state["velocity_request"]["vx_mps"] == 0.0, 3.0)
     assert zeroed is not None and zeroed < 0.5 + 0.25
+    t_zero_s = robot.state["t_s"]
     halted = wait_until(lambda: robot.state["speed_mps"] < 0.03, 3.0)
-    assert halted is not None and zeroed + halted < 0.5 + 0.6
+    # the halt in simulated time (a loaded machine runs the backend slower: 1.36 s of wall time seen)
+    assert halted is not None and robot.state["t_s"] - t_zero_s < 0.6
     assert any("no velocity command" in e["message"] for e in robot.events()[-20:])
 
 

@@ -67,13 +67,14 @@ def test_teleop_killed_while_driving_the_robot_stops_within_the_deadman_time():
             teleop.kill()
             t_kill = time.monotonic()
             assert robot.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] == 0.0, 3.0)
-            zeroed = time.monotonic() - t_kill
+            zeroed, t_zero_s = time.monotonic() - t_kill, robot.state["t_s"]
             assert robot.wait_for(lambda c: c.state["speed_mps"] < 0.03, 3.0)
             halted = time.monotonic() - t_kill
+            halt_s = robot.state["t_s"] - t_zero_s  # simulated: a loaded machine runs the backend slower
         finally:
             teleop.stop()
             os.close(master)
             os.close(slave)
         assert zeroed < 0.5 + 0.2  # deadman 0.5 s after the last 10 Hz command
-        assert halted < 0.5 + 0.6
-        print(f"velocity zeroed {zeroed:.2f} s, body at rest {halted:.2f} s after kill -9")
+        assert halt_s < 0.6  # the feet land and the body stops (1.1 s of wall time was 1.83 on a loaded run)
+        print(f"velocity zeroed {zeroed:.2f} s, body at rest {halted:.2f} s after kill -9 ({halt_s:.2f} s simulated)")
