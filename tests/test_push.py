@@ -57,7 +57,7 @@ def test_push_spec_rejects_garbage():
 
 def test_push_limit_with_adaptation_survives_at_least_1_3_times_more():
     """Bisect the largest 0.3 s sideways push survived without margin-triggered adaptation; with it, the robot
-    survives 1.3 times that push (one run; ``hexapod scenario push-limit`` bisects both: 1.33x)."""
+    survives 1.3 times that push (one run; ``hexapod scenario push-limit`` bisects both ways)."""
     from backend.scenarios.push import push_limit, survives_push
     from robot_model import REFERENCE
 
