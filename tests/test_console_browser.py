@@ -9,27 +9,17 @@ robot's state over Zenoh and never commands. The screenshot goes to
 from __future__ import annotations
 
 import math
-import os
 import re
 import threading
 import time
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from console.panels import RESET_CONFIRM_M, RESET_CONFIRM_RAD
+from tests.browser import FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, http_ok, launch, new_page
 from tests.procs import backend, client, free_port, running, wait_online, wait_until
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-]  # fmt: skip
-FIRST_LOAD_TIMEOUT_MS = 120_000  # software WebGL on a loaded 2-core machine
-UI_TIMEOUT_MS = 30_000
-VIEWPORT = {"width": 1100, "height": 760}  # software WebGL: fewer pixels, a livelier page
 SCREENSHOT = Path(__file__).resolve().parents[1] / "out" / "console-screenshot.png"
 
 
@@ -54,8 +44,6 @@ class Rig:
 
 @pytest.fixture(scope="module")
 def rig():
-    # Browser tests must not silently skip: `make test` installs chromium (Makefile).
-    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
     from playwright.sync_api import sync_playwright
 
     r = Rig(free_port(), free_port())
@@ -67,8 +55,8 @@ def rig():
             sync_playwright() as pw,
         ):
             wait_online(observer, r.backend)
-            assert wait_until(lambda: _http_ok(r.url), 60.0) is not None, console.log()
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+            assert wait_until(lambda: http_ok(r.url), 60.0) is not None, console.log()
+            browser = launch(pw)  # browser tests must not silently skip: `make test` installs chromium
             r.observer, r.console, r.browser = observer, console, browser
             r.page = _open_page(r)
             yield r
@@ -77,17 +65,8 @@ def rig():
         r.stop_backend()
 
 
-def _http_ok(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2) as reply:
-            return reply.status == 200
-    except OSError:
-        return False
-
-
 def _open_page(r: Rig):
-    context = r.browser.new_context(viewport=VIEWPORT)
-    page = context.new_page()
+    page = new_page(r.browser)
     page.goto(r.url)
     page.get_by_role("button", name="E-STOP").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
     page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)
@@ -389,7 +368,8 @@ def test_console_typed_start_pose_and_region_reload_the_scan(rig):
     field.fill(f"{second['x_m']:.2f}, {second['y_m']:.2f}, {math.degrees(second['yaw_rad']):.0f}")
     field.press("Enter")
     page.get_by_role("button", name="Stand here").click(timeout=UI_TIMEOUT_MS)
-    assert rig.observer.wait_for(lambda c: _near(c.state, second["x_m"], second["y_m"]), 90.0), rig.observer.state
+    stood = rig.observer.wait_for(lambda c: _near(c.state, second["x_m"], second["y_m"]), LOAD_TIMEOUT_MS / 1000)
+    assert stood, rig.observer.state["body"]
     x0, x1, y0, y1 = terrain_map["roi_m"]
     moved = (x0 + 1.0, x1 + 1.0, y0, y1)
     roi_field = _text_input(page, "ROI x0, x1, y0, y1 [m]")
@@ -397,7 +377,8 @@ def test_console_typed_start_pose_and_region_reload_the_scan(rig):
     roi_field.press("Enter")
     page.get_by_role("button", name="Load region").click(timeout=UI_TIMEOUT_MS)
     wanted = [round(v, 1) for v in moved]
-    assert rig.observer.wait_for(lambda c: [round(v, 1) for v in c.query("map")["roi_m"]] == wanted, 90.0)
+    roi_now = lambda c: [round(v, 1) for v in c.query("map")["roi_m"]]  # noqa: E731
+    assert rig.observer.wait_for(lambda c: roi_now(c) == wanted, LOAD_TIMEOUT_MS / 1000), roi_now(rig.observer)
     # garbage typed in: one line, nothing sent
     field.fill("here please")
     field.press("Enter")

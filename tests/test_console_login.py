@@ -6,7 +6,6 @@ real page on another origin), anti-framing headers. (No console beyond loopback 
 from __future__ import annotations
 
 import http.server
-import os
 import threading
 import time
 import urllib.request
@@ -17,8 +16,8 @@ import websockets.exceptions
 import websockets.sync.client
 
 from console.accounts import Role, add_account
+from tests.browser import FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, http_ok, launch, new_page
 from tests.procs import free_port, running, wait_online, wait_until
-from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS, FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, VIEWPORT, _http_ok
 from tests.test_identity import PASSWORDS, _net, _users
 
 WEB_USERS = {"alice": ("alice-web-secret", Role.OPERATOR), "vic": ("vic-web-secret", Role.VIEWER)}
@@ -45,7 +44,6 @@ class Rig:
 
 @pytest.fixture(scope="module", params=["tcp", "tls"])
 def rig(request, tmp_path_factory):
-    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
     from playwright.sync_api import sync_playwright
 
     r = Rig(request.param, tmp_path_factory.mktemp(f"login-{request.param}"))
@@ -57,16 +55,16 @@ def rig(request, tmp_path_factory):
         sync_playwright() as pw,
     ):
         wait_online(observer, proc)
-        assert wait_until(lambda: _http_ok(r.url), 60.0) is not None, console.log()
+        assert wait_until(lambda: http_ok(r.url), 60.0) is not None, console.log()
         r.observer, r.console, r.env = observer, console, env
-        r.browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        r.browser = launch(pw)
         r.page = _open(r.browser, r.url)
         yield r
         r.browser.close()
 
 
 def _open(browser, url: str):
-    page = browser.new_context(viewport=VIEWPORT).new_page()
+    page = new_page(browser)
     page.goto(url)
     page.get_by_role("button", name="Log in").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
     return page
@@ -109,8 +107,9 @@ def test_console_login_operator_commands_as_alice_via_console_and_logs_out(rig):
     since = rig.observer.events_received
     page.get_by_role("button", name="Take control").click(timeout=UI_TIMEOUT_MS)
     assert rig.observer.wait_for(lambda c: c.state["lease_holder"] == "alice via console", 30.0)
-    events = [e for e in rig.observer.events_after(since) if e["kind"] == "lease"]
-    assert events and events[0]["operator"] == "alice via console", events
+    leases = lambda c: [e for e in c.events_after(since) if e["kind"] == "lease"]  # noqa: E731
+    assert rig.observer.wait_for(leases, 10.0)  # the event may come a little after the state that shows it
+    assert leases(rig.observer)[0]["operator"] == "alice via console", leases(rig.observer)
     page.get_by_text("you hold control").first.wait_for(timeout=UI_TIMEOUT_MS)
     page.get_by_role("button", name="Log out").click(timeout=UI_TIMEOUT_MS)
     page.get_by_role("button", name="Log in").wait_for(timeout=UI_TIMEOUT_MS)
@@ -171,7 +170,7 @@ def test_console_login_refuses_a_foreign_websocket_origin_and_forbids_framing(ri
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
-        page = rig.browser.new_context().new_page()
+        page = new_page(rig.browser)
         page.goto(f"http://127.0.0.1:{evil_port}/")
         assert wait_until(lambda: page.title() in ("opened", "refused"), 20.0) is not None
         assert page.title() == "refused"
@@ -188,7 +187,7 @@ def test_console_login_session_expires_and_a_console_without_the_gateway_role_sa
     args = rig.console_args(port, "--session-timeout", "10", zenoh_user="alice")  # an operator, not a gateway
     with running(args, env={"HEXAPOD_PASSWORD": PASSWORDS["alice"]}) as console:
         url = f"http://127.0.0.1:{port}"
-        assert wait_until(lambda: _http_ok(url), 60.0) is not None, console.log()
+        assert wait_until(lambda: http_ok(url), 60.0) is not None, console.log()
         page = _open(rig.browser, url)
         try:
             page.get_by_text("Zenoh user 'alice' has role operator, not console").first.wait_for(timeout=UI_TIMEOUT_MS)

@@ -20,8 +20,9 @@ import pytest
 from backend.wire.link import LinkOptions
 from console.app import Console
 from console.notices import AUTO_CLOSE_S
+from tests.browser import FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, launch, new_page
 from tests.procs import backend, client, free_port, wait_online, wait_until
-from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS, FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, _reset
+from tests.test_console_browser import _reset
 
 AT_REST_MPS = 0.02
 NOTIFICATION = ".mantine-Notification-root"
@@ -35,7 +36,6 @@ class Rig:
 
 @pytest.fixture(scope="module")
 def rig():
-    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
     from playwright.sync_api import sync_playwright
 
     r = Rig()
@@ -52,8 +52,8 @@ def rig():
         try:
             wait_online(observer, proc)
             r.proc, r.observer, r.console = proc, observer, console
-            r.browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-            page = r.browser.new_context(viewport=VIEWPORT).new_page()
+            r.browser = launch(pw)
+            page = new_page(r.browser, VIEWPORT)
             page.goto(console.url)
             page.get_by_role("button", name="E-STOP").wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
             page.get_by_text("backend: online").first.wait_for(timeout=UI_TIMEOUT_MS)

@@ -4,23 +4,15 @@ The recording is a real walk, made in this process as ``hexapod scenario ... --r
 
 from __future__ import annotations
 
-import os
 import re
 import time
 
 import pytest
 
+from tests.browser import FIRST_LOAD_TIMEOUT_MS, UI_TIMEOUT_MS, http_ok, launch, new_page
 from tests.procs import client, free_port, running, wait_until
 from tests.recorded import record_walk
-from tests.test_console_browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
-    FIRST_LOAD_TIMEOUT_MS,
-    UI_TIMEOUT_MS,
-    VIEWPORT,
-    _http_ok,
-    _text_input,
-)
+from tests.test_console_browser import _text_input
 
 WALK_S = 8.0
 
@@ -37,7 +29,6 @@ def _holds_still(observer, within_s: float = 30.0) -> bool:
 
 
 def test_console_replay_shows_replay_and_its_play_pause_seek_reach_the_replay(tmp_path):
-    assert os.path.exists(CHROMIUM), f"{CHROMIUM} is missing: apt-get install -y chromium (make test does it)"
     from playwright.sync_api import sync_playwright
 
     path = tmp_path / "walk.mcap"
@@ -53,10 +44,10 @@ def test_console_replay_shows_replay_and_its_play_pause_seek_reach_the_replay(tm
         sync_playwright() as pw,
     ):
         assert observer.wait_for(lambda c: c.online and c.state is not None, 30.0), replay.log()
-        assert wait_until(lambda: _http_ok(url), 60.0) is not None, console.log()
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        assert wait_until(lambda: http_ok(url), 60.0) is not None, console.log()
+        browser = launch(pw)
         try:
-            page = browser.new_context(viewport=VIEWPORT).new_page()
+            page = new_page(browser)
             page.goto(url)
             page.get_by_text("REPLAY").first.wait_for(timeout=FIRST_LOAD_TIMEOUT_MS)
             page.get_by_text(re.compile(r"walk\.mcap.*read-only")).first.wait_for(timeout=UI_TIMEOUT_MS)

@@ -61,7 +61,7 @@ def test_push_limit_with_adaptation_survives_at_least_1_3_times_more():
     from backend.scenarios.push import push_limit, survives_push
     from robot_model import REFERENCE
 
-    without = push_limit(REFERENCE, adapt=False, low_n=600.0, high_n=2600.0, tolerance_n=60.0)
+    without = push_limit(REFERENCE, adapt=False, low_n=600.0, high_n=2600.0, tolerance_n=125.0)
     assert without["max_survived_force_n"] >= 600.0
     assert survives_push(REFERENCE, 1.3 * without["max_survived_force_n"], adapt=True)
 

@@ -177,8 +177,15 @@ def _file_lines(path: str) -> list[str]:
         return []
 
 
+def _no_terrain_in_flight(robot) -> bool:
+    """The last terrain event this client heard ends a load (loaded or refused): nothing queues ahead."""
+    terrain = [e for e in robot.events() if e["kind"] == "terrain" or e.get("command") == "terrain"]
+    return not terrain or terrain[-1]["kind"] == "refused" or " loaded (" in terrain[-1]["message"]
+
+
 @pytest.mark.parametrize(("path", "reason"), ON_DISK)
 def test_service_hostile_terrain_command_refuses_what_is_not_a_terrain_file(robot, folder, path, reason):
+    assert robot.wait_for(_no_terrain_in_flight, 60.0), robot.events()[-3:]  # the refusal is timed alone
     since, replies = robot.events_received, robot.replies_received
     t0 = time.monotonic()
     robot.send("terrain", path=path if path.startswith(("/", "..")) else str(folder / path))
