@@ -30,6 +30,7 @@ import viser
 from backend.wire.client import QueryError, RobotClient
 from backend.wire.link import LinkOptions
 from backend.wire.protocol import ProtocolError, sender_identity
+from console import viser_events
 from console.accounts import Login
 from console.alerts import link_problem, overlay_html
 from console.history import StabilityHistory
@@ -67,6 +68,7 @@ class Console:
         self.access = access
         self.history = StabilityHistory()
         self.robot = RobotClient(link, robot_id, operator="console", on_state=self.history.append)
+        viser_events.install()  # before the server makes its message buffers
         try:
             self.server = guarded_server(host, port, extra_origins=access.extra_origins, label="hexapod console",
                                          verbose=False)  # fmt: skip

@@ -1,13 +1,4 @@
-"""The console tests' browser: Debian chromium through Playwright, software WebGL, frames paced.
-
-viser's page draws its 3D scene on every animation frame, so an idle page asks
-chromium's GPU process (SwiftShader on these machines) for 60 frames a second:
-0.7-1.1 of a core per open page, taken from the backend and the other test
-worker (docs/performance.md). A page opened here gets ``requestAnimationFrame``
-paced to ``PACED_FPS``: the scene, the plots and the panels still update, only
-less often. Playwright's own frame waits run in its isolated world and are not
-paced.
-"""
+"""The console tests' browser: Debian chromium through Playwright, software WebGL (SwiftShader)."""
 
 from __future__ import annotations
 
@@ -23,18 +14,6 @@ CHROMIUM_ARGS = [
 FIRST_LOAD_TIMEOUT_MS = 120_000  # software WebGL on a loaded 2-core machine
 UI_TIMEOUT_MS = 30_000
 VIEWPORT = {"width": 1100, "height": 760}  # software WebGL: fewer pixels, a livelier page
-PACED_FPS = 4
-
-_PACE_FRAMES = """(() => {
-  const period = 1000 / PACED_FPS_HERE;
-  let next = 0;
-  window.requestAnimationFrame = (callback) => {
-    const now = performance.now();
-    next = Math.max(now, next + period);
-    return window.setTimeout(() => callback(performance.now()), next - now);
-  };
-  window.cancelAnimationFrame = (id) => window.clearTimeout(id);
-})();""".replace("PACED_FPS_HERE", str(PACED_FPS))
 
 
 def launch(playwright):
@@ -44,10 +23,8 @@ def launch(playwright):
 
 
 def new_page(browser, viewport: dict | None = None):
-    """A page in a fresh context (its own cookies) whose animation frames are paced to ``PACED_FPS``."""
-    context = browser.new_context(viewport=viewport or VIEWPORT)
-    context.add_init_script(_PACE_FRAMES)
-    return context.new_page()
+    """A page in a fresh context (its own cookies)."""
+    return browser.new_context(viewport=viewport or VIEWPORT).new_page()
 
 
 def http_ok(url: str) -> bool:
