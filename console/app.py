@@ -52,6 +52,7 @@ PLOT_HZ = 10.0
 STATUS_HZ = 4.0
 REFRESH_RETRY_S = 3.0
 EVENT_LOG_LINES = 8
+LOOP_FAULT_REPEAT_S = 10.0
 NOTIFY_KINDS = {"adapt": "yellow", "reset": "blue"}  # for every tab; e-stops stay up until the reset
 ANSWERED = ("gait", "params", "push", "terrain")  # requests whose answer shows where the operator made them
 MIN_MARGIN_WINDOW_S = 2.0
@@ -104,6 +105,8 @@ class Console:
         self._alert: tuple[str | None, bool] = (None, False)  # the link problem and e-stop shown now
         self.loads = TerrainLoads(self)
         self.scene_update_cpu_s = 0.0
+        self.loop_faults = 0  # exceptions the loop logged and outlived (_loop_fault)
+        self._fault_lines: dict[str, float] = {}
         self._lidar_seen = 0
         accounts = access.accounts
         self.tabs = None if accounts is None else TabLogins(accounts, self._inbox.put, self._open_operator,
@@ -271,54 +274,68 @@ class Console:
         last_state: dict[str, Any] | None = None
         next_tick = time.monotonic()
         while not stop.is_set():
-            now = time.monotonic()
-            self._drain_inbox()
-            online = self.robot.online
-            if online and (not self._was_online or not self._have_robot):
-                if not self._refresh_pending and now - self._last_refresh_s > REFRESH_RETRY_S:
-                    self._refresh_pending, self._last_refresh_s = True, now
-                    self._jobs.put(self._refresh)
-            if not online and self._was_online:
-                self._have_robot = False
-                for panel in self._panels.values():
-                    panel.operator.stop()
-            self._was_online = online
-            state = self.robot.state
-            self._show_alerts(state, online, now >= next_status)
-            if state is not None and state is not last_state and self._have_robot:
-                t0 = time.thread_time()
-                lidar = None
-                if self.robot.lidar_messages != self._lidar_seen:
-                    self._lidar_seen, lidar = self.robot.lidar_messages, self.robot.lidar_points()
-                with self.server.atomic():
-                    self.scene.update(state, lidar)
-                    push = self.pushes.acting(state["t_s"])
-                    cog = state["stability"].get("cog_m")
-                    self.scene.show_push(
-                        None if push is None else push.arrow(state["body"]["pos_m"], state["body"]["quat_wxyz"], cog)
-                    )
-                    self._follow(state)
-                self.scene_update_cpu_s += time.thread_time() - t0
-                last_state = state
-                self._reflect(state)
-            self._send_commands(now, state, online)
-            self._handle_events()
-            if self._layers_dirty:
-                self._layers_dirty = False
-                with self.server.atomic():
-                    self.scene.apply_layers()
-            if now >= next_plot:
-                next_plot = now + 1.0 / PLOT_HZ
-                self.shared.update_plots(self.history, float(self.config.get("margin_threshold", 0.25)))
-            if now >= next_status:
-                next_status = now + 1.0 / STATUS_HZ
-                self._update_status(state, online)
+            try:
+                now = time.monotonic()
+                self._drain_inbox()
+                online = self.robot.online
+                if online and (not self._was_online or not self._have_robot):
+                    if not self._refresh_pending and now - self._last_refresh_s > REFRESH_RETRY_S:
+                        self._refresh_pending, self._last_refresh_s = True, now
+                        self._jobs.put(self._refresh)
+                if not online and self._was_online:
+                    self._have_robot = False
+                    for panel in self._panels.values():
+                        panel.operator.stop()
+                self._was_online = online
+                state = self.robot.state
+                self._show_alerts(state, online, now >= next_status)
+                if state is not None and state is not last_state and self._have_robot:
+                    t0 = time.thread_time()
+                    lidar = None
+                    if self.robot.lidar_messages != self._lidar_seen:
+                        self._lidar_seen, lidar = self.robot.lidar_messages, self.robot.lidar_points()
+                    with self.server.atomic():
+                        self.scene.update(state, lidar)
+                        push = self.pushes.acting(state["t_s"])
+                        cog, body = state["stability"].get("cog_m"), state["body"]
+                        arrow = None if push is None else push.arrow(body["pos_m"], body["quat_wxyz"], cog)
+                        self.scene.show_push(arrow)
+                        self._follow(state)
+                    self.scene_update_cpu_s += time.thread_time() - t0
+                    last_state = state
+                    self._reflect(state)
+                self._send_commands(now, state, online)
+                self._handle_events()
+                if self._layers_dirty:
+                    self._layers_dirty = False
+                    with self.server.atomic():
+                        self.scene.apply_layers()
+                if now >= next_plot:
+                    next_plot = now + 1.0 / PLOT_HZ
+                    self.shared.update_plots(self.history, float(self.config.get("margin_threshold", 0.25)))
+                if now >= next_status:
+                    next_status = now + 1.0 / STATUS_HZ
+                    self._update_status(state, online)
+            except Exception as err:  # a library's fault must not end the operators' console
+                self._loop_fault(err)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:
                 stop.wait(delay)
             else:
                 next_tick = time.monotonic()
+
+    def _loop_fault(self, err: Exception) -> None:
+        """One line in the log for an exception in the loop (each message at most every LOOP_FAULT_REPEAT_S);
+        the loop carries on with its next tick."""
+        self.loop_faults += 1
+        line = f"console loop: {type(err).__name__}: {err} (the loop carries on)"
+        now = time.monotonic()
+        if now - self._fault_lines.get(line, -LOOP_FAULT_REPEAT_S) >= LOOP_FAULT_REPEAT_S:
+            if len(self._fault_lines) > 100:  # messages that differ each time: forget the old ones
+                self._fault_lines.clear()
+            self._fault_lines[line] = now
+            log.error(line)
 
     def _drain_inbox(self) -> None:
         while True:
