@@ -53,19 +53,16 @@ def test_console_replay_shows_replay_and_its_play_pause_seek_reach_the_replay(tm
             page.get_by_text(re.compile(r"walk\.mcap.*read-only")).first.wait_for(timeout=UI_TIMEOUT_MS)
             t_paused = observer.state["t_s"]
             page.get_by_role("button", name="Play").click(timeout=UI_TIMEOUT_MS)
-            assert observer.wait_for(lambda c: c.state["t_s"] > t_paused + 1.0, 30.0), "Play did not start it"
+            assert observer.wait_for(lambda c: c.state["t_s"] > t_paused + 3.0, 30.0), "Play did not start it"
             page.get_by_role("button", name="Pause").click(timeout=UI_TIMEOUT_MS)
             assert _holds_still(observer), "Pause did not stop it"
             held = observer.state["t_s"]
             field = _text_input(page, "seek to [s]")
-            field.fill("6")
+            field.fill("0")  # backwards: playing on cannot fake it
             field.press("Enter")
             page.get_by_role("button", name="Seek").click(timeout=UI_TIMEOUT_MS)
             page.get_by_role("button", name="Play").click(timeout=UI_TIMEOUT_MS)
-            first = observer.states_received
-            assert observer.wait_for(lambda c: c.states_received > first, 30.0)
-            assert observer.wait_for(lambda c: c.state["t_s"] >= 6.0, 10.0), (held, observer.state["t_s"])
-            assert observer.state["t_s"] - held > 1.0 or held >= 6.0
+            assert observer.wait_for(lambda c: c.state["t_s"] < held - 1.0, 30.0), (held, observer.state["t_s"])
         finally:
             browser.close()
 

@@ -28,9 +28,10 @@ def _client(port: int, arrivals: list) -> RobotClient:
 
 
 def _drive(robot: RobotClient, seconds: float) -> None:
-    """Forward, then a turn, at 10 Hz (the deadman wants 10 Hz or more)."""
-    t0 = time.monotonic()
-    while (elapsed := time.monotonic() - t0) < seconds:
+    """Forward, then a turn, at 10 Hz (the deadman wants 10 Hz or more), for ``seconds`` of the backend's
+    simulated time (a starved backend runs behind the wall clock), at most 6x that in wall time."""
+    t0, wall_end = robot.state["t_s"], time.monotonic() + 6.0 * seconds
+    while (elapsed := robot.state["t_s"] - t0) < seconds and time.monotonic() < wall_end:
         robot.drive(0.12 if elapsed < seconds / 2 else 0.06, 0.0, 0.0 if elapsed < seconds / 2 else 0.2)
         time.sleep(0.1)
 
