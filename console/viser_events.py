@@ -5,9 +5,8 @@ calls ``message_event.set()`` on the thread that changed a handle, the
 console's loop, and then again on the event loop through
 ``call_soon_threadsafe``. ``asyncio.Event`` is not thread-safe: the first
 ``set()`` walks the event's waiters while the event loop adds one (a page's
-connection waiting for messages), and raised ``RuntimeError: deque mutated
-during iteration`` in the console's loop, which ended the console (seen with
-two pages open on a loaded machine).
+connection waiting for messages), and can raise ``RuntimeError: deque mutated
+during iteration`` in the console's loop (docs/performance.md).
 
 :func:`install` gives every buffer an event whose ``set()`` off the event
 loop's thread only raises the flag (what viser's synchronous readers look at);
