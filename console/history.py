@@ -9,14 +9,16 @@ import numpy as np
 
 WINDOW_S = 15.0
 CAPACITY = 2048  # > WINDOW_S at a 50 Hz state rate, with room for 100 Hz
+PLOT_POINTS = 400  # at most this many samples per plotted series: about a chart's width in pixels
 SWING_OFFSET = 0.6  # a leg's timeline row steps up this much while it swings
 
 
 class StabilityHistory:
     """Appended from every state message (Zenoh thread), read by the loop (thread-safe)."""
 
-    def __init__(self, window_s: float = WINDOW_S, capacity: int = CAPACITY) -> None:
+    def __init__(self, window_s: float = WINDOW_S, capacity: int = CAPACITY, max_points: int = PLOT_POINTS) -> None:
         self.window_s = window_s
+        self.max_points = max_points
         self._lock = threading.Lock()
         self._t = np.full(capacity, np.nan)
         self._margin = np.full((capacity, 2), np.nan)  # measured, predicted
@@ -46,11 +48,21 @@ class StabilityHistory:
             self._n += 1
 
     def _window(self) -> np.ndarray:
-        """Indices of the samples inside the window, oldest first."""
+        """Indices of the samples inside the window, oldest first, thinned to at most ``max_points``: every
+        k-th sample by its running count, so a kept sample stays kept while it is in the window (the chart
+        does not shimmer from one redraw to the next)."""
         n = len(self)
-        order = (np.arange(n) + (self._n - n)) % self._capacity
+        first = self._n - n  # the running count of the oldest stored sample
+        order = (np.arange(n) + first) % self._capacity
+        if not n:
+            return order
         t = self._t[order]
-        return order[t >= t[-1] - self.window_s] if n else order
+        inside = np.flatnonzero(t >= t[-1] - self.window_s)
+        stride = -(-len(inside) // self.max_points)
+        kept = inside[(inside + first) % stride == 0]
+        if kept[-1] != inside[-1]:
+            kept = np.append(kept, inside[-1])  # the newest sample is always drawn
+        return order[kept]
 
     def min_margin(self, window_s: float) -> float | None:
         """The lowest measured margin of the last ``window_s`` of simulated time, or None with no samples."""

@@ -14,6 +14,14 @@ CHROMIUM_ARGS = [
 FIRST_LOAD_TIMEOUT_MS = 120_000  # software WebGL on a loaded 2-core machine
 UI_TIMEOUT_MS = 30_000
 VIEWPORT = {"width": 1100, "height": 760}  # software WebGL: fewer pixels, a livelier page
+SCENE_DPR = 0.25  # the 3D view draws a quarter of the pixels in each direction (viser's ``fixedDpr``)
+# viser reads ``fixedDpr`` from the page's query string when it starts; the page's own URL gets it first
+_FIXED_DPR = f"""(() => {{
+  const url = new URL(window.location.href);
+  if (window.top !== window || url.searchParams.has("fixedDpr")) return;
+  url.searchParams.set("fixedDpr", "{SCENE_DPR}");
+  window.history.replaceState(window.history.state, "", url);
+}})();"""
 
 
 def launch(playwright):
@@ -23,8 +31,11 @@ def launch(playwright):
 
 
 def new_page(browser, viewport: dict | None = None):
-    """A page in a fresh context (its own cookies)."""
-    return browser.new_context(viewport=viewport or VIEWPORT).new_page()
+    """A page in a fresh context (its own cookies), its 3D view drawn at ``SCENE_DPR``: SwiftShader's cost
+    goes with the pixels drawn, and the DOM (text, buttons, layout) is unchanged."""
+    context = browser.new_context(viewport=viewport or VIEWPORT)
+    context.add_init_script(_FIXED_DPR)
+    return context.new_page()
 
 
 def http_ok(url: str) -> bool:

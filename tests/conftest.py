@@ -1,6 +1,9 @@
-"""Shared fixtures: the reference robot and a seeded random generator; the longest test files first."""
+"""Shared fixtures: the reference robot and a seeded random generator; the longest test files first, and the
+files that drive chromium on one worker."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,6 +29,33 @@ LONGEST_FIRST = (
     "test_service_faults.py",
     "test_security.py",
 )
+
+
+# The files that drive chromium run on one xdist worker, one after another: two software-WebGL pages with their
+# backends and consoles at once overload two cores, and a starved page misses its 30 s UI waits.
+CHROMIUM_FILES = frozenset(
+    ("test_console_browser.py", "test_console_login.py", "test_console_operator.py", "test_console_replay.py")
+)
+CHROMIUM_SCOPE = "tests/(the chromium files)"
+
+
+def chromium_aware_scope(nodeid: str) -> str:
+    """A test's xdist scope under ``--dist loadfile``: its file, or one scope for every CHROMIUM_FILES test."""
+    path = nodeid.split("::", 1)[0]
+    return CHROMIUM_SCOPE if Path(path).name in CHROMIUM_FILES else path
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadfile`` with CHROMIUM_FILES as one scope; any other mode is xdist's own."""
+    if config.getoption("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class ChromiumAwareScheduling(LoadScopeScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return chromium_aware_scope(nodeid)
+
+    return ChromiumAwareScheduling(config, log)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

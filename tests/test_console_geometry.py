@@ -213,3 +213,21 @@ def test_history_windows_and_restarts():
     assert set(np.round(rows[1], 3)) == {6.0, 6.6} and set(rows[6]) == {1.0}
     h.append(_state(0.0))  # a restarted backend's clock starts again
     assert len(h) == 1
+
+
+def test_history_thins_a_long_window_to_its_point_budget_and_keeps_the_same_samples():
+    h = StabilityHistory(window_s=15.0, max_points=100)
+    for k in range(750):  # 15 s at 50 Hz
+        h.append(_state(k * 0.02))
+    t = h.margins(0.25)[0]
+    assert 90 <= len(t) <= 101 and t[-1] == pytest.approx(14.98) and t[0] == pytest.approx(0.0)
+    assert np.all(np.diff(t) > 0)
+    h.append(_state(750 * 0.02))
+    t2 = h.margins(0.25)[0]
+    assert t2[-1] == pytest.approx(15.0)
+    assert set(np.round(t2[1:-1], 6)) <= set(np.round(t, 6))  # no shimmer: the older samples kept are the same
+    assert len(h.foot_forces()[0]) == len(h.gait_timeline()[0]) == len(t2)
+    short = StabilityHistory(window_s=1.0, max_points=100)
+    for k in range(40):
+        short.append(_state(k * 0.02))
+    assert len(short.margins(0.25)[0]) == 40  # under the budget nothing is dropped

@@ -125,8 +125,9 @@ def test_plan_ahead_a_slow_planner_never_slows_the_tick_and_the_robot_holds_its_
     assert np.linalg.norm(body[-1] - body[-2]) < 1e-4  # at rest by the hold's end
     assert resumed  # and the plan came: walking goes on
     # A plan inside a tick would cost that tick at least SLOW_PLAN_S of CPU; the ticks' own CPU time (which the
-    # scheduler's preemptions on a loaded machine do not inflate, unlike wall time) stays far below it.
-    assert max(cpu_s[1:]) < SLOW_PLAN_S / 5, f"tick CPU time max {max(cpu_s[1:]) * 1e3:.2f} ms"
+    # scheduler's preemptions on a loaded machine do not inflate, unlike wall time) stays below half of it. (The
+    # tick's cost itself is bench/ticks.py's to measure: here a page fault or a collection may cost a few ms.)
+    assert max(cpu_s[1:]) < SLOW_PLAN_S / 2, f"tick CPU time max {max(cpu_s[1:]) * 1e3:.2f} ms"
 
 
 def test_plan_ahead_a_dead_planner_process_leaves_the_robot_standing(geom) -> None:
