@@ -74,8 +74,9 @@ def backend(port: int, *extra: str, robot_id: str = "hexapod", env: dict[str, st
 
 
 def client(port: int, robot_id: str = "hexapod", **options) -> RobotClient:
-    operator = options.pop("operator", None)
-    return RobotClient(LinkOptions(connect=(f"tcp/127.0.0.1:{port}",), **options), robot_id, operator=operator)
+    operator, on_state = options.pop("operator", None), options.pop("on_state", None)
+    link = LinkOptions(connect=(f"tcp/127.0.0.1:{port}",), **options)
+    return RobotClient(link, robot_id, operator=operator, on_state=on_state)
 
 
 def wait_online(robot: RobotClient, proc: Proc | None = None, timeout_s: float = START_TIMEOUT_S) -> None:
@@ -84,6 +85,19 @@ def wait_online(robot: RobotClient, proc: Proc | None = None, timeout_s: float =
     if not ok:
         log = proc.log() if proc is not None else ""
         raise AssertionError(f"backend not online within {timeout_s} s\n{log}")
+
+
+def wait_listening(port: int, timeout_s: float = START_TIMEOUT_S) -> bool:
+    """Until something accepts TCP connections on 127.0.0.1:``port`` (a router that has started)."""
+
+    def accepts() -> bool:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return True
+        except OSError:
+            return False
+
+    return wait_until(accepts, timeout_s, poll_s=0.1) is not None
 
 
 def wait_until(predicate, timeout_s: float, poll_s: float = 0.02) -> float | None:

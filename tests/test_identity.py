@@ -17,7 +17,7 @@ import pytest
 
 from backend.wire.client import QueryError, RobotClient
 from backend.wire.link import LinkOptions, open_session
-from tests.procs import START_TIMEOUT_S, Proc, free_port, running, wait_online
+from tests.procs import START_TIMEOUT_S, Proc, free_port, running, wait_listening, wait_online
 from tests.test_security import _certificates
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
@@ -129,7 +129,7 @@ def test_identity_through_a_router_only_the_backend_speaks_for_the_robot(tmp_pat
     backend_args = ["backend", "--mode", "client", "--connect", net.endpoint, "--user", "robot"]
     backend_args += ["--tls-ca", str(net.ca)] if net.ca is not None else []
     try:
-        time.sleep(1.0)
+        assert wait_listening(int(net.endpoint.rsplit(":", 1)[1])), router.log()  # it imports for a while when loaded
         with ExitStack() as stack:
             proc = stack.enter_context(running(backend_args, env={"HEXAPOD_PASSWORD": PASSWORDS["robot"]}))
             alice = stack.enter_context(net.client("alice"))

@@ -9,7 +9,7 @@ import pytest
 
 from backend.wire.client import RobotClient
 from backend.wire.link import LinkOptions
-from tests.procs import Proc, backend, client, free_port, running, wait_online
+from tests.procs import Proc, backend, client, free_port, running, wait_listening, wait_online
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
 
@@ -83,7 +83,7 @@ def test_router_is_the_only_meeting_point_of_backend_and_client():
     port = free_port()
     router = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"])
     try:
-        time.sleep(1.0)
+        assert wait_listening(port), router.log()  # it imports for a while on a loaded machine
         with (
             running(["backend", "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}"]) as proc,
             client(port, mode="client", operator="remote") as robot,

@@ -51,7 +51,9 @@ def test_service_two_robots_on_one_network_do_not_cross_talk():
 
 def test_teleop_killed_while_driving_the_robot_stops_within_the_deadman_time():
     port = free_port()
-    with backend(port) as proc, client(port, operator="observer") as robot:
+    seen = []  # (simulated time, requested vx, speed) of every state the observer got
+    record = lambda st: seen.append((st["t_s"], st["velocity_request"]["vx_mps"], st["speed_mps"]))  # noqa: E731
+    with backend(port) as proc, client(port, operator="observer", on_state=record) as robot:
         wait_online(robot, proc)
         master, slave = pty.openpty()
         teleop = Proc(["teleop", "--connect", f"tcp/127.0.0.1:{port}"], stdin=slave, stdout=slave, stderr=slave)
@@ -67,14 +69,20 @@ def test_teleop_killed_while_driving_the_robot_stops_within_the_deadman_time():
             teleop.kill()
             t_kill = time.monotonic()
             assert robot.wait_for(lambda c: c.state["velocity_request"]["vx_mps"] == 0.0, 3.0)
-            zeroed, t_zero_s = time.monotonic() - t_kill, robot.state["t_s"]
+            zeroed = time.monotonic() - t_kill
             assert robot.wait_for(lambda c: c.state["speed_mps"] < 0.03, 3.0)
             halted = time.monotonic() - t_kill
-            halt_s = robot.state["t_s"] - t_zero_s  # simulated: a loaded machine runs the backend slower
         finally:
             teleop.stop()
             os.close(master)
             os.close(slave)
+        # simulated, from the states' own stamps: neither the backend's pace nor this observer's lag counts
+        states = list(seen)
+        last_driven = max(i for i, (_, vx, _) in enumerate(states) if vx > 0.09)
+        t_zero_s = states[last_driven + 1][0]  # the first state that shows the deadman's zero
+        halt_s = next(t for t, _, speed in states[last_driven + 1 :] if speed < 0.03) - t_zero_s
         assert zeroed < 0.5 + 0.2  # deadman 0.5 s after the last 10 Hz command
-        assert halt_s < 0.6  # the feet land and the body stops (1.1 s of wall time was 1.83 on a loaded run)
+        # At rest within a step. A halt during a swing puts the feet down and stops in 0.17-0.19 s; one that comes
+        # while no foot swings finishes the step first: 1.1-1.3 s here, in 7 of 12 runs (issue 27's stop on release)
+        assert halt_s < 1.5
         print(f"velocity zeroed {zeroed:.2f} s, body at rest {halted:.2f} s after kill -9 ({halt_s:.2f} s simulated)")
