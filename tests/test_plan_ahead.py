@@ -17,7 +17,7 @@ from backend.control.step import BodyVelocity
 from backend.scenarios.common import has_fallen
 from backend.world.sim import SimRobot
 
-SLOW_PLAN_S = 0.05  # the injected planner's time per plan, in the worker process
+SLOW_PLAN_S = 0.2  # the injected planner's time per plan (worker process): late for 5 ticks, loaded or not
 
 
 def _walk(geom, controller: Controller, seconds: float, command: Command, bias_m: float = 0.0):
@@ -67,7 +67,7 @@ def test_plan_ahead_with_latency_is_reproducible(geom) -> None:
 
 
 def test_plan_ahead_a_slow_planner_never_slows_the_tick_and_the_robot_holds_its_stance(geom, monkeypatch) -> None:
-    """A planner process taking 50 ms per plan (busy in Python, injected): no plan runs inside
+    """A planner process taking SLOW_PLAN_S (200 ms) per plan (busy in Python, injected): no plan runs inside
     ``Controller.step`` (the tick's replica of the planner is never asked to plan), each tick's own CPU time
     stays far below one plan's, and a step whose plan is late (the command changed 10 ms before the step's end) holds
     the stance: no foot moves, the body comes to rest over its feet, and walking resumes once the plan
@@ -111,7 +111,7 @@ def test_plan_ahead_a_slow_planner_never_slows_the_tick_and_the_robot_holds_its_
                 hold.append((controller.plan.feet_w_m.copy(), tel))
             elif hold_index is not None:
                 resumed = LegPhase.SWING in tel.leg_phase
-            time.sleep(0.001)  # pace the loop near real time, so that 50 ms of planning is ~25 ticks
+            time.sleep(0.001)  # pace the loop near real time, so that 200 ms of planning is ~100 ticks
     finally:
         controller.close()
     assert not planned_in_tick
