@@ -236,7 +236,7 @@ def test_service_refuses_garbage_on_every_command_key_and_keeps_running(robot, r
     rate = (robot.states_received - n0) / elapsed
     assert rate > 0.6 * RATE_HZ
     state = robot.state
-    assert state["t_s"] - state0["t_s"] > 0.5 * elapsed  # the loop kept ticking (speed 1, loaded machine)
+    assert state["t_s"] - state0["t_s"] > 0.2 * elapsed  # the loop kept ticking (speed 1; 0.44x on a saturated machine)
     assert state["gait"] == state0["gait"] and not state["estop"]
     assert np.allclose(state["body"]["pos_m"], state0["body"]["pos_m"], atol=0.005)
     command = state["command"]

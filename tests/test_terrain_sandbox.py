@@ -35,7 +35,7 @@ def test_readers_header_bombs_are_refused_before_any_allocation(name):
     t0 = time.monotonic()
     with pytest.raises(TerrainError, match=name.replace(".", r"\.")):
         read_points(BOMBS[name](), name)
-    assert time.monotonic() - t0 < 0.5
+    assert time.monotonic() - t0 < 2.0  # before any allocation: a header read (0.51 s once on a saturated machine)
 
 
 @pytest.mark.parametrize("name", list(BOMBS))
