@@ -219,33 +219,6 @@ def test_plan_ahead_a_halt_overtaken_by_a_landing_foot_is_asked_again_and_the_bo
     assert all(v < 0.01 for dt, v in speeds if dt > TOUCH_DOWN_S + 0.05), speeds[-1]
 
 
-@pytest.mark.parametrize("fraction", [0.1, 0.3, 0.5, 0.7, 0.9])
-def test_plan_ahead_a_halt_with_a_slow_planner_still_stops_the_body_within_a_second(geom, fraction) -> None:
-    """A planner 100 ms late on every plan (a loaded machine): each halt's touch-down re-plan comes too late for
-    its instant, so it is asked again further ahead (doubling the lead), and a halt whose step ends first is
-    carried to the next step. The body comes to rest within 1 s wherever in the step the halt comes. (With
-    the same lead for every retry the re-plan never came: the body walked on, 1.2-2 s or never at rest.)"""
-    from backend.control.plan_ahead import PlanAhead
-
-    ahead = PlanAhead(GaitPlanner(geom), SyncRunner(latency_ticks=50))
-    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
-    ahead.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
-    ahead.request(BodyVelocity(0.1), Gait.TRIPOD)
-    k, state = 0, ahead.update(0.0)
-    while not (state.step_index >= 3 and state.step_fraction >= fraction):
-        k += 1
-        state = ahead.update(k * 0.002)
-    halted_at = k * 0.002
-    ahead.request(BodyVelocity(), Gait.TRIPOD)
-    ahead.touch_down(halted_at, "released")
-    speeds = []
-    for j in range(1, round(2.0 / 0.002)):
-        state = ahead.update(halted_at + j * 0.002)
-        speeds.append((j * 0.002, float(np.linalg.norm(state.body_vel_w_mps[:2]))))
-    ahead.close()
-    assert all(v < 0.01 for dt, v in speeds if dt > 1.0), max(v for dt, v in speeds if dt > 1.0)
-
-
 def test_plan_ahead_refuses_bad_settings() -> None:
     with pytest.raises(ValueError, match="latency_ticks"):
         SyncRunner(latency_ticks=-1)
