@@ -48,7 +48,7 @@ from console.terrain_view import terrain_metrics_markdown
 from console.web_guard import guarded_server
 
 SCENE_HZ = 30.0
-PLOT_HZ = 5.0  # 3 charts of up to 400 points a series: ~0.1 MB/s to each browser
+PLOT_HZ = 5.0  # 3 charts of up to 400 points a series (console.history.PLOT_POINTS): ~0.27 MB/s to each browser
 STATUS_HZ = 4.0
 REFRESH_RETRY_S = 3.0
 EVENT_LOG_LINES = 8
