@@ -1,7 +1,8 @@
 """Hostile terrain files against a real backend process on loopback: crafted uploads, files on disk that are
 not terrain (outside the folders, links out, a directory, a FIFO, /dev/zero, a 2 GB sparse file), a too-big
-upload. Each is refused with a reason within 5 s, a good terrain loads right after, the backend's memory stays
-under 1 GB and its state keeps coming; SIGINT stops it afterwards."""
+upload. Each is refused with a reason within 5 s and the world stays as it was (a good terrain loads right
+after each file that reached the parser), the backend's memory stays under 1 GB and its state keeps coming;
+SIGINT stops it afterwards."""
 
 from __future__ import annotations
 
@@ -81,7 +82,7 @@ def folder(tmp_path_factory) -> Path:
 def robot(folder):
     port = free_port()
     args = ("--rate", str(RATE_HZ), "--lease-timeout", "60", "--terrain-dir", str(folder))
-    with backend(port, *args) as proc, client(port, operator="op-h") as r:
+    with backend(port, *args, env={"RUST_LOG": "zenoh=info"}) as proc, client(port, operator="op-h") as r:
         wait_online(r, proc)
         _good_upload(r)  # the sandbox's first child is up: the tests time refusals, not its spawn
         r.proc = proc
@@ -122,9 +123,12 @@ def test_service_hostile_200_mb_one_line_xyz_is_refused_fast(robot, tmp_path):
     query); the backend's own part is ~2.5 s on the loaded 2-core machine (docs/performance.md)."""
     data = one_line_xyz(tmp_path / "line.xyz", 200 * 1024 * 1024).read_bytes()
     n0, t0 = robot.states_received, time.monotonic()
-    with pytest.raises(QueryError, match=r"line\.xyz: no line break in the first 65,536 bytes"):
+    with pytest.raises(QueryError) as refused:
         _upload(robot, data, "line.xyz")
     refused_s = time.monotonic() - t0
+    assert "line.xyz: no line break in the first 65,536 bytes" in str(refused.value), (
+        f"{refused.value} after {refused_s:.1f} s; the backend's log ends: {robot.proc.log()[-3000:]}"
+    )
     del data
     time.sleep(1.0)
     rate = _states_per_s(robot, n0, t0)
@@ -169,6 +173,8 @@ ON_DISK = [
     ("count.pcd", "count.pcd: corrupt PCD header"),
 ]
 
+SANDBOXED = {"chunk-count.laz", "count.pcd"}  # files the backend hands to the sandbox's parser
+
 
 def _file_lines(path: str) -> list[str]:
     try:
@@ -186,6 +192,7 @@ def _no_terrain_in_flight(robot) -> bool:
 @pytest.mark.parametrize(("path", "reason"), ON_DISK)
 def test_service_hostile_terrain_command_refuses_what_is_not_a_terrain_file(robot, folder, path, reason):
     assert robot.wait_for(_no_terrain_in_flight, 60.0), robot.events()[-3:]  # the refusal is timed alone
+    time.sleep(0.25)  # a sender's refusals past 5 a second are only counted (IntakeConfig.refusals_per_window)
     since, replies = robot.events_received, robot.replies_received
     t0 = time.monotonic()
     robot.send("terrain", path=path if path.startswith(("/", "..")) else str(folder / path))
@@ -201,9 +208,14 @@ def test_service_hostile_terrain_command_refuses_what_is_not_a_terrain_file(robo
     fields = {f for line in secrets for f in re.split(r"[:,/ ]", line) if len(f) > 3 and not f.isdigit()}
     for field in fields - {"passwd", "hostname"}:
         assert field not in message and field not in event, (field, message)
-    robot.send("terrain", path=str(folder / GOOD.name))
-    loaded = lambda c: any(e["kind"] == "terrain" and "loaded" in e["message"] for e in c.events_after(since))  # noqa: E731
-    assert robot.wait_for(loaded, 60.0)
+    if path in SANDBOXED:  # it reached the parser: the next file loads
+        robot.send("terrain", path=str(folder / GOOD.name))
+        loaded = lambda c: any(e["kind"] == "terrain" and "loaded" in e["message"] for e in c.events_after(since))  # noqa: E731
+        assert robot.wait_for(loaded, 60.0)
+    else:  # refused before any parser: the world is the one before, and the state keeps coming
+        n = robot.states_received
+        assert robot.query("map")["name"] == GOOD.name
+        assert robot.wait_for(lambda c: c.states_received > n + 5, 5.0)
     print(f"cmd/terrain {path}: refused in {refused_s * 1000:.0f} ms: {message}")
 
 

@@ -291,7 +291,10 @@ class RobotClient:
         return self._get(f"{self.keys.root}/{what}", what, payload, timeout_s)
 
     def _get(self, key: str, what: str, payload: bytes | None, timeout_s: float) -> dict[str, Any]:
-        replies = self._session.get(key, payload=payload, timeout=timeout_s)
+        # A ZBytes made here, not inside get(): zenoh's conversion there holds the GIL much longer (~1 s for
+        # 200 MB), and this client's state callbacks wait behind it.
+        t0 = time.monotonic()
+        replies = self._session.get(key, payload=None if payload is None else zenoh.ZBytes(payload), timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:
                 return protocol.decode(reply.ok.payload.to_bytes(), what)
@@ -301,4 +304,8 @@ class RobotClient:
                 detail = {"reason": reply.err.payload.to_bytes().decode(errors="replace")}
             body = detail if isinstance(detail, dict) else {"reason": str(detail)}
             raise QueryError(f"{what}: {body.get('reason', detail)}", body)
+        waited_s = time.monotonic() - t0
+        if waited_s < timeout_s - 1.0:  # zenoh ended the query early: nobody (left) to answer it
+            raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r}: the query ended unanswered "
+                             f"after {waited_s:.1f} s (the backend is gone, or the link to it dropped)")  # fmt: skip
         raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r} within {timeout_s:g} s")
