@@ -281,13 +281,16 @@ def test_real_terrain_a_filled_cell_is_less_traversable_than_an_observed_one(rng
 
 @needs_lidar
 def test_real_terrain_walks_the_octomap_scan_from_its_best_start():
-    """``hexapod scenario terrain --gait auto --duration 90`` from the best start pose: at least 1.5 m along the
-    start heading without a fall, or stopped where the map ends ahead (an event says so)."""
+    """``hexapod scenario terrain --gait auto --duration 90 --distance 1.5`` from the best start pose: 1.5 m
+    along the start heading without a fall (an event says it stopped there), or stopped where the map ends
+    ahead."""
     from backend.scenarios.terrain_walk import TerrainWalkSpec, run_terrain_walk
 
-    summary = run_terrain_walk(REFERENCE, TerrainWalkSpec(terrain=LIDAR_DIR / "octomap_scan.xyz", duration_s=90.0))
+    spec = TerrainWalkSpec(terrain=LIDAR_DIR / "octomap_scan.xyz", duration_s=90.0, distance_m=1.5)
+    summary = run_terrain_walk(REFERENCE, spec)
     assert not summary["fell"]
-    assert summary["distance_m"] >= 1.5 or (summary["reached_far_edge"] and summary["events"]), summary
+    assert summary["distance_m"] >= 1.5 or summary["reached_far_edge"], summary
+    assert summary["events"] and summary["events"][-1]["kind"] == "stopped", summary
     best = ground_from_file((LIDAR_DIR / "octomap_scan.xyz").read_bytes(), "octomap_scan.xyz").start_poses[0]
     assert summary["start_xy_yaw"] == pytest.approx(list(best.xy_yaw))
 
@@ -301,6 +304,7 @@ def test_real_terrain_walks_the_octomap_scan_from_its_best_start():
         (("terrain", "x.ply", "--resolution", "-1"), "positive"),
         (("scenario", "terrain", "--terrain", "x.ply", "--start", "a,b,c"), "expected a number"),
         (("scenario", "terrain", "--terrain", "x.ply", "--duration", "0"), "duration"),
+        (("scenario", "terrain", "--terrain", "x.ply", "--distance", "-1"), "positive"),
     ],
 )
 def test_real_terrain_cli_refuses_garbage_in_one_line(args, words):

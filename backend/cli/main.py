@@ -14,6 +14,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import zenoh
+
 from backend.cli.args import body_speed, duration, finite, positive, roi_box, start_pose, yaw_rate
 from backend.cli.service import HANDLERS as SERVICE_HANDLERS
 from backend.cli.service import add_service_parsers
@@ -102,6 +104,9 @@ def _parser() -> argparse.ArgumentParser:
         "--start", type=start_pose, default=None, metavar="X,Y,YAW", help="start pose [m, m, rad] (default: found)"
     )
     walk_terrain.add_argument("--duration", type=duration, default=None, help="bound the walk [s of simulated time]")
+    walk_terrain.add_argument(
+        "--distance", type=positive, default=None, help="stop after this far along the start heading [m]"
+    )
     walk_terrain.add_argument("--out", type=Path, default=Path("out/terrain-walk"), help="output folder")
     add_record_arguments(walk_terrain)
 
@@ -286,6 +291,7 @@ def _cmd_terrain_walk(args: argparse.Namespace) -> int:
         start_dy_m=args.start_dy,
         start_xy_yaw=args.start,
         duration_s=args.duration,
+        distance_m=args.distance,
     )
     with _recording(args, "terrain") as recording:
         summary = run_terrain_walk(REFERENCE, spec, recording)
@@ -377,6 +383,7 @@ def _cmd_stairs(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hexapod`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
+    zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=warn (or debug) shows the links' own log on stderr
     handlers = {
         ("model", None): _cmd_model,
         ("scenario", "stand"): _cmd_stand,

@@ -8,8 +8,9 @@ robot starts at the documented start pose of a bundled sample
 or at the operator's ``start``; it walks along its start heading with compliance
 on (touch-downs sensed, feet soft) and stops when it reaches the end of the map
 ahead (the map's edge, or where the known ground ends: ``END_GAP_M`` of unknown
-cells in a row), falls, or runs out of time (``duration_s``, or an allowance
-for the slowest gait). ``distance_m`` is measured along the start heading.
+cells in a row) or has walked ``distance_m`` when one is given, falls, or runs
+out of time (``duration_s``, or an allowance for the slowest gait). Distances
+are measured along the start heading.
 """
 
 from __future__ import annotations
@@ -53,8 +54,11 @@ class TerrainWalkSpec:
     start_dy_m: float = 0.0  # the start moved sideways (+y) from the documented pose
     start_xy_yaw: tuple[float, float, float] | None = None  # None: documented, else the best start pose
     duration_s: float | None = None  # None: an allowance for the slowest gait the walk may take
+    distance_m: float | None = None  # None: to the end of the map ahead
 
     def __post_init__(self) -> None:
+        if self.distance_m is not None and not (math.isfinite(self.distance_m) and 0.0 < self.distance_m <= 1000.0):
+            raise ValueError(f"distance must be in (0, 1000] m, got {self.distance_m}")
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and 0.0 < self.duration_s <= 3600.0):
             raise ValueError(f"duration must be in (0, 3600] s, got {self.duration_s}")
         if not (math.isfinite(self.speed_mps) and 0.0 < self.speed_mps <= 0.2):
@@ -138,7 +142,10 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec, recording: Tap 
     grid, start, sim, controller, frame = setup.grid, setup.start, setup.sim, setup.controller, setup.frame
     stairs = setup.stairs
     recorded = scenario_recording(recording, "terrain", sim, controller)  # --record
-    distance_m, end_reason = distance_ahead_m(grid, start)
+    edge_m, end_reason = distance_ahead_m(grid, start)
+    distance_m = edge_m
+    if spec.distance_m is not None and spec.distance_m < edge_m:
+        distance_m, end_reason = spec.distance_m, f"walked the {spec.distance_m:g} m asked for"
     heading = np.array([math.cos(start[2]), math.sin(start[2])])
     command = Command(spec.speed_mps, gait=spec.gait, auto_gait=spec.gait is None)
     # The time allowed is for the slowest gait the walk may take: auto's most stable, one-by-one (0.046 m/s
@@ -184,7 +191,7 @@ def run_terrain_walk(geom: RobotGeometry, spec: TerrainWalkSpec, recording: Tap 
         "distance_m": along,
         "target_distance_m": distance_m,
         "end_of_map": end_reason,
-        "reached_far_edge": bool(along >= distance_m),
+        "reached_far_edge": bool(along >= edge_m),
         "duration_s": frame.time_s,
         "gait_changes": changes,
         "adaptations": adaptations,
