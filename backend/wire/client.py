@@ -292,9 +292,17 @@ class RobotClient:
 
     def _get(self, key: str, what: str, payload: bytes | None, timeout_s: float) -> dict[str, Any]:
         # A ZBytes made here, not inside get(): zenoh's conversion there holds the GIL much longer (~1 s for
-        # 200 MB), and this client's state callbacks wait behind it.
+        # 200 MB), and this client's state callbacks wait behind it. BLOCK, not zenoh's default DROP: a
+        # query's reply has the query's QoS, and with DROP a reply (or an upload's fragments) meeting a link
+        # queue full of states is dropped after 1 ms (50 ms for fragments), so a loaded backend's answer is
+        # lost and the query ends unanswered.
         t0 = time.monotonic()
-        replies = self._session.get(key, payload=None if payload is None else zenoh.ZBytes(payload), timeout=timeout_s)
+        replies = self._session.get(
+            key,
+            payload=None if payload is None else zenoh.ZBytes(payload),
+            timeout=timeout_s,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
         for reply in replies:
             if reply.ok is not None:
                 return protocol.decode(reply.ok.payload.to_bytes(), what)
