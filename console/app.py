@@ -54,7 +54,8 @@ REFRESH_RETRY_S = 3.0
 EVENT_LOG_LINES = 8
 LOOP_FAULT_REPEAT_S = 10.0
 NOTIFY_KINDS = {"adapt": "yellow", "reset": "blue"}  # for every tab; e-stops stay up until the reset
-ANSWERED = ("gait", "params", "push", "terrain")  # requests whose answer shows where the operator made them
+ANSWERED = ("gait", "params", "push", "terrain", "record")  # requests whose answer shows where the operator made them
+ANSWERED_BY_EVENT = ("gait", "params", "push", "record")  # accepted: their event (loads: their own reply)
 MIN_MARGIN_WINDOW_S = 2.0
 
 log = logging.getLogger(__name__)
@@ -458,7 +459,7 @@ class Console:
                 by_operator[who].notify(f"{command or 'command'} refused: {message.removeprefix(f'{command}: ')}")
                 if command in ANSWERED:
                     by_operator[who].answer(command, message.removeprefix(f"{command}: "), ok=False)
-            elif kind == command and kind in ("gait", "params", "push") and who in by_operator:  # loads: their own
+            elif kind == command and kind in ANSWERED_BY_EVENT and who in by_operator:
                 by_operator[who].answer(command, message, ok=True)
             if kind == "push":
                 self.pushes.accepted(event)

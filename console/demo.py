@@ -11,14 +11,14 @@ from backend.wire.link import LinkOptions
 from console.app import run_console
 
 BACKEND_STOP_TIMEOUT_S = 15.0
+RECORD_DIR = "out/recordings"  # the Record toggle's files
 
 
 def run_demo(robot_id: str, host: str, port: int, zenoh_port: int, stop: threading.Event) -> int:
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     # A fresh interpreter, not a fork: forking after Zenoh or viser started threads hangs the child.
-    backend = subprocess.Popen(
-        [sys.executable, "-m", "backend.cli", "backend", "--robot-id", robot_id, "--listen", endpoint]
-    )
+    args = ["backend", "--robot-id", robot_id, "--listen", endpoint, "--record-dir", RECORD_DIR]
+    backend = subprocess.Popen([sys.executable, "-m", "backend.cli", *args])
     print(f"hexapod demo: backend pid {backend.pid} on {endpoint}", flush=True)
     threading.Thread(target=_stop_when_exits, args=(backend, stop), daemon=True).start()
     try:

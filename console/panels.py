@@ -31,6 +31,7 @@ PUSH_HEIGHTS = {"top of the body": list(PUSH_POINT_BODY_M), "centre of mass": No
 RESET_CONFIRM_M = 0.05  # a reset that moves the body further than this (or turns it RESET_CONFIRM_RAD) asks first
 RESET_CONFIRM_RAD = math.radians(5.0)
 NO_TERRAIN_UPLOAD = "terrain upload is not available in this backend"
+NO_RECORD_TOGGLE = "recording is off in this backend (start it with --record-dir FOLDER)"
 
 
 def _plot(gui: viser.GuiApi, title: str, series: tuple, n: int, y_range: tuple[float, float] | None, order: float):
@@ -136,6 +137,17 @@ class OperatorPanel:
                 else:
                     self._reset()
 
+            self.record = gui.add_button("Record", icon=viser.Icon.PLAYER_RECORD,
+                                         hint="record everything that crosses the protocol to an MCAP file in "
+                                         "the backend's recording folder (Foxglove opens it; hexapod replay "
+                                         "serves it)")  # fmt: skip
+            self.record_answer = gui.add_markdown("")  # the backend's answer to this tab's last record request
+            self._recording: dict[str, Any] | None = None
+
+            @self.record.on_click
+            def _(_: viser.GuiEvent) -> None:
+                operator.send("record", action="stop" if self._recording is not None else "start")
+
         tabs = gui.add_tab_group(order=20)
         with tabs.add_tab("Drive", viser.Icon.STEERING_WHEEL):
             self.drive = DriveTab(gui, operator, self.notify)
@@ -224,6 +236,8 @@ class OperatorPanel:
         self.terrain.upload.disabled = False  # always try: the backend's reply says whether it can
         self.terrain.terrain_note.content = "" if terrain_ok else f"note: {NO_TERRAIN_UPLOAD} yet; uploads are refused."
         self.terrain.lidar.disabled = not config.get("lidar_scan")
+        self.record.disabled = not config.get("record_toggle")
+        self.record_answer.content = "" if config.get("record_toggle") else f"note: {NO_RECORD_TOGGLE}"
 
     def reflect_gait(self, operator_gait: str, walked_gait: str | None = None) -> None:
         """Show the gait the operators asked for when it changes on the backend (not fighting a fresh pick),
@@ -286,6 +300,11 @@ class OperatorPanel:
     # ------------------------------------------------------------ from the loop
 
     def show_control(self, state: dict[str, Any] | None, online: bool) -> None:
+        recording = state.get("recording") if state else None
+        label = "Record" if recording is None else "Stop recording"
+        if label != self.record.label:
+            self.record.label = label
+        self._recording = recording
         me = self.operator.operator_id
         holder = state.get("lease_holder") if state else None
         if not online:
@@ -313,3 +332,5 @@ class OperatorPanel:
             self.push_answer.content = text
         elif command == "terrain":
             self.terrain.show_outcome(text, "")
+        elif command == "record":
+            self.record_answer.content = text

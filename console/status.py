@@ -84,4 +84,7 @@ def status_markdown(state: dict[str, Any] | None, online: bool, age_s: float,
         f"body x {x:.2f} y {y:.2f} z {zb:.2f} m",
         f"control held by **{holder}**",
     ]
+    recording = state.get("recording")
+    if recording:
+        lines.append(f"**REC** {recording['file']}, {recording['since_s']:.0f} s, {recording['bytes'] / 1e6:.1f} MB")
     return "  \n".join(lines)

@@ -17,6 +17,8 @@ import time
 import numpy as np
 import pytest
 
+from backend.recording.channels import Topic
+from backend.recording.reader import read_recording
 from backend.wire.link import LinkOptions
 from console.app import Console
 from console.notices import AUTO_CLOSE_S
@@ -35,14 +37,15 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def rig():
+def rig(tmp_path_factory):
     from playwright.sync_api import sync_playwright
 
     r = Rig()
+    r.recordings = tmp_path_factory.mktemp("recordings")
     zenoh_port = free_port()
     stop = threading.Event()
     with (
-        backend(zenoh_port, "--lease-timeout", "3") as proc,
+        backend(zenoh_port, "--lease-timeout", "3", "--record-dir", str(r.recordings)) as proc,
         client(zenoh_port, operator="observer") as observer,
         Console(LinkOptions(connect=(f"tcp/127.0.0.1:{zenoh_port}",)), port=free_port()) as console,
         sync_playwright() as pw,
@@ -221,3 +224,25 @@ def test_console_push_draws_an_arrow_while_it_acts_and_the_status_shows_the_dip(
     low = float(re.search(r"lowest of the last 2 s (\d\.\d\d)", status.inner_text()).group(1))
     print(f"push: arrow shown; lowest margin of the last 2 s {low:.2f}")
     assert low < 0.85
+
+
+def test_console_record_toggle_records_to_the_backends_folder_and_the_status_says_so(rig):
+    """Record, then Stop recording, in the page: the status everyone sees shows REC with the file while it runs,
+    the button's answer says what was written, and the file replays on its own."""
+    page = rig.page
+    record = page.get_by_role("button", name="Record", exact=True)
+    record.click(timeout=UI_TIMEOUT_MS)
+    rec = page.get_by_text(re.compile(r"REC hexapod-\d{8}-\d{6}\.mcap, \d+ s")).first
+    rec.wait_for(timeout=UI_TIMEOUT_MS)
+    assert rig.observer.wait_for(lambda c: (c.state.get("recording") or {}).get("toggled"), 10.0)
+    name = rig.observer.state["recording"]["file"]
+    assert rig.observer.wait_for(lambda c: c.state["recording"] and c.state["recording"]["since_s"] >= 2.0, 30.0)
+    page.get_by_role("button", name="Stop recording").click(timeout=UI_TIMEOUT_MS)
+    page.get_by_text(
+        re.compile(rf"recording to {re.escape(name)} stopped \(stopped by .*\): [\d,]+ messages")
+    ).first.wait_for(timeout=UI_TIMEOUT_MS)
+    rec.wait_for(state="detached", timeout=UI_TIMEOUT_MS)
+    page.get_by_role("button", name="Record", exact=True).wait_for(timeout=UI_TIMEOUT_MS)
+    recording = read_recording(rig.recordings / name)
+    assert recording.warning is None and recording.count(Topic.STATE) > 40
+    print(f"record toggle: {name}, {recording.count(Topic.STATE)} states over {recording.duration_s:.1f} s")

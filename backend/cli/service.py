@@ -62,6 +62,12 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
     )
     add_link_arguments(backend, listener=True)
     add_record_arguments(backend)
+    backend.add_argument("--record-dir", type=Path, default=None, metavar="FOLDER",
+                         help="where the record command (the console's Record toggle) writes its recordings "
+                         "(default: the command is refused)")  # fmt: skip
+    backend.add_argument("--record-budget-mb", type=positive, default=4096.0, metavar="MB",
+                         help="the record command is refused once FOLDER's .mcap files hold this much (default "
+                         "4096); each of its recordings stops at --record-max-mb")  # fmt: skip
     backend.set_defaults(default_listen=(DEFAULT_ENDPOINT,))
 
     teleop = commands.add_parser("teleop", help="drive a robot from the terminal keyboard over Zenoh")
@@ -106,6 +112,7 @@ def _cmd_backend(args: argparse.Namespace) -> int:
     from backend.loading.sandbox import MIB, SandboxedLoader, SandboxLimits
     from backend.recording.cli import recording_from_args
     from backend.service.config import ServiceConfig
+    from backend.service.recording_toggle import RecordFolder
     from backend.wire.link import link_options
 
     # the arguments first (light modules: a bad one is refused in a fraction of a second), then the planner
@@ -119,6 +126,9 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         compliance=args.compliance,
         terrain_dirs=tuple(args.terrain_dir) or (BUNDLED_TERRAINS,),
         max_upload_bytes=round(args.max_upload_mb * MIB),
+        record_folder=None
+        if args.record_dir is None
+        else RecordFolder(args.record_dir, round(args.record_max_mb * MIB), round(args.record_budget_mb * MIB)),
     )
     link = link_options(args, default_listen=args.default_listen)
     limits = SandboxLimits(

@@ -133,6 +133,8 @@ class Recorder(Tap):
         self.failed: str | None = None  # why the recording stopped early (a disk error), or None
         self.writer_cpu_s = 0.0  # CPU time of the writer thread so far
         self.files: list[Path] = []
+        self.bytes_written = 0  # over all its files, as of the writer thread's last message (a plain read)
+        self._finished_bytes = 0  # of the files finished before the current one
         self._latched: dict[Topic, tuple[int, bytes]] = {}
         self._link_names: list[str] = []
         self._closed = threading.Event()
@@ -236,6 +238,8 @@ class Recorder(Tap):
             self.written += 1
         if self.failed is None and self._rotation_due(ns):
             self._guarded(lambda: self._rotate(ns))
+        if self.failed is None:
+            self.bytes_written = self._finished_bytes + self._file.size_bytes
 
     def _rotation_due(self, ns: int) -> bool:
         f, limits = self._file, self.limits
@@ -244,7 +248,9 @@ class Recorder(Tap):
         return limits.max_s is not None and f.first_ns is not None and (ns - f.first_ns) / 1e9 >= limits.max_s
 
     def _rotate(self, ns: int) -> None:
+        size = self._file.size_bytes
         self._finish()
+        self._finished_bytes += size
         self._file = self._open_next(ns)
 
     def _messages(self, ns: int, kind: Any, body: Any) -> list[tuple[Topic, bytes]]:

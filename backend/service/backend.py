@@ -48,6 +48,7 @@ from backend.service.intake import Intake, Received, pull_estops, pull_samples
 from backend.service.lease import ControlLease
 from backend.service.pacing import Pacer
 from backend.service.publishing import Outgoing, StatePublisher, event_message
+from backend.service.recording_toggle import RecordToggle, SwitchTap
 from backend.service.terrain_swaps import TerrainSwaps
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, declare_access_queryable, open_session, read_users
@@ -82,7 +83,12 @@ class Backend(TerrainSwaps, CommandHandling):
         planner_process: PlannerProcess | None = None,
     ) -> None:
         self.config = config
-        self._recording = recording  # what goes out, commands and their outcomes (backend.recording)
+        # what goes out, commands and their outcomes (backend.recording): --record's recording, or the Record
+        # toggle's (backend.service.recording_toggle)
+        self._recording = SwitchTap(recording)
+        cli_file = None if recording is NO_RECORDING else getattr(recording, "path", None)
+        self._record = RecordToggle(self._recording, config.record_folder, config.robot_id, self._record_outcome,
+                                    cli_file=cli_file)  # fmt: skip
         self.keys = Keys(config.robot_id)
         self.geom = geom
         self.sim = SimRobot(geom)
@@ -119,7 +125,7 @@ class Backend(TerrainSwaps, CommandHandling):
         self._map_bytes = protocol.encode(map_message(None, None))
         for topic, data in ((Topic.CONFIG, self._config_bytes), (Topic.DESCRIPTION, self._description),
                             (Topic.MAP, self._map_bytes)):  # fmt: skip
-            recording.put(topic, data)
+            self._recording.put(topic, data)
         limits = tuple((self.keys.cmd_any(name), INGRESS_RATE_HZ) for name in protocol.COMMAND_NAMES if name != "estop")
         max_bytes = config.max_upload_bytes + UPLOAD_SLACK_BYTES
         options = dataclasses.replace(
@@ -131,7 +137,7 @@ class Backend(TerrainSwaps, CommandHandling):
             self.controller.close()  # its planner process
             raise
         try:
-            self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz, recording=recording)
+            self._publisher = StatePublisher(self._session, self.keys, config.state_rate_hz, recording=self._recording)
             ring = zenoh.handlers.RingChannel(RING_SIZE)  # pulled by the loop: no GIL per sample
             self._subscriber = self._session.declare_subscriber(self.keys.commands, ring)
             # e-stops: a ring of their own, emptied first in every tick (no callback thread has to win the GIL)
@@ -167,6 +173,7 @@ class Backend(TerrainSwaps, CommandHandling):
         """Stop publishing, withdraw the liveliness token and close the session (idempotent)."""
         if self._session is None:
             return
+        self._record.close()  # a toggled recording's file finished
         self._publisher.close()
         self._terrain.close()
         self._token.undeclare()
@@ -252,6 +259,7 @@ class Backend(TerrainSwaps, CommandHandling):
             "lease_holder": lease.holder,
             "intake": dict(self._intake.counts),  # commands dropped (inbox full, over the rate) and refused as stale
             "lidar": {"sweeping": self._lidar.active, "progress": round(self._lidar.progress, 3)},
+            "recording": self._record.status(),
             "velocity_stamp_s": self._velocity_stamp_s,
             "velocity_request": {
                 "vx_mps": self._command.vx_mps,
@@ -274,10 +282,21 @@ class Backend(TerrainSwaps, CommandHandling):
                 message = f"no velocity command for {self.config.deadman_s:g} s: stopping"
                 self.controller.halt(message)
                 events.append(self._loop_event("deadman", message))
+        stopped = self._record.check(now)  # a toggled recording over its size, or failed
+        if stopped is not None:
+            events.append(self._loop_event("record", stopped, command="record"))
         lost = self._lease.lapse(now)
         if lost is not None:
             events.append(self._loop_event("lease", f"control lease of {lost!r} lapsed (silent)"))
         return events
+
+    def _record_outcome(self, kind: str, message: str, operator: str, ok: bool) -> None:
+        """A Record toggle's helper thread: a recording started or stopped (``message``), or was refused (the
+        reason: to the operator on its reply key, and as a ``refused`` event like any refusal)."""
+        text = message if ok else f"record: {message}"
+        self._async_events.append(self._loop_event(kind, text, operator=operator, command="record"))
+        if not ok:
+            self._reply_privately(operator, {"v": V, "accepted": False, "command": "record", "reason": message})
 
     def _loop_event(self, kind: str, message: str, **extra: Any) -> dict:
         return event_message(self.frame.time_s, kind, message, **extra)
@@ -404,6 +423,7 @@ class Backend(TerrainSwaps, CommandHandling):
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
             "max_upload_bytes": cfg.max_upload_bytes,  # larger uploads are dropped by zenoh as they arrive
             "lidar_scan": True,  # cmd/lidar sweeps
+            "record_toggle": cfg.record_folder is not None,  # cmd/record starts and stops recordings
             "compliance": cfg.compliance,  # the swings feel for the ground and plan on a loaded terrain's map
         }
 

@@ -2,8 +2,8 @@
 
 :class:`CommandHandling` is a part of :class:`backend.service.backend.Backend`, split out by concept: its
 methods run on the loop thread and use the backend's attributes (``config``, ``geom``, ``sim``, ``frame``,
-``controller``, ``_command``, ``_lease``, ``_lidar``, ``_terrain``). Each returns an event message (or None)
-or raises :class:`ProtocolError` with the refusal; nothing changes when it raises.
+``controller``, ``_command``, ``_lease``, ``_lidar``, ``_record``, ``_terrain``). Each returns an event message
+(or None) or raises :class:`ProtocolError` with the refusal; nothing changes when it raises.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ class CommandHandling:
     _command: Command
     _lease: Any
     _lidar: Any
+    _record: Any
     _terrain: Any
     _velocity_heard_s: float | None
     _velocity_stamp_s: float | None
@@ -47,6 +48,9 @@ class CommandHandling:
         self._check_lease(command, received_s)
         if isinstance(command, protocol.LeaseCmd):
             return self._lease_message(command)
+        if isinstance(command, protocol.RecordCmd):  # also while e-stopped: what happens next is worth a record
+            toggle = self._record.start if command.action == "start" else self._record.stop
+            return toggle(command.operator)
         if self.controller.estopped and not isinstance(command, protocol.ResetCmd):
             raise ProtocolError("e-stop is engaged: send reset first")
         if isinstance(command, protocol.VelocityCmd):

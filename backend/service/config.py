@@ -13,6 +13,7 @@ from pathlib import Path
 
 from backend.loading.files import BUNDLED_TERRAINS
 from backend.service.intake import IntakeConfig
+from backend.service.recording_toggle import RecordFolder
 from backend.wire import protocol
 from backend.wire.protocol import MAX_UPLOAD_BYTES
 
@@ -35,6 +36,7 @@ class ServiceConfig:
     # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
     # for the ground (the terrain scenario's controller); it costs ~0.3 ms of the 2 ms tick
     compliance: bool = True
+    record_folder: RecordFolder | None = None  # where the record command's recordings go (None: it is refused)
 
     def __post_init__(self) -> None:
         protocol.check_robot_id(self.robot_id)

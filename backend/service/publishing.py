@@ -221,8 +221,10 @@ def state_message(robot_id: str, seq: int, out: Outgoing) -> messages.State:
         step_index=tel.step_index,
         links=_r(out.links, 4),
         lidar=messages.LidarStatus(**status["lidar"]),
+        recording=None if status.get("recording") is None else messages.RecordingStatus(**status["recording"]),
         velocity_request=messages.Velocity(**status["velocity_request"]),
-        **{k: v for k, v in status.items() if k not in ("lidar", "velocity_request")},  # a new one: add it to State
+        # a new field: add it to State
+        **{k: v for k, v in status.items() if k not in ("lidar", "recording", "velocity_request")},
     )
 
 

@@ -133,6 +133,13 @@ class LidarCmd(Command, kw_only=True):
     action: Literal["sweep", "stop"] = "sweep"
 
 
+class RecordCmd(Command, kw_only=True):
+    """Start recording everything that crosses the protocol to a new MCAP file in the backend's recording
+    folder, or stop that recording (the console's Record toggle)."""
+
+    action: Literal["start", "stop"] = "start"
+
+
 GAIT_PARAM_NAMES = tuple(bounds_of(GaitParams))
 
 
@@ -166,6 +173,7 @@ COMMAND_TYPES: dict[str, type[Command]] = {
     "lease": LeaseCmd,
     "terrain": TerrainCmd,
     "lidar": LidarCmd,
+    "record": RecordCmd,
 }
 COMMAND_NAMES = tuple(COMMAND_TYPES)
 _COMMAND_DECODERS = {name: msgspec.json.Decoder(cls) for name, cls in COMMAND_TYPES.items()}
@@ -300,6 +308,13 @@ class LidarStatus(Reply, kw_only=True):
     progress: float
 
 
+class RecordingStatus(Reply, kw_only=True):
+    file: str  # the file's name (in the backend's recording folder, or its --record path)
+    since_s: float  # wall time since it started [s]
+    bytes: int  # written so far
+    toggled: bool  # started by a record command (a record stop ends it), not by --record
+
+
 class State(Reply, kw_only=True):
     """The ``state`` message, at the state rate (docs/protocol.md "State")."""
 
@@ -327,6 +342,7 @@ class State(Reply, kw_only=True):
     lease_holder: str | None = None
     intake: dict[str, int] = {}
     lidar: LidarStatus | None = None
+    recording: RecordingStatus | None = None  # None: nothing records
     velocity_stamp_s: float | None = None  # the stamp_s of the last velocity command applied
     velocity_request: Velocity | None = None
 

@@ -13,7 +13,7 @@ Keys, under ``hexapod/<robot_id>/``:
 - ``events`` (put, backend -> all): gait changes, refusals, warnings;
 - ``alive`` (liveliness token of the backend);
 - ``cmd/<sender>/<name>`` (put, operator -> backend): velocity, gait, params,
-  push, estop, reset, lease, terrain, lidar; ``<sender>`` is the user that
+  push, estop, reset, lease, terrain, lidar, record; ``<sender>`` is the user that
   put it (the access-control list lets each user put only under its own name),
   and a console that logs its own users in puts ``cmd/<console>/<user>/<name>``;
 - ``lidar`` (put, backend -> all): LIDAR points as a sweep produces them;
@@ -54,6 +54,7 @@ from backend.wire.messages import (
     ParamsCmd,
     ProtocolError,
     PushCmd,
+    RecordCmd,
     ResetCmd,
     TerrainCmd,
     VelocityCmd,
@@ -65,8 +66,8 @@ from backend.wire.messages import (
 __all__ = [  # the commands and limits, re-exported: a client imports the protocol from here
     "AUTO_GAIT", "COMMAND_NAMES", "COMMAND_TYPES", "DEFAULT_OPERATOR", "GAIT_PARAM_NAMES", "MAX_COMMAND_BYTES",
     "MAX_RESET_OFFSET_M", "MAX_STAMP_S", "MAX_UPLOAD_BYTES", "PROTOCOL_VERSION", "Cmd", "Command", "EstopCmd",
-    "GaitCmd", "Keys", "LeaseCmd", "LidarCmd", "ParamsCmd", "ProtocolError", "PushCmd", "ResetCmd", "TerrainCmd",
-    "VelocityCmd", "command_payload", "decode", "decode_backend", "encode", "parse_command",
+    "GaitCmd", "Keys", "LeaseCmd", "LidarCmd", "ParamsCmd", "ProtocolError", "PushCmd", "RecordCmd", "ResetCmd",
+    "TerrainCmd", "VelocityCmd", "command_payload", "decode", "decode_backend", "encode", "parse_command",
 ]  # fmt: skip
 
 KEY_ROOT = "hexapod"
@@ -213,7 +214,7 @@ def _split_sender(key: str, prefix: str, tail: int, what: str) -> list[str]:
 
 # --------------------------------------------------------------------------- messages
 
-Cmd = VelocityCmd | GaitCmd | ParamsCmd | PushCmd | EstopCmd | ResetCmd | LeaseCmd | TerrainCmd | LidarCmd
+Cmd = VelocityCmd | GaitCmd | ParamsCmd | PushCmd | EstopCmd | ResetCmd | LeaseCmd | TerrainCmd | LidarCmd | RecordCmd
 
 
 def parse_command(name: str, payload: bytes | bytearray | memoryview | str) -> Command:
