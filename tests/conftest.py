@@ -72,3 +72,10 @@ def geom() -> RobotGeometry:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261214)
+
+
+def pytest_configure(config) -> None:
+    """``RUST_LOG`` set (e.g. ``zenoh=info``): this process's zenoh sessions log too (stderr, shown with a failure)."""
+    import zenoh
+
+    zenoh.try_init_log_from_env()

@@ -135,7 +135,10 @@ def test_service_hostile_200_mb_one_line_xyz_is_refused_fast(robot, tmp_path):
     _good_upload(robot)
     assert refused_s < 2 * REFUSE_WITHIN_S
     assert rate > MIN_RATE_SHARE * RATE_HZ
-    print(f"200 MB one-line XYZ: refused in {refused_s:.2f} s, state {rate:.1f}/s over it and the next second")
+    print(
+        f"200 MB one-line XYZ: refused in {refused_s:.2f} s ({robot.unanswered} queries asked again), state "
+        f"{rate:.1f}/s over it and the next second"
+    )
 
 
 def test_service_hostile_too_big_upload_is_refused_before_it_is_sent(robot):

@@ -83,6 +83,7 @@ class RobotClient:
         self.last_decode_error: str | None = None
         self._online = threading.Event()
         self._changed = threading.Condition()
+        self.unanswered = 0  # queries zenoh ended unanswered before their timeout (each asked once more)
         self._session = open_session(link)
         try:
             self._subscribers = [
@@ -291,29 +292,40 @@ class RobotClient:
         return self._get(f"{self.keys.root}/{what}", what, payload, timeout_s)
 
     def _get(self, key: str, what: str, payload: bytes | None, timeout_s: float) -> dict[str, Any]:
+        """The decoded ok reply, or QueryError with the error reply's reason or why none came. A query that
+        zenoh ends unanswered before its timeout (seen with 200 MB uploads on a saturated 2-core machine:
+        the link's reply lost, cause not found) is asked once more while the backend is online, within the
+        same timeout; :attr:`unanswered` counts them."""
         # A ZBytes made here, not inside get(): zenoh's conversion there holds the GIL much longer (~1 s for
         # 200 MB), and this client's state callbacks wait behind it. BLOCK, not zenoh's default DROP: a
         # query's reply has the query's QoS, and with DROP a reply (or an upload's fragments) meeting a link
         # queue full of states is dropped after 1 ms (50 ms for fragments), so a loaded backend's answer is
         # lost and the query ends unanswered.
         t0 = time.monotonic()
-        replies = self._session.get(
-            key,
-            payload=None if payload is None else zenoh.ZBytes(payload),
-            timeout=timeout_s,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
-        for reply in replies:
-            if reply.ok is not None:
-                return protocol.decode(reply.ok.payload.to_bytes(), what)
-            try:
-                detail = json.loads(reply.err.payload.to_bytes())
-            except (ValueError, UnicodeDecodeError):
-                detail = {"reason": reply.err.payload.to_bytes().decode(errors="replace")}
-            body = detail if isinstance(detail, dict) else {"reason": str(detail)}
-            raise QueryError(f"{what}: {body.get('reason', detail)}", body)
-        waited_s = time.monotonic() - t0
-        if waited_s < timeout_s - 1.0:  # zenoh ended the query early: nobody (left) to answer it
-            raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r}: the query ended unanswered "
-                             f"after {waited_s:.1f} s (the backend is gone, or the link to it dropped)")  # fmt: skip
+        body = None if payload is None else zenoh.ZBytes(payload)
+        for attempt in range(2):
+            left_s = max(0.1, timeout_s - (time.monotonic() - t0))
+            for reply in self._session.get(
+                key, payload=body, timeout=left_s, congestion_control=zenoh.CongestionControl.BLOCK
+            ):
+                if reply.ok is not None:
+                    return protocol.decode(reply.ok.payload.to_bytes(), what)
+                raise self._error_reply(what, reply.err.payload.to_bytes(), timeout_s)
+            waited_s = time.monotonic() - t0
+            if waited_s >= timeout_s - 1.0:
+                break
+            self.unanswered += 1
+            if attempt == 1 or not self.wait_for(lambda c: c.online, max(0.0, timeout_s - waited_s - 1.0)):
+                ended = f"the query ended unanswered after {waited_s:.1f} s (the backend is gone, or its link dropped)"
+                raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r}: {ended}")
         raise QueryError(f"{what}: no reply from robot {self.keys.robot_id!r} within {timeout_s:g} s")
+
+    def _error_reply(self, what: str, raw: bytes, timeout_s: float) -> QueryError:
+        if raw == b"Timeout":  # zenoh's own, at the query's timeout
+            return QueryError(f"{what}: no reply from robot {self.keys.robot_id!r} within {timeout_s:g} s")
+        try:
+            detail = json.loads(raw)
+        except (ValueError, UnicodeDecodeError):
+            detail = {"reason": raw.decode(errors="replace")}
+        body = detail if isinstance(detail, dict) else {"reason": str(detail)}
+        return QueryError(f"{what}: {body.get('reason', detail)}", body)
