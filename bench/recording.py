@@ -48,8 +48,7 @@ def _timed(backend: Backend, durations: list[tuple[float, float]]) -> None:
 
 
 def _set_recording(backend: Backend, tap) -> None:
-    backend._recording = tap  # bench only: the same backend with and without a recorder
-    backend._publisher._recording = tap
+    backend._recording.current = tap  # the backend's SwitchTap, as the record command swaps it
 
 
 def _producer_cost_us(path: Path) -> float:
