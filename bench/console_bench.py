@@ -51,7 +51,9 @@ class _Counter(threading.Thread):
     def run(self) -> None:
         unzstd = zstandard.ZstdDecompressor()
         protocol = f"viser-v{viser.__version__}"
-        with websockets.sync.client.connect(self.url, subprotocols=[protocol], max_size=None) as ws:  # type: ignore[list-item]
+        origin = websockets.Origin("http://" + self.url.split("://", 1)[1].split("/", 1)[0])  # the page's own
+        with websockets.sync.client.connect(self.url, subprotocols=[protocol], max_size=None,  # type: ignore[list-item]
+                                            origin=origin) as ws:  # fmt: skip
             self.connected.set()
             while not self.done.is_set():
                 try:

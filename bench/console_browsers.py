@@ -1,8 +1,8 @@
 """Pose updates delivered to real browsers: N headless chromium pages on one console, counting frames.
 
 Each page is a real viser client (Playwright driving Debian chromium, software
-WebGL), so the WebSocket handshake and whatever the client sends back are
-viser's own. Playwright reports every WebSocket frame the page receives; a
+WebGL, its 3D view at the tests' quarter DPR), so the WebSocket handshake and
+whatever the client sends back are viser's own. Playwright reports every WebSocket frame the page receives; a
 frame counts when its decompressed payload carries a robot pose update
 (``batched_positions``), the same test as ``console_bench._Counter``.
 """
@@ -19,7 +19,7 @@ import numpy as np
 import zstandard
 
 sys.path.insert(0, str(Path(__file__).parents[1]))  # the repo root: tests.test_console_browser
-from tests.test_console_browser import CHROMIUM, CHROMIUM_ARGS  # the browser the console's tests drive
+from tests.browser import launch, new_page  # the browser the console's tests drive, their quarter-DPR 3D view
 
 VIEWPORT = {"width": 640, "height": 480}  # software WebGL on 2 cores: small pages
 POSE_KEY = b"batched_positions"
@@ -59,12 +59,12 @@ def browser_delivery(url: str, n_pages: int, scene_updates: Callable[[], int], w
         page.on("websocket", on_socket)
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
+        browser = launch(pw)
         try:
             pages = []
             t_open = time.monotonic()
             for index in range(n_pages):
-                page = browser.new_context(viewport=VIEWPORT).new_page()
+                page = new_page(browser, VIEWPORT)
                 watch(page, index)
                 page.goto(url)
                 pages.append(page)
