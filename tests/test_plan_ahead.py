@@ -221,6 +221,57 @@ def test_plan_ahead_a_halt_overtaken_by_a_landing_foot_is_asked_again_and_the_bo
     assert all(v < 0.01 for dt, v in speeds if dt > TOUCH_DOWN_S + 0.05), speeds[-1]
 
 
+def _slow_planner_walk_to(geom, fraction: float):
+    """A PlanAhead 100 ms late on every plan, walking tripod at 0.1 m/s until ``fraction`` of its fourth
+    step; it and the time reached."""
+    from backend.control.plan_ahead import PlanAhead
+
+    ahead = PlanAhead(GaitPlanner(geom), SyncRunner(latency_ticks=50))
+    feet = geom.nominal_feet_in_body * [1, 1, 0] + [0, 0, geom.leg.foot_radius_m]
+    ahead.reset(0.0, np.array([0.0, 0.0, geom.body.standing_height_m]), 0.0, feet)
+    ahead.request(BodyVelocity(0.1), Gait.TRIPOD)
+    k, state = 0, ahead.update(0.0)
+    while not (state.step_index >= 3 and state.step_fraction >= fraction):
+        k += 1
+        state = ahead.update(k * 0.002)
+    return ahead, k * 0.002
+
+
+def test_plan_ahead_an_adaptation_touch_down_that_misses_its_step_is_not_carried_to_the_next(geom) -> None:
+    """Late in a step, with a planner 100 ms late: an adaptation's touch-down (not a halt) is asked again
+    with the same lead while its step lasts, and once the step ends the walk goes on (the next step is planned
+    on the margin anew); a halt in the same place is asked further ahead and carried to the next step."""
+    events = {}
+    for halt in (False, True):
+        ahead, t = _slow_planner_walk_to(geom, 0.97)
+        ahead.touch_down(t, "predicted margin 0.05", halt=halt)
+        seen = []
+        for j in range(1, round(1.0 / 0.002)):
+            ahead.update(t + j * 0.002)
+            seen += [e.message for e in ahead.drain_events() if e.kind == "plan"]
+        ahead.close()
+        events[halt] = seen
+    assert "touch-down re-plan carried to the next step" not in events[False], events[False]
+    assert "touch-down re-plan carried to the next step" in events[True], events[True]
+
+
+@pytest.mark.parametrize("fraction", [0.1, 0.3, 0.5, 0.7, 0.9])
+def test_plan_ahead_a_halt_with_a_slow_planner_still_stops_the_body_within_a_second(geom, fraction) -> None:
+    """A planner 100 ms late on every plan (a loaded machine): each halt's touch-down re-plan comes too late for
+    its instant, so it is asked again further ahead (doubling the lead), and a halt whose step ends first is
+    carried to the next step. The body comes to rest within 1 s wherever in the step the halt comes. (With
+    the same lead for every retry the re-plan never came: the body walked on, 1.2-2 s or never at rest.)"""
+    ahead, halted_at = _slow_planner_walk_to(geom, fraction)
+    ahead.request(BodyVelocity(), Gait.TRIPOD)
+    ahead.touch_down(halted_at, "released", halt=True)
+    speeds = []
+    for j in range(1, round(2.0 / 0.002)):
+        state = ahead.update(halted_at + j * 0.002)
+        speeds.append((j * 0.002, float(np.linalg.norm(state.body_vel_w_mps[:2]))))
+    ahead.close()
+    assert all(v < 0.01 for dt, v in speeds if dt > 1.0), max(v for dt, v in speeds if dt > 1.0)
+
+
 def test_plan_ahead_refuses_bad_settings() -> None:
     with pytest.raises(ValueError, match="latency_ticks"):
         SyncRunner(latency_ticks=-1)

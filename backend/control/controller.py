@@ -156,7 +156,7 @@ class Controller:
         self._velocity = BodyVelocity()
         self._last_command = replace(self._last_command, vx_mps=0.0, vy_mps=0.0, yaw_rate_rad_s=0.0)
         self.planner.request(self._velocity, self._gait, self._params)
-        self.planner.touch_down(self.time_s, reason)
+        self.planner.touch_down(self.time_s, reason, halt=True)
 
     def estop(self) -> None:
         """Emergency stop: hold the actuators at their current set-points (zero rate) until :meth:`reset`.

@@ -22,7 +22,12 @@ simulated time, or a worker process), and takes finished plans back:
   ``interrupt_lead_s`` ahead and adopted from then on when ready; one that
   comes later than ``grace_s`` after its instant, or that was planned before a
   later change (a foot landed meanwhile), is asked again from a later instant
-  (with an event), while the step lasts: a halt is never lost.
+  (with an event) while its step lasts. A halt (the operator's stop) asked
+  again starts each time ``RETRY_LEAD_S`` further ahead, doubling up to
+  ``LONGEST_RETRY_LEAD_S``, so a planner slower than the lead is still in time,
+  and a halt whose step ends before its plan comes is asked again on the next
+  step. (Other touch-downs keep the same lead: an adaptation's or compliance's
+  re-plan that misses its step is planned anew with the next.)
 
 Per tick the cost is a non-blocking poll of the runner, a few hundred bytes
 of messages, and at most one unpickling of a planned replica (~4 KB, ~0.1 ms,
@@ -63,6 +68,8 @@ from backend.params import tunable, validate
 from robot_model.rotations import Array
 
 LONGEST_HOLD_S = 3.2  # the longest hold of the stance waiting for a plan (the fifth late boundary in a row)
+RETRY_LEAD_S = 0.02  # a touch-down re-plan asked again starts this much further ahead, doubling each time
+LONGEST_RETRY_LEAD_S = 0.32  # ... up to this (a planner that slow still gets its halt in within the step)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,6 +90,8 @@ class _Pending:
     step_index: int
     step_out: bool
     ask: Interrupt  # as sent: asked again, from a later instant, when its plan comes too late
+    attempt: int = 0  # how many times it was asked before
+    halt: bool = False  # the operator's stop (not an adaptation): carried to the next step if its step ends first
 
 
 def coast(state: PlannedState, dt_s: float) -> PlannedState:
@@ -114,6 +123,7 @@ class PlanAhead:
         self._boundary: PlanResult | None = None
         self._interrupts: dict[int, PlanResult] = {}
         self._pending: _Pending | None = None
+        self._carried: _Pending | None = None  # a halt whose step ended before its plan came: for the next step
         self._next_request = 0
         self._waiting_contact: tuple[bool, ...] | str | None = "unset"  # frozen at a boundary without a plan
         self._late_reported = False  # a late boundary was reported; cleared by the next adoption
@@ -166,7 +176,7 @@ class PlanAhead:
         self._call("shift_ground_map", np.asarray(shift_xy_m, dtype=float)[:2].copy())
 
     def reset(self, time_s: float, body_pos_w_m: Array, body_yaw_rad: float, feet_w_m: Array) -> None:
-        self._boundary, self._pending, self._waiting_contact = None, None, "unset"
+        self._boundary, self._pending, self._carried, self._waiting_contact = None, None, None, "unset"
         self._interrupts.clear()
         self._holds = 0
         self._call("reset", time_s, np.asarray(body_pos_w_m, dtype=float).copy(), body_yaw_rad, np.array(feet_w_m))
@@ -180,10 +190,17 @@ class PlanAhead:
         return True
 
     def touch_down(
-        self, time_s: float, reason: str, body_height_m: float | None = None, step_out_w_m: Array | None = None
+        self,
+        time_s: float,
+        reason: str,
+        body_height_m: float | None = None,
+        step_out_w_m: Array | None = None,
+        *,
+        halt: bool = False,
     ) -> bool:
         """Ask for ``GaitPlanner.touch_down`` from ``interrupt_lead_s`` ahead; False when there is nothing to
-        put down (the same test the planner makes) or the same is asked already."""
+        put down (the same test the planner makes) or the same is asked already. ``halt``: the walk is
+        stopping (the body comes to rest), so a re-plan that misses its step is asked again on the next."""
         step = self.view._step
         if step is None or not step.swings or step.held:
             return False
@@ -194,13 +211,23 @@ class PlanAhead:
         if pending is not None and pending.step_index == step.index and (pending.step_out or step_out_w_m is None):
             return False
         out = None if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float).copy()
-        self._ask_interrupt(time_s, step.index, Interrupt(0, 0.0, reason, body_height_m, out))
+        self._ask_interrupt(time_s, step.index, Interrupt(0, 0.0, reason, body_height_m, out), halt=halt)
         return True
 
-    def _ask_interrupt(self, time_s: float, step_index: int, ask: Interrupt) -> None:
+    def _ask_interrupt(
+        self, time_s: float, step_index: int, ask: Interrupt, attempt: int = 0, *, halt: bool = False
+    ) -> None:
+        """Send ``ask`` for the instant ``interrupt_lead_s`` ahead; a halt asked again (``attempt`` > 0), further
+        ahead: RETRY_LEAD_S more, doubling with each attempt up to LONGEST_RETRY_LEAD_S, so that a planner slower
+        than the lead (a loaded machine) is still in time for one of them."""
         self._next_request += 1
-        ask = replace(ask, request_id=self._next_request, start_s=time_s + self.ahead.interrupt_lead_s)
-        self._pending = _Pending(ask.request_id, ask.start_s, step_index, ask.step_out_w_m is not None, ask)
+        lead = self.ahead.interrupt_lead_s
+        if attempt and halt:
+            lead += min(RETRY_LEAD_S * 2.0 ** (attempt - 1), LONGEST_RETRY_LEAD_S)
+        ask = replace(ask, request_id=self._next_request, start_s=time_s + lead)
+        self._pending = _Pending(
+            ask.request_id, ask.start_s, step_index, ask.step_out_w_m is not None, ask, attempt, halt
+        )
         self._send(ask)
 
     # --- the tick ------------------------------------------------------------------------
@@ -241,7 +268,8 @@ class PlanAhead:
                 self._holds += 1
             self.view.hold_at_boundary(held, hold_s)
             self._send(Held(held, hold_s))
-            self._waiting_contact, self._boundary = "unset", None
+            self._waiting_contact, self._boundary, self._carried = "unset", None, None  # a hold comes to rest
+        self._ask_carried(time_s)
         return self.view._evaluate(self.view._step, time_s)
 
     def _boundary_ready(self, step_index: int) -> bool:
@@ -265,7 +293,9 @@ class PlanAhead:
                 step = self.view._step
                 if step is not None and step.index == pending.step_index and step.swings and not step.held:
                     self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan late: asked again"))
-                    self._ask_interrupt(time_s, step.index, pending.ask)
+                    self._ask_interrupt(time_s, step.index, pending.ask, pending.attempt + 1, halt=pending.halt)
+                elif step is not None and step.index != pending.step_index:
+                    self._carry(pending)
             return
         self._pending = None
         step = self.view._step
@@ -277,7 +307,7 @@ class PlanAhead:
         if result.basis != self._basis:  # planned before a later change (a foot landed): asked again on it
             if step.swings and not step.held:
                 self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan overtaken: asked again"))
-                self._ask_interrupt(time_s, step.index, pending.ask)
+                self._ask_interrupt(time_s, step.index, pending.ask, pending.attempt + 1, halt=pending.halt)
             return
         self._adopt(result)
 
@@ -290,7 +320,24 @@ class PlanAhead:
         self._boundary, self._waiting_contact = None, "unset"
         self._interrupts.clear()
         if result.kind is ResultKind.BOUNDARY:
+            if self._pending is not None:
+                self._carry(self._pending)
             self._pending = None
+
+    def _carry(self, pending: _Pending) -> None:
+        """A halt whose step ended before its plan came is asked again on the next step (``_ask_carried``), so
+        that the robot still stops instead of walking that step at speed. (An adaptation's touch-down is not:
+        the next step is planned on the margin anew.)"""
+        if pending.halt:
+            self._carried = pending
+
+    def _ask_carried(self, time_s: float) -> None:
+        carried, self._carried = self._carried, None
+        step = self.view._step
+        if carried is None or self._pending is not None or step is None or not step.swings or step.held:
+            return
+        self._events.append(PlannerEvent(time_s, "plan", "touch-down re-plan carried to the next step"))
+        self._ask_interrupt(time_s, step.index, carried.ask, carried.attempt + 1, halt=True)
 
     def drain_events(self) -> list[PlannerEvent]:
         events = self._events + self.view.drain_events()

@@ -171,7 +171,13 @@ class GaitPlanner:
         return touchdown.land(self, time_s, leg, foot_w_m)
 
     def touch_down(
-        self, time_s: float, reason: str, body_height_m: float | None = None, step_out_w_m: Array | None = None
+        self,
+        time_s: float,
+        reason: str,
+        body_height_m: float | None = None,
+        step_out_w_m: Array | None = None,
+        *,
+        halt: bool = False,  # (PlanAhead's: here the step is re-planned at once, never late)
     ) -> bool:
         """Interrupt the current step now: :func:`backend.control.touchdown.touch_down`."""
         return touchdown.touch_down(self, time_s, reason, body_height_m, step_out_w_m)
