@@ -68,7 +68,7 @@ from backend.params import tunable, validate
 from robot_model.rotations import Array
 
 LONGEST_HOLD_S = 3.2  # the longest hold of the stance waiting for a plan (the fifth late boundary in a row)
-RETRY_LEAD_S = 0.02  # a touch-down re-plan asked again starts this much further ahead, doubling each time
+RETRY_LEAD_S = 0.02  # a halt's re-plan asked again starts this much further ahead, doubling each time
 LONGEST_RETRY_LEAD_S = 0.32  # ... up to this (a planner that slow still gets its halt in within the step)
 
 

@@ -293,14 +293,11 @@ class RobotClient:
 
     def _get(self, key: str, what: str, payload: bytes | None, timeout_s: float) -> dict[str, Any]:
         """The decoded ok reply, or QueryError with the error reply's reason or why none came. A query that
-        zenoh ends unanswered before its timeout (seen with 200 MB uploads on a saturated 2-core machine:
-        the link's reply lost, cause not found) is asked once more while the backend is online, within the
-        same timeout; :attr:`unanswered` counts them."""
-        # A ZBytes made here, not inside get(): zenoh's conversion there holds the GIL much longer (~1 s for
-        # 200 MB), and this client's state callbacks wait behind it. BLOCK, not zenoh's default DROP: a
-        # query's reply has the query's QoS, and with DROP a reply (or an upload's fragments) meeting a link
-        # queue full of states is dropped after 1 ms (50 ms for fragments), so a loaded backend's answer is
-        # lost and the query ends unanswered.
+        zenoh ends unanswered before its timeout is asked once more while the backend is online, within the
+        same timeout; :attr:`unanswered` counts them (docs/performance.md, "CI's missing 200 MB reply")."""
+        # The ZBytes is made here, not inside get(), whose conversion holds the GIL far longer (this client's
+        # state callbacks wait behind it). BLOCK, not zenoh's default DROP: a reply has its query's QoS, and
+        # under DROP a reply or an upload's fragment meeting a full link queue is dropped.
         t0 = time.monotonic()
         body = None if payload is None else zenoh.ZBytes(payload)
         for attempt in range(2):
