@@ -103,42 +103,54 @@ def _walk_then_release(r: Rig, release) -> dict:
     return out
 
 
-def test_console_release_of_a_held_key_stops_within_0_6_s(rig):
-    """The key-up itself stops it: the key auto-repeats (Playwright's repeated key-down) until the release, so
-    the 0.6 s lapse of a key press without a key-up never comes into it."""
-    _reset(rig)
-    page = rig.page
-    page.mouse.click(250, 450)  # focus the 3D view, not a GUI input
+def _hold_measure_release(rig: Rig, press, repeat, lift) -> dict:
+    """``press()``, then ``repeat()`` every 50 ms on this thread (Playwright's page is not thread-safe) while
+    another thread measures the walk, and ``lift()`` once it asks for the release: ``_walk_then_release``'s
+    figures."""
     done = threading.Event()
+    measured: dict = {}
 
-    def release() -> None:
-        done.set()
+    def measure() -> None:
+        try:
+            measured.update(_walk_then_release(rig, done.set))
+        finally:
+            done.set()  # a failed measurement ends the hold too
 
-    page.keyboard.down("w")
+    press()
     try:
-        # Playwright's page is not thread-safe: repeat the key-down from this thread while the walk is measured
-        measured: dict = {}
-
-        def measure() -> None:
-            try:
-                measured.update(_walk_then_release(rig, release))
-            finally:
-                done.set()  # a failed measurement ends the key repeats too
-
         waiter = threading.Thread(target=measure)
         waiter.start()
         while not done.is_set():
-            page.keyboard.down("w")  # an auto-repeat (repeat=true)
+            repeat()
             time.sleep(0.05)
-        page.keyboard.up("w")
+        lift()
         waiter.join(60.0)
     finally:
-        page.keyboard.up("w")
+        lift()
     assert measured, "the walk was not measured (see the thread's error above)"
+    return measured
+
+
+@pytest.mark.parametrize("control", ["key", "button"])
+def test_console_release_of_a_held_drive_control_stops_within_0_6_s(rig, control):
+    """The key-up or the button's pointer-up itself stops it. A held key auto-repeats (Playwright's repeated
+    key-down) until the release, so the 0.6 s lapse of a key press without a key-up never comes into it; a
+    held button repeats by itself (10 Hz)."""
+    _reset(rig)
+    page = rig.page
+    if control == "key":
+        page.mouse.click(250, 450)  # focus the 3D view, not a GUI input
+        measured = _hold_measure_release(
+            rig, lambda: page.keyboard.down("w"), lambda: page.keyboard.down("w"), lambda: page.keyboard.up("w")
+        )
+    else:
+        _drive_tab(page)
+        box = page.get_by_role("button", name="Forward (W)").bounding_box(timeout=UI_TIMEOUT_MS)
+        assert box is not None
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        measured = _hold_measure_release(rig, page.mouse.down, lambda: None, page.mouse.up)
     assert measured["speed_at_release_mps"] > WALKING_MPS and measured["coast_m"] <= 0.08, measured
-    # at rest: the goal is 0.6 s (issue 27), not met: the feet are down at once, then the body sways on them for
-    # 0.8 s or more (tests/test_service.py's halt test); this bound guards against walking on
-    assert measured["zero_after_s"] < 0.5 and measured["at_rest_after_s"] < 1.5, measured
+    assert measured["zero_after_s"] < 0.5 and measured["at_rest_after_s"] < 0.6, measured
 
 
 def test_console_paused_backend_shows_the_banner_disables_driving_and_recovers(rig):

@@ -99,10 +99,7 @@ def test_service_zero_velocity_after_driving_halts_within_0_6_s_and_8_cm(robot):
     coast_m = float(np.hypot(*np.subtract(samples[-1]["body"]["pos_m"][:2], released["body"]["pos_m"][:2])))
     print(f"released at {released['speed_mps']:.3f} m/s: below 0.02 m/s {settle_s:.2f} s later, "
           f"coast {coast_m * 100:.1f} cm")  # fmt: skip
-    # the goal is 0.6 s (issue 27), not met: the feet are down ~30 ms after the stop, but the body then sways on
-    # them (0.11 m/s 0.27 s after, 0.03 m/s at 0.57 s), below 0.02 m/s for good after 0.79-0.85 s on a quiet
-    # machine, 1.19 s once in a loaded suite (docs/performance.md); this bound guards against walking on
-    assert released["speed_mps"] > 0.1 and settle_s < 1.5 and coast_m < 0.08
+    assert released["speed_mps"] > 0.1 and settle_s < 0.6 and coast_m < 0.08
 
 
 def test_service_gait_and_params_commands_change_the_gait(robot):

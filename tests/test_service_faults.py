@@ -82,7 +82,5 @@ def test_teleop_killed_while_driving_the_robot_stops_within_the_deadman_time():
         t_zero_s = states[last_driven + 1][0]  # the first state that shows the deadman's zero
         halt_s = next(t for t, _, speed in states[last_driven + 1 :] if speed < 0.03) - t_zero_s
         assert zeroed < 0.5 + 0.2  # deadman 0.5 s after the last 10 Hz command
-        # At rest within a step: a halt whose re-plan from the planner process comes late walks its step on
-        # (figures in docs/performance.md; the stop within 0.6 s is issue 27's)
-        assert halt_s < 1.5
+        assert halt_s < 0.6
         print(f"velocity zeroed {zeroed:.2f} s, body at rest {halted:.2f} s after kill -9 ({halt_s:.2f} s simulated)")

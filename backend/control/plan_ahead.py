@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.control import touchdown
 from backend.control.carry import CarryPlanner
 from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import Gait, GaitParams
@@ -63,7 +64,7 @@ from backend.control.plan_worker import (
 from backend.control.planner import BodyVelocity, GaitPlanner, PlannedState, PlannerConfig, PlannerEvent
 from backend.control.stairs import StairProfile, StairsConfig
 from backend.control.step import HOLD_STEP_S
-from backend.control.trajectory import SwingTrajectory, Trajectory
+from backend.control.trajectory import Trajectory
 from backend.params import tunable, validate
 from robot_model.rotations import Array
 
@@ -202,16 +203,13 @@ class PlanAhead:
         put down (the same test the planner makes) or the same is asked already. ``halt``: the walk is
         stopping (the body comes to rest), so a re-plan that misses its step is asked again on the next."""
         step = self.view._step
-        if step is None or not step.swings or step.held:
-            return False
-        landing = not any(isinstance(s, SwingTrajectory) for s in step.swings.values())
-        if landing and (step_out_w_m is None or step.stepped_out):
+        if step is None or not touchdown.wants_touch_down(step, time_s, step_out_w_m is not None, halt):
             return False
         pending = self._pending
         if pending is not None and pending.step_index == step.index and (pending.step_out or step_out_w_m is None):
             return False
         out = None if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float).copy()
-        self._ask_interrupt(time_s, step.index, Interrupt(0, 0.0, reason, body_height_m, out), halt=halt)
+        self._ask_interrupt(time_s, step.index, Interrupt(0, 0.0, reason, body_height_m, out, halt), halt=halt)
         return True
 
     def _ask_interrupt(

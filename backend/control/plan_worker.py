@@ -118,13 +118,14 @@ class Contact:
 
 @dataclass(frozen=True)
 class Interrupt:
-    """Plan ``GaitPlanner.touch_down(start_s, reason, body_height_m, step_out_w_m)`` on a copy."""
+    """Plan ``GaitPlanner.touch_down(start_s, reason, body_height_m, step_out_w_m, halt=halt)`` on a copy."""
 
     request_id: int
     start_s: float
     reason: str
     body_height_m: float | None
     step_out_w_m: np.ndarray | None
+    halt: bool = False
 
 
 @dataclass(frozen=True)
@@ -283,7 +284,9 @@ class PlanWorker:
     def _interrupt(self, request: Interrupt) -> PlanResult:
         t0 = time.perf_counter()
         copy = self._copy()
-        accepted = copy.touch_down(request.start_s, request.reason, request.body_height_m, request.step_out_w_m)
+        accepted = copy.touch_down(
+            request.start_s, request.reason, request.body_height_m, request.step_out_w_m, halt=request.halt
+        )
         none = (None,) * N_LEGS
         return self._finish(copy, ResultKind.INTERRUPT, none, t0, request_id=request.request_id, accepted=accepted)
 

@@ -41,7 +41,16 @@ import math
 
 import numpy as np
 
-from backend.control import carry_steps, footholds, gait_transition, recovery, stairs_steps, step_checks, touchdown
+from backend.control import (
+    carry_steps,
+    closing,
+    footholds,
+    gait_transition,
+    recovery,
+    stairs_steps,
+    step_checks,
+    touchdown,
+)
 from backend.control.carry import CarryConfig, CarryPlanner
 from backend.control.feasibility import sample_motion, yaw_rotation
 from backend.control.gaits import DEFAULT_PARAMS, PHASE_TABLES, Gait, GaitParams, LegPhase
@@ -55,7 +64,6 @@ from backend.control.stairs import (
 )
 from backend.control.step import (
     HOLD_STEP_S,
-    SETTLE_SPEED_MPS,
     BodyVelocity,
     PlannedState,
     PlannerConfig,
@@ -177,10 +185,10 @@ class GaitPlanner:
         body_height_m: float | None = None,
         step_out_w_m: Array | None = None,
         *,
-        halt: bool = False,  # (PlanAhead's: here the step is re-planned at once, never late)
+        halt: bool = False,
     ) -> bool:
         """Interrupt the current step now: :func:`backend.control.touchdown.touch_down`."""
-        return touchdown.touch_down(self, time_s, reason, body_height_m, step_out_w_m)
+        return touchdown.touch_down(self, time_s, reason, body_height_m, step_out_w_m, halt=halt)
 
     def move_supports(self, dz_w_m: Array) -> None:
         """Move the supports' footholds in z: :func:`backend.control.touchdown.move_supports`."""
@@ -266,12 +274,6 @@ class GaitPlanner:
         """The feet's nominal places (6, 2) under a body at ``body_xy`` with heading ``yaw``."""
         return body_xy + self._nominal_xy @ yaw_rotation(float(yaw))[:2, :2].T
 
-    def _legs_off_nominal(self, body_xy: Array, yaw: float) -> frozenset[int]:
-        """Feet further than ``stand_tolerance_m`` (x-y) from their nominal place under the body."""
-        nominal = self._nominal_places(body_xy, yaw)
-        off = np.linalg.norm(self._feet_w[:, :2] - nominal, axis=1) >= self.config.stand_tolerance_m
-        return frozenset(np.flatnonzero(off).tolist())
-
     def _plan_step(self, prev: Step) -> Step:
         req = self._request
         t0, index = prev.t_end_s, prev.index + 1
@@ -293,15 +295,16 @@ class GaitPlanner:
             if tidy is not None:
                 return tidy
             self._tidying = False
+        stopped = command.is_zero and float(np.abs(vel).max()) < 1e-6
         if not command.is_zero:
             self._closed.clear()
-        elif float(np.abs(vel).max()) < 1e-6:
+        elif stopped:
             # Stopped: close the stance (feet to nominal) with one step per leg at most, then stand. With
             # touch-down sensing a foot stops where it meets the ground, so a closing step need not bring it
             # within the tolerance; stepping again would only repeat that. The body height settles (the
             # footholds moved) without a step.
-            if not self._legs_off_nominal(pos[:2], pos[3]) - self._closed:
-                settle = self._settle_step(prev, index, gait, params)
+            if not closing.off_nominal(self, pos[:2], pos[3]) - self._closed:
+                settle = closing.settle_step(self, prev, index, gait, params)
                 if settle is not None:
                     return settle
         raised, self._raised = self._raised, None
@@ -311,9 +314,11 @@ class GaitPlanner:
         if self._transition:
             self._table_index = self._transition.pop(0)
         swing_legs = PHASE_TABLES[gait].steps[self._table_index]
+        if stopped:  # a closing step: one foot at a time where the swing set would leave a narrow support
+            swing_legs = closing.closing_legs(self, pos, swing_legs)
         step = self._feasible_step(prev, index, gait, params, swing_legs, command)
         self._table_index = (self._table_index + 1) % PHASE_TABLES[gait].n_steps
-        if command.is_zero and float(np.abs(vel).max()) < 1e-6:
+        if stopped:
             self._closed |= swing_legs
         return step
 
@@ -339,17 +344,6 @@ class GaitPlanner:
         body = Quintic.through(pos, vel, acc, end, zero, zero, duration_s)
         pitch = stairs_steps.pitch_to(prev, None, duration_s)
         return Step(index, prev.t_end_s, duration_s, gait, params, frozenset(), body, {}, BodyVelocity(), pitch=pitch)
-
-    def _settle_step(self, prev: Step, index: int, gait: Gait, params: GaitParams) -> Step | None:
-        """Standing: no foot moves, the body moves to its planned height (the footholds or the height
-        asked for changed) no faster than SETTLE_SPEED_MPS. None when the workspace does not allow it."""
-        pos, _, _ = self._body_end_state(prev)
-        height = footholds.body_z(self, params.body_height_m, pos[:2])
-        duration = max(HOLD_STEP_S, 1.875 * abs(height - pos[2]) / SETTLE_SPEED_MPS)  # quintic peak 1.875 d / T
-        step = self._hold_step(prev, index, gait, params, duration, height_m=height)
-        if duration > HOLD_STEP_S and step_checks.check(self, step)[0] is not None:
-            return None
-        return step
 
     def _make_step(
         self,

@@ -68,22 +68,53 @@ def land(p: GaitPlanner, time_s: float, leg: int, foot_w_m: Array) -> bool:
     return True
 
 
+REST_SPEED_MPS = 0.01  # a body slower than this, planned to stop, needs no halt
+
+
+def wants_touch_down(step: Step | None, time_s: float, step_out: bool, halt: bool) -> bool:
+    """Whether :func:`touch_down` has anything to do in ``step`` at ``time_s``: a foot in mid-swing to put
+    down, landing feet to aim once into a push (``step_out``), or for a ``halt`` a body that its step does not
+    bring to rest within TOUCH_DOWN_S (all feet already down: landed early by touch-down sensing, the body
+    would walk on to the step's end and the next step slow it over a whole period, 0.15 m at 0.16 m/s). Never
+    while carrying or seeking (a seek step's body comes to rest already)."""
+    if step is None or step.held:
+        return False
+    flying = [s for s in step.swings.values() if not isinstance(s, HoldTrajectory)]
+    if any(isinstance(s, SwingTrajectory) for s in flying):
+        return True
+    if flying and step_out and not step.stepped_out:
+        return True
+    if not halt or step.seeking:
+        return False
+    _, end_vel, _ = step.body(step.duration_s)
+    if float(np.abs(end_vel).max()) > 1e-6:
+        return True
+    _, vel, _ = step.body(time_s - step.t_start_s)
+    return step.t_end_s > time_s + TOUCH_DOWN_S and float(np.hypot(*vel[:2])) >= REST_SPEED_MPS
+
+
 def touch_down(
-    p: GaitPlanner, time_s: float, reason: str, body_height_m: float | None = None, step_out_w_m: Array | None = None
+    p: GaitPlanner,
+    time_s: float,
+    reason: str,
+    body_height_m: float | None = None,
+    step_out_w_m: Array | None = None,
+    *,
+    halt: bool = False,
 ) -> bool:
     """Interrupt the current step now: swing feet land where they are (moved by ``step_out_w_m``,
     world x-y, as far as the workspace allows: a step into the push widens the support), and the
     body comes to rest, no higher than ``body_height_m`` (a lower body shortens the lever of a push).
 
-    Feet already landing are re-aimed once when a step-out is asked for. The next step is planned
-    as usual (with whatever gait is then requested). Returns False when there is nothing to do.
+    Feet already landing are re-aimed once when a step-out is asked for. A ``halt`` (the operator's stop)
+    brings the body to rest within TOUCH_DOWN_S with no foot in the air too. The next step is planned as
+    usual (with whatever gait is then requested). Returns False when there is nothing to do
+    (:func:`wants_touch_down`).
     """
     step = p._step
-    if step is None or not step.swings or step.held:  # carrying: a static crawl finishes its step
+    if step is None or not wants_touch_down(step, time_s, step_out_w_m is not None, halt):
         return False
     landing = not any(isinstance(s, SwingTrajectory) for s in step.swings.values())
-    if landing and (step_out_w_m is None or step.stepped_out):
-        return False
     tau = time_s - step.t_start_s
     pos, vel, acc = step.body(tau)
     rest = pos.copy()
@@ -96,8 +127,6 @@ def touch_down(
     step_out = np.zeros(2) if step_out_w_m is None else np.asarray(step_out_w_m, dtype=float)[:2]
     current = {leg: swing(tau) for leg, swing in step.swings.items() if not isinstance(swing, HoldTrajectory)}
     held = {leg: swing for leg, swing in step.swings.items() if isinstance(swing, HoldTrajectory)}
-    if not current:
-        return False
     for scale in (1.0, 0.5, 0.0):  # the largest step-out whose landing is reachable
         landings: dict[int, Trajectory] = dict(held)
         for leg, (foot, foot_vel) in current.items():
@@ -123,11 +152,12 @@ def touch_down(
         )
         if scale == 0.0 or step_checks.check(p, candidate)[0] is None:
             break
-    if landing and not candidate.stepped_out:
+    if landing and current and not candidate.stepped_out and not halt:
         return False  # no reachable step-out: let the landing run on
     legs = ", ".join(str(leg + 1) for leg in sorted(landings))
     moved = f", stepping {np.hypot(*step_out) * scale:.2f} m into the push" if scale > 0.0 and step_out.any() else ""
-    p._emit(time_s, "touchdown", f"legs {legs} put down{moved}: {reason}")
+    done = f"legs {legs} put down{moved}" if current else "all feet down, the body brought to rest"
+    p._emit(time_s, "touchdown", f"{done}: {reason}")
     p._step = candidate
     return True
 
