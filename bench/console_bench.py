@@ -5,17 +5,20 @@ A real backend runs as a subprocess; the console runs in this process (so its CP
 time can be read); the clients are raw WebSocket connections speaking viser's
 wire protocol (zstd-compressed msgpack), which count the frames that carry a
 robot pose update. They do not render, so the figures are what the console
-delivers, not what a browser's software WebGL can draw.
+delivers, not what a browser's software WebGL can draw. The robot turns in
+place meanwhile, so that every state carries a new pose.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import socket
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +26,13 @@ import numpy as np
 import viser
 import websockets.sync.client
 import zstandard
-from console_browsers import browser_delivery  # bench/ is on sys.path: run as bench/run.py or from bench/
+from console_browsers import browser_delivery_elsewhere  # bench/ is on sys.path: run as bench/run.py or from bench/
 
+from backend.wire.client import RobotClient
 from backend.wire.link import LinkOptions
 from console.app import Console
 
+TURN_RAD_S = 0.15
 WARMUP_S = 3.0
 MEASURE_S = 10.0
 POSE_KEY = b"batched_positions"
@@ -67,6 +72,29 @@ class _Counter(threading.Thread):
                 inner = unzstd.decompress(frame[16 : 16 + packed_len], max_output_size=inner_len)
                 if self.armed.is_set() and POSE_KEY in inner:
                     self.pose_frames += 1
+
+
+@contextlib.contextmanager
+def _turning(endpoint: str) -> Iterator[None]:
+    """The robot turns in place (TURN_RAD_S, commanded at 10 Hz by a client of its own) while the delivery is
+    measured. Viser sends a pose only when it changed, so a robot standing still gets fewer pose frames than
+    scene updates (measured: 18.7 of the 30 per second): that is no lost frame."""
+    stop = threading.Event()
+    with RobotClient(LinkOptions(connect=(endpoint,)), operator="bench-turn") as robot:
+
+        def drive() -> None:
+            while not stop.wait(0.1):
+                robot.drive(yaw_rate_rad_s=TURN_RAD_S)
+
+        driver = threading.Thread(target=drive, daemon=True)
+        driver.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            driver.join(2.0)
+            robot.drive()
+            robot.send("lease", action="release")  # the terrain timing's console commands next
 
 
 def _deliver(console: Console, n_clients: int) -> dict[str, float]:
@@ -167,8 +195,11 @@ def run_console_bench() -> dict[str, Any]:
                 time.sleep(0.2)
             if console.state is None:
                 raise RuntimeError("the backend did not come online")
-            out = {"deliver": [_deliver(console, n) for n in (1, 10)]}
-            out["browsers"] = [browser_delivery(console.url, n, lambda: console.scene.updates) for n in (1, 10)]
+            with _turning(endpoint):  # every part of the robot moves in every state
+                out = {"deliver": [_deliver(console, n) for n in (1, 10)]}
+                out["browsers"] = [
+                    browser_delivery_elsewhere(console.url, n, lambda: console.scene.updates) for n in (1, 10)
+                ]
             out["terrain"] = _terrain(console)
             out["backend_rtf"] = console.state.get("rtf")
             stop.set()

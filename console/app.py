@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -48,6 +49,10 @@ from console.terrain_view import terrain_metrics_markdown
 from console.web_guard import guarded_server
 
 SCENE_HZ = 30.0
+# This loop, viser's sender and Zenoh's callbacks take turns on the GIL this often (Python's default is 5 ms):
+# kept waiting, the sender sends two poses in one frame (ten pages: 28.6-29.1 frames/s each at 5 ms, 29.1-29.8
+# at 1 ms; docs/performance.md).
+GIL_SWITCH_S = 0.001
 PLOT_HZ = 5.0  # 3 charts of up to 400 points a series (console.history.PLOT_POINTS): ~0.27 MB/s to each browser
 STATUS_HZ = 4.0
 REFRESH_RETRY_S = 3.0
@@ -270,6 +275,8 @@ class Console:
     # ------------------------------------------------------------ the loop (single writer, single sender)
 
     def run(self, stop: threading.Event) -> None:
+        """The loop, until ``stop``. It sets the process's GIL switch interval to GIL_SWITCH_S."""
+        sys.setswitchinterval(GIL_SWITCH_S)
         period = 1.0 / SCENE_HZ
         next_plot = next_status = 0.0
         last_state: dict[str, Any] | None = None
@@ -302,6 +309,9 @@ class Console:
                         arrow = None if push is None else push.arrow(body["pos_m"], body["quat_wxyz"], cog)
                         self.scene.show_push(arrow)
                         self._follow(state)
+                    # out now: viser holds a batch up to 1/60 s, and on a busy machine merged two poses into one
+                    # frame (10 pages got 27.5 frames/s of the 30 instead of 29.9)
+                    self.server.flush()
                     self.scene_update_cpu_s += time.thread_time() - t0
                     last_state = state
                     self._reflect(state)
