@@ -34,6 +34,7 @@ from backend.wire.protocol import ProtocolError, sender_identity
 from console import viser_events
 from console.accounts import Login
 from console.alerts import link_problem, overlay_html
+from console.camera import CameraFollow
 from console.history import StabilityHistory
 from console.operator import Operator
 from console.panels import OperatorPanel, SharedPanel, add_view_controls
@@ -105,7 +106,7 @@ class Console:
         self._last_refresh_s = -np.inf
         self._last_event: dict | None = None
         self._event_lines: list[str] = []
-        self._follow_from: dict[int, np.ndarray] = {}
+        self._camera = CameraFollow()
         self.overlay = TerrainOverlay(self.server.scene)
         self.pushes = PushLog()
         self._alert: tuple[str | None, bool] = (None, False)  # the link problem and e-stop shown now
@@ -275,8 +276,15 @@ class Console:
     # ------------------------------------------------------------ the loop (single writer, single sender)
 
     def run(self, stop: threading.Event) -> None:
-        """The loop, until ``stop``. It sets the process's GIL switch interval to GIL_SWITCH_S."""
+        """The loop, until ``stop``; meanwhile the process's GIL switch interval is GIL_SWITCH_S."""
+        before = sys.getswitchinterval()
         sys.setswitchinterval(GIL_SWITCH_S)
+        try:
+            self._loop(stop)
+        finally:
+            sys.setswitchinterval(before)
+
+    def _loop(self, stop: threading.Event) -> None:
         period = 1.0 / SCENE_HZ
         next_plot = next_status = 0.0
         last_state: dict[str, Any] | None = None
@@ -308,7 +316,7 @@ class Console:
                         cog, body = state["stability"].get("cog_m"), state["body"]
                         arrow = None if push is None else push.arrow(body["pos_m"], body["quat_wxyz"], cog)
                         self.scene.show_push(arrow)
-                        self._follow(state)
+                        self._camera.update(self._panels, body["pos_m"])
                     # out now: viser holds a batch up to 1/60 s, and on a busy machine merged two poses into one
                     # frame (10 pages got 27.5 frames/s of the 30 instead of 29.9)
                     self.server.flush()
@@ -389,22 +397,6 @@ class Console:
             panel.notify("E-STOP ENGAGED: motion frozen; Reset robot clears it", sticky="estop")
         else:
             panel.notices.clear("estop")
-
-    def _follow(self, state: dict[str, Any]) -> None:
-        body = np.asarray(state["body"]["pos_m"], dtype=float)
-        for client_id, panel in self._panels.items():
-            if not panel.follow:
-                self._follow_from.pop(client_id, None)
-                continue
-            previous = self._follow_from.get(client_id)
-            self._follow_from[client_id] = body
-            if previous is None:
-                continue
-            try:
-                camera = panel.client.camera
-                camera.position = camera.position + (body - previous)
-            except AssertionError:
-                pass  # the browser has not reported its camera yet
 
     def _send_commands(self, now: float, state: dict[str, Any] | None, online: bool) -> None:
         holder = state.get("lease_holder") if state else None
