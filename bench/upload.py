@@ -3,21 +3,25 @@ the bare zenoh query of the same 200 MB to a queryable that refuses at once, in 
 
 ``python bench/upload.py [RUNS]`` prints a Markdown table and writes bench/upload_results.json: per run the
 bare hop's time, the backend's refusal time and reason, its peak RSS (VmHWM), the state rate over the
-refusal and the next second, and the time of a good upload right after. Goals: refused within 5 s, RSS
-never above 1 GB, state rate >= 90 %, the good upload loads.
+refusal and the next second (counted by another operator's client in a process of its own), and the time of a
+good upload right after. Goals: refused within 5 s, RSS never above 1 GB, state rate >= 90 %, the good upload
+loads.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).parents[1]))  # the repo root: tests.procs and tests.hostile_files
 
+import numpy as np
 import zenoh
 
 from backend.wire.client import QueryError, RobotClient
@@ -27,6 +31,7 @@ from tests.procs import backend, free_port, wait_online
 
 RESULTS = Path(__file__).with_name("upload_results.json")
 RATE_HZ = 50.0
+WATCH_S = 30.0  # the watcher counts this long (more than any refusal here takes, plus its second)
 SIZE_BYTES = 200 * 1024 * 1024
 
 
@@ -59,22 +64,43 @@ def _peak_rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def _watch_states(port: int, seconds: float, out: Any) -> None:
+    """Another operator's view (a process of its own): the arrival times [monotonic s] of the states it gets
+    over ``seconds``, after putting "ready"."""
+    arrivals: list[float] = []
+    link = LinkOptions(connect=(f"tcp/127.0.0.1:{port}",))
+    with RobotClient(link, operator="watcher", on_state=lambda _: arrivals.append(time.monotonic())) as watcher:
+        watcher.wait_for(lambda c: c.state is not None, 30.0)
+        out.put("ready")
+        time.sleep(seconds)
+    out.put(list(arrivals))
+
+
 def backend_refusal(data: bytes) -> dict:
+    """The refusal as the uploader sees it; the state rate over the refusal and the next second as another
+    operator sees it (in its own process: the uploader's own reception shares its process with the upload)."""
     port = free_port()
     link = LinkOptions(connect=(f"tcp/127.0.0.1:{port}",))
+    context = multiprocessing.get_context("spawn")
+    out = context.Queue()
     with backend(port, "--rate", str(RATE_HZ)) as proc, RobotClient(link, operator="op-up") as robot:
         wait_online(robot, proc)
         robot.upload_terrain(GOOD.read_bytes(), GOOD.name, timeout_s=60.0)  # the sandbox child is warm
+        watcher = context.Process(target=_watch_states, args=(port, WATCH_S, out), name="bench-watcher")
+        watcher.start()
+        assert out.get(timeout=60.0) == "ready"
         rss0 = _peak_rss_mb(proc.proc.pid)
-        n0, t0 = robot.states_received, time.monotonic()
+        t0 = time.monotonic()
         try:
             robot.upload_terrain(data, "line.xyz", timeout_s=60.0)
             reason = "accepted?"
         except QueryError as err:
             reason = str(err)
         refused_s = time.monotonic() - t0
-        time.sleep(1.0)
-        rate = (robot.states_received - n0) / (time.monotonic() - t0) / RATE_HZ
+        arrivals = np.array(out.get(timeout=WATCH_S + 60.0))
+        watcher.join(10.0)
+        window_s = refused_s + 1.0
+        rate = float(((arrivals >= t0) & (arrivals < t0 + window_s)).sum()) / window_s / RATE_HZ
         t1 = time.monotonic()
         good = robot.upload_terrain(GOOD.read_bytes(), GOOD.name, timeout_s=60.0)
         return {

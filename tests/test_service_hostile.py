@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from backend.wire.client import QueryError
-from tests.hostile_files import BOMBS, GOOD, one_line_xyz, sparse_file
+from tests.hostile_files import BOMBS, GOOD, TERRAINS, one_line_xyz, sparse_file
 from tests.procs import backend, client, free_port, wait_online
 
 RATE_HZ = 50.0
@@ -141,6 +141,51 @@ def test_service_hostile_200_mb_one_line_xyz_is_refused_fast(robot, tmp_path):
     )
 
 
+def test_service_hostile_200_mb_in_one_query_is_refused_unread_while_the_loop_keeps_its_pace(robot):
+    """A client that does not send in parts: the backend refuses a query over its part size before copying the
+    payload out of zenoh (a 200 MB copy held the GIL 0.12-0.97 s, and the loop stood still as long)."""
+    data = bytes(200 * 1024 * 1024)
+    n0, t0 = robot.states_received, time.monotonic()
+    replies = list(robot._session.get(f"{robot.keys.terrain(robot.operator)}?name=raw.xyz", payload=data, timeout=30.0))
+    refused_s = time.monotonic() - t0
+    del data
+    time.sleep(1.0)
+    rate = _states_per_s(robot, n0, t0)
+    assert len(replies) == 1 and replies[0].err is not None, replies
+    reason = replies[0].err.payload.to_bytes().decode()
+    assert "raw.xyz: 209,715,200 bytes in one query; send a file over 1,048,576 bytes in parts" in reason, reason
+    assert rate > MIN_RATE_SHARE * RATE_HZ
+    print(f"200 MB in one query: refused in {refused_s:.2f} s, state {rate:.1f}/s over it and the next second")
+    _good_upload(robot)
+
+
+@pytest.mark.parametrize(
+    ("selector", "reason"),
+    [
+        ("size=10&offset=x", "a part needs whole numbers size=<file bytes> and offset=<bytes before it>"),
+        ("size=-5&offset=0", "a part needs size > 0 and offset >= 0"),
+        ("size=100&offset=50", "bad.xyz: a part at 50 with no upload in progress: start at offset 0"),
+        ("size=4&offset=0", "bad.xyz: a part at 0 of 10 bytes runs past the file's 4"),
+        (f"size={MAX_UPLOAD + 1}&offset=0", f"bad.xyz: {MAX_UPLOAD + 1:,} bytes is over the"),
+    ],
+)
+def test_service_hostile_garbage_parts_are_refused_with_one_line(robot, selector, reason):
+    replies = list(
+        robot._session.get(f"{robot.keys.terrain(robot.operator)}?name=bad.xyz&{selector}", payload=b"0123456789")
+    )
+    assert len(replies) == 1 and replies[0].err is not None, replies
+    text = replies[0].err.payload.to_bytes().decode()
+    assert reason in text and "\n" not in text, text
+
+
+def test_service_hostile_a_file_over_the_part_size_loads_in_parts(robot):
+    big = TERRAINS / "rubble.pcd"  # 1.3 MB: two parts of the backend's 1 MiB
+    assert big.stat().st_size > robot.query("config")["upload_part_bytes"]
+    reply = _upload(robot, big.read_bytes(), big.name, timeout_s=60.0)
+    assert reply["accepted"] and robot.query("map")["name"] == big.name
+    _good_upload(robot)
+
+
 def test_service_hostile_too_big_upload_is_refused_before_it_is_sent(robot):
     data = bytes(1024**3)  # 1 GB, four times the limit
     t0 = time.monotonic()
@@ -154,7 +199,7 @@ def test_service_hostile_too_big_raw_upload_is_dropped_by_zenoh_as_it_arrives(ro
     """A client that does not ask the limit first: zenoh's max message size (the upload limit) drops the
     message while it arrives, so the backend never holds it whole; the query gets no reply."""
     data = bytes(MAX_UPLOAD + 32 * 1024 * 1024)
-    replies = list(robot._session.get(f"{robot.keys.terrain}?name=raw.xyz", payload=data, timeout=5.0))
+    replies = list(robot._session.get(f"{robot.keys.terrain(robot.operator)}?name=raw.xyz", payload=data, timeout=5.0))
     del data
     assert all(r.ok is None for r in replies)
     assert robot.memory.backend_peak_kb < RSS_LIMIT_KB

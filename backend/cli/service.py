@@ -52,6 +52,12 @@ def add_service_parsers(commands: argparse._SubParsersAction) -> None:
         "--max-upload-mb", type=positive, default=256.0, help="largest terrain upload or file [MiB] (default 256)"
     )
     backend.add_argument(
+        "--upload-part-kb",
+        type=positive,
+        default=1024.0,
+        help="an upload larger than this comes in parts of at most this size [KiB] (default 1024)",
+    )
+    backend.add_argument(
         "--parse-memory-mb",
         type=positive,
         default=1024.0,
@@ -126,6 +132,7 @@ def _cmd_backend(args: argparse.Namespace) -> int:
         compliance=args.compliance,
         terrain_dirs=tuple(args.terrain_dir) or (BUNDLED_TERRAINS,),
         max_upload_bytes=round(args.max_upload_mb * MIB),
+        upload_part_bytes=max(1, round(args.upload_part_kb * 1024)),
         record_folder=None
         if args.record_dir is None
         else RecordFolder(args.record_dir, round(args.record_max_mb * MIB), round(args.record_budget_mb * MIB)),

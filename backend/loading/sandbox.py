@@ -78,6 +78,8 @@ Loader = Callable[..., Any]  # (bytes, filename, roi_m, progress=callback(stage)
 class SandboxedLoader:
     """``loader(data, filename)`` run in a spawned, resource-limited child; see the module docstring."""
 
+    takes_buffers = True  # ``data`` may be any bytes-like object (an upload in parts is an mmap): it crosses whole
+
     def __init__(self, loader: Loader, limits: SandboxLimits | None = None) -> None:
         self._loader = loader
         self.limits = limits or SandboxLimits()

@@ -17,6 +17,7 @@ import collections
 import contextlib
 import dataclasses
 import functools
+import mmap
 import queue
 import threading
 import time
@@ -51,7 +52,7 @@ Stage = Callable[["TerrainJob", str], None]  # a job entering a stage (terrain_w
 @dataclass(frozen=True)
 class TerrainJob:
     name: str
-    data: bytes | None  # None: read ``path`` in the worker
+    data: bytes | mmap.mmap | None  # None: read ``path`` in the worker; an mmap: an upload in parts
     path: Path | None  # a resolved path (see backend.loading.files), read in the worker without blocking
     start_xy_yaw: tuple[float, float, float] | None  # None: the terrain's default start
     reply: Reply
@@ -140,6 +141,8 @@ class TerrainWorker:
             t0 = time.monotonic()
             try:
                 data = job.data if job.path is None else read_terrain_file(job.path, self.max_upload_bytes)
+                if not isinstance(data, bytes) and not getattr(self._loader, "takes_buffers", False):
+                    data = bytes(data)  # a loader in this process reads bytes
                 assert self._loader is not None
                 problem = text_prefix_problem(data, job.name)  # refused at once, without the sandbox's round trip
                 if problem is not None:

@@ -50,6 +50,7 @@ from backend.service.pacing import Pacer
 from backend.service.publishing import Outgoing, StatePublisher, event_message
 from backend.service.recording_toggle import RecordToggle, SwitchTap
 from backend.service.terrain_swaps import TerrainSwaps
+from backend.service.upload_parts import UploadParts
 from backend.wire import protocol
 from backend.wire.link import LinkOptions, declare_access_queryable, open_session, read_users
 from backend.wire.protocol import Keys, ProtocolError
@@ -117,6 +118,7 @@ class Backend(TerrainSwaps, CommandHandling):
         self._acknowledge = False  # a command took effect this tick: its state goes out at once
         self._inline_answer_s = float("-inf")  # when an answering state last went out from the loop's thread
         self._lease = ControlLease(config.lease_timeout_s)
+        self._upload_parts = UploadParts(config.max_upload_bytes, config.upload_part_bytes)
         self._intake = Intake(dataclasses.replace(config.intake, inbox_size=config.inbox_size))
         self._pacer = Pacer(self.controller.control_dt_s, config.speed)
         self.ticks = 0
@@ -422,6 +424,7 @@ class Backend(TerrainSwaps, CommandHandling):
             "commands": list(protocol.COMMAND_NAMES),
             "terrain_upload": self._terrain.available,  # the terrain query and command can load files
             "max_upload_bytes": cfg.max_upload_bytes,  # larger uploads are dropped by zenoh as they arrive
+            "upload_part_bytes": cfg.upload_part_bytes,  # larger uploads come in parts
             "lidar_scan": True,  # cmd/lidar sweeps
             "record_toggle": cfg.record_folder is not None,  # cmd/record starts and stops recordings
             "compliance": cfg.compliance,  # the swings feel for the ground and plan on a loaded terrain's map

@@ -14,6 +14,7 @@ from pathlib import Path
 from backend.loading.files import BUNDLED_TERRAINS
 from backend.service.intake import IntakeConfig
 from backend.service.recording_toggle import RecordFolder
+from backend.service.upload_parts import PART_BYTES
 from backend.wire import protocol
 from backend.wire.protocol import MAX_UPLOAD_BYTES
 
@@ -33,6 +34,7 @@ class ServiceConfig:
     intake: IntakeConfig = dataclasses.field(default_factory=IntakeConfig)
     terrain_dirs: tuple[Path, ...] = (BUNDLED_TERRAINS,)  # the terrain command reads files only inside these
     max_upload_bytes: int = MAX_UPLOAD_BYTES  # terrain uploads and files; zenoh refuses larger messages too
+    upload_part_bytes: int = PART_BYTES  # uploads larger than this come in parts (backend.service.upload_parts)
     # foot impedances, touch-down sensing and posture: the swings land on a loaded terrain's map and feel
     # for the ground (the terrain scenario's controller); it costs ~0.3 ms of the 2 ms tick
     compliance: bool = True

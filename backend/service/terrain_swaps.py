@@ -23,6 +23,7 @@ from backend.loading.index import documented_start
 from backend.loading.worker import TerrainJob, TerrainResult
 from backend.recording.channels import Topic
 from backend.recording.tap import Tap
+from backend.service.upload_parts import PartError, UploadParts, part_fields
 from backend.wire import protocol
 from backend.wire.protocol import ProtocolError
 
@@ -62,6 +63,7 @@ class TerrainSwaps:
     _velocity_heard_s: float | None
     _velocity_stamp_s: float | None
     _loop_event: Callable[..., dict]  # (kind, message, **fields) -> an event message
+    _upload_parts: UploadParts
 
     def _terrain_stage(self, job: TerrainJob, stage: str) -> None:
         """The terrain worker's thread: a job entered a stage (an event for the uploader's progress)."""
@@ -82,8 +84,7 @@ class TerrainSwaps:
     def _on_terrain_upload(self, query: zenoh.Query) -> None:
         """Zenoh callback: hand the upload to the terrain worker; the reply comes when it is swapped in or refused."""
         params = selector_parameters(str(query.parameters))
-        size = len(query.payload) if query.payload is not None else 0
-        data = query.payload.to_bytes() if query.payload is not None and size <= self.config.max_upload_bytes else b""
+        size = len(query.payload) if query.payload is not None else 0  # nothing is copied out of zenoh yet
 
         def reply(accepted: bool, body: dict) -> None:
             try:
@@ -121,12 +122,9 @@ class TerrainSwaps:
         name = params.get("name", "upload")
         try:
             operator = self.keys.terrain_sender(str(query.key_expr))  # who, from the key the ACL let them use
-        except ProtocolError as err:
+            part = part_fields(params)
+        except (ProtocolError, PartError) as err:
             reply(False, {"v": V, "accepted": False, "reason": str(err)})
-            return
-        if size > self.config.max_upload_bytes:  # not copied out of zenoh's buffer
-            reason = f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
-            reply(False, {"v": V, "accepted": False, "reason": reason})
             return
         holder = self._lease.holder  # a peek to refuse early; the loop checks again before swapping
         if holder is not None and holder != operator:
@@ -135,7 +133,35 @@ class TerrainSwaps:
                 {"v": V, "accepted": False, "reason": f"control is held by {holder!r}; you ({operator!r}) can watch"},
             )
             return
+        copy = query.payload.to_bytes if query.payload is not None else bytes
+        if part is None:
+            reason = self._whole_upload_problem(name, size)
+            if reason is not None:  # not copied out of zenoh's buffer
+                reply(False, {"v": V, "accepted": False, "reason": reason})
+                return
+            data: Any = copy()
+        else:
+            try:
+                data = self._upload_parts.take(operator, name, part[0], part[1], size, copy)
+            except PartError as err:
+                reply(False, {"v": V, "accepted": False, "reason": str(err)})
+                return
+            if data is None:  # more parts to come
+                reply(True, {"v": V, "accepted": True, "name": name, "received": part[1] + size, "size": part[0]})
+                return
         self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
+
+    def _whole_upload_problem(self, name: str, size: int) -> str | None:
+        """Why a file sent whole in one query is refused before it is copied, or None."""
+        if size > self.config.max_upload_bytes:
+            return f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
+        part_bytes = self._upload_parts.part_bytes
+        if size > part_bytes:
+            return (
+                f"{name}: {size:,} bytes in one query; send a file over {part_bytes:,} bytes in parts "
+                "(size and offset, docs/protocol.md)"
+            )
+        return None
 
     def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] | None = None) -> None:
         """Load a terrain file before the loop starts (``--terrain``), at ``start_xy_yaw`` (default: a bundled

@@ -46,6 +46,10 @@ class QueryError(RuntimeError):
         self.body = body or {}
 
 
+def _selector(params: dict[str, Any]) -> str:
+    return ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
+
+
 class RobotClient:
     """``with RobotClient(link, "hexapod") as robot: robot.send("velocity", vx_mps=0.1)``.
 
@@ -95,6 +99,7 @@ class RobotClient:
             ]
             self._publishers: dict[tuple[str, str | None], zenoh.Publisher] = {}
             self._max_upload_bytes: int | None = None  # the backend's, asked at the first upload
+            self._upload_part_bytes = 0  # ... and its part size (larger uploads go in parts)
         except BaseException:
             self._session.close()
             raise
@@ -256,18 +261,29 @@ class RobotClient:
 
     def upload_terrain(self, content: bytes, name: str, params: dict[str, Any] | None = None, *,
                        user: str | None = None, timeout_s: float = QUERY_TIMEOUT_S) -> dict[str, Any]:  # fmt: skip
-        """Send a terrain file to ``terrain/<sender>[/<user>]``; the reply, or QueryError with the refusal
-        (an upload over the backend's limit before it is sent). ``params``: selector parameters
-        (docs/protocol.md "terrain"), e.g. x_m, y_m, yaw_rad, roi."""
+        """Send a terrain file to ``terrain/<sender>[/<user>]``, in parts of the backend's ``upload_part_bytes``
+        when larger; the reply, or QueryError with the refusal (an upload over the backend's limit before it is
+        sent). ``params``: selector parameters (docs/protocol.md "terrain"), e.g. x_m, y_m, yaw_rad, roi.
+        ``timeout_s`` applies to each part."""
         params = {"name": name, **(params or {})}
         self._check_upload_size(f"terrain upload {name}", len(content))
-        selector = ";".join(f"{k}={urllib.parse.quote(str(v), safe='')}" for k, v in params.items())
-        return self._get(f"{self.keys.terrain(self.operator, user)}?{selector}", "terrain", content, timeout_s)
+        key = self.keys.terrain(self.operator, user)
+        part = self._upload_part_bytes
+        if not part or len(content) <= part:
+            return self._get(f"{key}?{_selector(params)}", "terrain", content, timeout_s)
+        view, reply = memoryview(content), {}
+        for offset in range(0, len(content), part):  # in parts, each answered before the next (the last: the load)
+            fields = {**params, "size": len(content), "offset": offset}
+            chunk = bytes(view[offset : offset + part])
+            reply = self._get(f"{key}?{_selector(fields)}", "terrain", chunk, timeout_s)
+        return reply
 
     def _check_upload_size(self, what: str, size: int) -> None:
         """QueryError for an upload over the backend's limit: zenoh would drop it unanswered as it arrives."""
         if self._max_upload_bytes is None:
-            self._max_upload_bytes = int(self.query("config").get("max_upload_bytes") or 0)
+            config = self.query("config")
+            self._max_upload_bytes = int(config.get("max_upload_bytes") or 0)
+            self._upload_part_bytes = int(config.get("upload_part_bytes") or 0)  # 0: a backend that takes it whole
         if self._max_upload_bytes and size > self._max_upload_bytes:
             raise QueryError(f"{what}: {size:,} bytes is over the backend's {self._max_upload_bytes:,} byte limit")
 
