@@ -21,7 +21,7 @@ import numpy as np
 from backend.control import footholds, step_checks
 from backend.control.feasibility import yaw_rotation
 from backend.control.gaits import Gait, GaitParams
-from backend.control.stability import convex_hull, margin, reference_margin_m
+from backend.control.stability import convex_hull, margin, reference_margins
 from backend.control.step import HOLD_STEP_S, SETTLE_SPEED_MPS, Step
 from robot_model.geometry import N_LEGS
 from robot_model.kernels import cog_world_of_feet
@@ -66,10 +66,8 @@ def support_margin(p: GaitPlanner, body: Array, lifted: frozenset[int]) -> float
         cog_xy = cog_world_of_feet(p.geom, body[:3], rot, p._feet_w)[:2]
     except ValueError:  # a foot out of reach: the body's own point stands for the COG
         cog_xy = np.asarray(body[:2], dtype=float)
-    cache = p.geom.__dict__.setdefault("_closing_references", {})
-    if legs not in cache:
-        cache[legs] = reference_margin_m(p.geom, legs)
-    return margin(cog_xy, convex_hull(p._feet_w[sorted(legs), :2]), cache[legs])
+    reference = reference_margins(p.geom)[sum(1 << leg for leg in legs)]
+    return margin(cog_xy, convex_hull(p._feet_w[sorted(legs), :2]), reference)
 
 
 def closing_legs(p: GaitPlanner, body: Array, swing_set: frozenset[int]) -> frozenset[int]:

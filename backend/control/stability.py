@@ -214,6 +214,15 @@ def reference_margin_m(geom: RobotGeometry, legs: frozenset[int]) -> float:
     return nominal if nominal >= REFERENCE_FLOOR * best else best
 
 
+def reference_margins(geom: RobotGeometry) -> tuple[float, ...]:
+    """H of every support pattern, by bit mask (bit i: leg i; 0 below three legs): computed once per geometry
+    (a linear program each, 2-3 ms: never inside the tick, where a pattern first seen cost a 2.5 ms tick)."""
+    cache = geom.__dict__
+    if "_reference_margins" not in cache:
+        cache["_reference_margins"] = tuple(reference_margin_m(geom, _LEGS_OF_MASK[m]) for m in range(1 << N_LEGS))
+    return cache["_reference_margins"]
+
+
 @dataclass(frozen=True)
 class StabilityEstimate:
     """The observer's output for one tick (world frame, metres and newtons)."""
@@ -250,22 +259,16 @@ class StabilityObserver:
         self._quiet = np.zeros((2, N_LEGS))  # the same feet through the quiet model alone
         self._contact = np.zeros(N_LEGS, dtype=bool)
         self._started = False
-        self._reference: dict[frozenset[int], float] = {}
-        self._reference_by_mask: list[float | None] = [None] * (1 << N_LEGS)
+        self._reference_by_mask = reference_margins(geom)
         self.maneuver_threshold_n = cfg.maneuver_sigma * self.innovation_std_n
 
     def reference(self, legs: frozenset[int]) -> float:
-        """H of a support pattern, computed once per pattern."""
-        if legs not in self._reference:
-            self._reference[legs] = reference_margin_m(self.geom, legs)
-        return self._reference[legs]
+        """H of a support pattern (:func:`reference_margins`)."""
+        return self._reference_by_mask[sum(1 << leg for leg in legs)]
 
     def _reference_of_mask(self, mask: int) -> float:
         """:meth:`reference` of the legs in a bit mask (bit i: leg i)."""
-        value = self._reference_by_mask[mask]
-        if value is None:
-            value = self._reference_by_mask[mask] = self.reference(_LEGS_OF_MASK[mask])
-        return value
+        return self._reference_by_mask[mask]
 
     def reset(self, force_z_n: Array | None = None) -> None:
         self._x = np.zeros((2, N_LEGS))
