@@ -382,6 +382,8 @@ class PlanAhead:
 def _same(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
     if len(a) != len(b):
         return False
+    if all(x is y for x, y in zip(a, b, strict=True)):  # the controller's own objects, asked again every tick
+        return True
     for x, y in zip(a, b, strict=True):
         if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
             if not (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and np.array_equal(x, y)):

@@ -32,6 +32,7 @@ import io
 import os
 import pickle
 import queue
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -387,6 +388,10 @@ class ProcessRunner:
         self.shared = SharedObjects()
         started = started or start_planner_process(delay_s)
         self._conn, self._process = started.conn, started.process
+        # the tick's look at the pipe: a poll object made once costs ~1 us; Connection.poll(0) builds a selector
+        # each time (~16 us of a ~150 us tick, measured)
+        self._poller = select.poll()
+        self._poller.register(self._conn.fileno(), select.POLLIN)
         self._closed = False
         self._results: list[PlanResult] = []
         self._ready = threading.Event()
@@ -419,7 +424,7 @@ class ProcessRunner:
     def _receive(self, timeout_s: float = 0.0) -> list[PlanResult]:
         out: list[PlanResult] = []
         try:
-            while not self._closed and self._conn.poll(timeout_s):
+            while not self._closed and (self._conn.poll(timeout_s) if timeout_s > 0.0 else self._poller.poll(0)):
                 timeout_s = 0.0
                 data = self._conn.recv_bytes()
                 if data == READY:
