@@ -20,6 +20,7 @@ from backend.perception import (
     terrain_metrics,
 )
 from backend.perception.elevation import bin_points, despike, fill_holes
+from backend.perception.metrics import summarise
 
 
 def _surface(x, y):
@@ -195,6 +196,33 @@ def test_perception_terrain_ahead_sees_the_step_in_front_only():
     assert off_map.unknown_fraction == pytest.approx(0.5, abs=0.1)
     side = terrain_ahead(metrics, (0.0, 0.0, np.pi / 2))
     assert side.max_step_m == 0.0
+
+
+def _whole_map_ahead(metrics, pose, start_m=0.3, length_m=1.0, width_m=1.5):
+    """terrain_ahead's figures by the whole map: every cell's centre tested against the rectangle."""
+    xs, ys = metrics.elevation.cell_centres()
+    X, Y = np.meshgrid(xs - pose[0], ys - pose[1])
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    forward, left = c * X + s * Y, -s * X + c * Y
+    mask = (forward >= start_m) & (forward <= start_m + length_m) & (np.abs(left) <= width_m / 2.0)
+    return summarise(metrics, mask)
+
+
+def test_perception_terrain_ahead_in_its_window_equals_the_whole_map(rng):
+    """The window around the rectangle gives the very figures of testing every cell, for poses all over a rough
+    map with holes, across its edges and off it (cells off the map count as unknown: ``cells`` and
+    ``unknown_fraction`` are terrain_ahead's own there)."""
+    h = np.cumsum(rng.normal(0.0, 0.01, (120, 180)), axis=1)
+    h[rng.random(h.shape) < 0.03] = np.nan
+    metrics = terrain_metrics(_grid_map(h, 0.03, origin=(-2.0, -1.5)))
+    for _ in range(40):
+        pose = (rng.uniform(-3.5, 5.0), rng.uniform(-3.0, 3.0), rng.uniform(-np.pi, np.pi))
+        fast, whole = terrain_ahead(metrics, pose).__dict__, _whole_map_ahead(metrics, pose).__dict__
+        if whole["cells"] == 0:
+            assert fast["unknown_fraction"] == 1.0
+            continue
+        for key in set(whole) - {"cells", "unknown_fraction"}:
+            np.testing.assert_equal(fast[key], whole[key], err_msg=f"{key} at {pose}")
 
 
 def test_perception_stairs_recovers_count_rise_run():

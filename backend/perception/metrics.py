@@ -17,6 +17,7 @@ get NaN metrics: they count as unknown, never as traversable.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,26 +159,41 @@ class TerrainSummary:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in self.__dict__.items()}
 
 
-def summarise(metrics: TerrainMetrics, mask: Array | None = None) -> TerrainSummary:
-    """Summary of the cells selected by ``mask`` (ny, nx) bool, default all."""
-    mask = np.ones(metrics.elevation.shape, dtype=bool) if mask is None else mask
+def _p95(values: Array) -> float:
+    """``np.percentile(values, 95)`` (its default linear interpolation) by a partial sort: 5 us where
+    np.percentile took 34 us (1,500 values), three times in each summary of the region ahead, inside a tick."""
+    rank = 0.95 * (values.size - 1)
+    lo = math.floor(rank)
+    hi = min(lo + 1, values.size - 1)
+    part = np.partition(values, (lo, hi))
+    return float(part[lo] + (rank - lo) * (part[hi] - part[lo]))
+
+
+def summarise(
+    metrics: TerrainMetrics, mask: Array | None = None, window: tuple[slice, slice] | None = None
+) -> TerrainSummary:
+    """Summary of the cells selected by ``mask`` (ny, nx) bool, default all; with ``window`` (rows, columns) the
+    mask covers that window of the map only (the cells outside it are not selected)."""
+    cut = (slice(None), slice(None)) if window is None else window
+    shape = metrics.elevation.heights[cut].shape
+    mask = np.ones(shape, dtype=bool) if mask is None else mask
     n = int(mask.sum())
-    valid = mask & np.isfinite(metrics.traversability)
+    valid = mask & np.isfinite(metrics.traversability[cut])
 
     def stat(fn, a: Array) -> float:
-        values = a[valid]
+        values = a[cut][valid]
         return float(fn(values)) if values.size else float("nan")
 
-    heights = metrics.elevation.heights[mask & metrics.elevation.known]
+    heights = metrics.elevation.heights[cut][mask & metrics.elevation.known[cut]]
     return TerrainSummary(
         cells=n,
         unknown_fraction=float(1.0 - valid.sum() / n) if n else 1.0,
         max_step_m=stat(np.max, metrics.step_m),
-        p95_step_m=stat(lambda v: np.percentile(v, 95), metrics.step_m),
+        p95_step_m=stat(_p95, metrics.step_m),
         max_slope_rad=stat(np.max, metrics.slope_rad),
-        p95_slope_rad=stat(lambda v: np.percentile(v, 95), metrics.slope_rad),
+        p95_slope_rad=stat(_p95, metrics.slope_rad),
         mean_roughness_m=stat(np.mean, metrics.roughness_m),
-        p95_roughness_m=stat(lambda v: np.percentile(v, 95), metrics.roughness_m),
+        p95_roughness_m=stat(_p95, metrics.roughness_m),
         min_traversability=stat(np.min, metrics.traversability),
         mean_traversability=stat(np.mean, metrics.traversability),
         untraversable_fraction=stat(lambda v: np.mean(v <= 0.0), metrics.traversability),
@@ -189,12 +205,37 @@ def region_ahead_mask(
     elevation: ElevationMap, pose_xy_yaw: tuple[float, float, float], *, start_m: float, length_m: float, width_m: float
 ) -> Array:
     """Cells whose centres lie in the rectangle [start, start + length] x [-width/2, width/2] of the pose's frame."""
+    window, inside = _region_ahead(elevation, pose_xy_yaw, start_m, length_m, width_m)
+    mask = np.zeros(elevation.shape, dtype=bool)
+    mask[window] = inside
+    return mask
+
+
+def _region_ahead(
+    elevation: ElevationMap, pose_xy_yaw: tuple[float, float, float], start_m: float, length_m: float, width_m: float
+) -> tuple[tuple[slice, slice], Array]:
+    """The rectangle's bounding window of the map (rows, columns; empty when off the map) and the mask of the
+    cells in it whose centres lie inside. The rest of the map is never touched (the summary of the region ahead
+    runs inside a control tick every 0.25 s: 369 us on a 200 x 250 map with the whole-map mask and
+    np.percentile, 174 us with the window and ``_p95``)."""
     x, y, yaw = pose_xy_yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    corners = [
+        (x + c * f - s * w, y + s * f + c * w)
+        for f in (start_m, start_m + length_m)
+        for w in (-width_m / 2, width_m / 2)
+    ]
+    (cx0, cy0), (cx1, cy1) = np.min(corners, axis=0), np.max(corners, axis=0)
+    ny, nx = elevation.shape
+    x0, y0 = elevation.origin_xy_m
+    r = elevation.resolution_m
+    cols = slice(int(np.clip(math.floor((cx0 - x0) / r), 0, nx)), int(np.clip(math.ceil((cx1 - x0) / r), 0, nx)))
+    rows = slice(int(np.clip(math.floor((cy0 - y0) / r), 0, ny)), int(np.clip(math.ceil((cy1 - y0) / r), 0, ny)))
     xs, ys = elevation.cell_centres()
-    X, Y = np.meshgrid(xs - x, ys - y)
-    c, s = np.cos(yaw), np.sin(yaw)
+    X, Y = np.meshgrid(xs[cols] - x, ys[rows] - y)
     forward, left = c * X + s * Y, -s * X + c * Y
-    return (forward >= start_m) & (forward <= start_m + length_m) & (np.abs(left) <= width_m / 2.0)
+    inside = (forward >= start_m) & (forward <= start_m + length_m) & (np.abs(left) <= width_m / 2.0)
+    return (rows, cols), inside
 
 
 def terrain_ahead(
@@ -211,8 +252,8 @@ def terrain_ahead(
     +0.52 m) over one metre, 1.5 m wide (the feet span 1.38 m). Cells outside
     the map count as unknown.
     """
-    mask = region_ahead_mask(metrics.elevation, pose_xy_yaw, start_m=start_m, length_m=length_m, width_m=width_m)
-    summary = summarise(metrics, mask)
+    window, inside = _region_ahead(metrics.elevation, pose_xy_yaw, start_m, length_m, width_m)
+    summary = summarise(metrics, inside, window)
     cell_area = metrics.elevation.resolution_m**2
     expected = max(1, round(length_m * width_m / cell_area))
     if summary.cells < expected:  # part of the rectangle lies off the map: unknown
