@@ -2,14 +2,12 @@
 
 A stopped robot steps its feet back to their nominal places (``off_nominal``),
 the gait's swing sets in turn (backend.control.planner), then stands
-(``settle_step``). After a halt the body stands wherever
-the interrupted step left it, which can be near an edge of the support a swing
-set would leave: lifting that set then drops the observer's predicted margin
-at lift-off below the adapter's threshold, and the adapter "steps into the
-push" that never came and walks the quadruped for 6 s (measured, halts at a
-third of the tripod's phases: at rest after 0.8-1.5 s instead of 0.2-0.4 s).
-Such a closing step lifts one foot instead: the foot, of those still to close,
-whose lift leaves the widest margin.
+(``settle_step``). A closing step lifts the gait's swing set only where the
+feet it leaves down keep eq (25) at SAFE_CLOSING_MARGIN or more for the body
+at rest; else it lifts one foot, of those still to close, the one whose lift
+leaves the widest margin (after a halt the body can stand near an edge of the
+support a swing set would leave, and the adapter took that lift-off for a
+push: docs/performance.md).
 """
 
 from __future__ import annotations
