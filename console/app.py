@@ -317,8 +317,7 @@ class Console:
                         arrow = None if push is None else push.arrow(body["pos_m"], body["quat_wxyz"], cog)
                         self.scene.show_push(arrow)
                         self._camera.update(self._panels, body["pos_m"])
-                    # out now: viser holds a batch up to 1/60 s, and on a busy machine merged two poses into one
-                    # frame (10 pages got 27.5 frames/s of the 30 instead of 29.9)
+                    # out now: viser holds a batch up to 1/60 s, and on a busy machine merges two poses into one frame
                     self.server.flush()
                     self.scene_update_cpu_s += time.thread_time() - t0
                     last_state = state

@@ -388,8 +388,7 @@ class ProcessRunner:
         self.shared = SharedObjects()
         started = started or start_planner_process(delay_s)
         self._conn, self._process = started.conn, started.process
-        # the tick's look at the pipe: a poll object made once costs ~1 us; Connection.poll(0) builds a selector
-        # each time (~16 us of a ~150 us tick, measured)
+        # the tick's look at the pipe: a poll object made once (Connection.poll(0) builds a selector each call)
         self._poller = select.poll()
         self._poller.register(self._conn.fileno(), select.POLLIN)
         self._closed = False

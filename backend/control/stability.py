@@ -215,8 +215,8 @@ def reference_margin_m(geom: RobotGeometry, legs: frozenset[int]) -> float:
 
 
 def reference_margins(geom: RobotGeometry) -> tuple[float, ...]:
-    """H of every support pattern, by bit mask (bit i: leg i; 0 below three legs): computed once per geometry
-    (a linear program each, 2-3 ms: never inside the tick, where a pattern first seen cost a 2.5 ms tick)."""
+    """H of every support pattern, by bit mask (bit i: leg i; 0 below three legs), computed once per geometry:
+    a linear program each, so never inside the tick."""
     cache = geom.__dict__
     if "_reference_margins" not in cache:
         cache["_reference_margins"] = tuple(reference_margin_m(geom, _LEGS_OF_MASK[m]) for m in range(1 << N_LEGS))

@@ -160,8 +160,8 @@ class TerrainSummary:
 
 
 def _p95(values: Array) -> float:
-    """``np.percentile(values, 95)`` (its default linear interpolation) by a partial sort: 5 us where
-    np.percentile took 34 us (1,500 values), three times in each summary of the region ahead, inside a tick."""
+    """``np.percentile(values, 95)`` (its default linear interpolation) of a non-empty array, by a partial sort
+    (several times cheaper: it runs inside a control tick)."""
     rank = 0.95 * (values.size - 1)
     lo = math.floor(rank)
     hi = min(lo + 1, values.size - 1)
@@ -201,23 +201,12 @@ def summarise(
     )
 
 
-def region_ahead_mask(
-    elevation: ElevationMap, pose_xy_yaw: tuple[float, float, float], *, start_m: float, length_m: float, width_m: float
-) -> Array:
-    """Cells whose centres lie in the rectangle [start, start + length] x [-width/2, width/2] of the pose's frame."""
-    window, inside = _region_ahead(elevation, pose_xy_yaw, start_m, length_m, width_m)
-    mask = np.zeros(elevation.shape, dtype=bool)
-    mask[window] = inside
-    return mask
-
-
 def _region_ahead(
     elevation: ElevationMap, pose_xy_yaw: tuple[float, float, float], start_m: float, length_m: float, width_m: float
 ) -> tuple[tuple[slice, slice], Array]:
-    """The rectangle's bounding window of the map (rows, columns; empty when off the map) and the mask of the
-    cells in it whose centres lie inside. The rest of the map is never touched (the summary of the region ahead
-    runs inside a control tick every 0.25 s: 369 us on a 200 x 250 map with the whole-map mask and
-    np.percentile, 109 us with the window and ``_p95``)."""
+    """The cells whose centres lie in the rectangle [start, start + length] x [-width/2, width/2] of the pose's
+    frame: the rectangle's bounding window of the map (rows, columns; empty when off the map) and the mask of the
+    cells in it that lie inside. The rest of the map is never touched (this runs inside a control tick)."""
     x, y, yaw = pose_xy_yaw
     c, s = math.cos(yaw), math.sin(yaw)
     corners = [

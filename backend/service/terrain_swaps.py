@@ -135,7 +135,7 @@ class TerrainSwaps:
             return
         copy = query.payload.to_bytes if query.payload is not None else bytes
         if part is None:
-            reason = self._whole_upload_problem(name, size)
+            reason = self._upload_parts.whole_problem(name, size)
             if reason is not None:  # not copied out of zenoh's buffer
                 reply(False, {"v": V, "accepted": False, "reason": reason})
                 return
@@ -150,18 +150,6 @@ class TerrainSwaps:
                 reply(True, {"v": V, "accepted": True, "name": name, "received": part[1] + size, "size": part[0]})
                 return
         self._terrain.submit(TerrainJob(name, data, None, start, reply, operator, roi))  # type: ignore[arg-type]
-
-    def _whole_upload_problem(self, name: str, size: int) -> str | None:
-        """Why a file sent whole in one query is refused before it is copied, or None."""
-        if size > self.config.max_upload_bytes:
-            return f"{name}: {size:,} bytes is over the {self.config.max_upload_bytes:,} byte limit"
-        part_bytes = self._upload_parts.part_bytes
-        if size > part_bytes:
-            return (
-                f"{name}: {size:,} bytes in one query; send a file over {part_bytes:,} bytes in parts "
-                "(size and offset, docs/protocol.md)"
-            )
-        return None
 
     def load_terrain_now(self, path: Path, start_xy_yaw: tuple[float, float, float] | None = None) -> None:
         """Load a terrain file before the loop starts (``--terrain``), at ``start_xy_yaw`` (default: a bundled

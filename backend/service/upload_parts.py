@@ -1,9 +1,8 @@
 """Terrain uploads in parts: a large file crosses as a sequence of small queries, assembled here.
 
 Why: zenoh hands a query's payload to Python only as a whole copy (``ZBytes.to_bytes``), made while the
-callback holds the GIL. A 200 MB upload in one query held it 0.12-0.97 s, and the control loop, which
-needs the GIL every 2 ms, stood still as long (measured, docs/performance.md). A part of at most
-``part_bytes`` (1 MiB: ~0.6 ms) costs the loop less than a tick.
+callback holds the GIL, and the control loop needs the GIL every 2 ms; the copy of a part of at most
+``part_bytes`` (1 MiB) costs the loop less than a tick (docs/performance.md has the figures).
 
 Contract of :class:`UploadParts` (thread-safe: zenoh may run two queries' callbacks at once):
 
@@ -37,7 +36,7 @@ class PartError(ValueError):
 @dataclass
 class _Upload:
     name: str
-    data: mmap.mmap  # anonymous: its pages are zero until written (a 200 MB bytearray took 0.12 s to clear)
+    data: mmap.mmap  # anonymous: its pages are zero until written (a bytearray is cleared whole, GIL held)
     received: int = 0
     last_part: tuple[int, int] = (-1, -1)  # (offset, length) of the last part written
     heard_s: float = field(default_factory=time.monotonic)
@@ -70,6 +69,20 @@ class UploadParts:
     def open(self) -> int:
         return len(self._uploads)
 
+    def whole_problem(self, name: str, size: int) -> str | None:
+        """Why a file of ``size`` bytes sent whole in one query is refused (before it is copied), or None."""
+        if size > self.max_bytes:
+            return self._over_limit(name, size)
+        if size > self.part_bytes:
+            return (
+                f"{name}: {size:,} bytes in one query; send a file over {self.part_bytes:,} bytes in parts "
+                "(size and offset, docs/protocol.md)"
+            )
+        return None
+
+    def _over_limit(self, name: str, size: int) -> str:
+        return f"{name}: {size:,} bytes is over the {self.max_bytes:,} byte limit"
+
     def take(self, sender: str, name: str, size: int, offset: int, length: int,
              read: Callable[[], bytes]) -> mmap.mmap | None:  # fmt: skip
         """Write the part (``length`` bytes at ``offset`` of a ``size``-byte file; ``read()`` copies them out of
@@ -78,7 +91,7 @@ class UploadParts:
         if length > self.part_bytes:
             raise PartError(f"{name}: a part of {length:,} bytes is over the {self.part_bytes:,} byte part limit")
         if size > self.max_bytes:
-            raise PartError(f"{name}: {size:,} bytes is over the {self.max_bytes:,} byte limit")
+            raise PartError(self._over_limit(name, size))
         if offset + length > size:
             raise PartError(f"{name}: a part at {offset:,} of {length:,} bytes runs past the file's {size:,}")
         with self._lock:
